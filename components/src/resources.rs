@@ -1,0 +1,227 @@
+//! ECS resources: the run's parameters, its clock, and the cell-sorted
+//! structure-of-arrays that the hot loops work on.
+
+use bevy_ecs::prelude::*;
+use glam::DVec2;
+
+/// Contact and boundary parameters in the form the kernels use (derived from the scenario).
+#[derive(Resource, Clone, Debug, PartialEq)]
+pub struct DemParams {
+    /// Spring stiffness k_s, normal and tangential [N/m].
+    pub k_n_m: f64,
+    /// Normal dashpot eta [N s/m].
+    pub eta_n_s_m: f64,
+    /// Tangential dashpot [N s/m].
+    pub eta_t_n_s_m: f64,
+    /// Coulomb friction coefficient, dimensionless.
+    pub mu: f64,
+    /// Gravity vector [m/s^2].
+    pub gravity_m_s2: DVec2,
+    /// Particle step [s].
+    pub dt_s: f64,
+    /// Periodic width [m].
+    pub width_m: f64,
+    /// Height of the reflective top [m].
+    pub height_m: f64,
+    /// Bottom wall holds touching grains fixed (Case 2).
+    pub rough_wall: bool,
+    /// Verlet skin [m].
+    pub skin_m: f64,
+    /// Rebuild the pair list every step instead of when grains moved half the skin.
+    pub rebuild_every_step: bool,
+}
+
+/// Simulated time.
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
+pub struct Clock {
+    /// Particle steps taken.
+    pub step: u64,
+    /// Simulated time [s].
+    pub time_s: f64,
+}
+
+/// The grains as cell-sorted structure-of-arrays: index `k` is the k-th grain in
+/// cell order since the last neighbour build, not its id. Authoritative during
+/// stepping; ECS components are written back from it when something outside the
+/// hot loop needs them.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct GrainStore {
+    /// ECS entity of each grain.
+    pub entity: Vec<Entity>,
+    /// Stable grain id.
+    pub id: Vec<u32>,
+    /// Centre [m].
+    pub pos: Vec<DVec2>,
+    /// Velocity [m/s].
+    pub vel: Vec<DVec2>,
+    /// Spin [rad/s].
+    pub omega: Vec<f64>,
+    /// Radius [m].
+    pub radius: Vec<f64>,
+    /// 1 / mass [1/kg]; 0 for a fixed grain.
+    pub inv_mass: Vec<f64>,
+    /// 1 / moment of inertia [1/(kg m^2)]; 0 for a fixed grain.
+    pub inv_inertia: Vec<f64>,
+    /// Mass [kg] (kept for fixed grains too, for energies and gravity).
+    pub mass: Vec<f64>,
+    /// Contact force from other grains and walls at the last step [N].
+    pub force: Vec<DVec2>,
+    /// Contact torque at the last step [N m].
+    pub torque: Vec<f64>,
+    /// Tangential spring displacement of the bottom-wall contact [m] (0 when not touching).
+    pub wall_shear: Vec<f64>,
+    /// Contacts (grains and walls) at the last step.
+    pub contacts: Vec<u16>,
+    /// Position at the last neighbour build [m].
+    pub pos_at_build: Vec<DVec2>,
+}
+
+impl GrainStore {
+    /// Number of grains.
+    pub fn len(&self) -> usize {
+        self.id.len()
+    }
+
+    /// True when there are no grains.
+    pub fn is_empty(&self) -> bool {
+        self.id.is_empty()
+    }
+
+    /// True when grain `k` is held fixed.
+    pub fn is_fixed(&self, k: usize) -> bool {
+        self.inv_mass[k] == 0.0
+    }
+}
+
+/// The half pair list: every pair of grains closer than the sum of radii plus
+/// the skin, once, in CSR form by first grain, with its contact history.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct PairList {
+    /// First grain (store index) of each pair.
+    pub i: Vec<u32>,
+    /// Second grain (store index) of each pair.
+    pub j: Vec<u32>,
+    /// Tangential spring displacement along `t = (-n_y, n_x)`, `n` from i to j [m].
+    pub shear: Vec<f64>,
+    /// Force on grain i from the pair at the last step [N] (grain j gets minus it).
+    pub force: Vec<DVec2>,
+    /// Tangential force on i along t at the last step [N]; the torque on both grains is `r * ft`.
+    pub ft: Vec<f64>,
+    /// Overlap at the last step [m] (0 when apart).
+    pub overlap: Vec<f64>,
+    /// CSR by first grain: the pairs of grain k as first grain are `first[k]..first[k+1]`.
+    pub first: Vec<u32>,
+    /// CSR by second grain: `second_pairs[second[k]..second[k+1]]` are the pairs with k second.
+    pub second: Vec<u32>,
+    pub second_pairs: Vec<u32>,
+    /// Number of builds so far.
+    pub builds: u64,
+}
+
+/// Counters of the last particle step, for time series and benchmarks.
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepStats {
+    /// Grain-grain contacts (overlapping pairs).
+    pub pair_contacts: u64,
+    /// Grain-wall contacts.
+    pub wall_contacts: u64,
+    /// Largest overlap of any contact [m].
+    pub max_overlap_m: f64,
+}
+
+/// When the next sample is due.
+#[derive(Resource, Clone, Copy, Debug, PartialEq)]
+pub struct SampleClock {
+    /// Interval between samples [s].
+    pub interval_s: f64,
+    /// Time of the next sample [s].
+    pub next_s: f64,
+}
+
+impl SampleClock {
+    /// True when the clock has reached the next sample time (half a particle step of slack,
+    /// so that rounding of `time_s` never skips a sample).
+    pub fn due(&self, clock: &Clock, dt_s: f64) -> bool {
+        clock.time_s + 0.5 * dt_s >= self.next_s
+    }
+}
+
+/// Neighbour-search bookkeeping.
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
+pub struct NeighbourState {
+    /// Largest squared displacement of any grain since the last build [m^2].
+    pub max_disp2_m2: f64,
+    /// Force a rebuild at the next step (set after the state was changed from outside).
+    pub force_rebuild: bool,
+}
+
+/// Phases whose wall time a run accounts for (as LAMMPS's timing breakdown).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Phase {
+    /// First half kick, drift, wrap and reflection.
+    Integrate,
+    /// Binning and pair-list builds.
+    Bin,
+    /// Pair contact forces and their sum onto grains.
+    Contacts,
+    /// Bottom-wall contacts.
+    Walls,
+    /// Gas solve.
+    Gas,
+    /// Drag, Magnus, fluid torque and their reaction on the gas.
+    Coupling,
+    /// Store -> components write-back.
+    Writeback,
+    /// Probes.
+    Probes,
+    /// Output sinks.
+    Output,
+}
+
+impl Phase {
+    pub const ALL: [Phase; 9] = [
+        Phase::Integrate,
+        Phase::Bin,
+        Phase::Contacts,
+        Phase::Walls,
+        Phase::Gas,
+        Phase::Coupling,
+        Phase::Writeback,
+        Phase::Probes,
+        Phase::Output,
+    ];
+
+    /// Lower-case name, as in `run.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Phase::Integrate => "integrate",
+            Phase::Bin => "bin",
+            Phase::Contacts => "contacts",
+            Phase::Walls => "walls",
+            Phase::Gas => "gas",
+            Phase::Coupling => "coupling",
+            Phase::Writeback => "writeback",
+            Phase::Probes => "probes",
+            Phase::Output => "output",
+        }
+    }
+}
+
+/// Wall time spent per phase [s].
+#[derive(Resource, Clone, Debug, Default, PartialEq)]
+pub struct PhaseTimes {
+    pub seconds: [f64; 9],
+}
+
+impl PhaseTimes {
+    /// Adds the time since `start` to `phase`.
+    #[inline]
+    pub fn add(&mut self, phase: Phase, start: std::time::Instant) {
+        self.seconds[phase as usize] += start.elapsed().as_secs_f64();
+    }
+
+    /// Seconds spent in `phase`.
+    pub fn get(&self, phase: Phase) -> f64 {
+        self.seconds[phase as usize]
+    }
+}

@@ -1,0 +1,208 @@
+//! The serde types of a scenario file (RON). Every key carries its unit in its
+//! name; dimensionless keys say what they are. Validation and derived numbers
+//! live in the root crate (`saltecs::scenario`).
+
+use serde::{Deserialize, Serialize};
+
+/// The scenario format version this build reads.
+pub const SCENARIO_VERSION: u32 = 1;
+
+/// A complete scene.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    /// Format version of the file; this build reads [`SCENARIO_VERSION`].
+    pub version: u32,
+    /// Short name of the scene (the default output folder is `out/<name>`).
+    pub name: String,
+    pub domain: Domain,
+    pub grains: Grains,
+    pub contact: ContactParams,
+    /// Bottom wall for grains (default: `Smooth`).
+    #[serde(default)]
+    pub bottom_wall: BottomWall,
+    /// Top boundary for grains (default: `Reflective`).
+    #[serde(default)]
+    pub top: TopBoundary,
+    pub time: TimeParams,
+    #[serde(default)]
+    pub physics: Physics,
+    #[serde(default)]
+    pub neighbour: Neighbour,
+    pub output: Output,
+}
+
+/// The 2D box: periodic in x, wall at y = 0, top boundary at y = height.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Domain {
+    /// Width along the wind, periodic [m] (paper: 0.15).
+    pub width_m: f64,
+    /// Height [m] (paper: 0.35, Case 3: 0.5).
+    pub height_m: f64,
+}
+
+/// The grains and their initial state.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Grains {
+    /// Diameter [m] (paper: 3.3e-4).
+    pub diameter_m: f64,
+    /// Density [kg/m^3] (paper: 2650).
+    pub density_kg_m3: f64,
+    /// Grains in the initial bed (paper: 8000).
+    pub bed_count: u32,
+    /// Grains launched above the bed to start the splash (paper: 30).
+    pub launched_count: u32,
+    /// Seed of the random generator for the initial state.
+    pub seed: u64,
+    /// Optional CSV with the bed (`id,x_m,y_m,u_m_s,v_m_s,omega_rad_s,diameter_m`),
+    /// relative to the scenario file. Without it the bed is generated.
+    #[serde(default)]
+    pub bed_csv: Option<String>,
+    /// Launched grains start between 5 diameters and this height above the bed top [m]
+    /// (default: 0.05).
+    #[serde(default = "default_launch_height")]
+    pub launch_height_m: f64,
+    /// Initial velocity `(u, v)` of launched grains [m/s] (default: `(0.0, 0.0)`).
+    #[serde(default)]
+    pub launch_velocity_m_s: (f64, f64),
+}
+
+fn default_launch_height() -> f64 {
+    0.05
+}
+
+/// Linear spring-dashpot contact law, Eqs. (16)-(17).
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ContactParams {
+    /// Normal and tangential stiffness k_s [N/m] (paper: 1500).
+    pub stiffness_n_m: f64,
+    /// Normal damping eta [N s/m] (paper: 0.002). Give this or `restitution`.
+    #[serde(default)]
+    pub damping_n_s_m: Option<f64>,
+    /// Target particle-wall restitution (paper: 0.7); eta then follows from the
+    /// corrected Eq. (18) with m = m_p. Give this or `damping_n_s_m`.
+    #[serde(default)]
+    pub restitution: Option<f64>,
+    /// Coulomb friction coefficient mu_s, dimensionless (paper: 0.4).
+    pub friction_coefficient: f64,
+    /// Tangential damping [N s/m] (default: the normal eta, as Eq. 17 writes it;
+    /// LAMMPS's peer runs use 0).
+    #[serde(default)]
+    pub tangential_damping_n_s_m: Option<f64>,
+}
+
+/// The bottom wall at y = 0, seen by grains.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum BottomWall {
+    /// A flat wall of infinite mass (Cases 1 and 3).
+    #[default]
+    Smooth,
+    /// Grains touching the wall are held fixed from then on (Case 2).
+    Rough,
+}
+
+/// The top boundary at y = height, seen by grains.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum TopBoundary {
+    /// Specular reflection: the grain is mirrored back and its v reversed.
+    #[default]
+    Reflective,
+}
+
+/// Time stepping.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TimeParams {
+    /// Particle step dt_p [s] (paper: 2e-6); must stay below Eq. (19).
+    pub particle_step_s: f64,
+    /// Particle steps per gas step, dt_f / dt_p (paper: 10, default: 10).
+    #[serde(default = "default_substeps")]
+    pub substeps_per_gas_step: u32,
+    /// Simulated time [s].
+    pub duration_s: f64,
+    /// Run even though `particle_step_s` exceeds the Eq. (19) limit (default: false).
+    #[serde(default)]
+    pub allow_above_tsuji_limit: bool,
+}
+
+fn default_substeps() -> u32 {
+    10
+}
+
+/// Physics switches and constants.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Physics {
+    /// Gravitational acceleration, pointing to -y [m/s^2] (default: 9.81).
+    #[serde(default = "default_gravity")]
+    pub gravity_m_s2: f64,
+    /// Gas model (default: `None`, still air and no gas systems).
+    #[serde(default)]
+    pub gas: GasModel,
+    /// Magnus force Eq. (10) (default: false; needs a gas model).
+    #[serde(default)]
+    pub magnus: bool,
+}
+
+fn default_gravity() -> f64 {
+    9.81
+}
+
+impl Default for Physics {
+    fn default() -> Self {
+        Physics { gravity_m_s2: default_gravity(), gas: GasModel::None, magnus: false }
+    }
+}
+
+/// Which gas model runs. Only `None` exists so far.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum GasModel {
+    /// Still air: no gas systems are scheduled.
+    #[default]
+    None,
+}
+
+/// Neighbour search.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Neighbour {
+    /// Verlet skin as a fraction of the diameter, dimensionless (default: 0.2, as the LAMMPS peer).
+    #[serde(default = "default_skin")]
+    pub skin_fraction: f64,
+    /// When the pair list is rebuilt (default: `WhenMoved`).
+    #[serde(default)]
+    pub rebuild: Rebuild,
+}
+
+fn default_skin() -> f64 {
+    0.2
+}
+
+impl Default for Neighbour {
+    fn default() -> Self {
+        Neighbour { skin_fraction: default_skin(), rebuild: Rebuild::WhenMoved }
+    }
+}
+
+/// Pair-list rebuild policy.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Rebuild {
+    /// When the largest displacement since the last build exceeds half the skin.
+    #[default]
+    WhenMoved,
+    /// Every particle step (for measuring what the skin saves).
+    EveryStep,
+}
+
+/// Output.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Output {
+    /// Output folder, relative to the working directory (`--out` overrides it).
+    pub folder: String,
+    /// Interval between samples [s].
+    pub sample_interval_s: f64,
+}

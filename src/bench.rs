@@ -1,0 +1,126 @@
+//! Benchmarks that print figures (never timed tests).
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use saltecs_components::scenario::*;
+use saltecs_components::*;
+
+use crate::scenario::{LoadedScenario, from_scenario};
+use crate::sim::Simulation;
+
+/// Which peer bed the DEM benchmark starts from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PeerBed {
+    /// `bed_settled.csv`: the bed at rest (enduring contacts, almost no rebuilds).
+    Settled,
+    /// `bed_agitated.csv`: its top 1.5 mm thrown about at up to 1 m/s.
+    Agitated,
+}
+
+/// Finds `../shared/peer` from the working directory or from the source tree.
+pub fn find_peer_dir(given: Option<&Path>) -> Result<PathBuf, String> {
+    if let Some(p) = given {
+        return Ok(p.to_path_buf());
+    }
+    let candidates = [PathBuf::from("../shared/peer"), Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/peer")];
+    candidates
+        .iter()
+        .find(|p| p.join("bed_settled.csv").exists())
+        .cloned()
+        .ok_or_else(|| "cannot find the peer beds (../shared/peer/bed_settled.csv); pass --peer DIR".to_string())
+}
+
+/// The paper's contact parameters and step on the peer's 0.15 m x 0.35 m box.
+pub fn peer_scene(bed_csv: &Path, rebuild: Rebuild) -> Result<LoadedScenario, String> {
+    let s = Scenario {
+        version: SCENARIO_VERSION,
+        name: "bench-dem".into(),
+        domain: Domain { width_m: 0.15, height_m: 0.35 },
+        grains: Grains {
+            diameter_m: 3.3e-4,
+            density_kg_m3: 2650.0,
+            bed_count: 8000,
+            launched_count: 0,
+            seed: 1,
+            bed_csv: Some(bed_csv.display().to_string()),
+            launch_height_m: 0.05,
+            launch_velocity_m_s: (0.0, 0.0),
+        },
+        contact: ContactParams {
+            stiffness_n_m: 1500.0,
+            damping_n_s_m: Some(0.002),
+            restitution: None,
+            friction_coefficient: 0.4,
+            tangential_damping_n_s_m: None,
+        },
+        bottom_wall: BottomWall::Smooth,
+        top: TopBoundary::Reflective,
+        time: TimeParams {
+            particle_step_s: 2e-6,
+            substeps_per_gas_step: 10,
+            duration_s: 0.04,
+            allow_above_tsuji_limit: false,
+        },
+        physics: Physics::default(),
+        neighbour: Neighbour { skin_fraction: 0.2, rebuild },
+        output: Output { folder: "out/bench".into(), sample_interval_s: 1.0 },
+    };
+    from_scenario(s, PathBuf::new(), &[]).map_err(|e| e.to_string())
+}
+
+/// Peak resident memory of this process [bytes] (Linux `VmHWM`), if known.
+pub fn peak_memory_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// Figures of one DEM benchmark run.
+#[derive(Clone, Debug)]
+pub struct DemBench {
+    pub grains: usize,
+    pub steps: u64,
+    pub wall_s: f64,
+    pub particle_steps_per_s: f64,
+    pub mean_pair_contacts_per_grain: f64,
+    pub pair_list_builds: u64,
+    pub phase_seconds: Vec<(&'static str, f64)>,
+    pub peak_memory_bytes: Option<u64>,
+}
+
+/// Runs `steps` particle steps of the peer bed and measures them (setup excluded).
+pub fn dem(peer: &Path, bed: PeerBed, threads: usize, steps: u64, rebuild: Rebuild) -> Result<DemBench, String> {
+    let file = match bed {
+        PeerBed::Settled => "bed_settled.csv",
+        PeerBed::Agitated => "bed_agitated.csv",
+    };
+    let scene = peer_scene(&peer.join(file), rebuild)?;
+    let grains = crate::init::initial_state(&scene.scenario, &scene.base_dir)?;
+    let mut sim = Simulation::new(&scene, &grains, threads)?;
+    sim.world.insert_resource(PhaseTimes::default());
+    let gas_steps = steps.div_ceil(sim.substeps as u64);
+    let builds0 = sim.world.resource::<PairList>().builds;
+    let mut contacts = 0.0;
+    let start = Instant::now();
+    for _ in 0..gas_steps {
+        sim.step();
+        contacts += sim.world.resource::<StepStats>().pair_contacts as f64;
+    }
+    let wall = start.elapsed().as_secs_f64();
+    let n = sim.n_grains;
+    let done = sim.steps();
+    let times = sim.world.resource::<PhaseTimes>();
+    Ok(DemBench {
+        grains: n,
+        steps: done,
+        wall_s: wall,
+        particle_steps_per_s: done as f64 * n as f64 / wall,
+        // As LAMMPS's `contact/atom` summed over atoms / atoms: each pair counts for both grains.
+        mean_pair_contacts_per_grain: 2.0 * contacts / gas_steps as f64 / n as f64,
+        pair_list_builds: sim.world.resource::<PairList>().builds - builds0,
+        phase_seconds: Phase::ALL.iter().map(|&p| (p.name(), times.get(p))).filter(|p| p.1 > 0.0).collect(),
+        peak_memory_bytes: peak_memory_bytes(),
+    })
+}

@@ -1,0 +1,175 @@
+//! The initial state: a generated bed (as in the paper) or a CSV file, plus the
+//! grains launched above it.
+
+use std::path::Path;
+
+use saltecs_components::scenario::Scenario;
+use saltecs_components::{DVec2, GrainState};
+
+/// A small, fully specified generator (SplitMix64), so that a seed gives the
+/// same initial state on every platform and every saltecs version.
+#[derive(Clone, Debug)]
+pub struct Rng(u64);
+
+impl Rng {
+    pub fn new(seed: u64) -> Rng {
+        Rng(seed ^ 0x5A17_EC5_0000_0001)
+    }
+
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in [0, 1).
+    pub fn uniform(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+
+    /// Uniform in [lo, hi).
+    pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.uniform()
+    }
+}
+
+/// Builds the initial grains of a scene: the bed, then the launched grains
+/// (ids continue after the bed's).
+pub fn initial_state(s: &Scenario, base_dir: &Path) -> Result<Vec<GrainState>, String> {
+    let mut rng = Rng::new(s.grains.seed);
+    let mut grains = match &s.grains.bed_csv {
+        Some(file) => {
+            let path = base_dir.join(file);
+            let bed = read_csv(&path)?;
+            if bed.len() != s.grains.bed_count as usize {
+                return Err(format!(
+                    "scenario field `grains.bed_count` = {} but `grains.bed_csv` ({}) has {} grains",
+                    s.grains.bed_count,
+                    path.display(),
+                    bed.len()
+                ));
+            }
+            bed
+        }
+        None => generate_bed(s, &mut rng),
+    };
+    let w = s.domain.width_m;
+    for g in &grains {
+        if !(g.pos.x.is_finite() && g.pos.y.is_finite()) || g.pos.y > s.domain.height_m || g.pos.y < 0.0 {
+            return Err(format!("grain {} at ({}, {}) m lies outside the domain", g.id, g.pos.x, g.pos.y));
+        }
+    }
+    for g in &mut grains {
+        g.pos.x = g.pos.x.rem_euclid(w);
+    }
+    let top = grains.iter().map(|g| g.pos.y + 0.5 * g.diameter_m).fold(0.0, f64::max);
+    launch(s, top, &mut grains, &mut rng);
+    Ok(grains)
+}
+
+/// A bed as in the paper: rows of grains on a slightly loose hexagonal lattice
+/// (spacing 1.02 d, 1% jitter) resting on the wall; 8000 grains of 0.33 mm
+/// across 0.15 m make about 18 rows, 5.4 mm. It settles in the first
+/// milliseconds of the run.
+pub fn generate_bed(s: &Scenario, rng: &mut Rng) -> Vec<GrainState> {
+    let d = s.grains.diameter_m;
+    let w = s.domain.width_m;
+    let spacing = 1.02 * d;
+    let per_row = ((w / spacing).floor() as usize).max(1);
+    let dx = w / per_row as f64;
+    let dy = spacing * 3f64.sqrt() / 2.0;
+    let n = s.grains.bed_count as usize;
+    let mut out = Vec::with_capacity(n + s.grains.launched_count as usize);
+    for k in 0..n {
+        let (row, col) = (k / per_row, k % per_row);
+        let shift = if row % 2 == 1 { 0.5 * dx } else { 0.0 };
+        let jx = rng.range(-0.01, 0.01) * d;
+        let jy = rng.range(0.0, 0.01) * d;
+        out.push(GrainState {
+            id: k as u32,
+            pos: DVec2::new((col as f64 * dx + shift + 0.5 * dx + jx).rem_euclid(w), 0.5 * d + row as f64 * dy + jy),
+            vel: DVec2::ZERO,
+            omega: 0.0,
+            diameter_m: d,
+            fixed: false,
+        });
+    }
+    out
+}
+
+/// Places the launched grains at random, without overlaps, between 5
+/// diameters and `launch_height_m` above the bed top.
+fn launch(s: &Scenario, bed_top: f64, grains: &mut Vec<GrainState>, rng: &mut Rng) {
+    let d = s.grains.diameter_m;
+    let lo = bed_top + 5.0 * d;
+    let hi = (bed_top + s.grains.launch_height_m).min(s.domain.height_m - d).max(lo);
+    let first = grains.iter().map(|g| g.id + 1).max().unwrap_or(0);
+    let start = grains.len();
+    for k in 0..s.grains.launched_count {
+        let mut p = DVec2::ZERO;
+        for _attempt in 0..1000 {
+            p = DVec2::new(rng.range(0.0, s.domain.width_m), rng.range(lo, hi));
+            if grains[start..].iter().all(|g| g.pos.distance(p) > 1.5 * d) {
+                break;
+            }
+        }
+        grains.push(GrainState {
+            id: first + k,
+            pos: p,
+            vel: DVec2::new(s.grains.launch_velocity_m_s.0, s.grains.launch_velocity_m_s.1),
+            omega: 0.0,
+            diameter_m: d,
+            fixed: false,
+        });
+    }
+}
+
+/// Reads a bed in the peer's CSV format: `id,x_m,y_m,u_m_s,v_m_s,omega_rad_s,diameter_m`.
+pub fn read_csv(path: &Path) -> Result<Vec<GrainState>, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("cannot read bed CSV `{}`: {e}", path.display()))?;
+    let mut lines = text.lines().enumerate();
+    let expected = "id,x_m,y_m,u_m_s,v_m_s,omega_rad_s,diameter_m";
+    match lines.next() {
+        Some((_, h)) if h.trim() == expected => {}
+        other => {
+            return Err(format!(
+                "{}:1: header must be `{expected}`, found `{}`",
+                path.display(),
+                other.map(|(_, h)| h).unwrap_or("")
+            ));
+        }
+    }
+    let mut out = Vec::new();
+    for (no, line) in lines {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let f: Vec<&str> = line.split(',').collect();
+        let bad = |what: &str| format!("{}:{}: {what}: `{line}`", path.display(), no + 1);
+        if f.len() != 7 {
+            return Err(bad("expected 7 columns"));
+        }
+        let num = |k: usize| f[k].trim().parse::<f64>().map_err(|_| bad("not a number"));
+        let id: u32 = f[0].trim().parse().map_err(|_| bad("id is not a non-negative integer"))?;
+        let d = num(6)?;
+        if !(d > 0.0) {
+            return Err(bad("diameter_m must be > 0"));
+        }
+        out.push(GrainState {
+            id,
+            pos: DVec2::new(num(1)?, num(2)?),
+            vel: DVec2::new(num(3)?, num(4)?),
+            omega: num(5)?,
+            diameter_m: d,
+            fixed: false,
+        });
+    }
+    let mut ids: Vec<u32> = out.iter().map(|g| g.id).collect();
+    ids.sort_unstable();
+    if ids.windows(2).any(|w| w[0] == w[1]) {
+        return Err(format!("{}: grain ids are not unique", path.display()));
+    }
+    Ok(out)
+}

@@ -1,0 +1,16 @@
+//! saltecs: a data-oriented ECS engine for wind-blown sand, reproducing the
+//! discrete-particle model of Kang & Liu (2009).
+//!
+//! Data flow: a scenario file ([`scenario`]) gives the initial grains
+//! ([`init`]), which become ECS entities and the cell-sorted arrays of a
+//! [`sim::Simulation`]; [`run`] steps it and hands samples to [`output`].
+
+pub mod bench;
+pub mod init;
+pub mod output;
+pub mod run;
+pub mod scenario;
+pub mod sim;
+
+pub use saltecs_components as components;
+pub use saltecs_systems as systems;

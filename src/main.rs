@@ -1,0 +1,195 @@
+//! The `saltecs` command line.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use saltecs::bench::{self, PeerBed};
+use saltecs::components::scenario::Rebuild;
+use saltecs::run::{RunOptions, phase_table, run_scene};
+use saltecs::scenario::{self, LoadedScenario};
+
+#[derive(Parser)]
+#[command(name = "saltecs", version, about = "Discrete-particle simulation of wind-blown sand")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(clap::Args, Clone)]
+struct SceneArgs {
+    /// Scenario file, or a bare name under `scenarios/` (e.g. `quick`).
+    scene: String,
+    /// Override any scenario field: `--set path.to.field=value` (repeatable).
+    #[arg(long = "set", value_name = "PATH=VALUE")]
+    sets: Vec<String>,
+    /// Run with a particle step above the Eq. (19) limit (sets time.allow_above_tsuji_limit).
+    #[arg(long)]
+    allow_large_step: bool,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scene.
+    Scenario {
+        #[command(flatten)]
+        scene: SceneArgs,
+        /// Output folder (default: the scene's output.folder).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Replace an existing output folder.
+        #[arg(long)]
+        force: bool,
+        /// Worker threads for the force loops.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Simulated time [s] (overrides time.duration_s).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Validate a scene and print the numbers that follow from it.
+    Check {
+        #[command(flatten)]
+        scene: SceneArgs,
+    },
+    /// Benchmarks that print figures.
+    Bench {
+        #[command(subcommand)]
+        which: BenchKind,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchKind {
+    /// The granular core on the LAMMPS peer's 8000-grain bed.
+    Dem {
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        #[arg(long, value_enum, default_value_t = PeerBed::Settled)]
+        bed: PeerBed,
+        /// Particle steps (the peer runs 20000).
+        #[arg(long, default_value_t = 20000)]
+        steps: u64,
+        /// Rebuild the pair list every step instead of when grains moved half the skin.
+        #[arg(long)]
+        rebuild_every_step: bool,
+        /// Folder with the peer's beds (default: ../shared/peer).
+        #[arg(long)]
+        peer: Option<PathBuf>,
+    },
+}
+
+fn load(args: &SceneArgs, extra: &[String]) -> Result<LoadedScenario, String> {
+    let path = scenario::resolve_path(&args.scene);
+    let mut sets = args.sets.clone();
+    if args.allow_large_step {
+        sets.push("time.allow_above_tsuji_limit=true".into());
+    }
+    sets.extend_from_slice(extra);
+    let scene = scenario::load(&path, &sets).map_err(|e| e.to_string())?;
+    if scene.scenario.time.allow_above_tsuji_limit && scene.scenario.time.particle_step_s > scene.derived.tsuji_limit_s
+    {
+        eprintln!(
+            "warning: time.particle_step_s = {:e} s exceeds the Eq. (19) limit {:.4e} s; contacts are under-resolved",
+            scene.scenario.time.particle_step_s, scene.derived.tsuji_limit_s
+        );
+    }
+    Ok(scene)
+}
+
+fn print_check(scene: &LoadedScenario) {
+    let s = &scene.scenario;
+    let d = &scene.derived;
+    let dt = s.time.particle_step_s;
+    println!("scene `{}` is valid", s.name);
+    println!("grain mass m_p                     {:.4e} kg", d.mass_kg);
+    println!("moment of inertia I_p              {:.4e} kg m^2", d.inertia_kg_m2);
+    println!("normal damping eta                 {:.4e} N s/m", d.eta_n_s_m);
+    println!("tangential damping                 {:.4e} N s/m", d.eta_t_n_s_m);
+    println!("restitution particle-wall (m_p)    {:.4}", d.restitution_wall);
+    println!("restitution particle-pair (m_p/2)  {:.4}", d.restitution_pair);
+    println!(
+        "contact duration particle-wall     {:.4e} s ({:.1} steps)",
+        d.contact_time_wall_s,
+        d.steps_per_wall_contact(dt)
+    );
+    println!(
+        "contact duration particle-pair     {:.4e} s ({:.1} steps)",
+        d.contact_time_pair_s,
+        d.steps_per_pair_contact(dt)
+    );
+    println!("Eq. (19) limit (pi/5) sqrt(m_p/k)  {:.4e} s (particle step {:e} s)", d.tsuji_limit_s, dt);
+    println!(
+        "gas step                           {:e} s ({} particle steps)",
+        dt * s.time.substeps_per_gas_step as f64,
+        s.time.substeps_per_gas_step
+    );
+}
+
+fn run(cli: Cli) -> Result<(), String> {
+    match cli.command {
+        Command::Check { scene } => {
+            print_check(&load(&scene, &[])?);
+        }
+        Command::Scenario { scene, out, force, threads, duration, quiet } => {
+            let extra: Vec<String> = duration.map(|d| format!("time.duration_s={d}")).into_iter().collect();
+            let scene = load(&scene, &extra)?;
+            let opts = RunOptions { out, force, threads, progress: !quiet };
+            let sum = run_scene(&scene, &opts)?;
+            println!(
+                "{}: {} grains, {} particle steps, {:.4} s simulated in {:.2} s wall, {:.3e} particle-steps/s ({} thread{})",
+                sum.name,
+                sum.grains,
+                sum.particle_steps,
+                sum.simulated_s,
+                sum.wall_s,
+                sum.particle_steps_per_s,
+                sum.threads,
+                if sum.threads == 1 { "" } else { "s" }
+            );
+            print!("{}", phase_table(&sum));
+            println!("output: {}", sum.output_folder);
+        }
+        Command::Bench { which: BenchKind::Dem { threads, bed, steps, rebuild_every_step, peer } } => {
+            let peer = bench::find_peer_dir(peer.as_deref())?;
+            let rebuild = if rebuild_every_step { Rebuild::EveryStep } else { Rebuild::WhenMoved };
+            let b = bench::dem(&peer, bed, threads, steps, rebuild)?;
+            println!(
+                "bench dem: bed {bed:?}, {} grains, {} steps, {threads} thread(s), rebuild {rebuild:?}",
+                b.grains, b.steps
+            );
+            println!("wall time                 {:.3} s", b.wall_s);
+            println!(
+                "mean contacts per grain   {:.3} (grain-grain, as LAMMPS contact/atom)",
+                b.mean_pair_contacts_per_grain
+            );
+            println!("pair-list builds          {}", b.pair_list_builds);
+            for (name, secs) in &b.phase_seconds {
+                println!("  {name:<10} {secs:>8.3} s  {:>5.1}%", 100.0 * secs / b.wall_s);
+            }
+            match b.peak_memory_bytes {
+                Some(m) => println!(
+                    "peak memory               {:.1} MiB ({:.0} B per grain)",
+                    m as f64 / 1048576.0,
+                    m as f64 / b.grains as f64
+                ),
+                None => println!("peak memory               unknown"),
+            }
+            println!("particle_steps_per_s={:.4e}", b.particle_steps_per_s);
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,384 @@
+//! Loading, overriding and validating scenario files, and the numbers that
+//! follow from them.
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+
+use ron::extensions::Extensions;
+use saltecs_components::scenario::*;
+use serde_json::Value;
+
+/// Why a scene cannot run.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ScenarioError {
+    /// The file could not be read.
+    Io { path: String, message: String },
+    /// RON syntax or type error, with its position.
+    Syntax { path: String, line: usize, col: usize, message: String },
+    /// A `--set` override that does not apply.
+    Override { set: String, message: String },
+    /// A field outside its allowed range.
+    Invalid { field: &'static str, value: String, limit: String },
+}
+
+impl fmt::Display for ScenarioError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ScenarioError::Io { path, message } => {
+                write!(f, "cannot read scenario `{path}`: {message}")
+            }
+            ScenarioError::Syntax { path, line, col, message } => write!(f, "{path}:{line}:{col}: {message}"),
+            ScenarioError::Override { set, message } => write!(f, "--set {set}: {message}"),
+            ScenarioError::Invalid { field, value, limit } => {
+                write!(f, "scenario field `{field}` = {value} is not allowed: {limit}")
+            }
+        }
+    }
+}
+
+impl std::error::Error for ScenarioError {}
+
+/// A scene ready to run: the validated scenario, the folder its relative paths
+/// start from, and the effective scene as RON text (what the output records).
+#[derive(Debug, Clone)]
+pub struct LoadedScenario {
+    pub scenario: Scenario,
+    pub base_dir: PathBuf,
+    pub text: String,
+    pub derived: Derived,
+}
+
+/// Finds a scene: a path as given, or a bare name under `scenarios/`.
+pub fn resolve_path(name: &str) -> PathBuf {
+    let p = PathBuf::from(name);
+    if p.exists() {
+        return p;
+    }
+    let file = if name.ends_with(".ron") { name.to_string() } else { format!("{name}.ron") };
+    for dir in [PathBuf::from("scenarios"), Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios")] {
+        let c = dir.join(&file);
+        if c.exists() {
+            return c;
+        }
+    }
+    p
+}
+
+fn ron_options() -> ron::Options {
+    // `field: 0.7` for an `Option` field, without `Some(...)`.
+    ron::Options::default().with_default_extension(Extensions::IMPLICIT_SOME)
+}
+
+/// Parses RON text (no validation).
+pub fn parse(text: &str, path: &str) -> Result<Scenario, ScenarioError> {
+    ron_options().from_str::<Scenario>(text).map_err(|e| ScenarioError::Syntax {
+        path: path.to_string(),
+        line: e.span.start.line,
+        col: e.span.start.col,
+        message: e.code.to_string(),
+    })
+}
+
+/// Reads, overrides (`path.to.field=value`) and validates a scene.
+pub fn load(path: &Path, sets: &[String]) -> Result<LoadedScenario, ScenarioError> {
+    let shown = path.display().to_string();
+    let text =
+        std::fs::read_to_string(path).map_err(|e| ScenarioError::Io { path: shown.clone(), message: e.to_string() })?;
+    let scenario = parse(&text, &shown)?;
+    let base_dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+    from_scenario(scenario, base_dir, sets)
+}
+
+/// Overrides and validates a scene given as a value.
+pub fn from_scenario(
+    mut scenario: Scenario,
+    base_dir: PathBuf,
+    sets: &[String],
+) -> Result<LoadedScenario, ScenarioError> {
+    if !sets.is_empty() {
+        scenario = apply_overrides(&scenario, sets)?;
+    }
+    let derived = validate(&scenario)?;
+    let text = to_ron(&scenario);
+    Ok(LoadedScenario { scenario, base_dir, text, derived })
+}
+
+/// The scene as pretty RON.
+pub fn to_ron(s: &Scenario) -> String {
+    let cfg = ron::ser::PrettyConfig::new().struct_names(false).extensions(Extensions::IMPLICIT_SOME);
+    ron::ser::to_string_pretty(s, cfg).expect("a scenario always serialises")
+}
+
+/// Applies `path.to.field=value` overrides through a generic value tree, so
+/// any field can be set and the result is checked by the same deserialiser as
+/// the file (unknown fields, wrong types).
+pub fn apply_overrides(s: &Scenario, sets: &[String]) -> Result<Scenario, ScenarioError> {
+    let mut tree = serde_json::to_value(s).expect("a scenario always serialises");
+    for set in sets {
+        let err = |message: String| ScenarioError::Override { set: set.clone(), message };
+        let (path, raw) = set.split_once('=').ok_or_else(|| err("expected path.to.field=value".into()))?;
+        let keys: Vec<&str> = path.trim().split('.').collect();
+        let mut node = &mut tree;
+        for (depth, key) in keys.iter().enumerate() {
+            let here = keys[..depth].join(".");
+            let Value::Object(map) = node else {
+                return Err(err(format!("`{here}` is a value, not a group of fields")));
+            };
+            if !map.contains_key(*key) {
+                let mut names: Vec<&String> = map.keys().collect();
+                names.sort();
+                let names: Vec<&str> = names.iter().map(|s| s.as_str()).collect();
+                let at = if here.is_empty() { "the scenario".to_string() } else { format!("`{here}`") };
+                return Err(err(format!("{at} has no field `{key}` (fields: {})", names.join(", "))));
+            }
+            node = map.get_mut(*key).unwrap();
+        }
+        *node = parse_value(raw.trim());
+    }
+    serde_json::from_value::<Scenario>(tree)
+        .map_err(|e| ScenarioError::Override { set: sets.join(" "), message: e.to_string() })
+}
+
+/// An override's value: `none` or `null` clears an optional field; JSON
+/// literals (numbers, booleans, quoted strings, `[a, b]`) and RON tuples
+/// `(a, b)` are read as such; anything else is a string (enum variants, paths).
+fn parse_value(raw: &str) -> Value {
+    if raw.eq_ignore_ascii_case("none") || raw == "null" {
+        return Value::Null;
+    }
+    let json = if raw.starts_with('(') && raw.ends_with(')') {
+        format!("[{}]", &raw[1..raw.len() - 1])
+    } else {
+        raw.to_string()
+    };
+    serde_json::from_str(&json).unwrap_or_else(|_| Value::String(raw.to_string()))
+}
+
+/// Numbers that follow from a scene's parameters.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Derived {
+    /// Grain mass `rho pi d^3 / 6` [kg].
+    pub mass_kg: f64,
+    /// Moment of inertia `m d^2 / 10` [kg m^2].
+    pub inertia_kg_m2: f64,
+    /// Normal damping eta [N s/m] (given, or from the target restitution).
+    pub eta_n_s_m: f64,
+    /// Tangential damping [N s/m].
+    pub eta_t_n_s_m: f64,
+    /// Restitution of a particle-wall contact (m_eff = m_p), corrected Eq. (18).
+    pub restitution_wall: f64,
+    /// Restitution of a particle-particle contact (m_eff = m_p / 2).
+    pub restitution_pair: f64,
+    /// Undamped contact duration `pi sqrt(m_eff/k)`, particle-wall [s].
+    pub contact_time_wall_s: f64,
+    /// Same, particle-particle [s].
+    pub contact_time_pair_s: f64,
+    /// Eq. (19) limit `(pi/5) sqrt(m_p/k)` [s].
+    pub tsuji_limit_s: f64,
+}
+
+impl Derived {
+    /// Particle steps per pair contact.
+    pub fn steps_per_pair_contact(&self, dt: f64) -> f64 {
+        self.contact_time_pair_s / dt
+    }
+    /// Particle steps per wall contact.
+    pub fn steps_per_wall_contact(&self, dt: f64) -> f64 {
+        self.contact_time_wall_s / dt
+    }
+}
+
+/// Corrected Eq. (18): restitution of a linear spring-dashpot contact,
+/// `e = exp(-eta pi / sqrt(4 m k - eta^2))` with the contact's effective mass m.
+pub fn restitution(eta: f64, m_eff: f64, k: f64) -> f64 {
+    (-eta * std::f64::consts::PI / (4.0 * m_eff * k - eta * eta).sqrt()).exp()
+}
+
+/// Eq. (18) solved for eta: `eta = -2 ln(e) sqrt(m k) / sqrt(pi^2 + ln^2 e)`.
+pub fn damping_for_restitution(e: f64, m_eff: f64, k: f64) -> f64 {
+    let l = e.ln();
+    -2.0 * l * (m_eff * k).sqrt() / (std::f64::consts::PI.powi(2) + l * l).sqrt()
+}
+
+fn invalid(field: &'static str, value: impl fmt::Display, limit: impl Into<String>) -> ScenarioError {
+    ScenarioError::Invalid { field, value: value.to_string(), limit: limit.into() }
+}
+
+fn check(ok: bool, field: &'static str, value: f64, limit: &str) -> Result<(), ScenarioError> {
+    if ok && value.is_finite() { Ok(()) } else { Err(invalid(field, value, limit)) }
+}
+
+/// Checks every field against its allowed range and computes the derived numbers.
+pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
+    if s.version != SCENARIO_VERSION {
+        return Err(invalid("version", s.version, format!("this saltecs reads version {SCENARIO_VERSION}")));
+    }
+    if s.name.is_empty() || s.name.contains(['/', '\\']) {
+        return Err(invalid("name", format!("{:?}", s.name), "must be a non-empty name without `/`"));
+    }
+    let d = &s.domain;
+    check(d.width_m > 0.0 && d.width_m <= 100.0, "domain.width_m", d.width_m, "must be in (0, 100] m")?;
+    check(d.height_m > 0.0 && d.height_m <= 100.0, "domain.height_m", d.height_m, "must be in (0, 100] m")?;
+    let g = &s.grains;
+    check(g.diameter_m > 0.0 && g.diameter_m <= 0.01, "grains.diameter_m", g.diameter_m, "must be in (0, 0.01] m")?;
+    check(
+        g.density_kg_m3 > 0.0 && g.density_kg_m3 <= 25_000.0,
+        "grains.density_kg_m3",
+        g.density_kg_m3,
+        "must be in (0, 25000] kg/m^3",
+    )?;
+    let nb = &s.neighbour;
+    check(
+        nb.skin_fraction > 0.0 && nb.skin_fraction <= 2.0,
+        "neighbour.skin_fraction",
+        nb.skin_fraction,
+        "must be in (0, 2] diameters",
+    )?;
+    let min_width = 3.0 * g.diameter_m * (1.0 + nb.skin_fraction);
+    check(
+        d.width_m >= min_width,
+        "domain.width_m",
+        d.width_m,
+        &format!("must be at least 3 neighbour cells, 3 d (1 + skin) = {min_width:.4e} m"),
+    )?;
+    check(
+        d.height_m >= 10.0 * g.diameter_m,
+        "domain.height_m",
+        d.height_m,
+        &format!("must be at least 10 diameters = {:.4e} m", 10.0 * g.diameter_m),
+    )?;
+    let total = g.bed_count as u64 + g.launched_count as u64;
+    if total == 0 || total > 50_000_000 {
+        return Err(invalid("grains.bed_count", g.bed_count, "bed_count + launched_count must be in [1, 5e7]"));
+    }
+    check(
+        g.launch_height_m > 5.0 * g.diameter_m && g.launch_height_m < d.height_m,
+        "grains.launch_height_m",
+        g.launch_height_m,
+        &format!("must be above 5 diameters ({:.3e} m) and below domain.height_m", 5.0 * g.diameter_m),
+    )?;
+    check(
+        g.launch_velocity_m_s.0.abs() < 1e3,
+        "grains.launch_velocity_m_s",
+        g.launch_velocity_m_s.0,
+        "|u| < 1000 m/s",
+    )?;
+    check(
+        g.launch_velocity_m_s.1.abs() < 1e3,
+        "grains.launch_velocity_m_s",
+        g.launch_velocity_m_s.1,
+        "|v| < 1000 m/s",
+    )?;
+
+    let c = &s.contact;
+    check(
+        c.stiffness_n_m > 0.0 && c.stiffness_n_m <= 1e9,
+        "contact.stiffness_n_m",
+        c.stiffness_n_m,
+        "must be in (0, 1e9] N/m",
+    )?;
+    check(
+        c.friction_coefficient >= 0.0 && c.friction_coefficient <= 10.0,
+        "contact.friction_coefficient",
+        c.friction_coefficient,
+        "must be in [0, 10]",
+    )?;
+    let mass = g.density_kg_m3 * std::f64::consts::PI * g.diameter_m.powi(3) / 6.0;
+    let k = c.stiffness_n_m;
+    // Above critical damping 2 sqrt(m_eff k) a contact no longer rebounds and
+    // Eq. (18) has no meaning; the pair contact (m/2) is the first to get there.
+    let critical = 2.0 * (0.5 * mass * k).sqrt();
+    let eta = match (c.damping_n_s_m, c.restitution) {
+        (Some(eta), None) => {
+            check(
+                eta >= 0.0 && eta < critical,
+                "contact.damping_n_s_m",
+                eta,
+                &format!("must be in [0, {critical:.4e}) N s/m (critical damping of a pair contact)"),
+            )?;
+            eta
+        }
+        (None, Some(e)) => {
+            check(e > 0.0 && e <= 1.0, "contact.restitution", e, "must be in (0, 1]")?;
+            let eta = damping_for_restitution(e, mass, k);
+            check(
+                eta < critical,
+                "contact.restitution",
+                e,
+                &format!(
+                    "gives eta = {eta:.4e} N s/m, at or above critical damping {critical:.4e} N s/m for a pair contact"
+                ),
+            )?;
+            eta
+        }
+        (Some(_), Some(_)) => {
+            return Err(invalid(
+                "contact.restitution",
+                "given together with contact.damping_n_s_m",
+                "give one of the two (with --set, clear the other: `--set contact.damping_n_s_m=none`)",
+            ));
+        }
+        (None, None) => {
+            return Err(invalid(
+                "contact.damping_n_s_m",
+                "missing",
+                "give contact.damping_n_s_m or contact.restitution",
+            ));
+        }
+    };
+    let eta_t = c.tangential_damping_n_s_m.unwrap_or(eta);
+    check(
+        eta_t >= 0.0 && eta_t < critical,
+        "contact.tangential_damping_n_s_m",
+        eta_t,
+        &format!("must be in [0, {critical:.4e}) N s/m"),
+    )?;
+    let tsuji = std::f64::consts::PI / 5.0 * (mass / k).sqrt();
+    let t = &s.time;
+    check(t.particle_step_s > 0.0, "time.particle_step_s", t.particle_step_s, "must be > 0 s")?;
+    if t.particle_step_s > tsuji && !t.allow_above_tsuji_limit {
+        return Err(invalid(
+            "time.particle_step_s",
+            format!("{:e} s", t.particle_step_s),
+            format!(
+                "exceeds the Eq. (19) limit (pi/5) sqrt(m_p/k_s) = {tsuji:.4e} s; lower it, or pass \
+                 --allow-large-step (time.allow_above_tsuji_limit = true) to run anyway"
+            ),
+        ));
+    }
+    if t.substeps_per_gas_step == 0 || t.substeps_per_gas_step > 10_000 {
+        return Err(invalid("time.substeps_per_gas_step", t.substeps_per_gas_step, "must be in [1, 10000]"));
+    }
+    check(t.duration_s > 0.0 && t.duration_s <= 1e5, "time.duration_s", t.duration_s, "must be in (0, 1e5] s")?;
+    let p = &s.physics;
+    check(
+        p.gravity_m_s2 >= 0.0 && p.gravity_m_s2 <= 1000.0,
+        "physics.gravity_m_s2",
+        p.gravity_m_s2,
+        "must be in [0, 1000] m/s^2",
+    )?;
+    if p.magnus && p.gas == GasModel::None {
+        return Err(invalid("physics.magnus", true, "the Magnus force needs a gas model (physics.gas is None)"));
+    }
+    let o = &s.output;
+    if o.folder.is_empty() {
+        return Err(invalid("output.folder", "\"\"", "must name a folder"));
+    }
+    check(
+        o.sample_interval_s >= t.particle_step_s,
+        "output.sample_interval_s",
+        o.sample_interval_s,
+        &format!("must be at least one particle step ({:e} s)", t.particle_step_s),
+    )?;
+    Ok(Derived {
+        mass_kg: mass,
+        inertia_kg_m2: mass * g.diameter_m * g.diameter_m / 10.0,
+        eta_n_s_m: eta,
+        eta_t_n_s_m: eta_t,
+        restitution_wall: restitution(eta, mass, k),
+        restitution_pair: restitution(eta, 0.5 * mass, k),
+        contact_time_wall_s: std::f64::consts::PI * (mass / k).sqrt(),
+        contact_time_pair_s: std::f64::consts::PI * (0.5 * mass / k).sqrt(),
+        tsuji_limit_s: tsuji,
+    })
+}

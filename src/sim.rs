@@ -1,0 +1,185 @@
+//! A run: the World (grains as entities, resources), its schedules and its
+//! thread pool. The data flow of one gas step is
+//! `Substep` x substeps_per_gas_step, then `Outer` (gas, write-back, probes, output).
+
+use bevy_ecs::prelude::*;
+use bevy_ecs::schedule::ScheduleLabel;
+use saltecs_components::scenario::{BottomWall, Rebuild, Scenario};
+use saltecs_components::*;
+use saltecs_systems as sys;
+
+use crate::scenario::{Derived, LoadedScenario};
+
+/// Label of the one-system schedule that writes the store back on demand.
+#[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
+struct WritebackNow;
+
+pub struct Simulation {
+    pub world: World,
+    substep: Schedule,
+    outer: Schedule,
+    writeback: Schedule,
+    pool: rayon::ThreadPool,
+    /// Particle steps per gas step.
+    pub substeps: u32,
+    /// Grain count.
+    pub n_grains: usize,
+}
+
+/// Kernel parameters of a scene.
+pub fn dem_params(s: &Scenario, d: &Derived) -> DemParams {
+    DemParams {
+        k_n_m: s.contact.stiffness_n_m,
+        eta_n_s_m: d.eta_n_s_m,
+        eta_t_n_s_m: d.eta_t_n_s_m,
+        mu: s.contact.friction_coefficient,
+        gravity_m_s2: DVec2::new(0.0, -s.physics.gravity_m_s2),
+        dt_s: s.time.particle_step_s,
+        width_m: s.domain.width_m,
+        height_m: s.domain.height_m,
+        rough_wall: s.bottom_wall == BottomWall::Rough,
+        skin_m: s.neighbour.skin_fraction * s.grains.diameter_m,
+        rebuild_every_step: s.neighbour.rebuild == Rebuild::EveryStep,
+    }
+}
+
+impl Simulation {
+    /// Spawns the grains and builds the schedules; computes the forces at t = 0.
+    pub fn new(scene: &LoadedScenario, grains: &[GrainState], threads: usize) -> Result<Simulation, String> {
+        let s = &scene.scenario;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.max(1))
+            .build()
+            .map_err(|e| format!("cannot start {threads} threads: {e}"))?;
+        let mut world = World::new();
+        let params = dem_params(s, &scene.derived);
+        let mut store = GrainStore::default();
+        let density = s.grains.density_kg_m3;
+        for g in grains {
+            let m = density * std::f64::consts::PI * g.diameter_m.powi(3) / 6.0;
+            let inertia = m * g.diameter_m * g.diameter_m / 10.0;
+            let mut e = world.spawn((
+                GrainId(g.id),
+                Position(g.pos),
+                Velocity(g.vel),
+                Spin(g.omega),
+                Contact::default(),
+                GrainProps { diameter_m: g.diameter_m, mass_kg: m, inertia_kg_m2: inertia },
+            ));
+            if g.fixed {
+                e.insert(Fixed);
+            }
+            store.entity.push(e.id());
+            store.id.push(g.id);
+            store.pos.push(g.pos);
+            store.vel.push(if g.fixed { DVec2::ZERO } else { g.vel });
+            store.omega.push(if g.fixed { 0.0 } else { g.omega });
+            store.radius.push(0.5 * g.diameter_m);
+            store.mass.push(m);
+            store.inv_mass.push(if g.fixed { 0.0 } else { 1.0 / m });
+            store.inv_inertia.push(if g.fixed { 0.0 } else { 1.0 / inertia });
+        }
+        let n = store.len();
+        store.force = vec![DVec2::ZERO; n];
+        store.torque = vec![0.0; n];
+        store.wall_shear = vec![0.0; n];
+        store.contacts = vec![0; n];
+        store.pos_at_build = store.pos.clone();
+        world.insert_resource(store);
+        world.insert_resource(PairList::default());
+        world.insert_resource(params.clone());
+        world.insert_resource(Clock::default());
+        world.insert_resource(StepStats::default());
+        world.insert_resource(PhaseTimes::default());
+        world.insert_resource(NeighbourState { max_disp2_m2: 0.0, force_rebuild: true });
+        world.insert_resource(SampleClock { interval_s: s.output.sample_interval_s, next_s: 0.0 });
+
+        let mut setup = sys::setup_schedule();
+        pool.install(|| setup.run(&mut world));
+        let mut writeback = Schedule::new(WritebackNow);
+        writeback.add_systems(sys::writeback::write_back);
+        Ok(Simulation {
+            world,
+            substep: sys::substep_schedule(),
+            outer: sys::outer_schedule(),
+            writeback,
+            pool,
+            substeps: s.time.substeps_per_gas_step,
+            n_grains: n,
+        })
+    }
+
+    /// Adds systems to the gas-step schedule (probes and output sinks).
+    pub fn outer_mut(&mut self) -> &mut Schedule {
+        &mut self.outer
+    }
+
+    /// Adds systems to the particle-step schedule.
+    pub fn substep_mut(&mut self) -> &mut Schedule {
+        &mut self.substep
+    }
+
+    /// One gas step: `substeps` particle steps, then the outer schedule.
+    pub fn step(&mut self) {
+        let Simulation { world, substep, outer, pool, substeps, .. } = self;
+        pool.install(|| {
+            for _ in 0..*substeps {
+                substep.run(world);
+            }
+            outer.run(world);
+        });
+    }
+
+    /// Simulated time [s].
+    pub fn time_s(&self) -> f64 {
+        self.world.resource::<Clock>().time_s
+    }
+
+    /// Particle steps taken.
+    pub fn steps(&self) -> u64 {
+        self.world.resource::<Clock>().step
+    }
+
+    /// Writes the store back to the components and returns every grain's state, by id.
+    pub fn snapshot(&mut self) -> Vec<GrainState> {
+        let Simulation { world, writeback, pool, .. } = self;
+        pool.install(|| writeback.run(world));
+        let mut q = self.world.query::<(&GrainId, &Position, &Velocity, &Spin, &GrainProps, Has<Fixed>)>();
+        let mut out: Vec<GrainState> = q
+            .iter(&self.world)
+            .map(|(id, p, v, s, props, fixed)| GrainState {
+                id: id.0,
+                pos: p.0,
+                vel: v.0,
+                omega: s.0,
+                diameter_m: props.diameter_m,
+                fixed,
+            })
+            .collect();
+        out.sort_by_key(|g| g.id);
+        out
+    }
+
+    /// The names of the scheduled systems: (particle step, gas step).
+    pub fn scheduled_systems(&mut self) -> (Vec<String>, Vec<String>) {
+        self.substep.initialize(&mut self.world).expect("particle-step schedule builds");
+        self.outer.initialize(&mut self.world).expect("gas-step schedule builds");
+        (sys::system_names(&self.substep), sys::system_names(&self.outer))
+    }
+
+    /// Total kinetic energy, translational and rotational [J].
+    pub fn kinetic_energy_j(&self) -> f64 {
+        kinetic_energy(self.world.resource::<GrainStore>())
+    }
+}
+
+/// Total kinetic energy of the store, translational and rotational [J].
+pub fn kinetic_energy(s: &GrainStore) -> f64 {
+    let mut e = 0.0;
+    for k in 0..s.len() {
+        let m = s.mass[k];
+        let r = s.radius[k];
+        e += 0.5 * m * s.vel[k].length_squared() + 0.5 * (0.4 * m * r * r) * s.omega[k] * s.omega[k];
+    }
+    e
+}

@@ -1,0 +1,209 @@
+//! The linear spring-dashpot contact law of Kang & Liu (2009), Eqs. (16)-(17),
+//! for grain pairs and for the bottom wall (a grain of infinite mass and
+//! diameter at rest, Sec. 3: effective mass m_p, R_wall = 0).
+//!
+//! Sign conventions: `n` is the unit vector from grain i to grain j (for the
+//! wall, from the grain down into the wall), `t = (-n_y, n_x)`. The relative
+//! contact velocity is `v_ij = v_i - v_j + omega_i x R_i - omega_j x R_j` with
+//! `R_i = r_i n`, `R_j = -r_j n`, so along t it is
+//! `v_t = (v_i - v_j).t + omega_i r_i + omega_j r_j`. The tangential force on i
+//! along t is `ft`; the torque it puts on both grains is `r ft` (the same sign).
+
+use bevy_ecs::prelude::*;
+use glam::DVec2;
+use rayon::prelude::*;
+use saltecs_components::*;
+
+use crate::integrate::GRAIN_CHUNK;
+
+/// Pairs per rayon task.
+pub const PAIR_CHUNK: usize = 2048;
+
+/// Result of one contact evaluation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ContactForce {
+    /// Repulsive normal force magnitude `k delta + eta v_n` [N] (Eq. 16; may turn
+    /// slightly negative, i.e. attractive, as the grains separate: the law as written).
+    pub fn_n: f64,
+    /// Tangential force along t [N] (Eq. 17, capped at `mu |fn|`).
+    pub ft_n: f64,
+    /// Updated tangential spring displacement [m].
+    pub shear_m: f64,
+}
+
+/// One contact: overlap `delta` [m], normal and tangential relative velocity
+/// `vn`, `vt` [m/s], stored spring displacement `shear` [m]. When the Coulomb
+/// limit is reached the force is capped and the stored displacement is brought
+/// back onto the limit (`-k xi - eta_t vt = ft`), as LAMMPS's
+/// `gran/hooke/history` does; otherwise the spring would keep loading while
+/// the grains slide.
+#[inline(always)]
+pub fn contact_law(p: &DemParams, delta: f64, vn: f64, vt: f64, shear: f64) -> ContactForce {
+    let fn_n = p.k_n_m * delta + p.eta_n_s_m * vn;
+    let shear = shear + vt * p.dt_s;
+    let trial = -p.k_n_m * shear - p.eta_t_n_s_m * vt;
+    let limit = p.mu * fn_n.abs();
+    if trial.abs() > limit {
+        let ft = limit.copysign(trial);
+        ContactForce { fn_n, ft_n: ft, shear_m: -(ft + p.eta_t_n_s_m * vt) / p.k_n_m }
+    } else {
+        ContactForce { fn_n, ft_n: trial, shear_m: shear }
+    }
+}
+
+/// Evaluates every pair of the list: force on i, tangential force, overlap and
+/// updated history per pair. Pairs apart get zero force and lose their
+/// history. Each pair writes only its own slots, so the result does not depend
+/// on how rayon splits the work. Returns (contacts, largest overlap [m]).
+pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (u64, f64) {
+    let (w, half_w) = (p.width_m, 0.5 * p.width_m);
+    let GrainStore { pos, vel, omega, radius, .. } = store;
+    let PairList { i, j, shear, force, ft, overlap, .. } = pairs;
+    force
+        .par_chunks_mut(PAIR_CHUNK)
+        .zip(ft.par_chunks_mut(PAIR_CHUNK))
+        .zip(shear.par_chunks_mut(PAIR_CHUNK))
+        .zip(overlap.par_chunks_mut(PAIR_CHUNK))
+        .enumerate()
+        .map(|(c, (((force, ft), shear), overlap))| {
+            let base = c * PAIR_CHUNK;
+            let (mut count, mut max_ov) = (0u64, 0.0f64);
+            for l in 0..force.len() {
+                let (a, b) = (i[base + l] as usize, j[base + l] as usize);
+                let mut d = pos[b] - pos[a];
+                if d.x > half_w {
+                    d.x -= w;
+                } else if d.x < -half_w {
+                    d.x += w;
+                }
+                let rs = radius[a] + radius[b];
+                let r2 = d.length_squared();
+                if r2 >= rs * rs {
+                    force[l] = DVec2::ZERO;
+                    ft[l] = 0.0;
+                    shear[l] = 0.0;
+                    overlap[l] = 0.0;
+                    continue;
+                }
+                let dist = r2.sqrt();
+                let n = d / dist;
+                let t = DVec2::new(-n.y, n.x);
+                let delta = rs - dist;
+                let dv = vel[a] - vel[b];
+                let vn = dv.dot(n);
+                let vt = dv.dot(t) + omega[a] * radius[a] + omega[b] * radius[b];
+                let c = contact_law(p, delta, vn, vt, shear[l]);
+                force[l] = -c.fn_n * n + c.ft_n * t;
+                ft[l] = c.ft_n;
+                shear[l] = c.shear_m;
+                overlap[l] = delta;
+                count += 1;
+                max_ov = max_ov.max(delta);
+            }
+            (count, max_ov)
+        })
+        .reduce(|| (0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
+}
+
+/// Sums the pair forces onto the grains, each grain over its own pairs in a
+/// fixed order (first the pairs where it is first, then those where it is
+/// second), so the sum is bit-identical for any thread count.
+pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
+    let PairList { force: pf, ft, overlap, first, second, second_pairs, .. } = pairs;
+    let GrainStore { force, torque, contacts, radius, .. } = store;
+    force
+        .par_chunks_mut(GRAIN_CHUNK)
+        .zip(torque.par_chunks_mut(GRAIN_CHUNK))
+        .zip(contacts.par_chunks_mut(GRAIN_CHUNK))
+        .enumerate()
+        .for_each(|(c, ((force, torque), contacts))| {
+            let base = c * GRAIN_CHUNK;
+            for l in 0..force.len() {
+                let k = base + l;
+                let (mut f, mut tq, mut n) = (DVec2::ZERO, 0.0, 0u16);
+                for q in first[k] as usize..first[k + 1] as usize {
+                    f += pf[q];
+                    tq += ft[q];
+                    n += (overlap[q] > 0.0) as u16;
+                }
+                for &q in &second_pairs[second[k] as usize..second[k + 1] as usize] {
+                    let q = q as usize;
+                    f -= pf[q];
+                    tq += ft[q];
+                    n += (overlap[q] > 0.0) as u16;
+                }
+                force[l] = f;
+                torque[l] = tq * radius[k];
+                contacts[l] = n;
+            }
+        });
+}
+
+/// Bottom wall at y = 0: adds the wall force and torque, keeps the wall
+/// contact's tangential history per grain, and on a rough wall holds every
+/// touching grain fixed from then on. Returns (wall contacts, largest overlap [m]).
+pub fn wall_kernel(store: &mut GrainStore, p: &DemParams) -> (u64, f64) {
+    let GrainStore { pos, vel, omega, radius, inv_mass, inv_inertia, force, torque, wall_shear, contacts, .. } = store;
+    let mut count = 0u64;
+    let mut max_ov = 0.0f64;
+    for k in 0..pos.len() {
+        let delta = radius[k] - pos[k].y;
+        if delta <= 0.0 {
+            wall_shear[k] = 0.0;
+            continue;
+        }
+        // n = (0, -1), t = (1, 0); the wall is at rest with R_wall = 0.
+        let vn = -vel[k].y;
+        let vt = vel[k].x + omega[k] * radius[k];
+        let c = contact_law(p, delta, vn, vt, wall_shear[k]);
+        wall_shear[k] = c.shear_m;
+        force[k] += DVec2::new(c.ft_n, c.fn_n);
+        torque[k] += radius[k] * c.ft_n;
+        contacts[k] += 1;
+        count += 1;
+        max_ov = max_ov.max(delta);
+        if p.rough_wall && inv_mass[k] != 0.0 {
+            inv_mass[k] = 0.0;
+            inv_inertia[k] = 0.0;
+            vel[k] = DVec2::ZERO;
+            omega[k] = 0.0;
+        }
+    }
+    (count, max_ov)
+}
+
+/// System: pair contacts.
+pub fn pair_contacts(
+    store: Res<GrainStore>,
+    mut pairs: ResMut<PairList>,
+    params: Res<DemParams>,
+    mut stats: ResMut<StepStats>,
+    mut times: ResMut<PhaseTimes>,
+) {
+    let t0 = std::time::Instant::now();
+    let (n, ov) = pair_kernel(&store, &mut pairs, &params);
+    stats.pair_contacts = n;
+    stats.max_overlap_m = ov;
+    times.add(Phase::Contacts, t0);
+}
+
+/// System: pair forces summed onto grains.
+pub fn sum_pair_forces(mut store: ResMut<GrainStore>, pairs: Res<PairList>, mut times: ResMut<PhaseTimes>) {
+    let t0 = std::time::Instant::now();
+    sum_pair_forces_kernel(&mut store, &pairs);
+    times.add(Phase::Contacts, t0);
+}
+
+/// System: the bottom wall.
+pub fn wall_contacts(
+    mut store: ResMut<GrainStore>,
+    params: Res<DemParams>,
+    mut stats: ResMut<StepStats>,
+    mut times: ResMut<PhaseTimes>,
+) {
+    let t0 = std::time::Instant::now();
+    let (n, ov) = wall_kernel(&mut store, &params);
+    stats.wall_contacts = n;
+    stats.max_overlap_m = stats.max_overlap_m.max(ov);
+    times.add(Phase::Walls, t0);
+}

@@ -1,0 +1,105 @@
+//! Velocity-Verlet integration of Eqs. (13)-(14), periodic wrap in x and the
+//! reflective top boundary.
+
+use bevy_ecs::prelude::*;
+use rayon::prelude::*;
+use saltecs_components::*;
+
+/// Grains per rayon task: large enough that the split costs little.
+pub const GRAIN_CHUNK: usize = 1024;
+
+/// First half kick `v += (F/m + g) dt/2`, `omega += T/I dt/2`, then drift `x += v dt`,
+/// wrap x into `[0, width)` and reflect at the top. Returns the largest squared
+/// displacement since the last neighbour build [m^2]. Fixed grains do not move.
+pub fn kick_drift_kernel(store: &mut GrainStore, p: &DemParams) -> f64 {
+    let half = 0.5 * p.dt_s;
+    let (w, h, dt, g) = (p.width_m, p.height_m, p.dt_s, p.gravity_m_s2);
+    let half_w = 0.5 * w;
+    let GrainStore { pos, vel, omega, radius, inv_mass, inv_inertia, force, torque, pos_at_build, .. } = store;
+    pos.par_chunks_mut(GRAIN_CHUNK)
+        .zip(vel.par_chunks_mut(GRAIN_CHUNK))
+        .zip(omega.par_chunks_mut(GRAIN_CHUNK))
+        .enumerate()
+        .map(|(c, ((pos, vel), omega))| {
+            let base = c * GRAIN_CHUNK;
+            let mut max_d2 = 0.0f64;
+            for l in 0..pos.len() {
+                let k = base + l;
+                let im = inv_mass[k];
+                if im == 0.0 {
+                    continue;
+                }
+                let mut v = vel[l] + (force[k] * im + g) * half;
+                omega[l] += torque[k] * inv_inertia[k] * half;
+                let mut x = pos[l] + v * dt;
+                if x.x >= w {
+                    x.x -= w;
+                } else if x.x < 0.0 {
+                    x.x += w;
+                }
+                let top = h - radius[k];
+                if x.y > top {
+                    x.y = 2.0 * top - x.y;
+                    v.y = -v.y.abs();
+                }
+                vel[l] = v;
+                pos[l] = x;
+                let mut d = x - pos_at_build[k];
+                if d.x > half_w {
+                    d.x -= w;
+                } else if d.x < -half_w {
+                    d.x += w;
+                }
+                max_d2 = max_d2.max(d.length_squared());
+            }
+            max_d2
+        })
+        .reduce(|| 0.0, f64::max)
+}
+
+/// Second half kick with the forces of the new positions.
+pub fn kick_kernel(store: &mut GrainStore, p: &DemParams) {
+    let half = 0.5 * p.dt_s;
+    let g = p.gravity_m_s2;
+    let GrainStore { vel, omega, inv_mass, inv_inertia, force, torque, .. } = store;
+    vel.par_chunks_mut(GRAIN_CHUNK).zip(omega.par_chunks_mut(GRAIN_CHUNK)).enumerate().for_each(|(c, (vel, omega))| {
+        let base = c * GRAIN_CHUNK;
+        for l in 0..vel.len() {
+            let k = base + l;
+            let im = inv_mass[k];
+            if im == 0.0 {
+                continue;
+            }
+            vel[l] += (force[k] * im + g) * half;
+            omega[l] += torque[k] * inv_inertia[k] * half;
+        }
+    });
+}
+
+/// System: first half kick and drift; records the displacement for the neighbour check.
+pub fn kick_drift(
+    mut store: ResMut<GrainStore>,
+    params: Res<DemParams>,
+    mut nb: ResMut<NeighbourState>,
+    mut times: ResMut<PhaseTimes>,
+) {
+    let t0 = std::time::Instant::now();
+    let d2 = kick_drift_kernel(&mut store, &params);
+    nb.max_disp2_m2 = d2;
+    times.add(Phase::Integrate, t0);
+}
+
+/// System: second half kick, then the clock advances by one particle step.
+pub fn kick(
+    mut store: ResMut<GrainStore>,
+    params: Res<DemParams>,
+    mut clock: ResMut<Clock>,
+    mut times: ResMut<PhaseTimes>,
+) {
+    let t0 = std::time::Instant::now();
+    kick_kernel(&mut store, &params);
+    clock.step += 1;
+    // Multiply rather than accumulate, so that time carries no round-off drift.
+    clock.time_s = clock.step as f64 * params.dt_s;
+    times.add(Phase::Integrate, t0);
+}

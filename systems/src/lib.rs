@@ -1,0 +1,19 @@
+//! saltecs behaviour: the kernels (plain functions over slices, testable
+//! without a World), the systems that call them on the ECS resources, and the
+//! system sets the schedules are built from.
+//!
+//! One particle step (the `Substep` schedule) runs, in this order:
+//! `Drift -> Bin -> Contacts -> Walls -> FluidForces -> Kick`
+//! (see [`schedule::SubstepSet`]). The integrator is velocity Verlet, split into
+//! a first half kick + drift and a second half kick around the force
+//! evaluation: it is second order for the springs, symplectic for an undamped
+//! contact (so eta = 0 returns the energy), needs one force evaluation per step,
+//! and is what LAMMPS (`nve/sphere`) uses, so the two can be compared step for step.
+
+pub mod contact;
+pub mod integrate;
+pub mod neighbour;
+pub mod schedule;
+pub mod writeback;
+
+pub use schedule::*;

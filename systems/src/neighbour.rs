@@ -1,0 +1,214 @@
+//! Neighbour-cell binning and the half pair list (a Verlet list with a skin).
+//!
+//! At each build the grains are counting-sorted by cell, so that every array of
+//! the [`GrainStore`] is in cell order and a pair's two grains sit close in
+//! memory. Contact history (the tangential spring) is keyed by the pair of
+//! stable ids and carried across builds.
+
+use bevy_ecs::prelude::*;
+use glam::DVec2;
+use saltecs_components::*;
+
+/// The binning grid: square-ish cells of at least one diameter plus skin.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CellGrid {
+    pub nx: usize,
+    pub ny: usize,
+    /// Cell width [m] (width / nx).
+    pub cell_w: f64,
+    /// Cell height [m].
+    pub cell_h: f64,
+}
+
+impl CellGrid {
+    /// Cells of at least `2 r_max + skin` across, periodic in x with at least 3
+    /// columns (so that the forward stencil never counts a pair twice).
+    pub fn new(width_m: f64, height_m: f64, r_max: f64, skin: f64) -> CellGrid {
+        let min = 2.0 * r_max + skin;
+        let nx = ((width_m / min).floor() as usize).max(3);
+        let ny = ((height_m / min).floor() as usize).max(1);
+        CellGrid { nx, ny, cell_w: width_m / nx as f64, cell_h: height_m / ny as f64 }
+    }
+
+    /// Cell of a position (y clamped into the grid).
+    #[inline]
+    pub fn cell_of(&self, p: DVec2) -> (usize, usize) {
+        let cx = ((p.x / self.cell_w) as isize).clamp(0, self.nx as isize - 1) as usize;
+        let cy = ((p.y / self.cell_h) as isize).clamp(0, self.ny as isize - 1) as usize;
+        (cx, cy)
+    }
+}
+
+/// Applies the permutation `perm` (new index -> old index) to a slice.
+fn permute<T: Copy>(v: &mut Vec<T>, perm: &[u32]) {
+    let out: Vec<T> = perm.iter().map(|&o| v[o as usize]).collect();
+    *v = out;
+}
+
+/// Sorts the grains by cell and rebuilds the half pair list, carrying the
+/// tangential history of pairs that survive. Deterministic: the sort is stable
+/// and pairs are generated in a fixed order.
+pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
+    let n = store.len();
+    let r_max = store.radius.iter().cloned().fold(0.0, f64::max);
+    let grid = CellGrid::new(p.width_m, p.height_m, r_max, p.skin_m);
+    let ncell = grid.nx * grid.ny;
+
+    // Counting sort by cell (stable: grains keep their order within a cell).
+    let cells: Vec<u32> = store
+        .pos
+        .iter()
+        .map(|&x| {
+            let (cx, cy) = grid.cell_of(x);
+            (cy * grid.nx + cx) as u32
+        })
+        .collect();
+    let mut cell_start = vec![0u32; ncell + 1];
+    for &c in &cells {
+        cell_start[c as usize + 1] += 1;
+    }
+    for c in 0..ncell {
+        cell_start[c + 1] += cell_start[c];
+    }
+    let mut fill = cell_start.clone();
+    let mut perm = vec![0u32; n];
+    for (old, &c) in cells.iter().enumerate() {
+        perm[fill[c as usize] as usize] = old as u32;
+        fill[c as usize] += 1;
+    }
+    let GrainStore {
+        entity,
+        id,
+        pos,
+        vel,
+        omega,
+        radius,
+        inv_mass,
+        inv_inertia,
+        mass,
+        force,
+        torque,
+        wall_shear,
+        contacts,
+        pos_at_build,
+    } = store;
+    permute(entity, &perm);
+    permute(id, &perm);
+    permute(pos, &perm);
+    permute(vel, &perm);
+    permute(omega, &perm);
+    permute(radius, &perm);
+    permute(inv_mass, &perm);
+    permute(inv_inertia, &perm);
+    permute(mass, &perm);
+    permute(force, &perm);
+    permute(torque, &perm);
+    permute(wall_shear, &perm);
+    permute(contacts, &perm);
+    pos_at_build.clone_from(pos);
+
+    // Pairs: own cell (later grains only) and the forward half of the 8 neighbours.
+    let old = std::mem::take(pairs);
+    let half_w = 0.5 * p.width_m;
+    let mut new = PairList { builds: old.builds + 1, ..Default::default() };
+    new.first.reserve(n + 1);
+    new.first.push(0);
+    let cell_of_sorted = |k: usize| {
+        let c = cells[perm[k] as usize] as usize;
+        (c % grid.nx, c / grid.nx)
+    };
+    for a in 0..n {
+        let (cx, cy) = cell_of_sorted(a);
+        let (pa, ra) = (pos[a], radius[a]);
+        let mut consider = |b: usize| {
+            let mut d = pos[b] - pa;
+            if d.x > half_w {
+                d.x -= p.width_m;
+            } else if d.x < -half_w {
+                d.x += p.width_m;
+            }
+            let cut = ra + radius[b] + p.skin_m;
+            if d.length_squared() < cut * cut {
+                new.i.push(a as u32);
+                new.j.push(b as u32);
+            }
+        };
+        let own = cy * grid.nx + cx;
+        for b in (a + 1)..cell_start[own + 1] as usize {
+            consider(b);
+        }
+        let east = (cx + 1) % grid.nx;
+        let west = (cx + grid.nx - 1) % grid.nx;
+        let mut stencil = [usize::MAX; 4];
+        stencil[0] = cy * grid.nx + east;
+        if cy + 1 < grid.ny {
+            let up = (cy + 1) * grid.nx;
+            stencil[1] = up + west;
+            stencil[2] = up + cx;
+            stencil[3] = up + east;
+        }
+        for &c in &stencil {
+            if c != usize::MAX {
+                for b in cell_start[c] as usize..cell_start[c + 1] as usize {
+                    consider(b);
+                }
+            }
+        }
+        new.first.push(new.i.len() as u32);
+    }
+
+    // Carry the tangential history: look the pair up among the old pairs of its
+    // two grains (a handful each), flipping the sign if its orientation flipped
+    // (t is defined from i to j).
+    let np = new.i.len();
+    new.shear = vec![0.0; np];
+    if !old.shear.is_empty() {
+        for q in 0..np {
+            let (oa, ob) = (perm[new.i[q] as usize] as usize, perm[new.j[q] as usize] as usize);
+            let find = |from: usize, to: usize| {
+                (old.first[from] as usize..old.first[from + 1] as usize)
+                    .find(|&r| old.j[r] as usize == to)
+                    .map(|r| old.shear[r])
+            };
+            new.shear[q] = find(oa, ob).or_else(|| find(ob, oa).map(|s| -s)).unwrap_or(0.0);
+        }
+    }
+    new.force = vec![DVec2::ZERO; np];
+    new.ft = vec![0.0; np];
+    new.overlap = vec![0.0; np];
+
+    // CSR by second grain.
+    new.second = vec![0u32; n + 1];
+    for &b in &new.j {
+        new.second[b as usize + 1] += 1;
+    }
+    for k in 0..n {
+        new.second[k + 1] += new.second[k];
+    }
+    let mut fill = new.second.clone();
+    new.second_pairs = vec![0u32; np];
+    for (q, &b) in new.j.iter().enumerate() {
+        new.second_pairs[fill[b as usize] as usize] = q as u32;
+        fill[b as usize] += 1;
+    }
+    *pairs = new;
+}
+
+/// System: rebuilds the pair list when any grain has moved more than half the
+/// skin since the last build (or every step, or when asked to).
+pub fn rebuild_neighbours(
+    mut store: ResMut<GrainStore>,
+    mut pairs: ResMut<PairList>,
+    params: Res<DemParams>,
+    mut nb: ResMut<NeighbourState>,
+    mut times: ResMut<PhaseTimes>,
+) {
+    let t0 = std::time::Instant::now();
+    let half_skin = 0.5 * params.skin_m;
+    if nb.force_rebuild || params.rebuild_every_step || nb.max_disp2_m2 > half_skin * half_skin {
+        rebuild(&mut store, &mut pairs, &params);
+        nb.force_rebuild = false;
+        nb.max_disp2_m2 = 0.0;
+    }
+    times.add(Phase::Bin, t0);
+}

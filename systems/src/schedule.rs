@@ -1,0 +1,111 @@
+//! System sets and the two schedules of a run.
+//!
+//! `Substep` (one particle step) is run `substeps_per_gas_step` times per
+//! `Outer` step (one gas step). A feature adds its systems into these sets and
+//! never orders itself against another feature's systems; a feature the scene
+//! does not use adds nothing.
+
+use bevy_ecs::prelude::*;
+use bevy_ecs::schedule::{ScheduleLabel, SingleThreadedExecutor};
+
+use crate::{contact, integrate, neighbour, writeback};
+
+/// Label of the particle-step schedule.
+#[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
+pub struct Substep;
+
+/// Label of the gas-step schedule, run after its particle substeps.
+#[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
+pub struct Outer;
+
+/// Phases of one particle step, chained in this order.
+#[derive(SystemSet, Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum SubstepSet {
+    /// First half kick, drift, periodic wrap, reflective top.
+    Drift,
+    /// Neighbour binning and pair-list rebuild.
+    Bin,
+    /// Grain-grain contact forces.
+    Contacts,
+    /// Bottom-wall contacts (smooth or rough).
+    Walls,
+    /// Drag, Magnus and fluid torque (gas models add systems here).
+    FluidForces,
+    /// Second half kick and clock.
+    Kick,
+}
+
+/// Phases of one gas step, chained in this order.
+#[derive(SystemSet, Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum OuterSet {
+    /// The gas solve (gas models add systems here).
+    Gas,
+    /// Store -> ECS components, when a sample is due.
+    Writeback,
+    /// Probes sample the components.
+    Probe,
+    /// Output sinks and the sample clock.
+    Output,
+}
+
+/// The particle-step schedule with the granular core. Single-threaded
+/// executor: the parallelism is inside the kernels (rayon), and a fixed
+/// system order keeps runs reproducible.
+pub fn substep_schedule() -> Schedule {
+    let mut s = Schedule::new(Substep);
+    s.set_executor(SingleThreadedExecutor::new());
+    s.configure_sets(
+        (
+            SubstepSet::Drift,
+            SubstepSet::Bin,
+            SubstepSet::Contacts,
+            SubstepSet::Walls,
+            SubstepSet::FluidForces,
+            SubstepSet::Kick,
+        )
+            .chain(),
+    );
+    s.add_systems((
+        integrate::kick_drift.in_set(SubstepSet::Drift),
+        neighbour::rebuild_neighbours.in_set(SubstepSet::Bin),
+        (contact::pair_contacts, contact::sum_pair_forces).chain().in_set(SubstepSet::Contacts),
+        contact::wall_contacts.in_set(SubstepSet::Walls),
+        integrate::kick.in_set(SubstepSet::Kick),
+    ));
+    s
+}
+
+/// The gas-step schedule with the core's write-back; probes and sinks are
+/// added by the caller.
+pub fn outer_schedule() -> Schedule {
+    let mut s = Schedule::new(Outer);
+    s.set_executor(SingleThreadedExecutor::new());
+    s.configure_sets((OuterSet::Gas, OuterSet::Writeback, OuterSet::Probe, OuterSet::Output).chain());
+    s.add_systems((
+        writeback::write_back.in_set(OuterSet::Writeback).run_if(writeback::sample_due),
+        // Last in the gas step, after every probe and sink has seen the sample.
+        writeback::advance_sample_clock.in_set(OuterSet::Output).run_if(writeback::sample_due),
+    ));
+    s
+}
+
+/// Computes the forces of the current state without moving anything (run once
+/// before the first step, so that the first half kick uses the forces at t = 0).
+pub fn setup_schedule() -> Schedule {
+    let mut s = Schedule::new(Substep);
+    s.set_executor(SingleThreadedExecutor::new());
+    s.add_systems(
+        (neighbour::rebuild_neighbours, contact::pair_contacts, contact::sum_pair_forces, contact::wall_contacts)
+            .chain(),
+    );
+    s
+}
+
+/// Names of the systems in a schedule, in execution order (the schedule must
+/// have been initialised or run).
+pub fn system_names(schedule: &Schedule) -> Vec<String> {
+    match schedule.systems() {
+        Ok(it) => it.map(|(_, s)| s.name().to_string()).collect(),
+        Err(_) => Vec::new(),
+    }
+}

@@ -1,0 +1,42 @@
+//! Store -> ECS components.
+
+use bevy_ecs::prelude::*;
+use saltecs_components::*;
+
+/// Run condition: a sample is due at this gas step.
+pub fn sample_due(clock: Res<Clock>, sample: Res<SampleClock>, params: Res<DemParams>) -> bool {
+    sample.due(&clock, params.dt_s)
+}
+
+/// Copies the hot arrays back into each grain's components and marks grains
+/// that a rough wall has fixed.
+pub fn write_back(
+    store: Res<GrainStore>,
+    mut grains: Query<(&mut Position, &mut Velocity, &mut Spin, &mut Contact, Has<Fixed>)>,
+    mut commands: Commands,
+    mut times: ResMut<PhaseTimes>,
+) {
+    let t0 = std::time::Instant::now();
+    for k in 0..store.len() {
+        let e = store.entity[k];
+        let Ok((mut pos, mut vel, mut spin, mut contact, fixed)) = grains.get_mut(e) else {
+            continue;
+        };
+        pos.0 = store.pos[k];
+        vel.0 = store.vel[k];
+        spin.0 = store.omega[k];
+        *contact =
+            Contact { count: store.contacts[k], on_wall: store.pos[k].y < store.radius[k], force_n: store.force[k] };
+        if store.is_fixed(k) && !fixed {
+            commands.entity(e).insert(Fixed);
+        }
+    }
+    times.add(Phase::Writeback, t0);
+}
+
+/// System: moves the sample clock on once this gas step's sample is taken.
+pub fn advance_sample_clock(mut sample: ResMut<SampleClock>, clock: Res<Clock>, params: Res<DemParams>) {
+    while sample.due(&clock, params.dt_s) {
+        sample.next_s += sample.interval_s;
+    }
+}
