@@ -158,8 +158,9 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     }
 
     // Carry the tangential history: look the pair up among the old pairs of its
-    // two grains (a handful each), flipping the sign if its orientation flipped
-    // (t is defined from i to j).
+    // two grains (a handful each). The scalar needs no sign change when the
+    // pair's orientation flips: n, t and the relative velocity all flip, so the
+    // displacement along t is the same number.
     let np = new.i.len();
     new.shear = vec![0.0; np];
     if !old.shear.is_empty() {
@@ -170,7 +171,7 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
                     .find(|&r| old.j[r] as usize == to)
                     .map(|r| old.shear[r])
             };
-            new.shear[q] = find(oa, ob).or_else(|| find(ob, oa).map(|s| -s)).unwrap_or(0.0);
+            new.shear[q] = find(oa, ob).or_else(|| find(ob, oa)).unwrap_or(0.0);
         }
     }
     new.force = vec![DVec2::ZERO; np];

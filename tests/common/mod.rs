@@ -1,0 +1,114 @@
+//! Helpers shared by the integration tests: small scenes built in code and run
+//! through the real schedules.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+
+use saltecs::components::scenario::*;
+use saltecs::components::{DVec2, GrainState};
+use saltecs::scenario::{LoadedScenario, from_scenario};
+use saltecs::sim::Simulation;
+
+pub const D: f64 = 3.3e-4;
+pub const R: f64 = 0.5 * D;
+pub const RHO: f64 = 2650.0;
+pub const K: f64 = 1500.0;
+pub const ETA: f64 = 0.002;
+pub const MU: f64 = 0.4;
+pub const DT: f64 = 2e-6;
+
+/// Grain mass [kg].
+pub fn mass() -> f64 {
+    RHO * std::f64::consts::PI * D.powi(3) / 6.0
+}
+
+/// The paper's grains and contact law in a small box, no gravity, one particle step per gas step.
+pub fn base_scenario() -> Scenario {
+    Scenario {
+        version: SCENARIO_VERSION,
+        name: "test".into(),
+        domain: Domain { width_m: 0.01, height_m: 0.01 },
+        grains: Grains {
+            diameter_m: D,
+            density_kg_m3: RHO,
+            bed_count: 1,
+            launched_count: 0,
+            seed: 1,
+            bed_csv: None,
+            launch_height_m: 0.005,
+            launch_velocity_m_s: (0.0, 0.0),
+        },
+        contact: ContactParams {
+            stiffness_n_m: K,
+            damping_n_s_m: Some(ETA),
+            restitution: None,
+            friction_coefficient: MU,
+            tangential_damping_n_s_m: None,
+        },
+        bottom_wall: BottomWall::Smooth,
+        top: TopBoundary::Reflective,
+        time: TimeParams {
+            particle_step_s: DT,
+            substeps_per_gas_step: 1,
+            duration_s: 1.0,
+            allow_above_tsuji_limit: false,
+        },
+        physics: Physics { gravity_m_s2: 0.0, gas: GasModel::None, magnus: false },
+        neighbour: Neighbour::default(),
+        output: Output { folder: "out/test".into(), sample_interval_s: 1.0 },
+    }
+}
+
+pub fn load(s: Scenario) -> LoadedScenario {
+    from_scenario(s, PathBuf::new(), &[]).expect("test scene is valid")
+}
+
+pub fn grain(id: u32, x: f64, y: f64, u: f64, v: f64) -> GrainState {
+    GrainState { id, pos: DVec2::new(x, y), vel: DVec2::new(u, v), omega: 0.0, diameter_m: D, fixed: false }
+}
+
+pub fn sim(s: Scenario, grains: &[GrainState], threads: usize) -> Simulation {
+    Simulation::new(&load(s), grains, threads).expect("simulation starts")
+}
+
+/// Runs gas steps until the grains have touched and separated again, plus a margin.
+pub fn run_through_contact(sim: &mut Simulation, max_steps: usize) {
+    let mut touched = false;
+    for _ in 0..max_steps {
+        sim.step();
+        let stats = *sim.world.resource::<saltecs::components::StepStats>();
+        let n = stats.pair_contacts + stats.wall_contacts;
+        if n > 0 {
+            touched = true;
+        } else if touched {
+            for _ in 0..5 {
+                sim.step();
+            }
+            return;
+        }
+    }
+    panic!("contact did not end within {max_steps} steps (touched: {touched})");
+}
+
+/// Restitution of a grain thrown at the wall with speed `v` [m/s], the first
+/// surface gap being `gap_steps` particle steps of approach.
+pub fn wall_restitution(dt: f64, v: f64, gap_steps: f64) -> f64 {
+    let mut s = base_scenario();
+    s.time.particle_step_s = dt;
+    let y = R + v * dt * gap_steps;
+    let mut sim = sim(s, &[grain(0, 0.005, y, 0.0, -v)], 1);
+    run_through_contact(&mut sim, (200.0 * 2e-6 / dt) as usize);
+    sim.snapshot()[0].vel.y / v
+}
+
+/// Restitution of a head-on pair closing at `v` [m/s].
+pub fn pair_restitution(dt: f64, v: f64, gap_steps: f64) -> f64 {
+    let mut s = base_scenario();
+    s.time.particle_step_s = dt;
+    let gap = v * dt * gap_steps;
+    let (x1, x2) = (0.005 - R - 0.5 * gap, 0.005 + R + 0.5 * gap);
+    let mut sim = sim(s, &[grain(0, x1, 0.005, 0.5 * v, 0.0), grain(1, x2, 0.005, -0.5 * v, 0.0)], 1);
+    run_through_contact(&mut sim, (200.0 * 2e-6 / dt) as usize);
+    let g = sim.snapshot();
+    (g[1].vel.x - g[0].vel.x) / v
+}
