@@ -311,11 +311,14 @@ pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
             )?;
             eta
         }
-        (Some(_), Some(_)) => {
+        (Some(eta), Some(e)) => {
             return Err(invalid(
                 "contact.restitution",
-                "given together with contact.damping_n_s_m",
-                "give one of the two (with --set, clear the other: `--set contact.damping_n_s_m=none`)",
+                e,
+                format!(
+                    "contact.damping_n_s_m = {eta} is given too; give one of the two \
+                     (with --set, clear the other: `--set contact.damping_n_s_m=none`)"
+                ),
             ));
         }
         (None, None) => {

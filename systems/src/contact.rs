@@ -59,6 +59,11 @@ pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (
     let (w, half_w) = (p.width_m, 0.5 * p.width_m);
     let GrainStore { pos, vel, omega, radius, .. } = store;
     let PairList { i, j, shear, force, ft, overlap, .. } = pairs;
+    let n = pos.len();
+    assert!(vel.len() == n && omega.len() == n && radius.len() == n && i.len() == force.len() && j.len() == force.len());
+    // Every index in the list is below n: the list is built from this store
+    // (checked here once, so the hot loop can skip the bounds checks).
+    debug_assert!(i.iter().chain(j.iter()).all(|&k| (k as usize) < n));
     force
         .par_chunks_mut(PAIR_CHUNK)
         .zip(ft.par_chunks_mut(PAIR_CHUNK))
@@ -67,16 +72,21 @@ pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (
         .enumerate()
         .map(|(c, (((force, ft), shear), overlap))| {
             let base = c * PAIR_CHUNK;
+            let (ii, jj) = (&i[base..base + force.len()], &j[base..base + force.len()]);
             let (mut count, mut max_ov) = (0u64, 0.0f64);
             for l in 0..force.len() {
-                let (a, b) = (i[base + l] as usize, j[base + l] as usize);
-                let mut d = pos[b] - pos[a];
+                let (a, b) = (ii[l] as usize, jj[l] as usize);
+                // SAFETY: a, b < n, asserted above for the whole list.
+                let (pa, pb, ra, rb) = unsafe {
+                    (*pos.get_unchecked(a), *pos.get_unchecked(b), *radius.get_unchecked(a), *radius.get_unchecked(b))
+                };
+                let mut d = pb - pa;
                 if d.x > half_w {
                     d.x -= w;
                 } else if d.x < -half_w {
                     d.x += w;
                 }
-                let rs = radius[a] + radius[b];
+                let rs = ra + rb;
                 let r2 = d.length_squared();
                 if r2 >= rs * rs {
                     force[l] = DVec2::ZERO;
@@ -85,13 +95,16 @@ pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (
                     overlap[l] = 0.0;
                     continue;
                 }
+                let (va, vb, wa, wb) = unsafe {
+                    (*vel.get_unchecked(a), *vel.get_unchecked(b), *omega.get_unchecked(a), *omega.get_unchecked(b))
+                };
                 let dist = r2.sqrt();
                 let n = d / dist;
                 let t = DVec2::new(-n.y, n.x);
                 let delta = rs - dist;
-                let dv = vel[a] - vel[b];
+                let dv = va - vb;
                 let vn = dv.dot(n);
-                let vt = dv.dot(t) + omega[a] * radius[a] + omega[b] * radius[b];
+                let vt = dv.dot(t) + wa * ra + wb * rb;
                 let c = contact_law(p, delta, vn, vt, shear[l]);
                 force[l] = -c.fn_n * n + c.ft_n * t;
                 ft[l] = c.ft_n;
@@ -206,4 +219,72 @@ pub fn wall_contacts(
     stats.wall_contacts = n;
     stats.max_overlap_m = stats.max_overlap_m.max(ov);
     times.add(Phase::Walls, t0);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> DemParams {
+        DemParams {
+            k_n_m: 1500.0,
+            eta_n_s_m: 0.002,
+            eta_t_n_s_m: 0.002,
+            mu: 0.4,
+            gravity_m_s2: DVec2::ZERO,
+            dt_s: 2e-6,
+            width_m: 0.01,
+            height_m: 0.01,
+            rough_wall: false,
+            skin_m: 6.6e-5,
+            rebuild_every_step: false,
+        }
+    }
+
+    #[test]
+    fn sticking_contact_is_spring_plus_dashpot() {
+        let p = params();
+        let c = contact_law(&p, 1e-6, 0.01, 1e-3, 1e-7);
+        assert_eq!(c.fn_n, 1500.0 * 1e-6 + 0.002 * 0.01);
+        let shear = 1e-7 + 1e-3 * 2e-6;
+        assert_eq!(c.shear_m, shear);
+        assert_eq!(c.ft_n, -1500.0 * shear - 0.002 * 1e-3);
+    }
+
+    #[test]
+    fn sliding_contact_is_capped_and_the_spring_brought_back_onto_the_limit() {
+        let p = params();
+        let c = contact_law(&p, 1e-6, 0.0, 0.5, 1e-5);
+        let limit = 0.4 * 1500.0 * 1e-6;
+        assert!((c.ft_n + limit).abs() < 1e-18, "ft {} vs -{limit}", c.ft_n);
+        // The stored spring alone reproduces the capped force with this step's dashpot.
+        assert!((-1500.0 * c.shear_m - 0.002 * 0.5 - c.ft_n).abs() < 1e-15);
+    }
+
+    #[test]
+    fn wall_contact_pushes_up_and_rough_wall_fixes_the_grain() {
+        let mut p = params();
+        p.rough_wall = true;
+        let mut s = GrainStore {
+            entity: vec![Entity::PLACEHOLDER],
+            id: vec![0],
+            pos: vec![DVec2::new(0.005, 1.6e-4)],
+            vel: vec![DVec2::new(0.1, -0.1)],
+            omega: vec![0.0],
+            radius: vec![1.65e-4],
+            inv_mass: vec![1.0],
+            inv_inertia: vec![1.0],
+            mass: vec![1.0],
+            force: vec![DVec2::ZERO],
+            torque: vec![0.0],
+            wall_shear: vec![0.0],
+            contacts: vec![0],
+            pos_at_build: vec![DVec2::ZERO],
+        };
+        let (n, ov) = wall_kernel(&mut s, &p);
+        assert_eq!(n, 1);
+        assert!((ov - 5e-6).abs() < 1e-12);
+        assert!(s.force[0].y > 0.0 && s.force[0].x < 0.0, "{:?}", s.force[0]);
+        assert!(s.is_fixed(0) && s.vel[0] == DVec2::ZERO);
+    }
 }

@@ -213,3 +213,103 @@ pub fn rebuild_neighbours(
     }
     times.add(Phase::Bin, t0);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn params() -> DemParams {
+        DemParams {
+            k_n_m: 1500.0,
+            eta_n_s_m: 0.0,
+            eta_t_n_s_m: 0.0,
+            mu: 0.4,
+            gravity_m_s2: DVec2::ZERO,
+            dt_s: 2e-6,
+            width_m: 0.01,
+            height_m: 0.01,
+            rough_wall: false,
+            skin_m: 1e-4,
+            rebuild_every_step: false,
+        }
+    }
+
+    fn store(pos: &[DVec2]) -> GrainStore {
+        let n = pos.len();
+        GrainStore {
+            entity: vec![Entity::PLACEHOLDER; n],
+            id: (0..n as u32).collect(),
+            pos: pos.to_vec(),
+            vel: vec![DVec2::ZERO; n],
+            omega: vec![0.0; n],
+            radius: vec![1.65e-4; n],
+            inv_mass: vec![1.0; n],
+            inv_inertia: vec![1.0; n],
+            mass: vec![1.0; n],
+            force: vec![DVec2::ZERO; n],
+            torque: vec![0.0; n],
+            wall_shear: vec![0.0; n],
+            contacts: vec![0; n],
+            pos_at_build: pos.to_vec(),
+        }
+    }
+
+    fn pairs_by_id(s: &GrainStore, p: &PairList) -> Vec<(u32, u32, f64)> {
+        let mut v: Vec<_> = (0..p.i.len())
+            .map(|q| {
+                let (a, b) = (s.id[p.i[q] as usize], s.id[p.j[q] as usize]);
+                (a.min(b), a.max(b), p.shear[q])
+            })
+            .collect();
+        v.sort_by(|x, y| (x.0, x.1).cmp(&(y.0, y.1)));
+        v
+    }
+
+    #[test]
+    fn finds_every_close_pair_once_including_across_the_seam() {
+        let pos = [
+            DVec2::new(0.0002, 0.005),
+            DVec2::new(0.00055, 0.005), // near 0
+            DVec2::new(0.0098, 0.005),  // near 0 across the seam
+            DVec2::new(0.005, 0.005),   // alone
+            DVec2::new(0.0002, 0.0054), // above 0
+        ];
+        let mut s = store(&pos);
+        let mut p = PairList::default();
+        rebuild(&mut s, &mut p, &params());
+        let got: Vec<(u32, u32)> = pairs_by_id(&s, &p).iter().map(|x| (x.0, x.1)).collect();
+        // Brute force with the minimum image.
+        let mut want = Vec::new();
+        for a in 0..5u32 {
+            for b in a + 1..5 {
+                let mut d = pos[b as usize] - pos[a as usize];
+                d.x -= 0.01 * (d.x / 0.01).round();
+                if d.length() < 3.3e-4 + 1e-4 {
+                    want.push((a, b));
+                }
+            }
+        }
+        assert_eq!(got, want);
+        assert!(want.contains(&(0, 2)), "the seam pair is found");
+    }
+
+    #[test]
+    fn history_survives_a_rebuild_that_reorders_the_grains() {
+        let pos = [DVec2::new(0.0002, 0.005), DVec2::new(0.0005, 0.005), DVec2::new(0.003, 0.002)];
+        let mut s = store(&pos);
+        let mut p = PairList::default();
+        rebuild(&mut s, &mut p, &params());
+        assert_eq!(p.i.len(), 1);
+        p.shear[0] = 1.25e-7;
+        // Move the pair into other cells (reversing their order) and rebuild.
+        for k in 0..3 {
+            if s.id[k] == 0 {
+                s.pos[k] = DVec2::new(0.0083, 0.008);
+            } else if s.id[k] == 1 {
+                s.pos[k] = DVec2::new(0.0080, 0.008);
+            }
+        }
+        rebuild(&mut s, &mut p, &params());
+        assert_eq!(pairs_by_id(&s, &p), vec![(0, 1, 1.25e-7)]);
+    }
+}
