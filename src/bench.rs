@@ -86,6 +86,8 @@ pub struct DemBench {
     pub particle_steps_per_s: f64,
     pub mean_pair_contacts_per_grain: f64,
     pub pair_list_builds: u64,
+    /// Pairs in the list at the end (within the cut-off plus skin).
+    pub pairs: usize,
     pub phase_seconds: Vec<(&'static str, f64)>,
     pub peak_memory_bytes: Option<u64>,
 }
@@ -120,6 +122,7 @@ pub fn dem(peer: &Path, bed: PeerBed, threads: usize, steps: u64, rebuild: Rebui
         // As LAMMPS's `contact/atom` summed over atoms / atoms: each pair counts for both grains.
         mean_pair_contacts_per_grain: 2.0 * contacts / gas_steps as f64 / n as f64,
         pair_list_builds: sim.world.resource::<PairList>().builds - builds0,
+        pairs: sim.world.resource::<PairList>().i.len(),
         phase_seconds: Phase::ALL.iter().map(|&p| (p.name(), times.get(p))).filter(|p| p.1 > 0.0).collect(),
         peak_memory_bytes: peak_memory_bytes(),
     })

@@ -167,6 +167,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 b.mean_pair_contacts_per_grain
             );
             println!("pair-list builds          {}", b.pair_list_builds);
+            println!("pairs in the list         {} ({:.2} per grain)", b.pairs, b.pairs as f64 / b.grains as f64);
             for (name, secs) in &b.phase_seconds {
                 println!("  {name:<10} {secs:>8.3} s  {:>5.1}%", 100.0 * secs / b.wall_s);
             }

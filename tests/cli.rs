@@ -49,7 +49,8 @@ fn scenario_run_writes_readable_parquet_and_never_clobbers_without_force() {
     // The effective scene is recorded, with the overrides.
     let scene = std::fs::read_to_string(out.join("scenario.ron")).unwrap();
     assert!(scene.contains("bed_count: 300") && scene.contains("duration_s: 0.004"), "{scene}");
-    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).unwrap()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("run.json")).unwrap()).unwrap();
     assert_eq!(summary["grains"], 330);
     assert_eq!(summary["particle_steps"], 2000);
 
@@ -61,7 +62,8 @@ fn scenario_run_writes_readable_parquet_and_never_clobbers_without_force() {
     let scen = kv.iter().find(|k| k.key == "saltecs.scenario").and_then(|k| k.value.clone()).unwrap();
     assert!(scen.contains("bed_count: 300"));
     assert!(kv.iter().any(|k| k.key == "saltecs.seed" && k.value.as_deref() == Some("5")));
-    let batches: Vec<_> = ParquetRecordBatchReaderBuilder::try_new(file).unwrap().build().unwrap().map(|b| b.unwrap()).collect();
+    let batches: Vec<_> =
+        ParquetRecordBatchReaderBuilder::try_new(file).unwrap().build().unwrap().map(|b| b.unwrap()).collect();
     let rows: usize = batches.iter().map(|b| b.num_rows()).sum();
     assert_eq!(rows, 5, "samples at 0, 1, 2, 3, 4 ms");
     let schema = batches[0].schema();
@@ -95,13 +97,18 @@ fn check_prints_the_derived_numbers() {
     let o = saltecs().args(["check", "case1"]).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let s = String::from_utf8_lossy(&o.stdout);
-    for want in ["4.9864e-8 kg", "0.6937", "0.5941", "1.8113e-5 s (9.1 steps)", "1.2808e-5 s (6.4 steps)", "3.6227e-6 s"] {
+    for want in
+        ["4.9864e-8 kg", "0.6937", "0.5941", "1.8113e-5 s (9.1 steps)", "1.2808e-5 s (6.4 steps)", "3.6227e-6 s"]
+    {
         assert!(s.contains(want), "missing `{want}` in:\n{s}");
     }
     let o = saltecs().args(["check", "case1", "--set", "time.particle_step_s=4e-6"]).output().unwrap();
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("Eq. (19) limit"));
-    let o = saltecs().args(["check", "case1", "--set", "time.particle_step_s=4e-6", "--allow-large-step"]).output().unwrap();
+    let o = saltecs()
+        .args(["check", "case1", "--set", "time.particle_step_s=4e-6", "--allow-large-step"])
+        .output()
+        .unwrap();
     assert!(o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("warning"));
 }

@@ -70,7 +70,7 @@ pub struct GrainStore {
     pub torque: Vec<f64>,
     /// Tangential spring displacement of the bottom-wall contact [m] (0 when not touching).
     pub wall_shear: Vec<f64>,
-    /// Contacts (grains and walls) at the last step.
+    /// Contacts (grains and walls) at the last write-back (counted there, not in the hot loop).
     pub contacts: Vec<u16>,
     /// Position at the last neighbour build [m].
     pub pos_at_build: Vec<DVec2>,
@@ -103,12 +103,8 @@ pub struct PairList {
     pub j: Vec<u32>,
     /// Tangential spring displacement along `t = (-n_y, n_x)`, `n` from i to j [m].
     pub shear: Vec<f64>,
-    /// Force on grain i from the pair at the last step [N] (grain j gets minus it).
-    pub force: Vec<DVec2>,
-    /// Tangential force on i along t at the last step [N]; the torque on both grains is `r * ft`.
-    pub ft: Vec<f64>,
-    /// Overlap at the last step [m] (0 when apart).
-    pub overlap: Vec<f64>,
+    /// The pair's force at the last step (zero when apart).
+    pub force: Vec<PairForce>,
     /// CSR by first grain: the pairs of grain k as first grain are `first[k]..first[k+1]`.
     pub first: Vec<u32>,
     /// CSR by second grain: `second_pairs[second[k]..second[k+1]]` are the pairs with k second.
@@ -116,6 +112,15 @@ pub struct PairList {
     pub second_pairs: Vec<u32>,
     /// Number of builds so far.
     pub builds: u64,
+}
+
+/// What a pair contact exerts, kept together because the force sum reads both.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PairForce {
+    /// Force on grain i [N] (grain j gets minus it).
+    pub f: DVec2,
+    /// Tangential force on i along t [N]; the torque on both grains is `r * ft`.
+    pub ft: f64,
 }
 
 /// Counters of the last particle step, for time series and benchmarks.

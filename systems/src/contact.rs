@@ -58,19 +58,18 @@ pub fn contact_law(p: &DemParams, delta: f64, vn: f64, vt: f64, shear: f64) -> C
 pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (u64, f64) {
     let (w, half_w) = (p.width_m, 0.5 * p.width_m);
     let GrainStore { pos, vel, omega, radius, .. } = store;
-    let PairList { i, j, shear, force, ft, overlap, .. } = pairs;
+    let PairList { i, j, shear, force, .. } = pairs;
     let n = pos.len();
-    assert!(vel.len() == n && omega.len() == n && radius.len() == n && i.len() == force.len() && j.len() == force.len());
+    assert!(vel.len() == n && omega.len() == n && radius.len() == n);
+    assert!(i.len() == force.len() && j.len() == force.len() && shear.len() == force.len());
     // Every index in the list is below n: the list is built from this store
     // (checked here once, so the hot loop can skip the bounds checks).
     debug_assert!(i.iter().chain(j.iter()).all(|&k| (k as usize) < n));
     force
         .par_chunks_mut(PAIR_CHUNK)
-        .zip(ft.par_chunks_mut(PAIR_CHUNK))
         .zip(shear.par_chunks_mut(PAIR_CHUNK))
-        .zip(overlap.par_chunks_mut(PAIR_CHUNK))
         .enumerate()
-        .map(|(c, (((force, ft), shear), overlap))| {
+        .map(|(c, (force, shear))| {
             let base = c * PAIR_CHUNK;
             let (ii, jj) = (&i[base..base + force.len()], &j[base..base + force.len()]);
             let (mut count, mut max_ov) = (0u64, 0.0f64);
@@ -89,10 +88,8 @@ pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (
                 let rs = ra + rb;
                 let r2 = d.length_squared();
                 if r2 >= rs * rs {
-                    force[l] = DVec2::ZERO;
-                    ft[l] = 0.0;
+                    force[l] = PairForce::default();
                     shear[l] = 0.0;
-                    overlap[l] = 0.0;
                     continue;
                 }
                 let (va, vb, wa, wb) = unsafe {
@@ -106,10 +103,8 @@ pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (
                 let vn = dv.dot(n);
                 let vt = dv.dot(t) + wa * ra + wb * rb;
                 let c = contact_law(p, delta, vn, vt, shear[l]);
-                force[l] = -c.fn_n * n + c.ft_n * t;
-                ft[l] = c.ft_n;
+                force[l] = PairForce { f: -c.fn_n * n + c.ft_n * t, ft: c.ft_n };
                 shear[l] = c.shear_m;
-                overlap[l] = delta;
                 count += 1;
                 max_ov = max_ov.max(delta);
             }
@@ -122,41 +117,37 @@ pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (
 /// fixed order (first the pairs where it is first, then those where it is
 /// second), so the sum is bit-identical for any thread count.
 pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
-    let PairList { force: pf, ft, overlap, first, second, second_pairs, .. } = pairs;
-    let GrainStore { force, torque, contacts, radius, .. } = store;
-    force
-        .par_chunks_mut(GRAIN_CHUNK)
-        .zip(torque.par_chunks_mut(GRAIN_CHUNK))
-        .zip(contacts.par_chunks_mut(GRAIN_CHUNK))
-        .enumerate()
-        .for_each(|(c, ((force, torque), contacts))| {
+    let PairList { force: pf, first, second, second_pairs, .. } = pairs;
+    let GrainStore { force, torque, radius, .. } = store;
+    assert!(first.len() == force.len() + 1 && second.len() == force.len() + 1);
+    force.par_chunks_mut(GRAIN_CHUNK).zip(torque.par_chunks_mut(GRAIN_CHUNK)).enumerate().for_each(
+        |(c, (force, torque))| {
             let base = c * GRAIN_CHUNK;
             for l in 0..force.len() {
                 let k = base + l;
-                let (mut f, mut tq, mut n) = (DVec2::ZERO, 0.0, 0u16);
-                for q in first[k] as usize..first[k + 1] as usize {
-                    f += pf[q];
-                    tq += ft[q];
-                    n += (overlap[q] > 0.0) as u16;
+                let (mut f, mut tq) = (DVec2::ZERO, 0.0);
+                for p in &pf[first[k] as usize..first[k + 1] as usize] {
+                    f += p.f;
+                    tq += p.ft;
                 }
                 for &q in &second_pairs[second[k] as usize..second[k + 1] as usize] {
-                    let q = q as usize;
-                    f -= pf[q];
-                    tq += ft[q];
-                    n += (overlap[q] > 0.0) as u16;
+                    // SAFETY: second_pairs holds pair indices of this list (built with it).
+                    let p = unsafe { pf.get_unchecked(q as usize) };
+                    f -= p.f;
+                    tq += p.ft;
                 }
                 force[l] = f;
                 torque[l] = tq * radius[k];
-                contacts[l] = n;
             }
-        });
+        },
+    );
 }
 
 /// Bottom wall at y = 0: adds the wall force and torque, keeps the wall
 /// contact's tangential history per grain, and on a rough wall holds every
 /// touching grain fixed from then on. Returns (wall contacts, largest overlap [m]).
 pub fn wall_kernel(store: &mut GrainStore, p: &DemParams) -> (u64, f64) {
-    let GrainStore { pos, vel, omega, radius, inv_mass, inv_inertia, force, torque, wall_shear, contacts, .. } = store;
+    let GrainStore { pos, vel, omega, radius, inv_mass, inv_inertia, force, torque, wall_shear, .. } = store;
     let mut count = 0u64;
     let mut max_ov = 0.0f64;
     for k in 0..pos.len() {
@@ -172,7 +163,6 @@ pub fn wall_kernel(store: &mut GrainStore, p: &DemParams) -> (u64, f64) {
         wall_shear[k] = c.shear_m;
         force[k] += DVec2::new(c.ft_n, c.fn_n);
         torque[k] += radius[k] * c.ft_n;
-        contacts[k] += 1;
         count += 1;
         max_ov = max_ov.max(delta);
         if p.rough_wall && inv_mass[k] != 0.0 {

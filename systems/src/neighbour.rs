@@ -174,9 +174,7 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
             new.shear[q] = find(oa, ob).or_else(|| find(ob, oa)).unwrap_or(0.0);
         }
     }
-    new.force = vec![DVec2::ZERO; np];
-    new.ft = vec![0.0; np];
-    new.overlap = vec![0.0; np];
+    new.force = vec![PairForce::default(); np];
 
     // CSR by second grain.
     new.second = vec![0u32; n + 1];

@@ -8,15 +8,35 @@ pub fn sample_due(clock: Res<Clock>, sample: Res<SampleClock>, params: Res<DemPa
     sample.due(&clock, params.dt_s)
 }
 
+/// Counts each grain's contacts (overlapping pairs and the wall) from the pair
+/// list, into `store.contacts`. Done when a sample needs it, not every step.
+pub fn count_contacts(store: &mut GrainStore, pairs: &PairList, width_m: f64) {
+    let GrainStore { pos, radius, contacts, .. } = store;
+    contacts.iter_mut().zip(pos.iter().zip(radius.iter())).for_each(|(c, (p, r))| *c = (p.y < *r) as u16);
+    for q in 0..pairs.i.len() {
+        let (a, b) = (pairs.i[q] as usize, pairs.j[q] as usize);
+        let mut d = pos[b] - pos[a];
+        d.x -= width_m * (d.x / width_m).round();
+        let rs = radius[a] + radius[b];
+        if d.length_squared() < rs * rs {
+            contacts[a] += 1;
+            contacts[b] += 1;
+        }
+    }
+}
+
 /// Copies the hot arrays back into each grain's components and marks grains
 /// that a rough wall has fixed.
 pub fn write_back(
-    store: Res<GrainStore>,
+    mut store: ResMut<GrainStore>,
+    pairs: Res<PairList>,
+    params: Res<DemParams>,
     mut grains: Query<(&mut Position, &mut Velocity, &mut Spin, &mut Contact, Has<Fixed>)>,
     mut commands: Commands,
     mut times: ResMut<PhaseTimes>,
 ) {
     let t0 = std::time::Instant::now();
+    count_contacts(&mut store, &pairs, params.width_m);
     for k in 0..store.len() {
         let e = store.entity[k];
         let Ok((mut pos, mut vel, mut spin, mut contact, fixed)) = grains.get_mut(e) else {
