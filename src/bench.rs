@@ -64,6 +64,7 @@ pub fn peer_scene(bed_csv: &Path, rebuild: Rebuild) -> Result<LoadedScenario, St
         },
         physics: Physics::default(),
         neighbour: Neighbour { skin_fraction: 0.2, rebuild },
+        gas: Gas::default(),
         output: Output { folder: "out/bench".into(), sample_interval_s: 1.0 },
     };
     from_scenario(s, PathBuf::new(), &[]).map_err(|e| e.to_string())
@@ -102,12 +103,13 @@ pub fn dem(peer: &Path, bed: PeerBed, threads: usize, steps: u64, rebuild: Rebui
     let grains = crate::init::initial_state(&scene.scenario, &scene.base_dir)?;
     let mut sim = Simulation::new(&scene, &grains, threads)?;
     sim.world.insert_resource(PhaseTimes::default());
-    let gas_steps = steps.div_ceil(sim.substeps as u64);
+    // Sampled every 10 gas steps: each `advance` call enters the thread pool once.
+    let chunks = steps.div_ceil(10 * sim.substeps as u64);
     let builds0 = sim.world.resource::<PairList>().builds;
     let mut contacts = 0.0;
     let start = Instant::now();
-    for _ in 0..gas_steps {
-        sim.step();
+    for _ in 0..chunks {
+        sim.advance(10);
         contacts += sim.world.resource::<StepStats>().pair_contacts as f64;
     }
     let wall = start.elapsed().as_secs_f64();
@@ -120,7 +122,7 @@ pub fn dem(peer: &Path, bed: PeerBed, threads: usize, steps: u64, rebuild: Rebui
         wall_s: wall,
         particle_steps_per_s: done as f64 * n as f64 / wall,
         // As LAMMPS's `contact/atom` summed over atoms / atoms: each pair counts for both grains.
-        mean_pair_contacts_per_grain: 2.0 * contacts / gas_steps as f64 / n as f64,
+        mean_pair_contacts_per_grain: 2.0 * contacts / chunks as f64 / n as f64,
         pair_list_builds: sim.world.resource::<PairList>().builds - builds0,
         pairs: sim.world.resource::<PairList>().i.len(),
         phase_seconds: Phase::ALL.iter().map(|&p| (p.name(), times.get(p))).filter(|p| p.1 > 0.0).collect(),

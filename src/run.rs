@@ -69,11 +69,14 @@ pub fn run_scene(scene: &LoadedScenario, opts: &RunOptions) -> Result<RunSummary
     let n = sim.n_grains as f64;
     let start = Instant::now();
     let mut last_flush = Instant::now();
-    for g in 0..gas_steps {
-        sim.step();
-        if g % 50 == 0 || g + 1 == gas_steps {
+    let mut done = 0;
+    while done < gas_steps {
+        let chunk = (gas_steps - done).min(50);
+        sim.advance(chunk);
+        done += chunk;
+        {
             let rate = sim.steps() as f64 * n / start.elapsed().as_secs_f64().max(1e-9);
-            bar.set_position(g + 1);
+            bar.set_position(done);
             bar.set_message(format!(
                 "t = {:.4} / {:.4} s | {:.3e} particle-steps/s",
                 sim.time_s(),

@@ -208,6 +208,63 @@ fn check(ok: bool, field: &'static str, value: f64, limit: &str) -> Result<(), S
     if ok && value.is_finite() { Ok(()) } else { Err(invalid(field, value, limit)) }
 }
 
+/// Roughness length of a scene [m]: given, or d_p / 30 (physics-notes item 9).
+pub fn roughness_length(s: &Scenario) -> f64 {
+    s.gas.roughness_length_m.unwrap_or(s.grains.diameter_m / 30.0)
+}
+
+fn validate_gas(s: &Scenario) -> Result<(), ScenarioError> {
+    let g = &s.gas;
+    check(
+        g.density_kg_m3 > 0.0 && g.density_kg_m3 <= 2000.0,
+        "gas.density_kg_m3",
+        g.density_kg_m3,
+        "must be in (0, 2000] kg/m^3",
+    )?;
+    check(
+        g.viscosity_pa_s > 0.0 && g.viscosity_pa_s <= 10.0,
+        "gas.viscosity_pa_s",
+        g.viscosity_pa_s,
+        "must be in (0, 10] Pa s",
+    )?;
+    check(
+        g.top_shear_stress_pa >= 0.0 && g.top_shear_stress_pa <= 1000.0,
+        "gas.top_shear_stress_pa",
+        g.top_shear_stress_pa,
+        "must be in [0, 1000] Pa",
+    )?;
+    check(
+        g.turbulence_intensity >= 0.0 && g.turbulence_intensity <= 1.0,
+        "gas.turbulence_intensity",
+        g.turbulence_intensity,
+        "must be in [0, 1]",
+    )?;
+    if g.nx == 0 || g.nx > 4096 {
+        return Err(invalid("gas.nx", g.nx, "must be in [1, 4096] cells"));
+    }
+    if g.ny < 4 || g.ny > 4096 {
+        return Err(invalid("gas.ny", g.ny, "must be in [4, 4096] cells"));
+    }
+    let y0 = roughness_length(s);
+    check(
+        y0 > 0.0 && y0 < 0.1 * s.domain.height_m,
+        "gas.roughness_length_m",
+        y0,
+        "must be in (0, domain.height_m / 10) m",
+    )?;
+    if s.physics.gas == GasModel::LogProfile {
+        return Ok(()); // no grid
+    }
+    let dy = s.domain.height_m / g.ny as f64;
+    check(
+        y0 < 0.1 * dy,
+        "gas.roughness_length_m",
+        y0,
+        &format!("must be in (0, dy/10 = {:.3e}) m, so that the first cell lies in the log layer", 0.1 * dy),
+    )?;
+    Ok(())
+}
+
 /// Checks every field against its allowed range and computes the derived numbers.
 pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
     if s.version != SCENARIO_VERSION {
@@ -248,8 +305,14 @@ pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
         &format!("must be at least 10 diameters = {:.4e} m", 10.0 * g.diameter_m),
     )?;
     let total = g.bed_count as u64 + g.launched_count as u64;
-    if total == 0 || total > 50_000_000 {
-        return Err(invalid("grains.bed_count", g.bed_count, "bed_count + launched_count must be in [1, 5e7]"));
+    // An empty channel (no grains) is a valid scene once there is a gas.
+    let min_grains = if s.physics.gas == GasModel::None { 1 } else { 0 };
+    if total < min_grains || total > 50_000_000 {
+        return Err(invalid(
+            "grains.bed_count",
+            g.bed_count,
+            format!("bed_count + launched_count must be in [{min_grains}, 5e7]"),
+        ));
     }
     check(
         g.launch_height_m > 5.0 * g.diameter_m && g.launch_height_m < d.height_m,
@@ -362,6 +425,12 @@ pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
     )?;
     if p.magnus && p.gas == GasModel::None {
         return Err(invalid("physics.magnus", true, "the Magnus force needs a gas model (physics.gas is None)"));
+    }
+    if p.fluid_torque && p.gas == GasModel::None {
+        return Err(invalid("physics.fluid_torque", true, "the fluid torque needs a gas model (physics.gas is None)"));
+    }
+    if p.gas != GasModel::None {
+        validate_gas(s)?;
     }
     let o = &s.output;
     if o.folder.is_empty() {

@@ -4,7 +4,7 @@
 
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::ScheduleLabel;
-use saltecs_components::scenario::{BottomWall, Rebuild, Scenario};
+use saltecs_components::scenario::{BottomWall, GasModel, Rebuild, Scenario};
 use saltecs_components::*;
 use saltecs_systems as sys;
 
@@ -16,6 +16,8 @@ struct WritebackNow;
 
 pub struct Simulation {
     pub world: World,
+    /// The gas solve, run before each gas step's substeps (absent when the scene has no gas equations).
+    gas: Option<Schedule>,
     substep: Schedule,
     outer: Schedule,
     writeback: Schedule,
@@ -94,13 +96,27 @@ impl Simulation {
         world.insert_resource(NeighbourState { max_disp2_m2: 0.0, force_rebuild: true });
         world.insert_resource(SampleClock { interval_s: s.output.sample_interval_s, next_s: 0.0 });
 
+        let model = s.physics.gas;
+        if model != GasModel::None {
+            world.insert_resource(gas_params(scene));
+        }
+        let gas = sys::gas_schedule(model);
+        if gas.is_some() {
+            world.insert_resource(gas_field(scene));
+            world.insert_resource(sys::fluid::DragLinearisation::default());
+            world.insert_resource(CouplingLedger::default());
+        }
+        let mut substep = sys::substep_schedule();
+        sys::add_fluid_forces(&mut substep, model);
+
         let mut setup = sys::setup_schedule();
         pool.install(|| setup.run(&mut world));
         let mut writeback = Schedule::new(WritebackNow);
         writeback.add_systems(sys::writeback::write_back);
         Ok(Simulation {
             world,
-            substep: sys::substep_schedule(),
+            gas,
+            substep,
             outer: sys::outer_schedule(),
             writeback,
             pool,
@@ -119,14 +135,25 @@ impl Simulation {
         &mut self.substep
     }
 
-    /// One gas step: `substeps` particle steps, then the outer schedule.
+    /// One gas step: the gas solve, `substeps` particle steps, then the outer schedule.
     pub fn step(&mut self) {
-        let Simulation { world, substep, outer, pool, substeps, .. } = self;
+        self.advance(1);
+    }
+
+    /// `n` gas steps. Entering the thread pool costs tens of microseconds (a
+    /// hand-over to a worker thread), so it is entered once for all of them.
+    pub fn advance(&mut self, n: u64) {
+        let Simulation { world, gas, substep, outer, pool, substeps, .. } = self;
         pool.install(|| {
-            for _ in 0..*substeps {
-                substep.run(world);
+            for _ in 0..n {
+                if let Some(gas) = gas.as_mut() {
+                    gas.run(world);
+                }
+                for _ in 0..*substeps {
+                    substep.run(world);
+                }
+                outer.run(world);
             }
-            outer.run(world);
         });
     }
 
@@ -160,16 +187,70 @@ impl Simulation {
         out
     }
 
-    /// The names of the scheduled systems: (particle step, gas step).
-    pub fn scheduled_systems(&mut self) -> (Vec<String>, Vec<String>) {
+    /// The names of every scheduled system: the gas solve, the particle step
+    /// and the rest of the gas step, in that order.
+    pub fn scheduled_systems(&mut self) -> Vec<String> {
+        let mut names = Vec::new();
+        if let Some(g) = &mut self.gas {
+            g.initialize(&mut self.world).expect("gas schedule builds");
+            names.extend(sys::system_names(g));
+        }
         self.substep.initialize(&mut self.world).expect("particle-step schedule builds");
         self.outer.initialize(&mut self.world).expect("gas-step schedule builds");
-        (sys::system_names(&self.substep), sys::system_names(&self.outer))
+        names.extend(sys::system_names(&self.substep));
+        names.extend(sys::system_names(&self.outer));
+        names
     }
 
     /// Total kinetic energy, translational and rotational [J].
     pub fn kinetic_energy_j(&self) -> f64 {
         kinetic_energy(self.world.resource::<GrainStore>())
+    }
+}
+
+/// Gas parameters of a scene with a gas model.
+pub fn gas_params(scene: &LoadedScenario) -> GasParams {
+    let s = &scene.scenario;
+    GasParams {
+        model: s.physics.gas,
+        rho_kg_m3: s.gas.density_kg_m3,
+        mu_pa_s: s.gas.viscosity_pa_s,
+        tau_top_pa: s.gas.top_shear_stress_pa,
+        u_star_m_s: (s.gas.top_shear_stress_pa / s.gas.density_kg_m3).sqrt(),
+        y0_m: crate::scenario::roughness_length(s),
+        magnus: s.physics.magnus,
+        fluid_torque: s.physics.fluid_torque,
+        dt_s: s.time.particle_step_s * s.time.substeps_per_gas_step as f64,
+        depth_m: s.grains.diameter_m,
+        grain_diameter_m: s.grains.diameter_m,
+    }
+}
+
+/// The initial gas field: the log profile `(u*/kappa) ln(y/y0)` at every cell centre (Sec. 3).
+pub fn gas_field(scene: &LoadedScenario) -> GasField {
+    let s = &scene.scenario;
+    let g = gas_params(scene);
+    let nx = if s.physics.gas == GasModel::Column { 1 } else { s.gas.nx as usize };
+    let ny = s.gas.ny as usize;
+    let dy = s.domain.height_m / ny as f64;
+    let n = nx * ny;
+    let mut u = vec![0.0; n];
+    for j in 0..ny {
+        let (uj, _) = sys::fluid::log_wind(&g, (j as f64 + 0.5) * dy);
+        u[j * nx..(j + 1) * nx].iter_mut().for_each(|x| *x = uj);
+    }
+    GasField {
+        nx,
+        ny,
+        dx_m: s.domain.width_m / nx as f64,
+        dy_m: dy,
+        u,
+        v: vec![0.0; n],
+        mu_t: vec![0.0; n],
+        alpha: vec![1.0; n],
+        drag_coef: vec![0.0; n],
+        drag_coef_up: vec![DVec2::ZERO; n],
+        magnus_reaction: vec![DVec2::ZERO; n],
     }
 }
 

@@ -43,9 +43,7 @@ fn grains_wrap_across_the_seam() {
     let mut s = base_scenario();
     s.domain.width_m = 0.004;
     let mut sim = sim(s, &[grain(0, 0.0039, 0.005, 1.0, 0.0), grain(1, 0.0001, 0.006, -1.0, 0.0)], 1);
-    for _ in 0..100 {
-        sim.step(); // 2e-4 s: 0.2 mm at 1 m/s
-    }
+    sim.advance(100); // 2e-4 s: 0.2 mm at 1 m/s
     let g = sim.snapshot();
     assert!((g[0].pos.x - 0.0001).abs() < 1e-9, "grain 0 at {}", g[0].pos.x);
     assert!((g[1].pos.x - 0.0039).abs() < 1e-9, "grain 1 at {}", g[1].pos.x);
@@ -74,9 +72,7 @@ fn final_state_is_bit_identical_for_one_two_and_three_threads() {
     let grains = saltecs::init::initial_state(&scene.scenario, &scene.base_dir).unwrap();
     let run = |threads: usize| {
         let mut sim = saltecs::sim::Simulation::new(&scene, &grains, threads).unwrap();
-        for _ in 0..2000 {
-            sim.step();
-        }
+        sim.advance(2000);
         let builds = sim.world.resource::<saltecs::components::PairList>().builds;
         (state_hash(&sim.snapshot()), builds)
     };

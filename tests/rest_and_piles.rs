@@ -21,13 +21,9 @@ fn grain_in_the_hollow_between_two_wall_grains_does_not_creep() {
     let ytop = R + (D * D - half * half).sqrt();
     let grains = [grain(0, xl, R, 0.0, 0.0), grain(1, xr, R, 0.0, 0.0), grain(2, 0.005, ytop, 0.0, 0.0)];
     let mut sim = sim(s, &grains, 1);
-    for _ in 0..200 {
-        sim.step(); // 2e4 steps (0.04 s) to settle
-    }
+    sim.advance(200); // 2e4 steps (0.04 s) to settle
     let before = sim.snapshot();
-    for _ in 0..1000 {
-        sim.step(); // 1e5 steps
-    }
+    sim.advance(1000); // 1e5 steps
     let after = sim.snapshot();
     for (a, b) in before.iter().zip(&after) {
         let moved = a.pos.distance(b.pos);

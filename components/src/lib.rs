@@ -3,10 +3,12 @@
 //!
 //! Units are SI throughout and stated in every doc comment.
 
+pub mod gas;
 pub mod grain;
 pub mod resources;
 pub mod scenario;
 
+pub use gas::*;
 pub use grain::*;
 pub use resources::*;
 

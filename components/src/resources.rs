@@ -74,6 +74,11 @@ pub struct GrainStore {
     pub contacts: Vec<u16>,
     /// Position at the last neighbour build [m].
     pub pos_at_build: Vec<DVec2>,
+    /// Fluid force (drag and Magnus) on the grain, frozen over a gas step [N]
+    /// (empty without a gridded gas model).
+    pub fluid_force: Vec<DVec2>,
+    /// Fluid torque Eq. (15), frozen over a gas step [N m] (empty without a gridded gas model).
+    pub fluid_torque: Vec<f64>,
 }
 
 impl GrainStore {

@@ -29,6 +29,9 @@ pub struct Scenario {
     pub physics: Physics,
     #[serde(default)]
     pub neighbour: Neighbour,
+    /// The gas and its grid (used when `physics.gas` is not `None`).
+    #[serde(default)]
+    pub gas: Gas,
     pub output: Output,
 }
 
@@ -145,6 +148,9 @@ pub struct Physics {
     /// Magnus force Eq. (10) (default: false; needs a gas model).
     #[serde(default)]
     pub magnus: bool,
+    /// Fluid torque Eq. (15) (default: false; needs a gas model).
+    #[serde(default)]
+    pub fluid_torque: bool,
 }
 
 fn default_gravity() -> f64 {
@@ -153,16 +159,81 @@ fn default_gravity() -> f64 {
 
 impl Default for Physics {
     fn default() -> Self {
-        Physics { gravity_m_s2: default_gravity(), gas: GasModel::None, magnus: false }
+        Physics { gravity_m_s2: default_gravity(), gas: GasModel::None, magnus: false, fluid_torque: false }
     }
 }
 
-/// Which gas model runs. Only `None` exists so far.
+/// Which gas model runs; only the chosen one is scheduled.
 #[derive(Serialize, Deserialize, Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum GasModel {
     /// Still air: no gas systems are scheduled.
     #[default]
     None,
+    /// Prescribed wind `u = (u*/kappa) ln(y/y0)`, one-way: grains feel it, it feels nothing.
+    LogProfile,
+    /// Horizontally averaged column (one cell per row): `d(alpha rho u)/dt = d(tau)/dy - f_drag,x`
+    /// with a mixing-length stress and the shear stress at the top; two-way.
+    Column,
+}
+
+/// The gas: properties, forcing and grid.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Gas {
+    /// Density rho_f [kg/m^3] (paper: 1.2).
+    #[serde(default = "default_rho_f")]
+    pub density_kg_m3: f64,
+    /// Dynamic viscosity mu_f [Pa s] (paper: 1.785e-5).
+    #[serde(default = "default_mu_f")]
+    pub viscosity_pa_s: f64,
+    /// Constant shear stress on the top boundary [Pa] (paper: 14.7); sets u* = sqrt(tau / rho).
+    #[serde(default = "default_tau")]
+    pub top_shear_stress_pa: f64,
+    /// Roughness length y0 of the log profile [m] (default: d_p / 30).
+    #[serde(default)]
+    pub roughness_length_m: Option<f64>,
+    /// Cells along x (paper: 75; `Column` uses one).
+    #[serde(default = "default_nx")]
+    pub nx: u32,
+    /// Cells along y (paper: 100, Case 3: 125).
+    #[serde(default = "default_ny")]
+    pub ny: u32,
+    /// Initial turbulence intensity, dimensionless (paper: 0.037).
+    #[serde(default = "default_ti")]
+    pub turbulence_intensity: f64,
+}
+
+fn default_rho_f() -> f64 {
+    1.2
+}
+fn default_mu_f() -> f64 {
+    1.785e-5
+}
+fn default_tau() -> f64 {
+    14.7
+}
+fn default_nx() -> u32 {
+    75
+}
+fn default_ny() -> u32 {
+    100
+}
+fn default_ti() -> f64 {
+    0.037
+}
+
+impl Default for Gas {
+    fn default() -> Self {
+        Gas {
+            density_kg_m3: default_rho_f(),
+            viscosity_pa_s: default_mu_f(),
+            top_shear_stress_pa: default_tau(),
+            roughness_length_m: None,
+            nx: default_nx(),
+            ny: default_ny(),
+            turbulence_intensity: default_ti(),
+        }
+    }
 }
 
 /// Neighbour search.

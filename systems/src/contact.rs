@@ -270,6 +270,7 @@ mod tests {
             wall_shear: vec![0.0],
             contacts: vec![0],
             pos_at_build: vec![DVec2::ZERO],
+            ..Default::default()
         };
         let (n, ov) = wall_kernel(&mut s, &p);
         assert_eq!(n, 1);

@@ -11,6 +11,8 @@
 //! and is what LAMMPS (`nve/sphere`) uses, so the two can be compared step for step.
 
 pub mod contact;
+pub mod fluid;
+pub mod gas_column;
 pub mod integrate;
 pub mod neighbour;
 pub mod schedule;

@@ -41,6 +41,9 @@ impl CellGrid {
 
 /// Applies the permutation `perm` (new index -> old index) to a slice.
 fn permute<T: Copy>(v: &mut Vec<T>, perm: &[u32]) {
+    if v.is_empty() {
+        return; // an optional array (e.g. fluid forces without gas)
+    }
     let out: Vec<T> = perm.iter().map(|&o| v[o as usize]).collect();
     *v = out;
 }
@@ -52,30 +55,34 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     let n = store.len();
     let r_max = store.radius.iter().cloned().fold(0.0, f64::max);
     let grid = CellGrid::new(p.width_m, p.height_m, r_max, p.skin_m);
-    let ncell = grid.nx * grid.ny;
 
-    // Counting sort by cell (stable: grains keep their order within a cell).
-    let cells: Vec<u32> = store
-        .pos
-        .iter()
-        .map(|&x| {
-            let (cx, cy) = grid.cell_of(x);
-            (cy * grid.nx + cx) as u32
-        })
-        .collect();
-    let mut cell_start = vec![0u32; ncell + 1];
-    for &c in &cells {
-        cell_start[c as usize + 1] += 1;
+    // Sort by cell, stable (grains keep their order within a cell, and a bed
+    // that barely moved is nearly sorted already, which the sort exploits).
+    // Only occupied cells are stored, so a tall, mostly empty domain costs nothing.
+    let key_of = |x: DVec2| {
+        let (cx, cy) = grid.cell_of(x);
+        cy as u64 * grid.nx as u64 + cx as u64
+    };
+    let old_keys: Vec<u64> = store.pos.iter().map(|&x| key_of(x)).collect();
+    let mut perm: Vec<u32> = (0..n as u32).collect();
+    perm.sort_by_key(|&k| old_keys[k as usize]);
+    let keys: Vec<u64> = perm.iter().map(|&o| old_keys[o as usize]).collect();
+    // Occupied cells: their keys and where their grains start.
+    let mut occ_key: Vec<u64> = Vec::new();
+    let mut occ_start: Vec<u32> = Vec::new();
+    for (k, &key) in keys.iter().enumerate() {
+        if occ_key.last() != Some(&key) {
+            occ_key.push(key);
+            occ_start.push(k as u32);
+        }
     }
-    for c in 0..ncell {
-        cell_start[c + 1] += cell_start[c];
-    }
-    let mut fill = cell_start.clone();
-    let mut perm = vec![0u32; n];
-    for (old, &c) in cells.iter().enumerate() {
-        perm[fill[c as usize] as usize] = old as u32;
-        fill[c as usize] += 1;
-    }
+    occ_start.push(n as u32);
+    let range_of = |key: u64| -> (usize, usize) {
+        match occ_key.binary_search(&key) {
+            Ok(o) => (occ_start[o] as usize, occ_start[o + 1] as usize),
+            Err(_) => (0, 0),
+        }
+    };
     let GrainStore {
         entity,
         id,
@@ -91,6 +98,8 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
         wall_shear,
         contacts,
         pos_at_build,
+        fluid_force,
+        fluid_torque,
     } = store;
     permute(entity, &perm);
     permute(id, &perm);
@@ -105,6 +114,8 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     permute(torque, &perm);
     permute(wall_shear, &perm);
     permute(contacts, &perm);
+    permute(fluid_force, &perm);
+    permute(fluid_torque, &perm);
     pos_at_build.clone_from(pos);
 
     // Pairs: own cell (later grains only) and the forward half of the 8 neighbours.
@@ -113,12 +124,26 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     let mut new = PairList { builds: old.builds + 1, ..Default::default() };
     new.first.reserve(n + 1);
     new.first.push(0);
-    let cell_of_sorted = |k: usize| {
-        let c = cells[perm[k] as usize] as usize;
-        (c % grid.nx, c / grid.nx)
-    };
+    let mut o = 0; // occupied cell of grain a
+    let mut stencil = [(0usize, 0usize); 4];
     for a in 0..n {
-        let (cx, cy) = cell_of_sorted(a);
+        if a == 0 || keys[a] != keys[a - 1] {
+            if a > 0 {
+                o += 1;
+            }
+            // The forward half of the 8 neighbours: east, and the three above.
+            let key = keys[a];
+            let (cx, cy) = ((key % grid.nx as u64) as usize, (key / grid.nx as u64) as usize);
+            let east = (cx + 1) % grid.nx;
+            let west = (cx + grid.nx - 1) % grid.nx;
+            let row = |y: usize, x: usize| y as u64 * grid.nx as u64 + x as u64;
+            stencil = [range_of(row(cy, east)), (0, 0), (0, 0), (0, 0)];
+            if cy + 1 < grid.ny {
+                stencil[1] = range_of(row(cy + 1, west));
+                stencil[2] = range_of(row(cy + 1, cx));
+                stencil[3] = range_of(row(cy + 1, east));
+            }
+        }
         let (pa, ra) = (pos[a], radius[a]);
         let mut consider = |b: usize| {
             let mut d = pos[b] - pa;
@@ -133,25 +158,12 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
                 new.j.push(b as u32);
             }
         };
-        let own = cy * grid.nx + cx;
-        for b in (a + 1)..cell_start[own + 1] as usize {
+        for b in (a + 1)..occ_start[o + 1] as usize {
             consider(b);
         }
-        let east = (cx + 1) % grid.nx;
-        let west = (cx + grid.nx - 1) % grid.nx;
-        let mut stencil = [usize::MAX; 4];
-        stencil[0] = cy * grid.nx + east;
-        if cy + 1 < grid.ny {
-            let up = (cy + 1) * grid.nx;
-            stencil[1] = up + west;
-            stencil[2] = up + cx;
-            stencil[3] = up + east;
-        }
-        for &c in &stencil {
-            if c != usize::MAX {
-                for b in cell_start[c] as usize..cell_start[c + 1] as usize {
-                    consider(b);
-                }
+        for &(lo, hi) in &stencil {
+            for b in lo..hi {
+                consider(b);
             }
         }
         new.first.push(new.i.len() as u32);
@@ -249,6 +261,7 @@ mod tests {
             wall_shear: vec![0.0; n],
             contacts: vec![0; n],
             pos_at_build: pos.to_vec(),
+            ..Default::default()
         }
     }
 

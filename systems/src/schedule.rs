@@ -8,11 +8,17 @@
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::{ScheduleLabel, SingleThreadedExecutor};
 
-use crate::{contact, integrate, neighbour, writeback};
+use saltecs_components::scenario::GasModel;
+
+use crate::{contact, fluid, gas_column, integrate, neighbour, writeback};
 
 /// Label of the particle-step schedule.
 #[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
 pub struct Substep;
+
+/// Label of the gas solve, run before each gas step's particle substeps.
+#[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
+pub struct GasStep;
 
 /// Label of the gas-step schedule, run after its particle substeps.
 #[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
@@ -107,5 +113,32 @@ pub fn system_names(schedule: &Schedule) -> Vec<String> {
     match schedule.systems() {
         Ok(it) => it.map(|(_, s)| s.name().to_string()).collect(),
         Err(_) => Vec::new(),
+    }
+}
+
+/// The gas solve of a gridded gas model (couple, solve, couple), or `None`
+/// when the model has no gas equations (`None`, `LogProfile`): then no gas
+/// system exists at all.
+pub fn gas_schedule(model: GasModel) -> Option<Schedule> {
+    let solve = match model {
+        GasModel::None | GasModel::LogProfile => return None,
+        GasModel::Column => gas_column::column_solve,
+    };
+    let mut s = Schedule::new(GasStep);
+    s.set_executor(SingleThreadedExecutor::new());
+    s.add_systems((fluid::couple_prepare, solve, fluid::couple_finish).chain().in_set(OuterSet::Gas));
+    Some(s)
+}
+
+/// Adds the fluid forces of a gas model to the particle step (nothing for `None`).
+pub fn add_fluid_forces(substep: &mut Schedule, model: GasModel) {
+    match model {
+        GasModel::None => {}
+        GasModel::LogProfile => {
+            substep.add_systems(fluid::log_profile_forces.in_set(SubstepSet::FluidForces));
+        }
+        GasModel::Column => {
+            substep.add_systems(fluid::apply_fluid_forces.in_set(SubstepSet::FluidForces));
+        }
     }
 }

@@ -53,8 +53,9 @@ pub fn base_scenario() -> Scenario {
             duration_s: 1.0,
             allow_above_tsuji_limit: false,
         },
-        physics: Physics { gravity_m_s2: 0.0, gas: GasModel::None, magnus: false },
+        physics: Physics { gravity_m_s2: 0.0, gas: GasModel::None, magnus: false, fluid_torque: false },
         neighbour: Neighbour::default(),
+        gas: Gas::default(),
         output: Output { folder: "out/test".into(), sample_interval_s: 1.0 },
     }
 }

@@ -1,0 +1,240 @@
+//! Fluid forces on grains and their reaction on the gas: Di Felice drag
+//! Eqs. (7)-(9), Magnus force Eq. (10), fluid torque Eq. (15).
+//!
+//! 2D conventions: spin and curl are scalars about z; `curl = dv/dx - du/dy`
+//! and `a x (u, v) = a (-v, u)` for a scalar `a` along z.
+//!
+//! Gridded gas models couple the phases exactly: at the start of a gas step
+//! each grain's drag is linearised, `F = beta (u_f - u_p)` with `beta` from
+//! the current slip; the gas is advanced with that drag treated implicitly
+//! (stable inside the packed bed, where `beta dt / (alpha rho dV)` is huge);
+//! each grain then receives `beta (u_f^{n+1} - u_p)` from its cell, frozen for
+//! the gas step's particle substeps. The gas loses exactly what the grains
+//! gain, to round-off ([`CouplingLedger`]).
+
+use std::f64::consts::PI;
+
+use bevy_ecs::prelude::*;
+use glam::DVec2;
+use saltecs_components::*;
+
+/// Di Felice exponent `chi = 3.7 - 0.65 exp(-(1.5 - log10 Re)^2 / 2)` (physics-notes item 4).
+#[inline]
+pub fn di_felice_chi(re: f64) -> f64 {
+    if re <= 0.0 {
+        return 3.7;
+    }
+    let l = 1.5 - re.log10();
+    3.7 - 0.65 * (-0.5 * l * l).exp()
+}
+
+/// Drag coefficient `beta` such that `F_drag = beta (u_f - u_p)` [kg/s], Eqs. (7)-(9):
+/// `beta = (C_d0 / 8) pi d^2 rho alpha^(2 - chi) |w|` with `C_d0 = (0.63 + 4.8 / sqrt(Re))^2`,
+/// `Re = alpha rho d |w| / mu`. Written as `C_d0 |w| = (0.63 sqrt|w| + 4.8 sqrt(mu/(alpha rho d)))^2`
+/// so that it stays finite (Stokes) as the slip `|w|` goes to zero.
+#[inline]
+pub fn drag_beta(d: f64, rho: f64, mu: f64, alpha: f64, slip: f64) -> f64 {
+    let re = alpha * rho * d * slip / mu;
+    let cd_w = (0.63 * slip.sqrt() + 4.8 * (mu / (alpha * rho * d)).sqrt()).powi(2);
+    cd_w / 8.0 * PI * d * d * rho * alpha.powf(2.0 - di_felice_chi(re))
+}
+
+/// Magnus force Eq. (10): `(pi/8) d^3 rho [(curl/2 - omega) z] x (u_f - u_p)` [N].
+#[inline]
+pub fn magnus_force(d: f64, rho: f64, curl: f64, omega: f64, slip: DVec2) -> DVec2 {
+    let a = PI / 8.0 * d * d * d * rho * (0.5 * curl - omega);
+    DVec2::new(-a * slip.y, a * slip.x)
+}
+
+/// Fluid torque Eq. (15): `pi mu d^3 (curl/2 - omega)` [N m].
+#[inline]
+pub fn fluid_torque(d: f64, mu: f64, curl: f64, omega: f64) -> f64 {
+    PI * mu * d * d * d * (0.5 * curl - omega)
+}
+
+/// The prescribed log wind `(u*/kappa) ln(y/y0)` (zero below y0) and its curl `-du/dy`.
+#[inline]
+pub fn log_wind(g: &GasParams, y: f64) -> (f64, f64) {
+    if y <= g.y0_m || g.u_star_m_s == 0.0 {
+        (0.0, 0.0)
+    } else {
+        (g.u_star_m_s / KAPPA * (y / g.y0_m).ln(), -g.u_star_m_s / (KAPPA * y))
+    }
+}
+
+/// System (FluidForces, `LogProfile`): drag, Magnus and torque from the
+/// prescribed wind at each grain's exact height, every particle step. One-way:
+/// nothing goes back to the gas.
+pub fn log_profile_forces(mut store: ResMut<GrainStore>, gas: Res<GasParams>, mut times: ResMut<PhaseTimes>) {
+    let t0 = std::time::Instant::now();
+    let d = gas.grain_diameter_m;
+    let GrainStore { pos, vel, omega, inv_mass, force, torque, .. } = &mut *store;
+    for k in 0..pos.len() {
+        if inv_mass[k] == 0.0 {
+            continue;
+        }
+        let (u, curl) = log_wind(&gas, pos[k].y);
+        let slip = DVec2::new(u, 0.0) - vel[k];
+        let mut f = drag_beta(d, gas.rho_kg_m3, gas.mu_pa_s, 1.0, slip.length()) * slip;
+        if gas.magnus {
+            f += magnus_force(d, gas.rho_kg_m3, curl, omega[k], slip);
+        }
+        force[k] += f;
+        if gas.fluid_torque {
+            torque[k] += fluid_torque(d, gas.mu_pa_s, curl, omega[k]);
+        }
+    }
+    times.add(Phase::Coupling, t0);
+}
+
+/// Per-grain drag linearisation of one gas step.
+#[derive(Resource, Clone, Debug, Default)]
+pub struct DragLinearisation {
+    /// Gas cell of each grain (store order at the start of the gas step).
+    pub cell: Vec<u32>,
+    /// Drag coefficient beta [kg/s].
+    pub beta: Vec<f64>,
+    /// Magnus force, explicit [N].
+    pub magnus: Vec<DVec2>,
+}
+
+/// System (Gas, before the solve): void fraction Eq. (4) per cell, each
+/// grain's drag coefficient from its slip against its cell's gas, the
+/// Magnus force (explicit), and their sums per cell for the implicit solve.
+pub fn couple_prepare(
+    store: Res<GrainStore>,
+    gas: Res<GasParams>,
+    mut field: ResMut<GasField>,
+    mut lin: ResMut<DragLinearisation>,
+    mut times: ResMut<PhaseTimes>,
+) {
+    let t0 = std::time::Instant::now();
+    let f = &mut *field;
+    let n = store.len();
+    let dv = f.cell_volume(gas.depth_m);
+    let d = gas.grain_diameter_m;
+    lin.cell.resize(n, 0);
+    lin.beta.resize(n, 0.0);
+    lin.magnus.resize(n, DVec2::ZERO);
+    f.alpha.iter_mut().for_each(|a| *a = 1.0);
+    for k in 0..n {
+        let c = f.cell_of(store.pos[k]);
+        lin.cell[k] = c as u32;
+        let r = store.radius[k];
+        f.alpha[c] -= 4.0 / 3.0 * PI * r * r * r / dv;
+    }
+    // A cell more than 95% full of grain volume (possible with overlaps or
+    // very small cells) is held at 5% gas, so that the gas equations keep a mass.
+    f.alpha.iter_mut().for_each(|a| *a = a.max(0.05));
+    f.drag_coef.iter_mut().for_each(|x| *x = 0.0);
+    f.drag_coef_up.iter_mut().for_each(|x| *x = DVec2::ZERO);
+    f.magnus_reaction.iter_mut().for_each(|x| *x = DVec2::ZERO);
+    let curl = gas.magnus.then(|| curl_field(f));
+    for k in 0..n {
+        let c = lin.cell[k] as usize;
+        if store.inv_mass[k] == 0.0 {
+            lin.beta[k] = 0.0;
+            lin.magnus[k] = DVec2::ZERO;
+            continue;
+        }
+        let slip = DVec2::new(f.u[c], f.v[c]) - store.vel[k];
+        let beta = drag_beta(d, gas.rho_kg_m3, gas.mu_pa_s, f.alpha[c], slip.length());
+        lin.beta[k] = beta;
+        f.drag_coef[c] += beta / dv;
+        f.drag_coef_up[c] += beta * store.vel[k] / dv;
+        lin.magnus[k] = match &curl {
+            Some(cu) => magnus_force(d, gas.rho_kg_m3, cu[c], store.omega[k], slip),
+            None => DVec2::ZERO,
+        };
+        f.magnus_reaction[c] -= lin.magnus[k] / dv;
+    }
+    times.add(Phase::Coupling, t0);
+}
+
+/// Curl `dv/dx - du/dy` at cell centres (central differences, periodic in x,
+/// one-sided at the bottom and top rows).
+pub fn curl_field(f: &GasField) -> Vec<f64> {
+    let (nx, ny) = (f.nx, f.ny);
+    let mut out = vec![0.0; nx * ny];
+    for j in 0..ny {
+        for i in 0..nx {
+            let c = j * nx + i;
+            let dvdx = if nx > 1 {
+                let (e, w) = (j * nx + (i + 1) % nx, j * nx + (i + nx - 1) % nx);
+                (f.v[e] - f.v[w]) / (2.0 * f.dx_m)
+            } else {
+                0.0
+            };
+            let dudy = if ny == 1 {
+                0.0
+            } else if j == 0 {
+                (f.u[c + nx] - f.u[c]) / f.dy_m
+            } else if j == ny - 1 {
+                (f.u[c] - f.u[c - nx]) / f.dy_m
+            } else {
+                (f.u[c + nx] - f.u[c - nx]) / (2.0 * f.dy_m)
+            };
+            out[c] = dvdx - dudy;
+        }
+    }
+    out
+}
+
+/// System (Gas, after the solve): each grain's fluid force from the new gas
+/// velocity of its cell, frozen for this gas step, and the momentum the gas
+/// lost, for the ledger.
+pub fn couple_finish(
+    mut store: ResMut<GrainStore>,
+    gas: Res<GasParams>,
+    field: Res<GasField>,
+    lin: Res<DragLinearisation>,
+    mut ledger: ResMut<CouplingLedger>,
+    mut times: ResMut<PhaseTimes>,
+) {
+    let t0 = std::time::Instant::now();
+    let n = store.len();
+    let d = gas.grain_diameter_m;
+    let curl = gas.fluid_torque.then(|| curl_field(&field));
+    let GrainStore { vel, omega, fluid_force, fluid_torque: ftq, .. } = &mut *store;
+    fluid_force.resize(n, DVec2::ZERO);
+    ftq.resize(n, 0.0);
+    for k in 0..n {
+        let c = lin.cell[k] as usize;
+        let uf = DVec2::new(field.u[c], field.v[c]);
+        fluid_force[k] = lin.beta[k] * (uf - vel[k]) + lin.magnus[k];
+        ftq[k] = match &curl {
+            Some(cu) if lin.beta[k] > 0.0 => fluid_torque(d, gas.mu_pa_s, cu[c], omega[k]),
+            _ => 0.0,
+        };
+    }
+    // What the gas lost in the step: the implicit drag sum at the new velocity
+    // plus the explicit Magnus reaction.
+    let dv = field.cell_volume(gas.depth_m);
+    let mut loss = DVec2::ZERO;
+    for c in 0..field.u.len() {
+        let uf = DVec2::new(field.u[c], field.v[c]);
+        loss += (field.drag_coef[c] * uf - field.drag_coef_up[c] - field.magnus_reaction[c]) * dv * gas.dt_s;
+    }
+    *ledger = CouplingLedger { gas_loss_n_s: loss, grain_gain_n_s: DVec2::ZERO };
+    times.add(Phase::Coupling, t0);
+}
+
+/// System (FluidForces, gridded gas): adds the frozen fluid force and torque
+/// and books the impulse the grains received.
+pub fn apply_fluid_forces(
+    mut store: ResMut<GrainStore>,
+    params: Res<DemParams>,
+    mut ledger: ResMut<CouplingLedger>,
+    mut times: ResMut<PhaseTimes>,
+) {
+    let t0 = std::time::Instant::now();
+    let GrainStore { force, torque, fluid_force, fluid_torque, .. } = &mut *store;
+    let mut gain = DVec2::ZERO;
+    for k in 0..fluid_force.len() {
+        force[k] += fluid_force[k];
+        torque[k] += fluid_torque[k];
+        gain += fluid_force[k];
+    }
+    ledger.grain_gain_n_s += gain * params.dt_s;
+    times.add(Phase::Coupling, t0);
+}

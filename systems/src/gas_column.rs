@@ -1,0 +1,102 @@
+//! The `Column` gas model: one column of cells, horizontally averaged,
+//! as in most saltation codes (Anderson & Haff; Kok & Renno's COMSALT):
+//!
+//! `alpha rho du/dt = d(alpha tau)/dy - (f_drag,x - Magnus reaction)`,
+//! `tau = (mu + rho l^2 |du/dy|) du/dy` with the mixing length `l = kappa y`,
+//! the shear stress `tau_top` at the top, and at the wall the rough log law
+//! `tau_w = rho (kappa u_1 / ln(y_1/y0))^2` in the first cell (a wall
+//! function: the viscous sublayer, 4 um thick at u* = 3.5 m/s, is far
+//! thinner than a cell). Implicit Euler with the turbulent viscosity and the
+//! wall coefficient from the old velocity, and the grains' drag implicit, so
+//! the step is stable at any dt_f; one tridiagonal solve per gas step.
+//!
+//! The column carries horizontal momentum only: the vertical drag on grains
+//! has no reaction in this model.
+
+use bevy_ecs::prelude::*;
+use saltecs_components::*;
+
+/// Thomas algorithm for `a_j x_{j-1} + b_j x_j + c_j x_{j+1} = r_j` (a_0 = c_{n-1} = 0).
+pub fn solve_tridiagonal(a: &[f64], b: &[f64], c: &[f64], r: &mut [f64]) {
+    let n = b.len();
+    let mut cp = vec![0.0; n];
+    let mut m = b[0];
+    cp[0] = c[0] / m;
+    r[0] /= m;
+    for j in 1..n {
+        m = b[j] - a[j] * cp[j - 1];
+        cp[j] = c[j] / m;
+        r[j] = (r[j] - a[j] * r[j - 1]) / m;
+    }
+    for j in (0..n - 1).rev() {
+        r[j] -= cp[j] * r[j + 1];
+    }
+}
+
+/// Mixing-length turbulent viscosity `rho (kappa y)^2 |du/dy|` at the faces between cells.
+fn face_viscosity(g: &GasParams, f: &GasField, jf: usize) -> f64 {
+    let y = jf as f64 * f.dy_m;
+    let dudy = (f.u[jf] - f.u[jf - 1]) / f.dy_m;
+    g.mu_pa_s + g.rho_kg_m3 * (KAPPA * y).powi(2) * dudy.abs()
+}
+
+/// Wall-function coefficient: `tau_w = c_w u_1` [Pa s/m].
+pub fn wall_coefficient(g: &GasParams, f: &GasField) -> f64 {
+    let y1 = 0.5 * f.dy_m;
+    let ln = (y1 / g.y0_m).ln().max(1.0);
+    g.rho_kg_m3 * (KAPPA / ln).powi(2) * f.u[0].abs()
+}
+
+/// One implicit gas step of the column.
+pub fn column_step(g: &GasParams, f: &mut GasField) {
+    let ny = f.ny;
+    let (dy, dt, rho) = (f.dy_m, g.dt_s, g.rho_kg_m3);
+    let mut a = vec![0.0; ny];
+    let mut b = vec![0.0; ny];
+    let mut c = vec![0.0; ny];
+    let mut r = vec![0.0; ny];
+    for j in 0..ny {
+        let inertia = f.alpha[j] * rho / dt;
+        b[j] = inertia + f.drag_coef[j];
+        r[j] = inertia * f.u[j] + f.drag_coef_up[j].x + f.magnus_reaction[j].x;
+    }
+    for jf in 1..ny {
+        let alpha_f = 0.5 * (f.alpha[jf - 1] + f.alpha[jf]);
+        let d = alpha_f * face_viscosity(g, f, jf) / (dy * dy);
+        b[jf - 1] += d;
+        c[jf - 1] = -d;
+        b[jf] += d;
+        a[jf] = -d;
+    }
+    b[0] += f.alpha[0] * wall_coefficient(g, f) / dy;
+    r[ny - 1] += g.tau_top_pa / dy;
+    solve_tridiagonal(&a, &b, &c, &mut r);
+    f.u.copy_from_slice(&r);
+    for j in 0..ny {
+        let y = (j as f64 + 0.5) * dy;
+        let dudy = if j + 1 < ny { (f.u[j + 1] - f.u[j]) / dy } else { g.tau_top_pa / (g.mu_pa_s + f.mu_t[j]) };
+        f.mu_t[j] = rho * (KAPPA * y).powi(2) * dudy.abs();
+    }
+}
+
+/// System (Gas): the column's step.
+pub fn column_solve(gas: Res<GasParams>, mut field: ResMut<GasField>, mut times: ResMut<PhaseTimes>) {
+    let t0 = std::time::Instant::now();
+    column_step(&gas, &mut field);
+    times.add(Phase::Gas, t0);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn thomas_solves_a_small_system() {
+        // [2 1 0; 1 3 1; 0 1 2] x = [3, 5, 3] -> x = [1, 1, 1]
+        let mut r = vec![3.0, 5.0, 3.0];
+        solve_tridiagonal(&[0.0, 1.0, 1.0], &[2.0, 3.0, 2.0], &[1.0, 1.0, 0.0], &mut r);
+        for x in r {
+            assert!((x - 1.0).abs() < 1e-14);
+        }
+    }
+}

@@ -1,0 +1,264 @@
+//! The gas phase and its coupling with the grains.
+
+mod common;
+use common::*;
+use saltecs::components::scenario::GasModel;
+use saltecs::components::{CouplingLedger, DVec2, GasField, GasParams, KAPPA};
+use std::f64::consts::PI;
+
+const RHO_F: f64 = 1.2;
+const MU_F: f64 = 1.785e-5;
+
+/// Di Felice drag on an isolated grain (alpha = 1), written out independently
+/// of the engine: `F = (C_d0/8) pi d^2 rho |w| w`, `C_d0 = (0.63 + 4.8/sqrt(Re))^2`.
+fn drag(w: DVec2) -> DVec2 {
+    let s = w.length();
+    if s == 0.0 {
+        return DVec2::ZERO;
+    }
+    let re = RHO_F * D * s / MU_F;
+    let cd = (0.63 + 4.8 / re.sqrt()).powi(2);
+    cd / 8.0 * PI * D * D * RHO_F * s * w
+}
+
+fn gas_scene(model: GasModel, tau: f64) -> saltecs::components::scenario::Scenario {
+    let mut s = base_scenario();
+    s.physics.gas = model;
+    s.gas.top_shear_stress_pa = tau;
+    s
+}
+
+#[test]
+fn terminal_speed_in_still_air_matches_the_di_felice_drag_law() {
+    // The terminal speed solves m g = |F(w)|; bisect it here, then drop a grain.
+    let m = mass();
+    let g = 9.81;
+    let (mut lo, mut hi) = (0.0, 20.0);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if drag(DVec2::new(0.0, mid)).y < m * g { lo = mid } else { hi = mid }
+    }
+    let wt = 0.5 * (lo + hi);
+    assert!(wt > 1.5 && wt < 4.0, "terminal speed {wt} m/s for 0.33 mm sand");
+    let mut s = gas_scene(GasModel::LogProfile, 0.0); // u* = 0: still air
+    s.physics.gravity_m_s2 = g;
+    s.domain.height_m = 12.0;
+    s.time.substeps_per_gas_step = 100;
+    let mut sim = sim(s, &[grain(0, 0.005, 11.9, 0.0, 0.0)], 1);
+    // 2.5 s, eight relaxation times w_t / g.
+    sim.advance(12_500);
+    let v = sim.snapshot()[0].vel;
+    assert!((-v.y / wt - 1.0).abs() < 1e-3, "fell at {} m/s, terminal speed {wt} m/s", -v.y);
+    assert!(v.x.abs() < 1e-12);
+}
+
+#[test]
+fn trajectory_in_the_log_wind_matches_an_independent_ode_integration() {
+    // A grain launched at (1, 2) m/s from 2 mm into the paper's wind (u* = 3.5 m/s),
+    // with Magnus force and fluid torque, for 0.08 s; the reference integrates
+    // m dv/dt = m g + F_drag + F_Magnus, I dw/dt = T_f with RK4 at dt/10.
+    let u_star = (14.7f64 / RHO_F).sqrt();
+    let y0 = D / 30.0;
+    let wind = |y: f64| if y > y0 { (u_star / KAPPA * (y / y0).ln(), -u_star / (KAPPA * y)) } else { (0.0, 0.0) };
+    let m = mass();
+    let inertia = m * D * D / 10.0;
+    let deriv = |s: [f64; 5]| -> [f64; 5] {
+        let (x, y, u, v, w) = (s[0], s[1], s[2], s[3], s[4]);
+        let _ = x;
+        let (uf, curl) = wind(y);
+        let slip = DVec2::new(uf - u, -v);
+        let a = PI / 8.0 * D.powi(3) * RHO_F * (0.5 * curl - w);
+        let f = drag(slip) + DVec2::new(-a * slip.y, a * slip.x);
+        let tq = PI * MU_F * D.powi(3) * (0.5 * curl - w);
+        [u, v, f.x / m, f.y / m - 9.81, tq / inertia]
+    };
+    let mut st = [0.005, 0.002, 1.0, 2.0, 0.0];
+    let h = DT / 10.0;
+    let steps = (0.08 / h).round() as usize;
+    for _ in 0..steps {
+        let k1 = deriv(st);
+        let add = |s: [f64; 5], k: [f64; 5], c: f64| std::array::from_fn::<f64, 5, _>(|i| s[i] + c * k[i]);
+        let k2 = deriv(add(st, k1, 0.5 * h));
+        let k3 = deriv(add(st, k2, 0.5 * h));
+        let k4 = deriv(add(st, k3, h));
+        st = std::array::from_fn(|i| st[i] + h / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
+    }
+    let mut s = gas_scene(GasModel::LogProfile, 14.7);
+    s.physics.gravity_m_s2 = 9.81;
+    s.physics.magnus = true;
+    s.physics.fluid_torque = true;
+    s.domain = saltecs::components::scenario::Domain { width_m: 0.15, height_m: 0.35 };
+    s.time.substeps_per_gas_step = 10;
+    let mut sim = sim(s, &[grain(0, 0.005, 0.002, 1.0, 2.0)], 1);
+    sim.advance(4000); // 0.08 s
+    let g = sim.snapshot()[0];
+    let x_engine = g.pos.x + 0.15 * ((st[0] - g.pos.x) / 0.15).round(); // unwrap the periodic x
+    let travelled = ((st[0] - 0.005).powi(2) + (st[1] - 0.002).powi(2)).sqrt();
+    let err = ((x_engine - st[0]).powi(2) + (g.pos.y - st[1]).powi(2)).sqrt();
+    assert!(travelled > 0.1, "the grain went somewhere ({travelled} m)");
+    assert!(
+        err < 3e-3 * travelled,
+        "position error {err} m over {travelled} m: engine ({x_engine}, {}) ode ({}, {})",
+        g.pos.y,
+        st[0],
+        st[1]
+    );
+    let verr = (g.vel - DVec2::new(st[2], st[3])).length();
+    assert!(verr < 3e-3 * DVec2::new(st[2], st[3]).length(), "velocity {:?} vs ({}, {})", g.vel, st[2], st[3]);
+    assert!((g.omega - st[4]).abs() < 3e-3 * st[4].abs().max(1.0), "spin {} vs {}", g.omega, st[4]);
+}
+
+#[test]
+fn fluid_torque_spins_a_grain_down_as_eq15() {
+    // Still air: I dw/dt = -pi mu d^3 w, so w(t) = w0 exp(-pi mu d^3 t / I).
+    let mut s = gas_scene(GasModel::LogProfile, 0.0);
+    s.physics.fluid_torque = true;
+    s.time.substeps_per_gas_step = 100;
+    let mut g0 = grain(0, 0.005, 0.005, 0.0, 0.0);
+    g0.omega = 1000.0;
+    let mut sim = sim(s, &[g0], 1);
+    sim.advance(500); // 0.1 s
+    let w = sim.snapshot()[0].omega;
+    let rate = PI * MU_F * D.powi(3) / (mass() * D * D / 10.0);
+    let expect = 1000.0 * (-rate * sim.time_s()).exp();
+    assert!((w / expect - 1.0).abs() < 1e-4, "omega {w} vs {expect} rad/s (time constant {} s)", 1.0 / rate);
+}
+
+/// An empty channel with the column model, started from a uniform 20 m/s wind
+/// (not the answer). Without grains the particle step is irrelevant, so the
+/// gas steps at dt_f = 1e-4 s: the approach to steady state takes seconds of
+/// simulated time (its slowest mode has a time constant near 1.1 s).
+fn empty_column(tau: f64) -> saltecs::sim::Simulation {
+    let mut s = gas_scene(GasModel::Column, tau);
+    s.grains.bed_count = 0;
+    s.domain = saltecs::components::scenario::Domain { width_m: 0.15, height_m: 0.35 };
+    s.time.particle_step_s = 1e-4;
+    s.time.allow_above_tsuji_limit = true;
+    s.time.substeps_per_gas_step = 1;
+    let mut sim = sim(s, &[], 1);
+    sim.world.resource_mut::<GasField>().u.iter_mut().for_each(|u| *u = 20.0);
+    sim
+}
+
+#[test]
+fn log_law_column_empty_channel_reaches_the_log_law_with_constant_stress() {
+    // Driven only by 14.7 Pa at the top, the column must settle to the log law:
+    // u = (u*/kappa) ln(y/y0). Fitted over the cells from 5 dy to 0.8 H, kappa
+    // within 2% of 0.4 and the intercept's y0 within 20% of d/30; the total
+    // stress (mu + mu_t) du/dy at every face within 1% of tau_top; and steady
+    // (no cell changes by more than 1e-4 over the last 0.1 s of 10 s).
+    let mut sim = empty_column(14.7);
+    sim.advance(99_000);
+    let f = sim.world.resource::<GasField>().clone();
+    sim.advance(1_000);
+    let f2 = sim.world.resource::<GasField>().clone();
+    let g = sim.world.resource::<GasParams>().clone();
+    for j in 0..f.ny {
+        assert!((f.u[j] - f2.u[j]).abs() < 1e-4 * f.u[j].abs(), "cell {j} still moving: {} -> {}", f.u[j], f2.u[j]);
+    }
+    let pts: Vec<(f64, f64)> = (0..f.ny)
+        .map(|j| ((j as f64 + 0.5) * f.dy_m, f.u[j]))
+        .filter(|&(y, _)| y > 5.0 * f.dy_m && y < 0.8 * 0.35)
+        .map(|(y, u)| (y.ln(), u))
+        .collect();
+    let n = pts.len() as f64;
+    let (mx, my) = (pts.iter().map(|p| p.0).sum::<f64>() / n, pts.iter().map(|p| p.1).sum::<f64>() / n);
+    let slope =
+        pts.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum::<f64>() / pts.iter().map(|p| (p.0 - mx).powi(2)).sum::<f64>();
+    let kappa = g.u_star_m_s / slope;
+    let y0_fit = (mx - my / slope).exp();
+    assert!((kappa / KAPPA - 1.0).abs() < 0.02, "fitted kappa {kappa}");
+    assert!((y0_fit / (D / 30.0) - 1.0).abs() < 0.2, "fitted y0 {y0_fit} vs {}", D / 30.0);
+    for jf in 1..f.ny {
+        let y = jf as f64 * f.dy_m;
+        let dudy = (f.u[jf] - f.u[jf - 1]) / f.dy_m;
+        let tau = (MU_F + RHO_F * (KAPPA * y).powi(2) * dudy.abs()) * dudy;
+        assert!((tau / 14.7 - 1.0).abs() < 0.01, "stress {tau} Pa at y = {y} m");
+    }
+}
+
+#[test]
+fn momentum_balance_column_gas_loses_what_the_grains_gain_each_gas_step() {
+    // A 300-grain bed under the paper's wind: in every gas step the horizontal
+    // momentum the gas loses to drag and Magnus equals what the grains gain, to
+    // round-off (1e-10 relative; the column has no vertical momentum equation).
+    let path = saltecs::scenario::resolve_path("quick");
+    let sets: Vec<String> = [
+        "grains.bed_count=300",
+        "domain.width_m=0.01",
+        "physics.gas=Column",
+        "physics.magnus=true",
+        "physics.fluid_torque=true",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let scene = saltecs::scenario::load(&path, &sets).unwrap();
+    let grains = saltecs::init::initial_state(&scene.scenario, &scene.base_dir).unwrap();
+    let mut sim = saltecs::sim::Simulation::new(&scene, &grains, 1).unwrap();
+    let mut checked = 0;
+    for step in 0..300 {
+        sim.step();
+        let l = *sim.world.resource::<CouplingLedger>();
+        if step >= 100 {
+            let scale = l.grain_gain_n_s.x.abs().max(1e-30);
+            assert!(l.grain_gain_n_s.x != 0.0, "no exchange at step {step}");
+            assert!((l.gas_loss_n_s.x - l.grain_gain_n_s.x).abs() < 1e-10 * scale, "step {step}: {l:?}");
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 200);
+}
+
+#[test]
+fn implicit_drag_keeps_the_column_stable_inside_the_packed_bed() {
+    // The 2000-grain quick bed under 14.7 Pa. The drag's stiffness in a bed
+    // cell, S = beta_sum dt_f / (alpha rho), is measured: about 0.4 at the
+    // paper's dt_f = 2e-5 s, and about 4 at dt_f = 2e-4 s (100 substeps), where
+    // an explicit drag (stable only for S < 2) would diverge. At both the gas
+    // stays finite, slower inside the bed than above it, and the grains stay
+    // in the box.
+    for (substeps, min_stiffness) in [(10u32, 0.1), (100, 2.0)] {
+        let path = saltecs::scenario::resolve_path("quick");
+        let sets = vec!["physics.gas=Column".to_string(), format!("time.substeps_per_gas_step={substeps}")];
+        let scene = saltecs::scenario::load(&path, &sets).unwrap();
+        let grains = saltecs::init::initial_state(&scene.scenario, &scene.base_dir).unwrap();
+        let mut sim = saltecs::sim::Simulation::new(&scene, &grains, 1).unwrap();
+        sim.advance(10_000 / substeps as u64); // 0.02 s
+        check_bed_gas(&mut sim, min_stiffness);
+    }
+}
+
+fn check_bed_gas(sim: &mut saltecs::sim::Simulation, min_stiffness: f64) {
+    let f = sim.world.resource::<GasField>().clone();
+    let g = sim.world.resource::<GasParams>().clone();
+    let stiffness = f.drag_coef[0] * g.dt_s / (f.alpha[0] * g.rho_kg_m3);
+    assert!(stiffness > min_stiffness, "drag stiffness in the bed cell {stiffness} (dt_f {})", g.dt_s);
+    assert!(f.u.iter().all(|u| u.is_finite() && u.abs() < 200.0), "{:?}", f.u);
+    assert!(f.u[0].abs() < 0.2 * f.u[f.ny - 1], "bed {} vs top {}", f.u[0], f.u[f.ny - 1]);
+    for gr in sim.snapshot() {
+        assert!(gr.pos.y > 0.0 && gr.pos.y < 0.1 && gr.vel.is_finite(), "{gr:?}");
+    }
+}
+
+#[test]
+fn only_the_chosen_gas_model_is_scheduled() {
+    let names = |model: GasModel, magnus: bool| {
+        let mut s = gas_scene(model, 1.0);
+        s.physics.magnus = magnus && model != GasModel::None;
+        s.domain.height_m = 0.1;
+        let mut sim = sim(s, &[grain(0, 0.005, 0.005, 0.0, 0.0)], 1);
+        sim.scheduled_systems()
+    };
+    let none = names(GasModel::None, false);
+    assert!(none.iter().any(|n| n.contains("pair_contacts")), "{none:?}");
+    assert!(!none.iter().any(|n| n.contains("fluid") || n.contains("gas") || n.contains("couple")), "{none:?}");
+    let log = names(GasModel::LogProfile, true);
+    assert!(log.iter().any(|n| n.contains("log_profile_forces")), "{log:?}");
+    assert!(!log.iter().any(|n| n.contains("couple") || n.contains("column")), "{log:?}");
+    let col = names(GasModel::Column, false);
+    for want in ["couple_prepare", "column_solve", "couple_finish", "apply_fluid_forces"] {
+        assert!(col.iter().any(|n| n.contains(want)), "{want} missing from {col:?}");
+    }
+    assert!(!col.iter().any(|n| n.contains("log_profile")), "{col:?}");
+}
