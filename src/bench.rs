@@ -129,3 +129,59 @@ pub fn dem(peer: &Path, bed: PeerBed, threads: usize, steps: u64, rebuild: Rebui
         peak_memory_bytes: peak_memory_bytes(),
     })
 }
+
+/// Figures of the gas benchmark for one model.
+#[derive(Clone, Debug)]
+pub struct GasBench {
+    pub model: GasModel,
+    pub cells: usize,
+    /// Gas solve alone, empty channel: seconds per gas step per cell.
+    pub seconds_per_step_per_cell: f64,
+    /// Coupled peer bed: particle-steps per second and the share of wall time per phase.
+    pub coupled_particle_steps_per_s: f64,
+    pub coupled_phase_share: Vec<(&'static str, f64)>,
+}
+
+/// Times the gas solve of `model` on the paper's 75 x 100 grid, alone (empty
+/// channel) and coupled to the peer's settled 8000-grain bed (paper steps).
+pub fn gas(peer: &Path, model: GasModel, threads: usize, gas_steps: u64) -> Result<GasBench, String> {
+    let mut scene = peer_scene(&peer.join("bed_settled.csv"), Rebuild::WhenMoved)?;
+    let sets = [format!("physics.gas={model:?}"), "physics.magnus=false".into()];
+    let with_gas = |s: &LoadedScenario, extra: &[String]| {
+        let mut all = sets.to_vec();
+        all.extend_from_slice(extra);
+        crate::scenario::from_scenario(s.scenario.clone(), s.base_dir.clone(), &all).map_err(|e| e.to_string())
+    };
+    // Alone: no grains.
+    let empty = with_gas(&scene, &["grains.bed_count=0".into(), "grains.bed_csv=none".into()])?;
+    let mut sim = Simulation::new(&empty, &[], threads)?;
+    sim.advance(5);
+    sim.world.insert_resource(PhaseTimes::default());
+    sim.advance(gas_steps);
+    let cells = {
+        let f = sim.world.resource::<GasField>();
+        f.nx * f.ny
+    };
+    let gas_s = sim.world.resource::<PhaseTimes>().get(Phase::Gas);
+    // Coupled.
+    scene = with_gas(&scene, &[])?;
+    let grains = crate::init::initial_state(&scene.scenario, &scene.base_dir)?;
+    let mut sim = Simulation::new(&scene, &grains, threads)?;
+    sim.advance(5);
+    sim.world.insert_resource(PhaseTimes::default());
+    let start = Instant::now();
+    sim.advance(gas_steps);
+    let wall = start.elapsed().as_secs_f64();
+    let times = sim.world.resource::<PhaseTimes>();
+    Ok(GasBench {
+        model,
+        cells,
+        seconds_per_step_per_cell: gas_s / gas_steps as f64 / cells as f64,
+        coupled_particle_steps_per_s: (gas_steps * sim.substeps as u64) as f64 * sim.n_grains as f64 / wall,
+        coupled_phase_share: Phase::ALL
+            .iter()
+            .map(|&p| (p.name(), times.get(p) / wall))
+            .filter(|p| p.1 > 0.0)
+            .collect(),
+    })
+}

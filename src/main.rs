@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use saltecs::bench::{self, PeerBed};
-use saltecs::components::scenario::Rebuild;
+use saltecs::components::scenario::{GasModel, Rebuild};
 use saltecs::run::{RunOptions, phase_table, run_scene};
 use saltecs::scenario::{self, LoadedScenario};
 
@@ -80,6 +80,17 @@ enum BenchKind {
         #[arg(long)]
         peer: Option<PathBuf>,
     },
+    /// The gas solve of the gridded models on the paper's 75 x 100 grid, alone and coupled.
+    Gas {
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Gas steps to time (each 10 particle steps when coupled).
+        #[arg(long, default_value_t = 200)]
+        steps: u64,
+        /// Folder with the peer's beds (default: ../shared/peer).
+        #[arg(long)]
+        peer: Option<PathBuf>,
+    },
 }
 
 fn load(args: &SceneArgs, extra: &[String]) -> Result<LoadedScenario, String> {
@@ -123,10 +134,25 @@ fn print_check(scene: &LoadedScenario) {
     );
     println!("Eq. (19) limit (pi/5) sqrt(m_p/k)  {:.4e} s (particle step {:e} s)", d.tsuji_limit_s, dt);
     println!(
-        "gas step                           {:e} s ({} particle steps)",
+        "gas step                           {:.4e} s ({} particle steps)",
         dt * s.time.substeps_per_gas_step as f64,
         s.time.substeps_per_gas_step
     );
+    if s.physics.gas != GasModel::None {
+        let g = &s.gas;
+        println!("gas model                          {:?}", s.physics.gas);
+        println!("friction velocity sqrt(tau/rho)    {:.4} m/s", (g.top_shear_stress_pa / g.density_kg_m3).sqrt());
+        println!("roughness length y0                {:.4e} m", scenario::roughness_length(s));
+        if s.physics.gas != GasModel::LogProfile {
+            let nx = if s.physics.gas == GasModel::Column { 1 } else { g.nx };
+            println!(
+                "gas grid                           {nx} x {} cells of {:.4e} m x {:.4e} m",
+                g.ny,
+                s.domain.width_m / nx as f64,
+                s.domain.height_m / g.ny as f64
+            );
+        }
+    }
 }
 
 fn run(cli: Cli) -> Result<(), String> {
@@ -180,6 +206,22 @@ fn run(cli: Cli) -> Result<(), String> {
                 None => println!("peak memory               unknown"),
             }
             println!("particle_steps_per_s={:.4e}", b.particle_steps_per_s);
+        }
+        Command::Bench { which: BenchKind::Gas { threads, steps, peer } } => {
+            let peer = bench::find_peer_dir(peer.as_deref())?;
+            for model in [GasModel::Column, GasModel::SimplecKEpsilon] {
+                let b = bench::gas(&peer, model, threads, steps)?;
+                println!("bench gas: {model:?}, {} cells, {steps} gas steps, {threads} thread(s)", b.cells);
+                println!(
+                    "  gas alone        {:.3e} s per gas step per cell ({:.3e} s per step)",
+                    b.seconds_per_step_per_cell,
+                    b.seconds_per_step_per_cell * b.cells as f64
+                );
+                println!("  coupled bed      {:.3e} particle-steps/s", b.coupled_particle_steps_per_s);
+                for (name, share) in &b.coupled_phase_share {
+                    println!("    {name:<10} {:>5.1}%", 100.0 * share);
+                }
+            }
         }
     }
     Ok(())

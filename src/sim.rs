@@ -102,7 +102,15 @@ impl Simulation {
         }
         let gas = sys::gas_schedule(model);
         if gas.is_some() {
-            world.insert_resource(gas_field(scene));
+            let mut field = gas_field(scene);
+            // The void fraction at t = 0, so that the first step sees no d(alpha)/dt from nothing.
+            let store = world.resource::<GrainStore>();
+            let mut cells = vec![0u32; store.len()];
+            sys::fluid::void_fraction(store, &mut field, s.grains.diameter_m, &mut cells);
+            if !field.alpha_prev.is_empty() {
+                field.alpha_prev.clone_from(&field.alpha);
+            }
+            world.insert_resource(field);
             world.insert_resource(sys::fluid::DragLinearisation::default());
             world.insert_resource(CouplingLedger::default());
         }
@@ -239,19 +247,31 @@ pub fn gas_field(scene: &LoadedScenario) -> GasField {
         let (uj, _) = sys::fluid::log_wind(&g, (j as f64 + 0.5) * dy);
         u[j * nx..(j + 1) * nx].iter_mut().for_each(|x| *x = uj);
     }
-    GasField {
+    let simplec = s.physics.gas == GasModel::SimplecKEpsilon;
+    let m = if simplec { n } else { 0 }; // arrays only the 2D model uses
+    let mut f = GasField {
         nx,
         ny,
         dx_m: s.domain.width_m / nx as f64,
         dy_m: dy,
+        u_east: if simplec { u.clone() } else { Vec::new() },
         u,
         v: vec![0.0; n],
+        p: vec![0.0; m],
+        k: vec![0.0; m],
+        eps: vec![0.0; m],
+        v_north: vec![0.0; if simplec { n + nx } else { 0 }],
+        alpha_prev: vec![1.0; m],
         mu_t: vec![0.0; n],
         alpha: vec![1.0; n],
         drag_coef: vec![0.0; n],
         drag_coef_up: vec![DVec2::ZERO; n],
         magnus_reaction: vec![DVec2::ZERO; n],
+    };
+    if simplec {
+        sys::gas_simplec::initial_turbulence(&mut f, s.gas.turbulence_intensity, g.rho_kg_m3);
     }
+    f
 }
 
 /// Total kinetic energy of the store, translational and rotational [J].

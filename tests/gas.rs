@@ -260,5 +260,10 @@ fn only_the_chosen_gas_model_is_scheduled() {
     for want in ["couple_prepare", "column_solve", "couple_finish", "apply_fluid_forces"] {
         assert!(col.iter().any(|n| n.contains(want)), "{want} missing from {col:?}");
     }
-    assert!(!col.iter().any(|n| n.contains("log_profile")), "{col:?}");
+    assert!(!col.iter().any(|n| n.contains("log_profile") || n.contains("simplec")), "{col:?}");
+    let sk = names(GasModel::SimplecKEpsilon, true);
+    for want in ["couple_prepare", "simplec_solve", "couple_finish", "apply_fluid_forces"] {
+        assert!(sk.iter().any(|n| n.contains(want)), "{want} missing from {sk:?}");
+    }
+    assert!(!sk.iter().any(|n| n.contains("column")), "{sk:?}");
 }

@@ -48,6 +48,19 @@ pub struct GasField {
     pub u: Vec<f64>,
     /// Vertical velocity [m/s].
     pub v: Vec<f64>,
+    /// Pressure (relative; periodic in x) [Pa] (`SimplecKEpsilon` only).
+    pub p: Vec<f64>,
+    /// Turbulent kinetic energy k [m^2/s^2] (`SimplecKEpsilon` only).
+    pub k: Vec<f64>,
+    /// Dissipation rate epsilon [m^2/s^3] (`SimplecKEpsilon` only).
+    pub eps: Vec<f64>,
+    /// Rhie-Chow velocity on the east face of each cell [m/s] (`SimplecKEpsilon` only).
+    pub u_east: Vec<f64>,
+    /// Velocity on the north face of each cell, (ny + 1) rows with the bottom
+    /// and top faces at 0 [m/s] (`SimplecKEpsilon` only).
+    pub v_north: Vec<f64>,
+    /// Gas volume fraction of the previous gas step, for d(alpha)/dt (`SimplecKEpsilon` only).
+    pub alpha_prev: Vec<f64>,
     /// Turbulent viscosity [Pa s].
     pub mu_t: Vec<f64>,
     /// Gas volume fraction alpha_f, Eq. (4).

@@ -174,6 +174,10 @@ pub enum GasModel {
     /// Horizontally averaged column (one cell per row): `d(alpha rho u)/dt = d(tau)/dy - f_drag,x`
     /// with a mixing-length stress and the shear stress at the top; two-way.
     Column,
+    /// The paper's model: 2D finite volumes on a non-staggered grid (Rhie-Chow),
+    /// SIMPLEC, QUICK convection for momentum, standard k-epsilon with wall
+    /// functions; two-way.
+    SimplecKEpsilon,
 }
 
 /// The gas: properties, forcing and grid.

@@ -116,16 +116,7 @@ pub fn couple_prepare(
     lin.cell.resize(n, 0);
     lin.beta.resize(n, 0.0);
     lin.magnus.resize(n, DVec2::ZERO);
-    f.alpha.iter_mut().for_each(|a| *a = 1.0);
-    for k in 0..n {
-        let c = f.cell_of(store.pos[k]);
-        lin.cell[k] = c as u32;
-        let r = store.radius[k];
-        f.alpha[c] -= 4.0 / 3.0 * PI * r * r * r / dv;
-    }
-    // A cell more than 95% full of grain volume (possible with overlaps or
-    // very small cells) is held at 5% gas, so that the gas equations keep a mass.
-    f.alpha.iter_mut().for_each(|a| *a = a.max(0.05));
+    void_fraction(&store, f, gas.depth_m, &mut lin.cell);
     f.drag_coef.iter_mut().for_each(|x| *x = 0.0);
     f.drag_coef_up.iter_mut().for_each(|x| *x = DVec2::ZERO);
     f.magnus_reaction.iter_mut().for_each(|x| *x = DVec2::ZERO);
@@ -149,6 +140,22 @@ pub fn couple_prepare(
         f.magnus_reaction[c] -= lin.magnus[k] / dv;
     }
     times.add(Phase::Coupling, t0);
+}
+
+/// Gas volume fraction Eq. (4) of every cell, each grain's volume counted in
+/// the cell of its centre; `cell` receives each grain's cell.
+pub fn void_fraction(store: &GrainStore, f: &mut GasField, depth_m: f64, cell: &mut [u32]) {
+    let dv = f.cell_volume(depth_m);
+    f.alpha.iter_mut().for_each(|a| *a = 1.0);
+    for k in 0..store.len() {
+        let c = f.cell_of(store.pos[k]);
+        cell[k] = c as u32;
+        let r = store.radius[k];
+        f.alpha[c] -= 4.0 / 3.0 * PI * r * r * r / dv;
+    }
+    // A cell more than 95% full of grain volume (possible with overlaps or
+    // very small cells) is held at 5% gas, so that the gas equations keep a mass.
+    f.alpha.iter_mut().for_each(|a| *a = a.max(0.05));
 }
 
 /// Curl `dv/dx - du/dy` at cell centres (central differences, periodic in x,
@@ -237,4 +244,35 @@ pub fn apply_fluid_forces(
     }
     ledger.grain_gain_n_s += gain * params.dt_s;
     times.add(Phase::Coupling, t0);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn magnus_force_in_a_uniform_stream_has_the_sign_and_size_of_eq10() {
+        // Stream (U, 0) past a grain at rest spinning counter-clockwise (omega > 0),
+        // no fluid rotation: F = (pi/8) d^3 rho (-omega z) x (U x) = -(pi/8) d^3 rho omega U y:
+        // downwards (the side whose surface moves with the stream, the bottom, is the fast side).
+        let (d, rho, w, u) = (3.3e-4, 1.2, 500.0, 5.0);
+        let f = magnus_force(d, rho, 0.0, w, DVec2::new(u, 0.0));
+        let expect = -PI / 8.0 * d.powi(3) * rho * w * u;
+        assert_eq!(f.x, 0.0);
+        assert!((f.y / expect - 1.0).abs() < 1e-14 && f.y < 0.0, "{f:?} vs {expect}");
+        // Reversed spin, reversed force; half the fluid rotation cancels the spin.
+        assert!(magnus_force(d, rho, 0.0, -w, DVec2::new(u, 0.0)).y > 0.0);
+        assert!(magnus_force(d, rho, 2.0 * w, w, DVec2::new(u, 0.0)).length() == 0.0);
+    }
+
+    #[test]
+    fn drag_is_finite_at_zero_slip_and_stokes_like_at_low_reynolds() {
+        let (d, rho, mu) = (3.3e-4, 1.2, 1.785e-5);
+        let b0 = drag_beta(d, rho, mu, 1.0, 0.0);
+        // Re -> 0: C_d0 |w| -> 4.8^2 mu / (rho d), beta -> (4.8^2 / 8) pi mu d (chi = 3.7, alpha = 1).
+        assert!((b0 / (4.8f64.powi(2) / 8.0 * PI * mu * d) - 1.0).abs() < 1e-12);
+        assert!(drag_beta(d, rho, mu, 1.0, 1.0) > b0);
+        // A packed bed (alpha = 0.4) drags far more than free air.
+        assert!(drag_beta(d, rho, mu, 0.4, 1.0) > 3.0 * drag_beta(d, rho, mu, 1.0, 1.0));
+    }
 }

@@ -13,6 +13,7 @@
 pub mod contact;
 pub mod fluid;
 pub mod gas_column;
+pub mod gas_simplec;
 pub mod integrate;
 pub mod neighbour;
 pub mod schedule;

@@ -10,7 +10,7 @@ use bevy_ecs::schedule::{ScheduleLabel, SingleThreadedExecutor};
 
 use saltecs_components::scenario::GasModel;
 
-use crate::{contact, fluid, gas_column, integrate, neighbour, writeback};
+use crate::{contact, fluid, gas_column, gas_simplec, integrate, neighbour, writeback};
 
 /// Label of the particle-step schedule.
 #[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
@@ -120,13 +120,18 @@ pub fn system_names(schedule: &Schedule) -> Vec<String> {
 /// when the model has no gas equations (`None`, `LogProfile`): then no gas
 /// system exists at all.
 pub fn gas_schedule(model: GasModel) -> Option<Schedule> {
-    let solve = match model {
-        GasModel::None | GasModel::LogProfile => return None,
-        GasModel::Column => gas_column::column_solve,
-    };
     let mut s = Schedule::new(GasStep);
     s.set_executor(SingleThreadedExecutor::new());
-    s.add_systems((fluid::couple_prepare, solve, fluid::couple_finish).chain().in_set(OuterSet::Gas));
+    // Each arm names its solver (a shared fn-pointer variable would lose the system's name).
+    match model {
+        GasModel::None | GasModel::LogProfile => return None,
+        GasModel::Column => {
+            s.add_systems((fluid::couple_prepare, gas_column::column_solve, fluid::couple_finish).chain());
+        }
+        GasModel::SimplecKEpsilon => {
+            s.add_systems((fluid::couple_prepare, gas_simplec::simplec_solve, fluid::couple_finish).chain());
+        }
+    }
     Some(s)
 }
 
@@ -137,7 +142,7 @@ pub fn add_fluid_forces(substep: &mut Schedule, model: GasModel) {
         GasModel::LogProfile => {
             substep.add_systems(fluid::log_profile_forces.in_set(SubstepSet::FluidForces));
         }
-        GasModel::Column => {
+        GasModel::Column | GasModel::SimplecKEpsilon => {
             substep.add_systems(fluid::apply_fluid_forces.in_set(SubstepSet::FluidForces));
         }
     }

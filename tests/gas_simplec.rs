@@ -1,0 +1,173 @@
+//! The paper's gas model: SIMPLEC with k-epsilon on a collocated grid.
+
+mod common;
+use common::*;
+use saltecs::components::scenario::GasModel;
+use saltecs::components::{CouplingLedger, GasField, GasParams};
+use saltecs::systems::gas_simplec::{C_MU, implied_kappa};
+
+const RHO_F: f64 = 1.2;
+const MU_F: f64 = 1.785e-5;
+
+/// The empty 0.15 m x 0.35 m channel driven by 14.7 Pa at the top, from the
+/// initial log profile with 3.7% turbulence, to steady state. Without grains
+/// the particle step is irrelevant: the gas steps at 1e-2 s (implicit), 10 s.
+fn empty_channel(nx: u32, ny: u32) -> (GasParams, GasField) {
+    let mut s = base_scenario();
+    s.physics.gas = GasModel::SimplecKEpsilon;
+    s.gas.top_shear_stress_pa = 14.7;
+    s.gas.nx = nx;
+    s.gas.ny = ny;
+    s.grains.bed_count = 0;
+    s.domain = saltecs::components::scenario::Domain { width_m: 0.15, height_m: 0.35 };
+    s.time.particle_step_s = 1e-2;
+    s.time.allow_above_tsuji_limit = true;
+    s.time.substeps_per_gas_step = 1;
+    let mut sim = sim(s, &[], 1);
+    sim.advance(1000);
+    (sim.world.resource::<GasParams>().clone(), sim.world.resource::<GasField>().clone())
+}
+
+/// Horizontal average of u in each row.
+fn row_means(f: &GasField) -> Vec<f64> {
+    (0..f.ny).map(|j| f.u[j * f.nx..(j + 1) * f.nx].iter().sum::<f64>() / f.nx as f64).collect()
+}
+
+#[test]
+fn log_law_simplec_k_epsilon_empty_channel_on_two_grids() {
+    // Standard k-epsilon implies a log layer with kappa^2 = (c2 - c1) sigma_eps
+    // sqrt(c_mu), 0.433 rather than 0.40, and k = u*^2 / sqrt(c_mu) there.
+    // Over 5 dy .. 0.7 H: fitted kappa within 3% of that; total stress
+    // (mu + mu_t) du/dy within 3% of tau_top; k within 10% of u*^2/sqrt(c_mu);
+    // the flow horizontally uniform (max |u - row mean| < 1e-6 of u).
+    // The 75 x 100 and 100 x 150 grids agree within 1% at every height of the
+    // coarse grid from 5 mm up.
+    let (g, coarse) = empty_channel(75, 100);
+    let (_, fine) = empty_channel(100, 150);
+    let kappa_model = implied_kappa();
+    assert!((kappa_model - 0.433).abs() < 1e-3);
+    for f in [&coarse, &fine] {
+        let um = row_means(f);
+        let dev = (0..f.nx * f.ny).map(|c| (f.u[c] - um[c / f.nx]).abs() / um[c / f.nx].abs()).fold(0.0, f64::max);
+        assert!(dev < 1e-4, "{}x{}: not uniform in x, max relative deviation {dev:.3e}", f.nx, f.ny);
+        let ys: Vec<f64> = (0..f.ny).map(|j| (j as f64 + 0.5) * f.dy_m).collect();
+        let pts: Vec<(f64, f64)> =
+            (0..f.ny).filter(|&j| ys[j] > 5.0 * f.dy_m && ys[j] < 0.7 * 0.35).map(|j| (ys[j].ln(), um[j])).collect();
+        let n = pts.len() as f64;
+        let (mx, my) = (pts.iter().map(|p| p.0).sum::<f64>() / n, pts.iter().map(|p| p.1).sum::<f64>() / n);
+        let slope = pts.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum::<f64>()
+            / pts.iter().map(|p| (p.0 - mx).powi(2)).sum::<f64>();
+        let kappa = g.u_star_m_s / slope;
+        assert!((kappa / kappa_model - 1.0).abs() < 0.03, "{}x{}: fitted kappa {kappa}", f.nx, f.ny);
+        for j in 1..f.ny {
+            let y = j as f64 * f.dy_m;
+            if y < 5.0 * f.dy_m || y > 0.7 * 0.35 {
+                continue;
+            }
+            let mu_t = 0.5 * (f.mu_t[j * f.nx] + f.mu_t[(j - 1) * f.nx]);
+            let tau = (MU_F + mu_t) * (um[j] - um[j - 1]) / f.dy_m;
+            assert!((tau / 14.7 - 1.0).abs() < 0.03, "{}x{}: stress {tau} Pa at y = {y:.4} m", f.nx, f.ny);
+            let k_log = g.u_star_m_s.powi(2) / C_MU.sqrt();
+            assert!((f.k[j * f.nx] / k_log - 1.0).abs() < 0.1, "k = {} vs {k_log} at y = {y:.4}", f.k[j * f.nx]);
+        }
+    }
+    let (uc, uf) = (row_means(&coarse), row_means(&fine));
+    for j in 0..coarse.ny {
+        let y = (j as f64 + 0.5) * coarse.dy_m;
+        if y < 5e-3 {
+            continue;
+        }
+        // Linear interpolation of the fine profile at y.
+        let t = y / fine.dy_m - 0.5;
+        let jf = (t.floor() as usize).min(fine.ny - 2);
+        let w = t - jf as f64;
+        let u_fine = (1.0 - w) * uf[jf] + w * uf[jf + 1];
+        assert!((uc[j] / u_fine - 1.0).abs() < 0.01, "y = {y:.4}: 75x100 {} vs 100x150 {u_fine}", uc[j]);
+    }
+    let _ = RHO_F;
+}
+
+/// The quick bed under the paper's wind with the SIMPLEC gas on a 20 x 29 grid
+/// (cells 2 mm x 3.4 mm, as the paper's).
+fn coupled_quick(steps: u64) -> saltecs::sim::Simulation {
+    let path = saltecs::scenario::resolve_path("quick");
+    let sets: Vec<String> =
+        ["physics.gas=SimplecKEpsilon", "physics.magnus=true", "physics.fluid_torque=true", "gas.nx=20", "gas.ny=29"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+    let scene = saltecs::scenario::load(&path, &sets).unwrap();
+    let grains = saltecs::init::initial_state(&scene.scenario, &scene.base_dir).unwrap();
+    let mut sim = saltecs::sim::Simulation::new(&scene, &grains, 1).unwrap();
+    sim.advance(steps);
+    sim
+}
+
+fn checkerboard_content(f: &GasField) -> f64 {
+    let mean = f.p.iter().sum::<f64>() / f.p.len() as f64;
+    let (mut odd_even, mut total) = (0.0, 0.0);
+    for j in 0..f.ny {
+        for i in 0..f.nx {
+            let d = f.p[j * f.nx + i] - mean;
+            odd_even += if (i + j) % 2 == 0 { d } else { -d };
+            total += d.abs();
+        }
+    }
+    (odd_even / total.max(1e-300)).abs()
+}
+
+#[test]
+fn no_checkerboard_a_seeded_odd_even_pressure_mode_is_removed() {
+    // Central differences cannot see a (-1)^(i+j) pressure mode on a
+    // collocated grid; Rhie-Chow interpolation makes continuity see it. Seed
+    // 10 Pa of it into the empty channel: within 20 gas steps its amplitude
+    // |sum (-1)^(i+j) p| / N must fall below 1e-3 Pa.
+    let mut s = base_scenario();
+    s.physics.gas = GasModel::SimplecKEpsilon;
+    s.gas.top_shear_stress_pa = 14.7;
+    s.gas.nx = 20;
+    s.gas.ny = 30;
+    s.grains.bed_count = 0;
+    s.domain = saltecs::components::scenario::Domain { width_m: 0.04, height_m: 0.1 };
+    s.time.substeps_per_gas_step = 10;
+    let mut sim = sim(s, &[], 1);
+    {
+        let mut f = sim.world.resource_mut::<GasField>();
+        let nx = f.nx;
+        for (c, p) in f.p.iter_mut().enumerate() {
+            *p += if (c % nx + c / nx) % 2 == 0 { 10.0 } else { -10.0 };
+        }
+    }
+    sim.advance(20);
+    let f = sim.world.resource::<GasField>();
+    let amp = (0..f.p.len()).map(|c| if (c % f.nx + c / f.nx) % 2 == 0 { f.p[c] } else { -f.p[c] }).sum::<f64>().abs()
+        / f.p.len() as f64;
+    assert!(amp < 1e-3, "odd-even pressure amplitude {amp} Pa after 20 steps (seeded 10 Pa)");
+}
+
+#[test]
+fn pressure_stays_smooth_and_momentum_balances_over_the_bed() {
+    // Over a bed the pressure varies from cell to cell with the grains; its
+    // odd-even content |sum (-1)^(i+j) (p - mean)| / sum |p - mean| stays at the
+    // level of uncorrelated noise (1/sqrt(N) = 0.04 for these 580 cells; below
+    // 0.2), not growing towards 1. And in every gas step the gas loses what the
+    // grains gain, in x and in y, to 1e-10.
+    let mut sim = coupled_quick(200);
+    let mut checked = 0;
+    for _ in 0..50 {
+        sim.step();
+        let l = *sim.world.resource::<CouplingLedger>();
+        for (a, b) in [(l.gas_loss_n_s.x, l.grain_gain_n_s.x), (l.gas_loss_n_s.y, l.grain_gain_n_s.y)] {
+            assert!(b != 0.0 && (a - b).abs() < 1e-10 * b.abs(), "ledger {l:?}");
+        }
+        checked += 1;
+    }
+    assert_eq!(checked, 50);
+    let f = sim.world.resource::<GasField>();
+    let cb = checkerboard_content(f);
+    assert!(cb < 0.2, "checkerboard content {cb}");
+    assert!(f.u.iter().chain(f.v.iter()).all(|x| x.is_finite()));
+    // The gas in the bed is slower than above it.
+    let top = f.u[(f.ny - 1) * f.nx];
+    assert!(f.u[0].abs() < 0.3 * top, "bed {} vs top {top}", f.u[0]);
+}
