@@ -31,7 +31,8 @@ pub struct Contact {
     pub count: u16,
     /// True while the grain touches the bottom wall.
     pub on_wall: bool,
-    /// Sum of contact forces on the grain [N] (gravity and fluid forces excluded).
+    /// Sum of the forces on the grain at the last step except gravity [N]:
+    /// contacts and, with a gas model, drag and Magnus.
     pub force_n: DVec2,
 }
 

@@ -64,9 +64,9 @@ pub struct GrainStore {
     pub inv_inertia: Vec<f64>,
     /// Mass [kg] (kept for fixed grains too, for energies and gravity).
     pub mass: Vec<f64>,
-    /// Contact force from other grains and walls at the last step [N].
+    /// Force at the last step except gravity: contacts, walls and fluid [N].
     pub force: Vec<DVec2>,
-    /// Contact torque at the last step [N m].
+    /// Torque at the last step: contacts, walls and fluid [N m].
     pub torque: Vec<f64>,
     /// Tangential spring displacement of the bottom-wall contact [m] (0 when not touching).
     pub wall_shear: Vec<f64>,
