@@ -190,6 +190,15 @@ impl Derived {
 
 /// Corrected Eq. (18): restitution of a linear spring-dashpot contact,
 /// `e = exp(-eta pi / sqrt(4 m k - eta^2))` with the contact's effective mass m.
+///
+/// ```
+/// use saltecs::scenario::restitution;
+/// let m_p = 2650.0 * std::f64::consts::PI * 3.3e-4f64.powi(3) / 6.0;
+/// // The paper's "0.7": particle-wall, effective mass m_p (physics-notes item 1).
+/// assert!((restitution(0.002, m_p, 1500.0) - 0.694).abs() < 1e-3);
+/// // A pair of equal grains has effective mass m_p / 2 and rebounds less.
+/// assert!((restitution(0.002, 0.5 * m_p, 1500.0) - 0.594).abs() < 1e-3);
+/// ```
 pub fn restitution(eta: f64, m_eff: f64, k: f64) -> f64 {
     (-eta * std::f64::consts::PI / (4.0 * m_eff * k - eta * eta).sqrt()).exp()
 }

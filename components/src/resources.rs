@@ -151,6 +151,13 @@ pub struct SampleClock {
 impl SampleClock {
     /// True when the clock has reached the next sample time (half a particle step of slack,
     /// so that rounding of `time_s` never skips a sample).
+    ///
+    /// ```
+    /// use saltecs_components::{Clock, SampleClock};
+    /// let s = SampleClock { interval_s: 1e-3, next_s: 1e-3 };
+    /// assert!(!s.due(&Clock { step: 499, time_s: 499.0 * 2e-6 }, 2e-6));
+    /// assert!(s.due(&Clock { step: 500, time_s: 500.0 * 2e-6 }, 2e-6));
+    /// ```
     pub fn due(&self, clock: &Clock, dt_s: f64) -> bool {
         clock.time_s + 0.5 * dt_s >= self.next_s
     }

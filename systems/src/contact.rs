@@ -37,6 +37,20 @@ pub struct ContactForce {
 /// back onto the limit (`-k xi - eta_t vt = ft`), as LAMMPS's
 /// `gran/hooke/history` does; otherwise the spring would keep loading while
 /// the grains slide.
+///
+/// ```
+/// use saltecs_components::{DVec2, DemParams};
+/// use saltecs_systems::contact::contact_law;
+/// let p = DemParams {
+///     k_n_m: 1500.0, eta_n_s_m: 0.002, eta_t_n_s_m: 0.002, mu: 0.4,
+///     gravity_m_s2: DVec2::ZERO, dt_s: 2e-6, width_m: 0.1, height_m: 0.1,
+///     rough_wall: false, skin_m: 6.6e-5, rebuild_every_step: false,
+/// };
+/// // 1 um overlap, sliding fast: the tangential force sits on the Coulomb limit.
+/// let c = contact_law(&p, 1e-6, 0.0, 1.0, 0.0);
+/// assert!((c.fn_n - 1.5e-3).abs() < 1e-12);
+/// assert!((c.ft_n + 0.4 * 1.5e-3).abs() < 1e-12);
+/// ```
 #[inline(always)]
 pub fn contact_law(p: &DemParams, delta: f64, vn: f64, vt: f64, shear: f64) -> ContactForce {
     let fn_n = p.k_n_m * delta + p.eta_n_s_m * vn;
