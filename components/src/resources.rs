@@ -31,6 +31,27 @@ pub struct DemParams {
     pub rebuild_every_step: bool,
 }
 
+impl DemParams {
+    /// The paper's contact law (k = 1500 N/m, eta = eta_t = 0.002 N s/m,
+    /// mu = 0.4, dt = 2e-6 s, skin 0.2 d for d = 0.33 mm) in a `width_m` x
+    /// `height_m` box without gravity: a starting point for kernel tests.
+    pub fn paper(width_m: f64, height_m: f64) -> DemParams {
+        DemParams {
+            k_n_m: 1500.0,
+            eta_n_s_m: 0.002,
+            eta_t_n_s_m: 0.002,
+            mu: 0.4,
+            gravity_m_s2: DVec2::ZERO,
+            dt_s: 2e-6,
+            width_m,
+            height_m,
+            rough_wall: false,
+            skin_m: 6.6e-5,
+            rebuild_every_step: false,
+        }
+    }
+}
+
 /// Simulated time.
 #[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
 pub struct Clock {

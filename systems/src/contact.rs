@@ -39,13 +39,9 @@ pub struct ContactForce {
 /// the grains slide.
 ///
 /// ```
-/// use saltecs_components::{DVec2, DemParams};
+/// use saltecs_components::DemParams;
 /// use saltecs_systems::contact::contact_law;
-/// let p = DemParams {
-///     k_n_m: 1500.0, eta_n_s_m: 0.002, eta_t_n_s_m: 0.002, mu: 0.4,
-///     gravity_m_s2: DVec2::ZERO, dt_s: 2e-6, width_m: 0.1, height_m: 0.1,
-///     rough_wall: false, skin_m: 6.6e-5, rebuild_every_step: false,
-/// };
+/// let p = DemParams::paper(0.1, 0.1);
 /// // 1 um overlap, sliding fast: the tangential force sits on the Coulomb limit.
 /// let c = contact_law(&p, 1e-6, 0.0, 1.0, 0.0);
 /// assert!((c.fn_n - 1.5e-3).abs() < 1e-12);
@@ -230,19 +226,7 @@ mod tests {
     use super::*;
 
     fn params() -> DemParams {
-        DemParams {
-            k_n_m: 1500.0,
-            eta_n_s_m: 0.002,
-            eta_t_n_s_m: 0.002,
-            mu: 0.4,
-            gravity_m_s2: DVec2::ZERO,
-            dt_s: 2e-6,
-            width_m: 0.01,
-            height_m: 0.01,
-            rough_wall: false,
-            skin_m: 6.6e-5,
-            rebuild_every_step: false,
-        }
+        DemParams::paper(0.01, 0.01)
     }
 
     #[test]

@@ -229,19 +229,7 @@ mod tests {
     use super::*;
 
     fn params() -> DemParams {
-        DemParams {
-            k_n_m: 1500.0,
-            eta_n_s_m: 0.0,
-            eta_t_n_s_m: 0.0,
-            mu: 0.4,
-            gravity_m_s2: DVec2::ZERO,
-            dt_s: 2e-6,
-            width_m: 0.01,
-            height_m: 0.01,
-            rough_wall: false,
-            skin_m: 1e-4,
-            rebuild_every_step: false,
-        }
+        DemParams { eta_n_s_m: 0.0, eta_t_n_s_m: 0.0, skin_m: 1e-4, ..DemParams::paper(0.01, 0.01) }
     }
 
     fn store(pos: &[DVec2]) -> GrainStore {
