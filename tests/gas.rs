@@ -63,8 +63,7 @@ fn trajectory_in_the_log_wind_matches_an_independent_ode_integration() {
     let m = mass();
     let inertia = m * D * D / 10.0;
     let deriv = |s: [f64; 5]| -> [f64; 5] {
-        let (x, y, u, v, w) = (s[0], s[1], s[2], s[3], s[4]);
-        let _ = x;
+        let (y, u, v, w) = (s[1], s[2], s[3], s[4]);
         let (uf, curl) = wind(y);
         let slip = DVec2::new(uf - u, -v);
         let a = PI / 8.0 * D.powi(3) * RHO_F * (0.5 * curl - w);
@@ -128,14 +127,8 @@ fn fluid_torque_spins_a_grain_down_as_eq15() {
 /// (not the answer). Without grains the particle step is irrelevant, so the
 /// gas steps at dt_f = 1e-4 s: the approach to steady state takes seconds of
 /// simulated time (its slowest mode has a time constant near 1.1 s).
-fn empty_column(tau: f64) -> saltecs::sim::Simulation {
-    let mut s = gas_scene(GasModel::Column, tau);
-    s.grains.bed_count = 0;
-    s.domain = saltecs::components::scenario::Domain { width_m: 0.15, height_m: 0.35 };
-    s.time.particle_step_s = 1e-4;
-    s.time.allow_above_tsuji_limit = true;
-    s.time.substeps_per_gas_step = 1;
-    let mut sim = sim(s, &[], 1);
+fn empty_column() -> saltecs::sim::Simulation {
+    let mut sim = sim(empty_channel_scene(GasModel::Column, 1e-4), &[], 1);
     sim.world.resource_mut::<GasField>().u.iter_mut().for_each(|u| *u = 20.0);
     sim
 }
@@ -147,7 +140,7 @@ fn log_law_column_empty_channel_reaches_the_log_law_with_constant_stress() {
     // within 2% of 0.4 and the intercept's y0 within 20% of d/30; the total
     // stress (mu + mu_t) du/dy at every face within 1% of tau_top; and steady
     // (no cell changes by more than 1e-4 over the last 0.1 s of 10 s).
-    let mut sim = empty_column(14.7);
+    let mut sim = empty_column();
     sim.advance(99_000);
     let f = sim.world.resource::<GasField>().clone();
     sim.advance(1_000);

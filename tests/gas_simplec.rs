@@ -6,23 +6,15 @@ use saltecs::components::scenario::GasModel;
 use saltecs::components::{CouplingLedger, GasField, GasParams};
 use saltecs::systems::gas_simplec::{C_MU, implied_kappa};
 
-const RHO_F: f64 = 1.2;
 const MU_F: f64 = 1.785e-5;
 
 /// The empty 0.15 m x 0.35 m channel driven by 14.7 Pa at the top, from the
 /// initial log profile with 3.7% turbulence, to steady state. Without grains
 /// the particle step is irrelevant: the gas steps at 1e-2 s (implicit), 10 s.
 fn empty_channel(nx: u32, ny: u32) -> (GasParams, GasField) {
-    let mut s = base_scenario();
-    s.physics.gas = GasModel::SimplecKEpsilon;
-    s.gas.top_shear_stress_pa = 14.7;
+    let mut s = empty_channel_scene(GasModel::SimplecKEpsilon, 1e-2);
     s.gas.nx = nx;
     s.gas.ny = ny;
-    s.grains.bed_count = 0;
-    s.domain = saltecs::components::scenario::Domain { width_m: 0.15, height_m: 0.35 };
-    s.time.particle_step_s = 1e-2;
-    s.time.allow_above_tsuji_limit = true;
-    s.time.substeps_per_gas_step = 1;
     let mut sim = sim(s, &[], 1);
     sim.advance(1000);
     (sim.world.resource::<GasParams>().clone(), sim.world.resource::<GasField>().clone())
@@ -84,7 +76,6 @@ fn log_law_simplec_k_epsilon_empty_channel_on_two_grids() {
         let u_fine = (1.0 - w) * uf[jf] + w * uf[jf + 1];
         assert!((uc[j] / u_fine - 1.0).abs() < 0.01, "y = {y:.4}: 75x100 {} vs 100x150 {u_fine}", uc[j]);
     }
-    let _ = RHO_F;
 }
 
 /// The quick bed under the paper's wind with the SIMPLEC gas on a 20 x 29 grid

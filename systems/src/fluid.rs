@@ -202,7 +202,7 @@ pub fn couple_finish(
     let n = store.len();
     let d = gas.grain_diameter_m;
     let curl = gas.fluid_torque.then(|| curl_field(&field));
-    let GrainStore { vel, omega, fluid_force, fluid_torque: ftq, .. } = &mut *store;
+    let GrainStore { vel, omega, inv_mass, fluid_force, fluid_torque: ftq, .. } = &mut *store;
     fluid_force.resize(n, DVec2::ZERO);
     ftq.resize(n, 0.0);
     for k in 0..n {
@@ -210,7 +210,7 @@ pub fn couple_finish(
         let uf = DVec2::new(field.u[c], field.v[c]);
         fluid_force[k] = lin.beta[k] * (uf - vel[k]) + lin.magnus[k];
         ftq[k] = match &curl {
-            Some(cu) if lin.beta[k] > 0.0 => fluid_torque(d, gas.mu_pa_s, cu[c], omega[k]),
+            Some(cu) if inv_mass[k] != 0.0 => fluid_torque(d, gas.mu_pa_s, cu[c], omega[k]),
             _ => 0.0,
         };
     }

@@ -113,3 +113,19 @@ pub fn pair_restitution(dt: f64, v: f64, gap_steps: f64) -> f64 {
     let g = sim.snapshot();
     (g[1].vel.x - g[0].vel.x) / v
 }
+
+/// The paper's empty 0.15 m x 0.35 m channel under 14.7 Pa with a gridded gas
+/// model and no grains. Without grains the particle step is irrelevant, so
+/// the gas steps at `gas_step_s` (one particle step per gas step, above the
+/// Eq. 19 limit on purpose).
+pub fn empty_channel_scene(model: GasModel, gas_step_s: f64) -> Scenario {
+    let mut s = base_scenario();
+    s.physics.gas = model;
+    s.gas.top_shear_stress_pa = 14.7;
+    s.grains.bed_count = 0;
+    s.domain = Domain { width_m: 0.15, height_m: 0.35 };
+    s.time.particle_step_s = gas_step_s;
+    s.time.allow_above_tsuji_limit = true;
+    s.time.substeps_per_gas_step = 1;
+    s
+}
