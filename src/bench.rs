@@ -65,7 +65,7 @@ pub fn peer_scene(bed_csv: &Path, rebuild: Rebuild) -> Result<LoadedScenario, St
         physics: Physics::default(),
         neighbour: Neighbour { skin_fraction: 0.2, rebuild },
         gas: Gas::default(),
-        output: Output { folder: "out/bench".into(), sample_interval_s: 1.0 },
+        output: Output::new("out/bench", 1.0),
     };
     from_scenario(s, PathBuf::new(), &[]).map_err(|e| e.to_string())
 }

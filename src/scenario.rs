@@ -217,6 +217,55 @@ fn check(ok: bool, field: &'static str, value: f64, limit: &str) -> Result<(), S
     if ok && value.is_finite() { Ok(()) } else { Err(invalid(field, value, limit)) }
 }
 
+fn validate_measurements(s: &Scenario) -> Result<(), ScenarioError> {
+    let o = &s.output;
+    let h = s.domain.height_m;
+    for &z in &o.probe_heights_m {
+        check(
+            z > 0.0 && z < h,
+            "output.probe_heights_m",
+            z,
+            &format!("each must be in (0, {h}) m (the domain height)"),
+        )?;
+    }
+    check(
+        o.probe_band_m > 0.0 && o.probe_band_m <= 0.1 * h,
+        "output.probe_band_m",
+        o.probe_band_m,
+        &format!("must be in (0, {}] m (a tenth of the domain height)", 0.1 * h),
+    )?;
+    check(
+        o.impact_band_m > 0.0 && o.impact_band_m < h,
+        "output.impact_band_m",
+        o.impact_band_m,
+        &format!("must be in (0, {h}) m"),
+    )?;
+    check(
+        o.profile_bin_m >= 0.1 * s.grains.diameter_m && o.profile_bin_m <= h,
+        "output.profile_bin_m",
+        o.profile_bin_m,
+        &format!(
+            "must be in [{:e}, {h}] m (a tenth of a grain diameter to the domain height)",
+            0.1 * s.grains.diameter_m
+        ),
+    )?;
+    // Windows shorter than the sampling interval hold one sample each: allowed.
+    check(o.profile_window_s > 0.0, "output.profile_window_s", o.profile_window_s, "must be > 0 s")?;
+    check(o.flush_interval_s > 0.0, "output.flush_interval_s", o.flush_interval_s, "must be > 0 s (wall clock)")?;
+    let st = &o.steady_state;
+    check(st.window_s > 0.0, "output.steady_state.window_s", st.window_s, "must be > 0 s")?;
+    check(
+        st.tolerance > 0.0 && st.tolerance < 1.0,
+        "output.steady_state.tolerance",
+        st.tolerance,
+        "must be in (0, 1)",
+    )?;
+    if let Some(t0) = st.statistics_start_s {
+        check(t0 >= 0.0, "output.steady_state.statistics_start_s", t0, "must be >= 0 s")?;
+    }
+    Ok(())
+}
+
 /// Roughness length of a scene [m]: given, or d_p / 30 (physics-notes item 9).
 pub fn roughness_length(s: &Scenario) -> f64 {
     s.gas.roughness_length_m.unwrap_or(s.grains.diameter_m / 30.0)
@@ -451,6 +500,7 @@ pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
         o.sample_interval_s,
         &format!("must be at least one particle step ({:e} s)", t.particle_step_s),
     )?;
+    validate_measurements(s)?;
     Ok(Derived {
         mass_kg: mass,
         inertia_kg_m2: mass * g.diameter_m * g.diameter_m / 10.0,

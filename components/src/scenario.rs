@@ -278,6 +278,100 @@ pub enum Rebuild {
 pub struct Output {
     /// Output folder, relative to the working directory (`--out` overrides it).
     pub folder: String,
-    /// Interval between samples [s].
+    /// Interval between samples of the time series, the impact band and the probes [s].
     pub sample_interval_s: f64,
+    /// Heights above the bed surface of the velocity probes [m] (paper Sec. 4.4: 4, 20, 80 mm).
+    #[serde(default = "default_probe_heights")]
+    pub probe_heights_m: Vec<f64>,
+    /// Full width of the band around each probe height [m]: a grain is sampled
+    /// when its centre is within half of it (default 1 mm).
+    #[serde(default = "default_probe_band")]
+    pub probe_band_m: f64,
+    /// Height of the impact/lift-off band above the bed surface [m] (paper Sec. 4.2: 1 mm).
+    #[serde(default = "default_impact_band")]
+    pub impact_band_m: f64,
+    /// Height bin of the profiles [m] (default 1 mm).
+    #[serde(default = "default_profile_bin")]
+    pub profile_bin_m: f64,
+    /// Profiles are averaged over windows this long [s]; one row per bin per window (default 0.05 s).
+    #[serde(default = "default_profile_window")]
+    pub profile_window_s: f64,
+    /// How the steady state is detected.
+    #[serde(default)]
+    pub steady_state: SteadyState,
+    /// Wall-clock seconds between writes of the buffered rows as Parquet parts:
+    /// what a killed run can lose at most (default 30 s).
+    #[serde(default = "default_flush")]
+    pub flush_interval_s: f64,
+}
+
+fn default_flush() -> f64 {
+    30.0
+}
+
+/// Steady-state criterion: the means of the airborne grain count and of the
+/// total horizontal mass flux over the last `window_s` differ from those over
+/// the window before by less than `tolerance` (relative, with a floor of one
+/// grain and of one grain's flux at 1 m/s so that a bed at rest counts as steady).
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SteadyState {
+    /// Length of each of the two compared windows [s] (default 0.1 s).
+    #[serde(default = "default_steady_window")]
+    pub window_s: f64,
+    /// Largest relative change between the two windows, dimensionless (default 0.05).
+    #[serde(default = "default_steady_tolerance")]
+    pub tolerance: f64,
+    /// Statistics start here instead of at the detected steady state [s] (default: detected).
+    #[serde(default)]
+    pub statistics_start_s: Option<f64>,
+}
+
+impl Default for SteadyState {
+    fn default() -> Self {
+        SteadyState {
+            window_s: default_steady_window(),
+            tolerance: default_steady_tolerance(),
+            statistics_start_s: None,
+        }
+    }
+}
+
+impl Output {
+    /// An output section with the default measurements.
+    pub fn new(folder: &str, sample_interval_s: f64) -> Output {
+        Output {
+            folder: folder.to_string(),
+            sample_interval_s,
+            probe_heights_m: default_probe_heights(),
+            probe_band_m: default_probe_band(),
+            impact_band_m: default_impact_band(),
+            profile_bin_m: default_profile_bin(),
+            profile_window_s: default_profile_window(),
+            steady_state: SteadyState::default(),
+            flush_interval_s: default_flush(),
+        }
+    }
+}
+
+fn default_probe_heights() -> Vec<f64> {
+    vec![0.004, 0.02, 0.08]
+}
+fn default_probe_band() -> f64 {
+    1e-3
+}
+fn default_impact_band() -> f64 {
+    1e-3
+}
+fn default_profile_bin() -> f64 {
+    1e-3
+}
+fn default_profile_window() -> f64 {
+    0.05
+}
+fn default_steady_window() -> f64 {
+    0.1
+}
+fn default_steady_tolerance() -> f64 {
+    0.05
 }

@@ -56,7 +56,8 @@ pub fn base_scenario() -> Scenario {
         physics: Physics { gravity_m_s2: 0.0, gas: GasModel::None, magnus: false, fluid_torque: false },
         neighbour: Neighbour::default(),
         gas: Gas::default(),
-        output: Output { folder: "out/test".into(), sample_interval_s: 1.0 },
+        // The 1 cm box holds only the lowest of the default probe heights.
+        output: Output { probe_heights_m: vec![0.004], ..Output::new("out/test", 1.0) },
     }
 }
 
