@@ -119,6 +119,8 @@ impl Simulation {
 
         let mut setup = sys::setup_schedule();
         pool.install(|| setup.run(&mut world));
+        let bed = sys::measure::measure_bed(world.resource::<GrainStore>(), &params, 0.0);
+        world.insert_resource(bed);
         let mut writeback = Schedule::new(WritebackNow);
         writeback.add_systems(sys::writeback::write_back);
         Ok(Simulation {

@@ -263,3 +263,20 @@ impl PhaseTimes {
         self.seconds[phase as usize]
     }
 }
+
+/// The sand-bed surface, measured from the grains (`systems::measure`).
+///
+/// Definition: the horizontally averaged solid volume fraction profile phi(y)
+/// (each grain a sphere cut exactly by horizontal slabs), smoothed over two
+/// grain diameters to remove the layering; `phi_bed` is its largest value, and
+/// the surface is the lowest height above that maximum where the smoothed
+/// profile falls to `phi_bed / 2`. Every height "above the bed" is `y - y_m`.
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
+pub struct BedSurface {
+    /// Height of the surface above the bottom wall [m] (0 when there is no bed).
+    pub y_m: f64,
+    /// Solid volume fraction inside the bed, dimensionless.
+    pub phi_bed: f64,
+    /// Simulated time of the measurement [s].
+    pub time_s: f64,
+}

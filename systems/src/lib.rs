@@ -15,6 +15,7 @@ pub mod fluid;
 pub mod gas_column;
 pub mod gas_simplec;
 pub mod integrate;
+pub mod measure;
 pub mod neighbour;
 pub mod schedule;
 pub mod writeback;

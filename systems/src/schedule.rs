@@ -10,7 +10,7 @@ use bevy_ecs::schedule::{ScheduleLabel, SingleThreadedExecutor};
 
 use saltecs_components::scenario::GasModel;
 
-use crate::{contact, fluid, gas_column, gas_simplec, integrate, neighbour, writeback};
+use crate::{contact, fluid, gas_column, gas_simplec, integrate, measure, neighbour, writeback};
 
 /// Label of the particle-step schedule.
 #[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
@@ -48,6 +48,8 @@ pub enum OuterSet {
     Gas,
     /// Store -> ECS components, when a sample is due.
     Writeback,
+    /// Measurements the probes share (the bed surface), when a sample is due.
+    Measure,
     /// Probes sample the components.
     Probe,
     /// Output sinks and the sample clock.
@@ -86,9 +88,12 @@ pub fn substep_schedule() -> Schedule {
 pub fn outer_schedule() -> Schedule {
     let mut s = Schedule::new(Outer);
     s.set_executor(SingleThreadedExecutor::new());
-    s.configure_sets((OuterSet::Gas, OuterSet::Writeback, OuterSet::Probe, OuterSet::Output).chain());
+    s.configure_sets(
+        (OuterSet::Gas, OuterSet::Writeback, OuterSet::Measure, OuterSet::Probe, OuterSet::Output).chain(),
+    );
     s.add_systems((
         writeback::write_back.in_set(OuterSet::Writeback).run_if(writeback::sample_due),
+        measure::measure_bed_surface.in_set(OuterSet::Measure).run_if(writeback::sample_due),
         // Last in the gas step, after every probe and sink has seen the sample.
         writeback::advance_sample_clock.in_set(OuterSet::Output).run_if(writeback::sample_due),
     ));

@@ -1,0 +1,124 @@
+//! Measurements the probes share: the solid-fraction profile and the bed surface.
+
+use bevy_ecs::prelude::*;
+use saltecs_components::*;
+
+/// Volume of the part of a sphere (centre height `yc`, radius `r`) between the
+/// horizontal planes `y0 < y1` [m^3]: `pi * integral (r^2 - (y - yc)^2) dy`.
+#[inline]
+pub fn sphere_slab_volume(yc: f64, r: f64, y0: f64, y1: f64) -> f64 {
+    let a = (y0 - yc).clamp(-r, r);
+    let b = (y1 - yc).clamp(-r, r);
+    std::f64::consts::PI * (r * r * (b - a) - (b * b * b - a * a * a) / 3.0)
+}
+
+/// Horizontally averaged solid volume fraction in bins of height `bin_m` from
+/// the wall up, over a box `width_m` wide and `depth_m` deep (the grain diameter
+/// in this 2D model), dimensionless. Each grain's volume is shared exactly
+/// between the slabs it cuts, so the profile does not depend on where the bins lie.
+pub fn solid_fraction_profile(store: &GrainStore, width_m: f64, depth_m: f64, bin_m: f64, bins: usize) -> Vec<f64> {
+    let mut phi = vec![0.0; bins];
+    let cell = width_m * depth_m * bin_m;
+    for k in 0..store.len() {
+        let (yc, r) = (store.pos[k].y, store.radius[k]);
+        let lo = (((yc - r) / bin_m).floor().max(0.0)) as usize;
+        let hi = (((yc + r) / bin_m).floor() as usize).min(bins.saturating_sub(1));
+        for (b, p) in phi.iter_mut().enumerate().take(hi + 1).skip(lo) {
+            *p += sphere_slab_volume(yc, r, b as f64 * bin_m, (b + 1) as f64 * bin_m) / cell;
+        }
+    }
+    phi
+}
+
+/// The bed surface of a solid-fraction profile (see [`BedSurface`]): the
+/// profile is smoothed by a running mean over `smooth_m`, and the surface is
+/// where it first falls to half its maximum above that maximum, interpolated
+/// linearly between bin centres. Returns `(surface_m, phi_bed)`, or `None`
+/// when the profile is empty.
+pub fn bed_surface(phi: &[f64], bin_m: f64, smooth_m: f64) -> Option<(f64, f64)> {
+    let n = phi.len();
+    let half = ((0.5 * smooth_m / bin_m).round() as usize).max(1);
+    // Running mean with a window that shrinks at the ends.
+    let mut prefix = vec![0.0; n + 1];
+    for (i, p) in phi.iter().enumerate() {
+        prefix[i + 1] = prefix[i] + p;
+    }
+    let smooth: Vec<f64> = (0..n)
+        .map(|i| {
+            let (a, b) = (i.saturating_sub(half), (i + half + 1).min(n));
+            (prefix[b] - prefix[a]) / (b - a) as f64
+        })
+        .collect();
+    let (imax, &phi_bed) = smooth.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
+    if phi_bed <= 0.0 {
+        return None;
+    }
+    let target = 0.5 * phi_bed;
+    for i in imax..n.saturating_sub(1) {
+        let (a, b) = (smooth[i], smooth[i + 1]);
+        if b < target {
+            let f = (a - target) / (a - b);
+            return Some(((i as f64 + 0.5 + f) * bin_m, phi_bed));
+        }
+    }
+    Some((n as f64 * bin_m, phi_bed))
+}
+
+/// Bin height of the bed-surface profile: an eighth of the grain diameter.
+pub fn surface_bin_m(diameter_m: f64) -> f64 {
+    diameter_m / 8.0
+}
+
+/// Measures the bed surface of the store into `bed` (see [`BedSurface`]).
+pub fn measure_bed(store: &GrainStore, params: &DemParams, time_s: f64) -> BedSurface {
+    let d = store.radius.iter().copied().fold(0.0, f64::max) * 2.0;
+    if d == 0.0 {
+        return BedSurface { y_m: 0.0, phi_bed: 0.0, time_s };
+    }
+    let bin = surface_bin_m(d);
+    let bins = (params.height_m / bin).ceil() as usize;
+    let phi = solid_fraction_profile(store, params.width_m, d, bin, bins);
+    match bed_surface(&phi, bin, 2.0 * d) {
+        Some((y_m, phi_bed)) => BedSurface { y_m, phi_bed, time_s },
+        None => BedSurface { y_m: 0.0, phi_bed: 0.0, time_s },
+    }
+}
+
+/// System (Outer, `Measure`, when a sample is due): the bed surface.
+pub fn measure_bed_surface(
+    store: Res<GrainStore>,
+    params: Res<DemParams>,
+    clock: Res<Clock>,
+    mut bed: ResMut<BedSurface>,
+    mut times: ResMut<PhaseTimes>,
+) {
+    let t0 = std::time::Instant::now();
+    *bed = measure_bed(&store, &params, clock.time_s);
+    times.add(Phase::Probes, t0);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn slab_volumes_add_up_to_the_sphere() {
+        let r = 1.5e-4;
+        let whole = 4.0 / 3.0 * std::f64::consts::PI * r * r * r;
+        let parts: f64 =
+            (0..10).map(|b| sphere_slab_volume(1e-4, r, b as f64 * 4e-5 - 1e-4, (b + 1) as f64 * 4e-5 - 1e-4)).sum();
+        assert!((parts - whole).abs() < 1e-12 * whole.max(1e-30) + 1e-24, "{parts} vs {whole}");
+        assert!((sphere_slab_volume(0.0, r, -1.0, 0.0) - 0.5 * whole).abs() < 1e-6 * whole);
+    }
+
+    #[test]
+    fn surface_of_a_step_profile_is_at_the_step() {
+        // phi = 0.6 below 2.5 mm, 0 above: the half point is at the step.
+        let bin = 1e-4;
+        let phi: Vec<f64> = (0..100).map(|b| if (b as f64 + 0.5) * bin < 2.5e-3 { 0.6 } else { 0.0 }).collect();
+        let (y, phi_bed) = bed_surface(&phi, bin, 6.6e-4).unwrap();
+        assert!((y - 2.5e-3).abs() < 0.5 * bin, "{y}");
+        assert!((phi_bed - 0.6).abs() < 1e-12);
+        assert!(bed_surface(&[0.0; 10], bin, 6.6e-4).is_none());
+    }
+}
