@@ -8,9 +8,12 @@
 pub mod bench;
 pub mod init;
 pub mod output;
+pub mod probe;
+pub mod probes;
 pub mod run;
 pub mod scenario;
 pub mod sim;
 
+pub use arrow;
 pub use saltecs_components as components;
 pub use saltecs_systems as systems;

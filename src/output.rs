@@ -7,16 +7,13 @@
 
 use std::fs;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 
-use arrow::array::{ArrayRef, Float64Array, RecordBatch, UInt64Array};
-use arrow::datatypes::{DataType, Field, Schema, SchemaRef};
-use bevy_ecs::prelude::*;
+use arrow::array::RecordBatch;
+use arrow::datatypes::SchemaRef;
 use parquet::arrow::ArrowWriter;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
-use saltecs_components::*;
 
 /// Creates the run folder. An existing, non-empty folder is refused unless
 /// `force` is set (then it is emptied first): nothing is overwritten silently.
@@ -100,99 +97,4 @@ impl TableWriter {
     pub fn parts(&self) -> u32 {
         self.next_part
     }
-}
-
-/// One row of the time series.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct TimeSeriesRow {
-    pub time_s: f64,
-    pub step: u64,
-    pub kinetic_energy_j: f64,
-    pub max_overlap_frac_dp: f64,
-    pub contacts: u64,
-    pub airborne: u64,
-}
-
-/// The time-series table: rows are buffered and written as a part every
-/// `rows_per_part` rows and at the end.
-#[derive(Resource)]
-pub struct TimeSeries {
-    pub writer: TableWriter,
-    pub buffer: Vec<TimeSeriesRow>,
-    pub rows_per_part: usize,
-    /// Reference diameter for the overlap fraction [m].
-    pub diameter_m: f64,
-    /// First write error, reported at the end of the run.
-    pub error: Option<String>,
-}
-
-impl TimeSeries {
-    pub fn schema() -> SchemaRef {
-        Arc::new(Schema::new(vec![
-            Field::new("time_s", DataType::Float64, false),
-            Field::new("step", DataType::UInt64, false),
-            Field::new("kinetic_energy_j", DataType::Float64, false),
-            Field::new("max_overlap_frac_dp", DataType::Float64, false),
-            Field::new("contacts", DataType::UInt64, false),
-            Field::new("airborne", DataType::UInt64, false),
-        ]))
-    }
-
-    pub fn new(out: &Path, meta: &RunMetadata, diameter_m: f64) -> Result<TimeSeries, String> {
-        Ok(TimeSeries {
-            writer: TableWriter::new(out.join("timeseries"), Self::schema(), meta)?,
-            buffer: Vec::new(),
-            rows_per_part: 4096,
-            diameter_m,
-            error: None,
-        })
-    }
-
-    /// Writes the buffered rows as one part.
-    pub fn flush(&mut self) -> Result<(), String> {
-        if self.buffer.is_empty() {
-            return Ok(());
-        }
-        let b = &self.buffer;
-        let cols: Vec<ArrayRef> = vec![
-            Arc::new(Float64Array::from_iter_values(b.iter().map(|r| r.time_s))),
-            Arc::new(UInt64Array::from_iter_values(b.iter().map(|r| r.step))),
-            Arc::new(Float64Array::from_iter_values(b.iter().map(|r| r.kinetic_energy_j))),
-            Arc::new(Float64Array::from_iter_values(b.iter().map(|r| r.max_overlap_frac_dp))),
-            Arc::new(UInt64Array::from_iter_values(b.iter().map(|r| r.contacts))),
-            Arc::new(UInt64Array::from_iter_values(b.iter().map(|r| r.airborne))),
-        ];
-        let batch = RecordBatch::try_new(self.writer.schema(), cols).map_err(|e| e.to_string())?;
-        self.writer.write_part(&batch)?;
-        self.buffer.clear();
-        Ok(())
-    }
-}
-
-/// System (probe set): one time-series row from the store and the step counters.
-/// A grain is airborne when it touches nothing (no grain, no wall) and is not fixed.
-pub fn record_timeseries(
-    mut ts: ResMut<TimeSeries>,
-    store: Res<GrainStore>,
-    stats: Res<StepStats>,
-    clock: Res<Clock>,
-    mut times: ResMut<PhaseTimes>,
-) {
-    let t0 = std::time::Instant::now();
-    let airborne = (0..store.len()).filter(|&k| store.contacts[k] == 0 && !store.is_fixed(k)).count() as u64;
-    let row = TimeSeriesRow {
-        time_s: clock.time_s,
-        step: clock.step,
-        kinetic_energy_j: crate::sim::kinetic_energy(&store),
-        max_overlap_frac_dp: stats.max_overlap_m / ts.diameter_m,
-        contacts: stats.pair_contacts + stats.wall_contacts,
-        airborne,
-    };
-    ts.buffer.push(row);
-    if ts.buffer.len() >= ts.rows_per_part {
-        if let Err(e) = ts.flush() {
-            ts.error.get_or_insert(e);
-        }
-    }
-    times.add(Phase::Output, t0);
 }

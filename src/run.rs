@@ -3,13 +3,12 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use bevy_ecs::prelude::*;
 use indicatif::{ProgressBar, ProgressStyle};
 use saltecs_components::*;
-use saltecs_systems::OuterSet;
-use saltecs_systems::writeback::sample_due;
 
-use crate::output::{RunMetadata, TimeSeries, create_run_dir, record_timeseries};
+use crate::output::{RunMetadata, create_run_dir};
+use crate::probe::TableStats;
+use crate::probes::{HeightProbes, ImpactBand, Profiles, TimeSeries};
 use crate::scenario::LoadedScenario;
 use crate::sim::Simulation;
 
@@ -39,7 +38,29 @@ pub struct RunSummary {
     pub wall_s: f64,
     pub particle_steps_per_s: f64,
     pub pair_list_builds: u64,
-    pub timeseries_rows: u64,
+    /// Grain diameter [m].
+    pub grain_diameter_m: f64,
+    /// Heights of the velocity probes above the bed [m].
+    pub probe_heights_m: Vec<f64>,
+    /// Height of the impact/lift-off band above the bed [m].
+    pub impact_band_m: f64,
+    /// Bed surface at the end of the run [m].
+    pub bed_surface_final_m: f64,
+    /// The steady-state criterion, in words.
+    pub steady_state_criterion: String,
+    /// When the steady state was detected [s] (`None`: not reached in this run).
+    pub steady_state_s: Option<f64>,
+    /// Where statistics start [s]: the scene's `output.steady_state.statistics_start_s`
+    /// if set, else the detected steady state (`None` when neither).
+    pub statistics_start_s: Option<f64>,
+    /// `scene` or `steady_state` or `none`.
+    pub statistics_start_source: String,
+    /// Rows and parts of each table.
+    pub tables: std::collections::BTreeMap<String, TableStats>,
+    /// Rows the engine counted per `events` method/kind and per probe (to check the tables against).
+    pub counts: std::collections::BTreeMap<String, u64>,
+    /// Mean horizontal velocity of each probe's rows, as the engine summed it [m/s].
+    pub probe_mean_u_m_s: std::collections::BTreeMap<String, f64>,
     /// Wall time per phase [s].
     pub phase_seconds: std::collections::BTreeMap<String, f64>,
     pub output_folder: String,
@@ -47,6 +68,16 @@ pub struct RunSummary {
 
 /// Runs a scene from its initial state to `time.duration_s`.
 pub fn run_scene(scene: &LoadedScenario, opts: &RunOptions) -> Result<RunSummary, String> {
+    run_scene_with(scene, opts, |_, _, _| Ok(()))
+}
+
+/// Runs a scene like [`run_scene`], after `add_probes` has added the caller's
+/// own probes (`sim.add_probe(...)`, see `examples/custom_probe.rs`) next to the built-in ones.
+pub fn run_scene_with(
+    scene: &LoadedScenario,
+    opts: &RunOptions,
+    add_probes: impl FnOnce(&mut Simulation, &std::path::Path, &RunMetadata) -> Result<(), String>,
+) -> Result<RunSummary, String> {
     let s = &scene.scenario;
     let out = opts.out.clone().unwrap_or_else(|| PathBuf::from(&s.output.folder));
     let grains = crate::init::initial_state(s, &scene.base_dir)?;
@@ -55,9 +86,81 @@ pub fn run_scene(scene: &LoadedScenario, opts: &RunOptions) -> Result<RunSummary
     let meta = RunMetadata { scenario_ron: scene.text.clone(), seed: s.grains.seed };
 
     let mut sim = Simulation::new(scene, &grains, opts.threads)?;
-    sim.world.insert_resource(TimeSeries::new(&out, &meta, s.grains.diameter_m)?);
-    sim.outer_mut().add_systems(record_timeseries.in_set(OuterSet::Probe).run_if(sample_due));
+    let o = &s.output;
+    sim.add_probe(TimeSeries::new(s), &out, &meta)?;
+    sim.add_probe(ImpactBand::new(o.impact_band_m), &out, &meta)?;
+    sim.add_probe(HeightProbes::new(&o.probe_heights_m, o.probe_band_m), &out, &meta)?;
+    sim.add_probe(Profiles::new(s), &out, &meta)?;
+    add_probes(&mut sim, &out, &meta)?;
+    let tables = advance_with_progress(&mut sim, s, opts)?;
+    let wall = tables.1;
+    let tables = tables.0;
 
+    let times = sim.world.resource::<PhaseTimes>().clone();
+    let steady = sim.probe::<TimeSeries>().and_then(|t| t.steady.detected_s);
+    let (start, source) = match (o.steady_state.statistics_start_s, steady) {
+        (Some(t), _) => (Some(t), "scene"),
+        (None, Some(t)) => (Some(t), "steady_state"),
+        (None, None) => (None, "none"),
+    };
+    let n = sim.n_grains as f64;
+    let summary = RunSummary {
+        name: s.name.clone(),
+        saltecs_version: env!("CARGO_PKG_VERSION").to_string(),
+        seed: s.grains.seed,
+        grains: sim.n_grains,
+        threads: opts.threads,
+        particle_steps: sim.steps(),
+        simulated_s: sim.time_s(),
+        wall_s: wall,
+        particle_steps_per_s: sim.steps() as f64 * n / wall,
+        pair_list_builds: sim.world.resource::<PairList>().builds,
+        grain_diameter_m: s.grains.diameter_m,
+        probe_heights_m: o.probe_heights_m.clone(),
+        impact_band_m: o.impact_band_m,
+        bed_surface_final_m: sim.world.resource::<BedSurface>().y_m,
+        steady_state_criterion: format!(
+            "mean airborne count and mean total horizontal mass flux over the last {} s within {}% of the {} s before",
+            o.steady_state.window_s,
+            100.0 * o.steady_state.tolerance,
+            o.steady_state.window_s
+        ),
+        steady_state_s: steady,
+        statistics_start_s: start,
+        statistics_start_source: source.to_string(),
+        tables: tables.into_iter().collect(),
+        counts: engine_counts(&sim),
+        probe_mean_u_m_s: sim
+            .probe::<HeightProbes>()
+            .map(|p| p.counts.iter().map(|(k, &(n, su))| (k.clone(), su / n.max(1) as f64)).collect())
+            .unwrap_or_default(),
+        phase_seconds: Phase::ALL.iter().map(|&p| (p.name().to_string(), times.get(p))).collect(),
+        output_folder: out.display().to_string(),
+    };
+    let json = serde_json::to_string_pretty(&summary).expect("summary serialises");
+    std::fs::write(out.join("run.json"), json).map_err(|e| format!("cannot write run.json: {e}"))?;
+    Ok(summary)
+}
+
+fn engine_counts(sim: &Simulation) -> std::collections::BTreeMap<String, u64> {
+    let mut c = std::collections::BTreeMap::new();
+    if let Some(e) = sim.probe::<ImpactBand>() {
+        c.extend(e.counts.iter().map(|(k, &n)| (format!("events/{k}"), n)));
+    }
+    if let Some(p) = sim.probe::<HeightProbes>() {
+        c.extend(p.counts.iter().map(|(k, &(n, _))| (format!("probes/{k}"), n)));
+    }
+    c
+}
+
+/// Steps the scene to its end with a progress bar; flushes the probes' rows to
+/// parts every `output.flush_interval_s` of wall time (so that a killed run keeps them) and
+/// finishes them at the end. Returns the tables' totals and the wall time [s].
+fn advance_with_progress(
+    sim: &mut Simulation,
+    s: &saltecs_components::scenario::Scenario,
+    opts: &RunOptions,
+) -> Result<(Vec<(String, TableStats)>, f64), String> {
     let dt_gas = s.time.particle_step_s * sim.substeps as f64;
     let gas_steps = (s.time.duration_s / dt_gas).round().max(1.0) as u64;
     let bar = if opts.progress { ProgressBar::new(gas_steps) } else { ProgressBar::hidden() };
@@ -74,54 +177,22 @@ pub fn run_scene(scene: &LoadedScenario, opts: &RunOptions) -> Result<RunSummary
         let chunk = (gas_steps - done).min(50);
         sim.advance(chunk);
         done += chunk;
-        {
-            let rate = sim.steps() as f64 * n / start.elapsed().as_secs_f64().max(1e-9);
-            bar.set_position(done);
-            bar.set_message(format!(
-                "t = {:.4} / {:.4} s | {:.3e} particle-steps/s",
-                sim.time_s(),
-                s.time.duration_s,
-                rate
-            ));
-        }
-        // Finished parts survive a killed run: flush at least every 10 s.
-        if last_flush.elapsed().as_secs() >= 10 {
-            flush_timeseries(&mut sim)?;
+        let rate = sim.steps() as f64 * n / start.elapsed().as_secs_f64().max(1e-9);
+        bar.set_position(done);
+        bar.set_message(format!(
+            "t = {:.4} / {:.4} s | {:.3e} particle-steps/s",
+            sim.time_s(),
+            s.time.duration_s,
+            rate
+        ));
+        if last_flush.elapsed().as_secs_f64() >= s.output.flush_interval_s {
+            sim.flush_probes()?;
             last_flush = Instant::now();
         }
     }
     let wall = start.elapsed().as_secs_f64();
     bar.finish_and_clear();
-    flush_timeseries(&mut sim)?;
-    let ts = sim.world.resource::<TimeSeries>();
-    let rows = ts.writer.rows();
-    let times = sim.world.resource::<PhaseTimes>().clone();
-    let summary = RunSummary {
-        name: s.name.clone(),
-        saltecs_version: env!("CARGO_PKG_VERSION").to_string(),
-        seed: s.grains.seed,
-        grains: sim.n_grains,
-        threads: opts.threads,
-        particle_steps: sim.steps(),
-        simulated_s: sim.time_s(),
-        wall_s: wall,
-        particle_steps_per_s: sim.steps() as f64 * n / wall,
-        pair_list_builds: sim.world.resource::<PairList>().builds,
-        timeseries_rows: rows,
-        phase_seconds: Phase::ALL.iter().map(|&p| (p.name().to_string(), times.get(p))).collect(),
-        output_folder: out.display().to_string(),
-    };
-    let json = serde_json::to_string_pretty(&summary).expect("summary serialises");
-    std::fs::write(out.join("run.json"), json).map_err(|e| format!("cannot write run.json: {e}"))?;
-    Ok(summary)
-}
-
-fn flush_timeseries(sim: &mut Simulation) -> Result<(), String> {
-    let mut ts = sim.world.resource_mut::<TimeSeries>();
-    if let Some(e) = ts.error.take() {
-        return Err(e);
-    }
-    ts.flush()
+    Ok((sim.finish_probes()?, wall))
 }
 
 /// The phase table printed at the end of a run, as LAMMPS prints its timing breakdown.

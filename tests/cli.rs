@@ -112,3 +112,52 @@ fn check_prints_the_derived_numbers() {
     assert!(o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("warning"));
 }
+
+#[test]
+fn a_killed_run_leaves_every_finished_part_readable() {
+    let out = temp_out("killed");
+    let mut child = saltecs()
+        .args([
+            "scenario",
+            "quick",
+            "--set",
+            "physics.gas=Column",
+            "--set",
+            "output.flush_interval_s=0.2",
+            "--duration",
+            "100",
+            "--quiet",
+            "--out",
+        ])
+        .arg(&out)
+        .spawn()
+        .unwrap();
+    // Kill it at some moment after a few flushes, without warning (SIGKILL).
+    std::thread::sleep(std::time::Duration::from_millis(2500));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let mut parts = 0;
+    for table in ["events", "probes", "profiles", "timeseries"] {
+        for e in std::fs::read_dir(out.join(table)).unwrap() {
+            let path = e.unwrap().path();
+            let name = path.file_name().unwrap().to_str().unwrap().to_string();
+            if name.starts_with('.') {
+                assert!(name.ends_with(".tmp"), "only temporary parts are hidden: {name}");
+                continue;
+            }
+            assert!(name.starts_with("part-") && name.ends_with(".parquet"), "stray file {name}");
+            let f = std::fs::File::open(&path).unwrap();
+            let rows: usize = ParquetRecordBatchReaderBuilder::try_new(f)
+                .unwrap_or_else(|e| panic!("{name} unreadable: {e}"))
+                .build()
+                .unwrap()
+                .map(|b| b.unwrap().num_rows())
+                .sum();
+            assert!(rows > 0, "{table}/{name} is empty");
+            parts += 1;
+        }
+    }
+    assert!(parts >= 4, "flushes every 0.2 s left parts behind ({parts})");
+    assert!(!out.join("run.json").exists(), "a killed run has no summary");
+    std::fs::remove_dir_all(&out).unwrap();
+}
