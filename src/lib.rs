@@ -10,6 +10,7 @@ pub mod init;
 pub mod output;
 pub mod probe;
 pub mod probes;
+pub mod report;
 pub mod run;
 pub mod scenario;
 pub mod sim;

@@ -55,6 +55,14 @@ enum Command {
         #[command(flatten)]
         scene: SceneArgs,
     },
+    /// Fit the paper's distributions to a run's output; writes OUT/report/.
+    Report {
+        /// The run's output folder.
+        out: PathBuf,
+        /// Use samples from this time on [s] (default: run.json statistics_start_s, else 0).
+        #[arg(long = "from", value_name = "SECONDS")]
+        from: Option<f64>,
+    },
     /// Benchmarks that print figures.
     Bench {
         #[command(subcommand)]
@@ -178,6 +186,18 @@ fn run(cli: Cli) -> Result<(), String> {
             );
             print!("{}", phase_table(&sum));
             println!("output: {}", sum.output_folder);
+        }
+        Command::Report { out, from } => {
+            let r = saltecs::report::run_report(&out, from)?;
+            println!(
+                "report `{}`: {} fits, {} without samples, from t >= {} s ({:?}); written to {}",
+                r.name,
+                r.fits.len(),
+                r.no_samples.len(),
+                r.start_s,
+                r.start_source,
+                r.report_dir.display()
+            );
         }
         Command::Bench { which: BenchKind::Dem { threads, bed, steps, rebuild_every_step, peer } } => {
             let peer = bench::find_peer_dir(peer.as_deref())?;
