@@ -435,7 +435,9 @@ fn gas_at(ctx: &SampleContext, y: f64) -> (Option<f64>, Option<f64>, Option<f64>
         return (avg(&f.u), avg(&f.k), avg(&f.eps));
     }
     match ctx.gas_params {
-        Some(gp) if gp.model == GasModel::LogProfile => (Some(saltecs_systems::fluid::log_wind(gp, y).0), None, None),
+        Some(gp) if gp.model == GasModel::LogProfile => {
+            (Some(saltecs_systems::fluid::log_wind(gp, y - ctx.bed.y_m).0), None, None)
+        }
         _ => (None, None, None),
     }
 }
@@ -551,8 +553,8 @@ impl SteadyDetector {
 }
 
 /// The time series, table `timeseries`: one row per sampling instant with the
-/// kinetic energy, the largest overlap, the contact and airborne counts (a
-/// grain is airborne when it touches nothing and is not fixed), the bed
+/// kinetic energy, the largest overlap, the contact count, the airborne count
+/// (mobile grains whose centre is more than one diameter above the bed surface), the bed
 /// surface, the total horizontal mass flux `Q = sum m u / (W d)` [kg/(m s)] of
 /// the mobile grains, the particle-steps per second of wall time since the
 /// previous row (the one column that differs between identical runs), and
@@ -612,14 +614,15 @@ impl Probe for TimeSeries {
         }
         let g = ctx.grains;
         let stats = ctx.world.resource::<StepStats>();
-        // Contact counts are current: the write-back counted them at this sampling instant.
+        // Airborne: the centre more than one diameter above the bed surface
+        // (a grain of an agitated bed that touches nothing for a moment is not).
         let mut airborne = 0u64;
         let mut mom = 0.0;
         for k in 0..g.len() {
             if g.is_fixed(k) {
                 continue;
             }
-            if g.contacts[k] == 0 {
+            if ctx.z_above_bed(k) > self.diameter_m {
                 airborne += 1;
             }
             mom += g.mass[k] * g.vel[k].x;

@@ -349,6 +349,12 @@ pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
         nb.skin_fraction,
         "must be in (0, 2] diameters",
     )?;
+    check(
+        nb.adaptive_skin_steps <= 1000,
+        "neighbour.adaptive_skin_steps",
+        nb.adaptive_skin_steps as f64,
+        "must be in [0, 1000] particle steps",
+    )?;
     let min_width = 3.0 * g.diameter_m * (1.0 + nb.skin_fraction);
     check(
         d.width_m >= min_width,

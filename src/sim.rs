@@ -42,6 +42,7 @@ pub fn dem_params(s: &Scenario, d: &Derived) -> DemParams {
         rough_wall: s.bottom_wall == BottomWall::Rough,
         skin_m: s.neighbour.skin_fraction * s.grains.diameter_m,
         rebuild_every_step: s.neighbour.rebuild == Rebuild::EveryStep,
+        adaptive_skin_steps: s.neighbour.adaptive_skin_steps as f64,
     }
 }
 
@@ -93,16 +94,19 @@ impl Simulation {
         world.insert_resource(Clock::default());
         world.insert_resource(StepStats::default());
         world.insert_resource(PhaseTimes::default());
-        world.insert_resource(NeighbourState { max_disp2_m2: 0.0, force_rebuild: true });
+        world.insert_resource(NeighbourState { max_reach_frac2: 0.0, force_rebuild: true });
         world.insert_resource(SampleClock { interval_s: s.output.sample_interval_s, next_s: 0.0 });
 
+        // The bed surface at t = 0: the initial wind's log law starts there.
+        let bed = sys::measure::measure_bed(world.resource::<GrainStore>(), &params, 0.0);
+        world.insert_resource(bed);
         let model = s.physics.gas;
         if model != GasModel::None {
             world.insert_resource(gas_params(scene));
         }
         let gas = sys::gas_schedule(model);
         if gas.is_some() {
-            let mut field = gas_field(scene);
+            let mut field = gas_field(scene, bed.y_m);
             // The void fraction at t = 0, so that the first step sees no d(alpha)/dt from nothing.
             let store = world.resource::<GrainStore>();
             let mut cells = vec![0u32; store.len()];
@@ -119,8 +123,6 @@ impl Simulation {
 
         let mut setup = sys::setup_schedule();
         pool.install(|| setup.run(&mut world));
-        let bed = sys::measure::measure_bed(world.resource::<GrainStore>(), &params, 0.0);
-        world.insert_resource(bed);
         let mut writeback = Schedule::new(WritebackNow);
         writeback.add_systems(sys::writeback::write_back);
         Ok(Simulation {
@@ -236,8 +238,11 @@ pub fn gas_params(scene: &LoadedScenario) -> GasParams {
     }
 }
 
-/// The initial gas field: the log profile `(u*/kappa) ln(y/y0)` at every cell centre (Sec. 3).
-pub fn gas_field(scene: &LoadedScenario) -> GasField {
+/// The initial gas field: the log profile `(u*/kappa) ln(z/y0)` at every cell
+/// centre (Sec. 3), with `z = y - bed_y_m` the height above the bed surface
+/// (still air inside the bed: a log law from the wall would blow 40 m/s
+/// through the packed bed and drag it along, an entrainment the paper excludes).
+pub fn gas_field(scene: &LoadedScenario, bed_y_m: f64) -> GasField {
     let s = &scene.scenario;
     let g = gas_params(scene);
     let nx = if s.physics.gas == GasModel::Column { 1 } else { s.gas.nx as usize };
@@ -246,7 +251,7 @@ pub fn gas_field(scene: &LoadedScenario) -> GasField {
     let n = nx * ny;
     let mut u = vec![0.0; n];
     for j in 0..ny {
-        let (uj, _) = sys::fluid::log_wind(&g, (j as f64 + 0.5) * dy);
+        let (uj, _) = sys::fluid::log_wind(&g, (j as f64 + 0.5) * dy - bed_y_m);
         u[j * nx..(j + 1) * nx].iter_mut().for_each(|x| *x = uj);
     }
     let simplec = s.physics.gas == GasModel::SimplecKEpsilon;

@@ -309,3 +309,36 @@ fn steady_state_is_found_after_a_ramp_and_not_during_it() {
     let t_rest = (1..=300).map(|i| i as f64 * 1e-3).find(|&t| r.update(t, 0.0, 0.0)).unwrap();
     assert!((t_rest - 0.2).abs() < 1.5e-3, "{t_rest}");
 }
+
+#[test]
+fn the_wind_starts_at_the_bed_surface_not_at_the_wall() {
+    use saltecs::components::GasField;
+    use saltecs::components::scenario::GasModel;
+    // The initial gridded wind: still air in cells below the bed surface, the log law above it.
+    let w = 0.02;
+    let n = full_rows(12, w);
+    let (mut s, grains) = lattice_scene(n, w);
+    s.physics.gas = GasModel::Column;
+    s.gas.ny = 100; // 1 mm cells
+    let (surface, _) = lattice_surface(n, w);
+    let sim0 = sim(s.clone(), &grains, 1);
+    let f = sim0.world.resource::<GasField>();
+    let bed = sim0.world.resource::<BedSurface>().y_m;
+    assert!((bed - surface).abs() < 0.1 * D);
+    let u_star = (14.7f64 / 1.2).sqrt();
+    for j in 0..f.ny {
+        let z = (j as f64 + 0.5) * f.dy_m - bed;
+        let want = if z > D / 30.0 { u_star / 0.4 * (z / (D / 30.0)).ln() } else { 0.0 };
+        assert!((f.u[j] - want).abs() < 1e-9 * want.max(1.0), "cell {j} at z = {z}: {} vs {want}", f.u[j]);
+    }
+    // The prescribed log profile: a grain 5 mm above the bed is blown along, the bed grains feel nothing.
+    s.physics.gas = GasModel::LogProfile;
+    let mut with_flyer = grains.clone();
+    with_flyer.push(grain(n, 0.5 * w, bed + 5e-3, 0.0, 0.0));
+    let mut sim1 = sim(s, &with_flyer, 1);
+    sim1.advance(10);
+    let after = sim1.snapshot();
+    assert!(after[n as usize].vel.x > 0.01, "the grain in the wind: {:?}", after[n as usize].vel);
+    let bed_speed = after[..n as usize].iter().map(|g| g.vel.length()).fold(0.0, f64::max);
+    assert_eq!(bed_speed, 0.0, "no wind inside the bed");
+}

@@ -29,6 +29,8 @@ pub struct DemParams {
     pub skin_m: f64,
     /// Rebuild the pair list every step instead of when grains moved half the skin.
     pub rebuild_every_step: bool,
+    /// Fast grains' skin lasts them this many steps at their build speed (0: one skin for all).
+    pub adaptive_skin_steps: f64,
 }
 
 impl DemParams {
@@ -48,6 +50,7 @@ impl DemParams {
             rough_wall: false,
             skin_m: 6.6e-5,
             rebuild_every_step: false,
+            adaptive_skin_steps: 10.0,
         }
     }
 }
@@ -95,6 +98,10 @@ pub struct GrainStore {
     pub contacts: Vec<u16>,
     /// Position at the last neighbour build [m].
     pub pos_at_build: Vec<DVec2>,
+    /// 1 / reach^2 of each grain since the last build [1/m^2]: the grain may
+    /// move `reach` before the pair list must be rebuilt (half the skin, or
+    /// more for a fast grain; see `systems::neighbour`).
+    pub inv_reach2: Vec<f64>,
     /// Fluid force (drag and Magnus) on the grain, frozen over a gas step [N]
     /// (empty without a gridded gas model).
     pub fluid_force: Vec<DVec2>,
@@ -187,8 +194,9 @@ impl SampleClock {
 /// Neighbour-search bookkeeping.
 #[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
 pub struct NeighbourState {
-    /// Largest squared displacement of any grain since the last build [m^2].
-    pub max_disp2_m2: f64,
+    /// Largest (displacement / reach)^2 of any grain since the last build, dimensionless:
+    /// above 1 the pair list must be rebuilt.
+    pub max_reach_frac2: f64,
     /// Force a rebuild at the next step (set after the state was changed from outside).
     pub force_rebuild: bool,
 }
@@ -271,6 +279,8 @@ impl PhaseTimes {
 /// grain diameters to remove the layering; `phi_bed` is its largest value, and
 /// the surface is the lowest height above that maximum where the smoothed
 /// profile falls to `phi_bed / 2`. Every height "above the bed" is `y - y_m`.
+/// Grains whose smoothed solid fraction stays below 0.2 are no bed: the
+/// surface is then the wall (0).
 #[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
 pub struct BedSurface {
     /// Height of the surface above the bottom wall [m] (0 when there is no bed).

@@ -250,6 +250,16 @@ pub struct Neighbour {
     /// When the pair list is rebuilt (default: `WhenMoved`).
     #[serde(default)]
     pub rebuild: Rebuild,
+    /// Fast grains get a skin that lasts them this many particle steps at the
+    /// speed they had at the build (capped at two diameters), so that saltating
+    /// grains do not force a rebuild every step or two; 0: one skin for all
+    /// (default 10).
+    #[serde(default = "default_adaptive_skin_steps")]
+    pub adaptive_skin_steps: u32,
+}
+
+fn default_adaptive_skin_steps() -> u32 {
+    10
 }
 
 fn default_skin() -> f64 {
@@ -258,7 +268,11 @@ fn default_skin() -> f64 {
 
 impl Default for Neighbour {
     fn default() -> Self {
-        Neighbour { skin_fraction: default_skin(), rebuild: Rebuild::WhenMoved }
+        Neighbour {
+            skin_fraction: default_skin(),
+            rebuild: Rebuild::WhenMoved,
+            adaptive_skin_steps: default_adaptive_skin_steps(),
+        }
     }
 }
 

@@ -63,9 +63,14 @@ pub fn log_wind(g: &GasParams, y: f64) -> (f64, f64) {
 }
 
 /// System (FluidForces, `LogProfile`): drag, Magnus and torque from the
-/// prescribed wind at each grain's exact height, every particle step. One-way:
-/// nothing goes back to the gas.
-pub fn log_profile_forces(mut store: ResMut<GrainStore>, gas: Res<GasParams>, mut times: ResMut<PhaseTimes>) {
+/// prescribed wind at each grain's exact height above the bed surface (still
+/// air below it), every particle step. One-way: nothing goes back to the gas.
+pub fn log_profile_forces(
+    mut store: ResMut<GrainStore>,
+    gas: Res<GasParams>,
+    bed: Res<BedSurface>,
+    mut times: ResMut<PhaseTimes>,
+) {
     let t0 = std::time::Instant::now();
     let d = gas.grain_diameter_m;
     let GrainStore { pos, vel, omega, inv_mass, force, torque, .. } = &mut *store;
@@ -73,7 +78,7 @@ pub fn log_profile_forces(mut store: ResMut<GrainStore>, gas: Res<GasParams>, mu
         if inv_mass[k] == 0.0 {
             continue;
         }
-        let (u, curl) = log_wind(&gas, pos[k].y);
+        let (u, curl) = log_wind(&gas, pos[k].y - bed.y_m);
         let slip = DVec2::new(u, 0.0) - vel[k];
         let mut f = drag_beta(d, gas.rho_kg_m3, gas.mu_pa_s, 1.0, slip.length()) * slip;
         if gas.magnus {

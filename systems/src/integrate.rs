@@ -9,13 +9,15 @@ use saltecs_components::*;
 pub const GRAIN_CHUNK: usize = 1024;
 
 /// First half kick `v += (F/m + g) dt/2`, `omega += T/I dt/2`, then drift `x += v dt`,
-/// wrap x into `[0, width)` and reflect at the top. Returns the largest squared
-/// displacement since the last neighbour build [m^2]. Fixed grains do not move.
+/// wrap x into `[0, width)` and reflect at the top. Returns the largest
+/// (displacement since the last neighbour build / the grain's reach)^2,
+/// dimensionless (see `neighbour`). Fixed grains do not move.
 pub fn kick_drift_kernel(store: &mut GrainStore, p: &DemParams) -> f64 {
     let half = 0.5 * p.dt_s;
     let (w, h, dt, g) = (p.width_m, p.height_m, p.dt_s, p.gravity_m_s2);
     let half_w = 0.5 * w;
-    let GrainStore { pos, vel, omega, radius, inv_mass, inv_inertia, force, torque, pos_at_build, .. } = store;
+    let GrainStore { pos, vel, omega, radius, inv_mass, inv_inertia, force, torque, pos_at_build, inv_reach2, .. } =
+        store;
     pos.par_chunks_mut(GRAIN_CHUNK)
         .zip(vel.par_chunks_mut(GRAIN_CHUNK))
         .zip(omega.par_chunks_mut(GRAIN_CHUNK))
@@ -50,7 +52,7 @@ pub fn kick_drift_kernel(store: &mut GrainStore, p: &DemParams) -> f64 {
                 } else if d.x < -half_w {
                     d.x += w;
                 }
-                max_d2 = max_d2.max(d.length_squared());
+                max_d2 = max_d2.max(d.length_squared() * inv_reach2[k]);
             }
             max_d2
         })
@@ -85,7 +87,7 @@ pub fn kick_drift(
 ) {
     let t0 = std::time::Instant::now();
     let d2 = kick_drift_kernel(&mut store, &params);
-    nb.max_disp2_m2 = d2;
+    nb.max_reach_frac2 = d2;
     times.add(Phase::Integrate, t0);
 }
 

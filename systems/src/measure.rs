@@ -50,8 +50,8 @@ pub fn bed_surface(phi: &[f64], bin_m: f64, smooth_m: f64) -> Option<(f64, f64)>
         })
         .collect();
     let (imax, &phi_bed) = smooth.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
-    if phi_bed <= 0.0 {
-        return None;
+    if phi_bed < MIN_BED_FRACTION {
+        return None; // a few grains, not a bed: heights count from the wall
     }
     let target = 0.5 * phi_bed;
     for i in imax..n.saturating_sub(1) {
@@ -63,6 +63,9 @@ pub fn bed_surface(phi: &[f64], bin_m: f64, smooth_m: f64) -> Option<(f64, f64)>
     }
     Some((n as f64 * bin_m, phi_bed))
 }
+
+/// Below this smoothed solid fraction there is no bed (packed beds are near 0.58).
+pub const MIN_BED_FRACTION: f64 = 0.2;
 
 /// Bin height of the bed-surface profile: an eighth of the grain diameter.
 pub fn surface_bin_m(diameter_m: f64) -> f64 {

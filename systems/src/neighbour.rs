@@ -1,9 +1,20 @@
 //! Neighbour-cell binning and the half pair list (a Verlet list with a skin).
 //!
-//! At each build the grains are counting-sorted by cell, so that every array of
-//! the [`GrainStore`] is in cell order and a pair's two grains sit close in
+//! At each build the grains are sorted by cell, so that every array of the
+//! [`GrainStore`] is in cell order and a pair's two grains sit close in
 //! memory. Contact history (the tangential spring) is keyed by the pair of
 //! stable ids and carried across builds.
+//!
+//! Each grain has a *reach* `s_i`: half the skin, or, for a fast grain, the
+//! distance it covers in `adaptive_skin_steps` steps at its build speed
+//! (capped at two diameters). A pair is listed when its gap is below
+//! `s_a + s_b`, and the list is rebuilt as soon as any grain has moved more
+//! than its own reach: a pair's gap shrinks by at most `s_a + s_b` before
+//! that, so no contact is missed. With one reach for all this is the usual
+//! "rebuild at half the skin"; the per-grain reach keeps saltating grains at
+//! 10 m/s (a skin crossed in two steps) from forcing a rebuild every step.
+//! Slow grains pair through the forward half-stencil of cells sized for them;
+//! fast grains search every cell within their reach.
 
 use bevy_ecs::prelude::*;
 use glam::DVec2;
@@ -55,6 +66,11 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     let n = store.len();
     let r_max = store.radius.iter().cloned().fold(0.0, f64::max);
     let grid = CellGrid::new(p.width_m, p.height_m, r_max, p.skin_m);
+    // Reach of each grain (module docs); fixed grains never move.
+    let s0 = 0.5 * p.skin_m;
+    let s_cap = 4.0 * r_max;
+    let reach_of = |v: DVec2| (v.length() * p.dt_s * p.adaptive_skin_steps).clamp(s0, s_cap.max(s0));
+    store.inv_reach2 = store.vel.iter().map(|&v| 1.0 / (reach_of(v) * reach_of(v))).collect();
 
     // Sort by cell, stable (grains keep their order within a cell, and a bed
     // that barely moved is nearly sorted already, which the sort exploits).
@@ -77,11 +93,30 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
         }
     }
     occ_start.push(n as u32);
-    let range_of = |key: u64| -> (usize, usize) {
-        match occ_key.binary_search(&key) {
-            Ok(o) => (occ_start[o] as usize, occ_start[o + 1] as usize),
-            Err(_) => (0, 0),
+    // Where each row's occupied cells sit in `occ_key`: a full row (the bed) is
+    // indexed directly, a sparse one (the air) by a short binary search.
+    let mut row_occ = vec![(0u32, 0u32); grid.ny];
+    for (o, &key) in occ_key.iter().enumerate() {
+        let r = &mut row_occ[(key / grid.nx as u64) as usize];
+        if r.1 == r.0 {
+            r.0 = o as u32;
         }
+        r.1 = o as u32 + 1;
+    }
+    // Occupied-cell index of the first cell of row `cy` at column >= x (or the row's end).
+    let occ_at = |cy: usize, x: usize| -> usize {
+        let (lo, hi) = (row_occ[cy].0 as usize, row_occ[cy].1 as usize);
+        if hi - lo == grid.nx {
+            lo + x
+        } else {
+            let key = (cy * grid.nx + x) as u64;
+            lo + occ_key[lo..hi].partition_point(|&k| k < key)
+        }
+    };
+    let range_of = |key: u64| -> (usize, usize) {
+        let (cy, cx) = ((key / grid.nx as u64) as usize, (key % grid.nx as u64) as usize);
+        let o = occ_at(cy, cx);
+        if o < occ_key.len() && occ_key[o] == key { (occ_start[o] as usize, occ_start[o + 1] as usize) } else { (0, 0) }
     };
     let GrainStore {
         entity,
@@ -100,6 +135,7 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
         pos_at_build,
         fluid_force,
         fluid_torque,
+        inv_reach2,
     } = store;
     permute(entity, &perm);
     permute(id, &perm);
@@ -116,7 +152,19 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     permute(contacts, &perm);
     permute(fluid_force, &perm);
     permute(fluid_torque, &perm);
+    permute(inv_reach2, &perm);
     pos_at_build.clone_from(pos);
+    let reach: Vec<f64> = inv_reach2.iter().map(|&i| 1.0 / i.sqrt()).collect();
+    let fast: Vec<bool> = reach.iter().map(|&s| s > s0).collect();
+    let s_fast = reach.iter().copied().fold(s0, f64::max);
+    // Grains of the occupied cells of row `cy` with columns in `x0..=x1` (no wrap).
+    let row_span = |cy: usize, x0: usize, x1: usize| -> (usize, usize) {
+        let (lo, hi) = (occ_at(cy, x0), if x1 + 1 < grid.nx { occ_at(cy, x1 + 1) } else { row_occ[cy].1 as usize });
+        if row_occ[cy].1 == row_occ[cy].0 {
+            return (0, 0);
+        }
+        (occ_start[lo] as usize, occ_start[hi] as usize)
+    };
 
     // Pairs: own cell (later grains only) and the forward half of the 8 neighbours.
     let old = std::mem::take(pairs);
@@ -144,7 +192,7 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
                 stencil[3] = range_of(row(cy + 1, east));
             }
         }
-        let (pa, ra) = (pos[a], radius[a]);
+        let (pa, ra, sa) = (pos[a], radius[a], reach[a]);
         let mut consider = |b: usize| {
             let mut d = pos[b] - pa;
             if d.x > half_w {
@@ -152,18 +200,50 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
             } else if d.x < -half_w {
                 d.x += p.width_m;
             }
-            let cut = ra + radius[b] + p.skin_m;
+            let cut = ra + radius[b] + sa + reach[b];
             if d.length_squared() < cut * cut {
                 new.i.push(a as u32);
                 new.j.push(b as u32);
             }
         };
-        for b in (a + 1)..occ_start[o + 1] as usize {
-            consider(b);
-        }
-        for &(lo, hi) in &stencil {
-            for b in lo..hi {
-                consider(b);
+        if !fast[a] {
+            // Slow-slow pairs through the forward half-stencil; a fast partner finds us.
+            for b in (a + 1)..occ_start[o + 1] as usize {
+                if !fast[b] {
+                    consider(b);
+                }
+            }
+            for &(lo, hi) in &stencil {
+                for b in lo..hi {
+                    if !fast[b] {
+                        consider(b);
+                    }
+                }
+            }
+        } else {
+            // Every slow grain within reach, and the fast ones after us (each fast pair once).
+            let key = keys[a];
+            let (cx, cy) = ((key % grid.nx as u64) as usize, (key / grid.nx as u64) as usize);
+            let range = ra + r_max + sa + s_fast;
+            let (ncx, ncy) = ((range / grid.cell_w).ceil() as usize, (range / grid.cell_h).ceil() as usize);
+            for y in cy.saturating_sub(ncy)..(cy + ncy + 1).min(grid.ny) {
+                // The columns within reach, split in two where they wrap around the seam.
+                let spans = if 2 * ncx + 1 >= grid.nx {
+                    [row_span(y, 0, grid.nx - 1), (0, 0)]
+                } else if cx >= ncx && cx + ncx < grid.nx {
+                    [row_span(y, cx - ncx, cx + ncx), (0, 0)]
+                } else if cx < ncx {
+                    [row_span(y, 0, cx + ncx), row_span(y, grid.nx + cx - ncx, grid.nx - 1)]
+                } else {
+                    [row_span(y, cx - ncx, grid.nx - 1), row_span(y, 0, cx + ncx - grid.nx)]
+                };
+                for &(lo, hi) in &spans {
+                    for b in lo..hi {
+                        if b != a && (!fast[b] || b > a) {
+                            consider(b);
+                        }
+                    }
+                }
             }
         }
         new.first.push(new.i.len() as u32);
@@ -205,8 +285,8 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     *pairs = new;
 }
 
-/// System: rebuilds the pair list when any grain has moved more than half the
-/// skin since the last build (or every step, or when asked to).
+/// System: rebuilds the pair list when any grain has moved more than its reach
+/// since the last build (or every step, or when asked to).
 pub fn rebuild_neighbours(
     mut store: ResMut<GrainStore>,
     mut pairs: ResMut<PairList>,
@@ -215,11 +295,10 @@ pub fn rebuild_neighbours(
     mut times: ResMut<PhaseTimes>,
 ) {
     let t0 = std::time::Instant::now();
-    let half_skin = 0.5 * params.skin_m;
-    if nb.force_rebuild || params.rebuild_every_step || nb.max_disp2_m2 > half_skin * half_skin {
+    if nb.force_rebuild || params.rebuild_every_step || nb.max_reach_frac2 > 1.0 {
         rebuild(&mut store, &mut pairs, &params);
         nb.force_rebuild = false;
-        nb.max_disp2_m2 = 0.0;
+        nb.max_reach_frac2 = 0.0;
     }
     times.add(Phase::Bin, t0);
 }
