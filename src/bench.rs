@@ -63,7 +63,7 @@ pub fn peer_scene(bed_csv: &Path, rebuild: Rebuild) -> Result<LoadedScenario, St
             allow_above_tsuji_limit: false,
         },
         physics: Physics::default(),
-        neighbour: Neighbour { skin_fraction: 0.2, rebuild },
+        neighbour: Neighbour { skin_fraction: 0.2, rebuild, ..Neighbour::default() },
         gas: Gas::default(),
         output: Output::new("out/bench", 1.0),
     };
@@ -183,5 +183,80 @@ pub fn gas(peer: &Path, model: GasModel, threads: usize, gas_steps: u64) -> Resu
             .map(|&p| (p.name(), times.get(p) / wall))
             .filter(|p| p.1 > 0.0)
             .collect(),
+    })
+}
+
+/// Figures of the coupled benchmark.
+#[derive(Clone, Debug)]
+pub struct CoupledBench {
+    pub grains: usize,
+    pub cells: usize,
+    pub gas_steps: u64,
+    pub wall_s: f64,
+    pub particle_steps_per_s: f64,
+    pub pair_list_builds: u64,
+    pub phase_seconds: Vec<(&'static str, f64)>,
+    pub peak_memory_bytes: Option<u64>,
+    /// Grains more than a diameter above the bed surface when timing started.
+    pub airborne_at_start: usize,
+}
+
+/// A paper-like coupled step: the scene (Case 1 by default) with `model` as
+/// its gas, `scale` times wider (grains and gas columns scaled with it), all
+/// built-in probes writing Parquet into a temporary folder; `warmup` gas
+/// steps to get the splash going, then `gas_steps` timed.
+pub fn coupled(
+    scene: &LoadedScenario,
+    model: GasModel,
+    threads: usize,
+    scale: f64,
+    warmup: u64,
+    gas_steps: u64,
+) -> Result<CoupledBench, String> {
+    let s0 = &scene.scenario;
+    let sets = [
+        format!("physics.gas={model:?}"),
+        format!("domain.width_m={}", s0.domain.width_m * scale),
+        format!("grains.bed_count={}", (s0.grains.bed_count as f64 * scale).round()),
+        format!("grains.launched_count={}", (s0.grains.launched_count as f64 * scale).round()),
+        format!("gas.nx={}", ((s0.gas.nx as f64 * scale).round() as u32).max(1)),
+        "output.flush_interval_s=1e9".into(),
+    ];
+    let scene = from_scenario(s0.clone(), scene.base_dir.clone(), &sets).map_err(|e| e.to_string())?;
+    let grains = crate::init::initial_state(&scene.scenario, &scene.base_dir)?;
+    let mut sim = Simulation::new(&scene, &grains, threads)?;
+    let out = std::env::temp_dir().join(format!("saltecs-bench-coupled-{}", std::process::id()));
+    crate::output::create_run_dir(&out, true)?;
+    let meta = crate::output::RunMetadata { scenario_ron: scene.text.clone(), seed: scene.scenario.grains.seed };
+    let o = &scene.scenario.output;
+    sim.add_probe(crate::probes::TimeSeries::new(&scene.scenario), &out, &meta)?;
+    sim.add_probe(crate::probes::ImpactBand::new(o.impact_band_m), &out, &meta)?;
+    sim.add_probe(crate::probes::HeightProbes::new(&o.probe_heights_m, o.probe_band_m), &out, &meta)?;
+    sim.add_probe(crate::probes::Profiles::new(&scene.scenario), &out, &meta)?;
+    sim.advance(warmup);
+    let airborne = {
+        let bed = sim.world.resource::<BedSurface>().y_m;
+        let st = sim.world.resource::<GrainStore>();
+        st.pos.iter().filter(|p| p.y > bed + scene.scenario.grains.diameter_m).count()
+    };
+    sim.world.insert_resource(PhaseTimes::default());
+    let builds0 = sim.world.resource::<PairList>().builds;
+    let start = Instant::now();
+    sim.advance(gas_steps);
+    sim.flush_probes()?;
+    let wall = start.elapsed().as_secs_f64();
+    let _ = std::fs::remove_dir_all(&out);
+    let times = sim.world.resource::<PhaseTimes>();
+    let cells = sim.world.get_resource::<GasField>().map_or(0, |f| f.nx * f.ny);
+    Ok(CoupledBench {
+        grains: sim.n_grains,
+        cells,
+        gas_steps,
+        wall_s: wall,
+        particle_steps_per_s: (gas_steps * sim.substeps as u64) as f64 * sim.n_grains as f64 / wall,
+        pair_list_builds: sim.world.resource::<PairList>().builds - builds0,
+        phase_seconds: Phase::ALL.iter().map(|&p| (p.name(), times.get(p))).filter(|p| p.1 > 0.0).collect(),
+        peak_memory_bytes: peak_memory_bytes(),
+        airborne_at_start: airborne,
     })
 }

@@ -88,6 +88,26 @@ enum BenchKind {
         #[arg(long)]
         peer: Option<PathBuf>,
     },
+    /// A paper-like coupled step (grains, gas, probes writing Parquet): particle-steps per second.
+    Coupled {
+        /// The scene (default: case1).
+        #[arg(long, default_value = "case1")]
+        scene: String,
+        /// Gas model (default: the scene's).
+        #[arg(long, value_enum)]
+        gas: Option<GasArg>,
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Make the box this many times wider, with grains and gas columns to match (1e5 grains: 12.5).
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
+        /// Gas steps before timing (the splash gets going).
+        #[arg(long, default_value_t = 500)]
+        warmup: u64,
+        /// Gas steps to time (10 particle steps each).
+        #[arg(long, default_value_t = 200)]
+        steps: u64,
+    },
     /// The gas solve of the gridded models on the paper's 75 x 100 grid, alone and coupled.
     Gas {
         #[arg(long, default_value_t = 1)]
@@ -99,6 +119,26 @@ enum BenchKind {
         #[arg(long)]
         peer: Option<PathBuf>,
     },
+}
+
+/// Gas model names for the command line.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum GasArg {
+    Column,
+    SimplecKEpsilon,
+    LogProfile,
+    None,
+}
+
+impl From<GasArg> for GasModel {
+    fn from(g: GasArg) -> GasModel {
+        match g {
+            GasArg::Column => GasModel::Column,
+            GasArg::SimplecKEpsilon => GasModel::SimplecKEpsilon,
+            GasArg::LogProfile => GasModel::LogProfile,
+            GasArg::None => GasModel::None,
+        }
+    }
 }
 
 fn load(args: &SceneArgs, extra: &[String]) -> Result<LoadedScenario, String> {
@@ -224,6 +264,33 @@ fn run(cli: Cli) -> Result<(), String> {
                     m as f64 / b.grains as f64
                 ),
                 None => println!("peak memory               unknown"),
+            }
+            println!("particle_steps_per_s={:.4e}", b.particle_steps_per_s);
+        }
+        Command::Bench { which: BenchKind::Coupled { scene, gas, threads, scale, warmup, steps } } => {
+            let scene = scenario::load(&scenario::resolve_path(&scene), &[]).map_err(|e| e.to_string())?;
+            let model = gas.map(GasModel::from).unwrap_or(scene.scenario.physics.gas);
+            let b = bench::coupled(&scene, model, threads, scale, warmup, steps)?;
+            println!(
+                "bench coupled: {} ({model:?}), {} grains, {} gas cells, {} gas steps after {warmup}, {threads} thread(s)",
+                scene.scenario.name, b.grains, b.cells, b.gas_steps
+            );
+            println!("airborne at start         {}", b.airborne_at_start);
+            println!("wall time                 {:.3} s", b.wall_s);
+            println!(
+                "pair-list builds          {} ({:.3} per particle step)",
+                b.pair_list_builds,
+                b.pair_list_builds as f64 / (10 * b.gas_steps) as f64
+            );
+            for (name, secs) in &b.phase_seconds {
+                println!("  {name:<10} {secs:>8.3} s  {:>5.1}%", 100.0 * secs / b.wall_s);
+            }
+            if let Some(m) = b.peak_memory_bytes {
+                println!(
+                    "peak memory               {:.1} MiB ({:.0} B per grain)",
+                    m as f64 / 1048576.0,
+                    m as f64 / b.grains as f64
+                );
             }
             println!("particle_steps_per_s={:.4e}", b.particle_steps_per_s);
         }
