@@ -13,7 +13,7 @@ pub struct Rng(u64);
 
 impl Rng {
     pub fn new(seed: u64) -> Rng {
-        Rng(seed ^ 0x5A17_EC5_0000_0001)
+        Rng(seed ^ 0x05A1_7EC5_0000_0001)
     }
 
     pub fn next_u64(&mut self) -> u64 {
@@ -154,7 +154,7 @@ pub fn read_csv(path: &Path) -> Result<Vec<GrainState>, String> {
         let num = |k: usize| f[k].trim().parse::<f64>().map_err(|_| bad("not a number"));
         let id: u32 = f[0].trim().parse().map_err(|_| bad("id is not a non-negative integer"))?;
         let d = num(6)?;
-        if !(d > 0.0) {
+        if d.is_nan() || d <= 0.0 {
             return Err(bad("diameter_m must be > 0"));
         }
         out.push(GrainState {

@@ -1,5 +1,8 @@
 //! The paper's gas model: SIMPLEC with k-epsilon on a collocated grid.
 
+// Rows of the grid are walked by index, as the solver does.
+#![allow(clippy::needless_range_loop)]
+
 mod common;
 use common::*;
 use saltecs::components::scenario::GasModel;
@@ -126,12 +129,12 @@ fn no_checkerboard_a_seeded_odd_even_pressure_mode_is_removed() {
         let mut f = sim.world.resource_mut::<GasField>();
         let nx = f.nx;
         for (c, p) in f.p.iter_mut().enumerate() {
-            *p += if (c % nx + c / nx) % 2 == 0 { 10.0 } else { -10.0 };
+            *p += if (c % nx + c / nx).is_multiple_of(2) { 10.0 } else { -10.0 };
         }
     }
     sim.advance(20);
     let f = sim.world.resource::<GasField>();
-    let amp = (0..f.p.len()).map(|c| if (c % f.nx + c / f.nx) % 2 == 0 { f.p[c] } else { -f.p[c] }).sum::<f64>().abs()
+    let amp = (0..f.p.len()).map(|c| if (c % f.nx + c / f.nx).is_multiple_of(2) { f.p[c] } else { -f.p[c] }).sum::<f64>().abs()
         / f.p.len() as f64;
     assert!(amp < 1e-3, "odd-even pressure amplitude {amp} Pa after 20 steps (seeded 10 Pa)");
 }

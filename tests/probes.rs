@@ -256,7 +256,7 @@ fn height_probes_and_profiles_see_exactly_the_grains_set_at_those_heights() {
     let bin = 1e-3;
     let b20 = ((surface + 20e-3) / bin) as usize;
     assert!((y[b20] - (b20 as f64 + 0.5) * bin).abs() < 1e-12);
-    let q_expect = 4.0 * mass() * -1.0 / (w * bin * D);
+    let q_expect = -4.0 * mass() / (w * bin * D);
     assert!((q[b20] - q_expect).abs() < 1e-9 * q_expect.abs(), "{} vs {q_expect}", q[b20]);
     let gu = pr[0].column_by_name("grain_u_m_s").unwrap().as_primitive::<Float64Type>();
     assert_eq!(gu.value(b20), -1.0);
@@ -273,7 +273,7 @@ fn height_probes_and_profiles_see_exactly_the_grains_set_at_those_heights() {
     // The time series: flux of the mobile grains, nothing steady-state yet (too short).
     let ts = read_table(&out.join("timeseries"));
     let flux = f64s(&ts, "flux_kg_m_s");
-    let q_total = (5.0 + 3.0) * mass() * 2.0 / (w * D) + 4.0 * mass() * -1.0 / (w * D);
+    let q_total = (5.0 + 3.0) * mass() * 2.0 / (w * D) - 4.0 * mass() / (w * D);
     assert!(flux.iter().all(|f| (f - q_total).abs() < 1e-9 * q_total.abs()), "{flux:?} vs {q_total}");
     let bed = f64s(&ts, "bed_surface_m");
     assert!(bed.iter().all(|b| (b - surface).abs() < 0.1 * D));

@@ -10,6 +10,10 @@
 //! contact (so eta = 0 returns the energy), needs one force evaluation per step,
 //! and is what LAMMPS (`nve/sphere`) uses, so the two can be compared step for step.
 
+// The kernels walk several parallel arrays by one index: an index loop says so
+// more plainly than zipping five iterators.
+#![allow(clippy::needless_range_loop)]
+
 pub mod contact;
 pub mod fluid;
 pub mod gas_column;
