@@ -63,6 +63,16 @@ enum Command {
         #[arg(long = "from", value_name = "SECONDS")]
         from: Option<f64>,
     },
+    /// Two-sample KS distance of each distribution between a run and a reference run.
+    Compare {
+        /// The run's output folder.
+        out: PathBuf,
+        /// The reference run's output folder.
+        reference: PathBuf,
+        /// Use samples from this time on in both [s] (default: each run's statistics_start_s).
+        #[arg(long = "from", value_name = "SECONDS")]
+        from: Option<f64>,
+    },
     /// Benchmarks that print figures.
     Bench {
         #[command(subcommand)]
@@ -238,6 +248,11 @@ fn run(cli: Cli) -> Result<(), String> {
                 r.start_source,
                 r.report_dir.display()
             );
+        }
+        Command::Compare { out, reference, from } => {
+            let rows = saltecs::report::compare::compare(&out, &reference, from)?;
+            let name = |p: &std::path::Path| p.file_name().map_or("run".into(), |n| n.to_string_lossy().into_owned());
+            print!("{}", saltecs::report::compare::markdown(&rows, &name(&out), &name(&reference)));
         }
         Command::Bench { which: BenchKind::Dem { threads, bed, steps, rebuild_every_step, peer } } => {
             let peer = bench::find_peer_dir(peer.as_deref())?;

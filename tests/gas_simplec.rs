@@ -134,7 +134,10 @@ fn no_checkerboard_a_seeded_odd_even_pressure_mode_is_removed() {
     }
     sim.advance(20);
     let f = sim.world.resource::<GasField>();
-    let amp = (0..f.p.len()).map(|c| if (c % f.nx + c / f.nx).is_multiple_of(2) { f.p[c] } else { -f.p[c] }).sum::<f64>().abs()
+    let amp = (0..f.p.len())
+        .map(|c| if (c % f.nx + c / f.nx).is_multiple_of(2) { f.p[c] } else { -f.p[c] })
+        .sum::<f64>()
+        .abs()
         / f.p.len() as f64;
     assert!(amp < 1e-3, "odd-even pressure amplitude {amp} Pa after 20 steps (seeded 10 Pa)");
 }

@@ -9,6 +9,7 @@
 //!
 //! The fitting itself is in [`fit`] (pure functions), the drawing in [`plot`].
 
+pub mod compare;
 pub mod fit;
 pub mod plot;
 
