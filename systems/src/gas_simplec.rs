@@ -95,6 +95,95 @@ fn solve_cyclic(a: &[f64], b: &[f64], c: &[f64], r: &mut [f64]) {
     }
 }
 
+/// A tridiagonal system `a_j x_{j-1} + b_j x_j + c_j x_{j+1} = r_j` factorised
+/// once (Thomas algorithm) and solved for many right-hand sides: the line
+/// sweeps keep their coefficients for all sweeps of one equation.
+struct TriFactor {
+    a: Vec<f64>,
+    cp: Vec<f64>,
+    inv_m: Vec<f64>,
+}
+
+impl TriFactor {
+    fn new(a: &[f64], b: &[f64], c: &[f64]) -> TriFactor {
+        let n = b.len();
+        let (mut cp, mut inv_m) = (vec![0.0; n], vec![0.0; n]);
+        inv_m[0] = 1.0 / b[0];
+        cp[0] = c[0] * inv_m[0];
+        for j in 1..n {
+            inv_m[j] = 1.0 / (b[j] - a[j] * cp[j - 1]);
+            cp[j] = c[j] * inv_m[j];
+        }
+        TriFactor { a: a.to_vec(), cp, inv_m }
+    }
+
+    fn solve(&self, r: &mut [f64]) {
+        let n = r.len();
+        r[0] *= self.inv_m[0];
+        for j in 1..n {
+            r[j] = (r[j] - self.a[j] * r[j - 1]) * self.inv_m[j];
+        }
+        for j in (0..n - 1).rev() {
+            r[j] -= self.cp[j] * r[j + 1];
+        }
+    }
+}
+
+/// A cyclic tridiagonal system factorised once (Sherman-Morrison on [`TriFactor`]).
+enum CyclicFactor {
+    /// One or two cells: solved directly.
+    Small {
+        a: Vec<f64>,
+        b: Vec<f64>,
+        c: Vec<f64>,
+    },
+    Big {
+        tri: TriFactor,
+        z: Vec<f64>,
+        a0_over_gamma: f64,
+        denom: f64,
+    },
+}
+
+impl CyclicFactor {
+    fn new(a: &[f64], b: &[f64], c: &[f64]) -> CyclicFactor {
+        let n = b.len();
+        if n < 3 {
+            return CyclicFactor::Small { a: a.to_vec(), b: b.to_vec(), c: c.to_vec() };
+        }
+        let gamma = -b[0];
+        let mut bb = b.to_vec();
+        bb[0] -= gamma;
+        bb[n - 1] -= a[0] * c[n - 1] / gamma;
+        let mut aa = a.to_vec();
+        aa[0] = 0.0;
+        let mut cc = c.to_vec();
+        cc[n - 1] = 0.0;
+        let tri = TriFactor::new(&aa, &bb, &cc);
+        let mut z = vec![0.0; n];
+        z[0] = gamma;
+        z[n - 1] = c[n - 1];
+        tri.solve(&mut z);
+        let a0_over_gamma = a[0] / gamma;
+        let denom = 1.0 + z[0] + a0_over_gamma * z[n - 1];
+        CyclicFactor::Big { tri, z, a0_over_gamma, denom }
+    }
+
+    fn solve(&self, r: &mut [f64]) {
+        match self {
+            CyclicFactor::Small { a, b, c } => solve_cyclic(a, b, c, r),
+            CyclicFactor::Big { tri, z, a0_over_gamma, denom } => {
+                let n = r.len();
+                tri.solve(r);
+                let fact = (r[0] + a0_over_gamma * r[n - 1]) / denom;
+                for (ri, zi) in r.iter_mut().zip(z) {
+                    *ri -= fact * zi;
+                }
+            }
+        }
+    }
+}
+
 /// Additive block correction (Hutchinson & Raithby 1986): one correction per
 /// row, from the equations summed along the row (the x couplings cancel), so
 /// that the row-averaged part of the solution, slow for line sweeps when the x
@@ -129,6 +218,27 @@ fn block_correction(c: &Coefs, x: &[f64], nx: usize, ny: usize) -> Vec<f64> {
 fn line_gauss_seidel(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
     let (mut a, mut b, mut cc, mut r) = (vec![0.0; ny], vec![0.0; ny], vec![0.0; ny], vec![0.0; ny]);
     let (mut ax, mut bx, mut cx, mut rx) = (vec![0.0; nx], vec![0.0; nx], vec![0.0; nx], vec![0.0; nx]);
+    // The lines' matrices do not change between sweeps: factorise each once.
+    let rows: Vec<CyclicFactor> = (0..ny)
+        .map(|j| {
+            for i in 0..nx {
+                let p = j * nx + i;
+                (ax[i], bx[i], cx[i]) = (-c.aw[p], c.ap[p], -c.ae[p]);
+            }
+            CyclicFactor::new(&ax, &bx, &cx)
+        })
+        .collect();
+    let cols: Vec<TriFactor> = (0..nx)
+        .map(|i| {
+            for j in 0..ny {
+                let p = j * nx + i;
+                (a[j], b[j], cc[j]) = (-c.as_[p], c.ap[p], -c.an[p]);
+            }
+            a[0] = 0.0;
+            cc[ny - 1] = 0.0;
+            TriFactor::new(&a, &b, &cc)
+        })
+        .collect();
     for s in 0..sweeps {
         let corr = block_correction(c, x, nx, ny);
         for (k, v) in x.iter_mut().enumerate() {
@@ -137,14 +247,11 @@ fn line_gauss_seidel(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usi
         for j in 0..ny {
             for i in 0..nx {
                 let p = j * nx + i;
-                ax[i] = -c.aw[p];
-                bx[i] = c.ap[p];
-                cx[i] = -c.ae[p];
                 rx[i] = c.b[p]
                     + if j > 0 { c.as_[p] * x[p - nx] } else { 0.0 }
                     + if j + 1 < ny { c.an[p] * x[p + nx] } else { 0.0 };
             }
-            solve_cyclic(&ax, &bx, &cx, &mut rx);
+            rows[j].solve(&mut rx);
             x[j * nx..(j + 1) * nx].copy_from_slice(&rx);
         }
         for step in 0..nx {
@@ -152,14 +259,9 @@ fn line_gauss_seidel(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usi
             let (e, w) = ((i + 1) % nx, (i + nx - 1) % nx);
             for j in 0..ny {
                 let p = j * nx + i;
-                a[j] = -c.as_[p];
-                b[j] = c.ap[p];
-                cc[j] = -c.an[p];
                 r[j] = c.b[p] + c.ae[p] * x[j * nx + e] + c.aw[p] * x[j * nx + w];
             }
-            a[0] = 0.0;
-            cc[ny - 1] = 0.0;
-            crate::gas_column::solve_tridiagonal(&a, &b, &cc, &mut r);
+            cols[i].solve(&mut r);
             for j in 0..ny {
                 x[j * nx + i] = r[j];
             }
