@@ -18,7 +18,11 @@
 
 use bevy_ecs::prelude::*;
 use glam::DVec2;
+use rayon::prelude::*;
 use saltecs_components::*;
+
+/// Grains per parallel task of the pair-list build.
+const BUILD_CHUNK: usize = 1024;
 
 /// The binning grid: square-ish cells of at least one diameter plus skin.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -51,11 +55,11 @@ impl CellGrid {
 }
 
 /// Applies the permutation `perm` (new index -> old index) to a slice.
-fn permute<T: Copy>(v: &mut Vec<T>, perm: &[u32]) {
+fn permute<T: Copy + Send + Sync>(v: &mut Vec<T>, perm: &[u32]) {
     if v.is_empty() {
         return; // an optional array (e.g. fluid forces without gas)
     }
-    let out: Vec<T> = perm.iter().map(|&o| v[o as usize]).collect();
+    let out: Vec<T> = perm.par_iter().map(|&o| v[o as usize]).collect();
     *v = out;
 }
 
@@ -81,7 +85,7 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     };
     let old_keys: Vec<u64> = store.pos.iter().map(|&x| key_of(x)).collect();
     let mut perm: Vec<u32> = (0..n as u32).collect();
-    perm.sort_by_key(|&k| old_keys[k as usize]);
+    perm.par_sort_by_key(|&k| old_keys[k as usize]); // stable, as the serial sort
     let keys: Vec<u64> = perm.iter().map(|&o| old_keys[o as usize]).collect();
     // Occupied cells: their keys and where their grains start.
     let mut occ_key: Vec<u64> = Vec::new();
@@ -172,26 +176,15 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     let mut new = PairList { builds: old.builds + 1, ..Default::default() };
     new.first.reserve(n + 1);
     new.first.push(0);
-    let mut o = 0; // occupied cell of grain a
-    let mut stencil = [(0usize, 0usize); 4];
-    for a in 0..n {
-        if a == 0 || keys[a] != keys[a - 1] {
-            if a > 0 {
-                o += 1;
-            }
-            // The forward half of the 8 neighbours: east, and the three above.
-            let key = keys[a];
-            let (cx, cy) = ((key % grid.nx as u64) as usize, (key / grid.nx as u64) as usize);
-            let east = (cx + 1) % grid.nx;
-            let west = (cx + grid.nx - 1) % grid.nx;
-            let row = |y: usize, x: usize| y as u64 * grid.nx as u64 + x as u64;
-            stencil = [range_of(row(cy, east)), (0, 0), (0, 0), (0, 0)];
-            if cy + 1 < grid.ny {
-                stencil[1] = range_of(row(cy + 1, west));
-                stencil[2] = range_of(row(cy + 1, cx));
-                stencil[3] = range_of(row(cy + 1, east));
-            }
-        }
+    // Occupied-cell index of each grain's cell.
+    let mut occ_of = vec![0u32; n];
+    for a in 1..n {
+        occ_of[a] = occ_of[a - 1] + (keys[a] != keys[a - 1]) as u32;
+    }
+    // The pairs (a, b) listed for grain a, in a fixed order.
+    let pairs_of = |a: usize, is: &mut Vec<u32>, js: &mut Vec<u32>| {
+        let key = keys[a];
+        let (cx, cy) = ((key % grid.nx as u64) as usize, (key / grid.nx as u64) as usize);
         let (pa, ra, sa) = (pos[a], radius[a], reach[a]);
         let mut consider = |b: usize| {
             let mut d = pos[b] - pa;
@@ -202,13 +195,23 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
             }
             let cut = ra + radius[b] + sa + reach[b];
             if d.length_squared() < cut * cut {
-                new.i.push(a as u32);
-                new.j.push(b as u32);
+                is.push(a as u32);
+                js.push(b as u32);
             }
         };
         if !fast[a] {
-            // Slow-slow pairs through the forward half-stencil; a fast partner finds us.
-            for b in (a + 1)..occ_start[o + 1] as usize {
+            // Slow-slow pairs through the forward half-stencil (own cell after
+            // us, east, and the three above); a fast partner finds us.
+            let east = (cx + 1) % grid.nx;
+            let west = (cx + grid.nx - 1) % grid.nx;
+            let row = |y: usize, x: usize| y as u64 * grid.nx as u64 + x as u64;
+            let mut stencil = [range_of(row(cy, east)), (0, 0), (0, 0), (0, 0)];
+            if cy + 1 < grid.ny {
+                stencil[1] = range_of(row(cy + 1, west));
+                stencil[2] = range_of(row(cy + 1, cx));
+                stencil[3] = range_of(row(cy + 1, east));
+            }
+            for b in (a + 1)..occ_start[occ_of[a] as usize + 1] as usize {
                 if !fast[b] {
                     consider(b);
                 }
@@ -222,8 +225,6 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
             }
         } else {
             // Every slow grain within reach, and the fast ones after us (each fast pair once).
-            let key = keys[a];
-            let (cx, cy) = ((key % grid.nx as u64) as usize, (key / grid.nx as u64) as usize);
             let range = ra + r_max + sa + s_fast;
             let (ncx, ncy) = ((range / grid.cell_w).ceil() as usize, (range / grid.cell_h).ceil() as usize);
             for y in cy.saturating_sub(ncy)..(cy + ncy + 1).min(grid.ny) {
@@ -246,7 +247,28 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
                 }
             }
         }
-        new.first.push(new.i.len() as u32);
+    };
+    // Chunks of grains in parallel, joined in grain order: the same list for any thread count.
+    let chunks: Vec<(Vec<u32>, Vec<u32>, Vec<u32>)> = (0..n.div_ceil(BUILD_CHUNK))
+        .into_par_iter()
+        .map(|c| {
+            let (mut is, mut js) = (Vec::new(), Vec::new());
+            let mut ends = Vec::with_capacity(BUILD_CHUNK);
+            for a in c * BUILD_CHUNK..((c + 1) * BUILD_CHUNK).min(n) {
+                pairs_of(a, &mut is, &mut js);
+                ends.push(is.len() as u32);
+            }
+            (is, js, ends)
+        })
+        .collect();
+    let total: usize = chunks.iter().map(|c| c.0.len()).sum();
+    new.i.reserve(total);
+    new.j.reserve(total);
+    for (is, js, ends) in chunks {
+        let base = new.i.len() as u32;
+        new.first.extend(ends.iter().map(|e| base + e));
+        new.i.extend_from_slice(&is);
+        new.j.extend_from_slice(&js);
     }
 
     // Carry the tangential history: look the pair up among the old pairs of its
@@ -254,18 +276,22 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     // pair's orientation flips: n, t and the relative velocity all flip, so the
     // displacement along t is the same number.
     let np = new.i.len();
-    new.shear = vec![0.0; np];
-    if !old.shear.is_empty() {
-        for q in 0..np {
-            let (oa, ob) = (perm[new.i[q] as usize] as usize, perm[new.j[q] as usize] as usize);
-            let find = |from: usize, to: usize| {
-                (old.first[from] as usize..old.first[from + 1] as usize)
-                    .find(|&r| old.j[r] as usize == to)
-                    .map(|r| old.shear[r])
-            };
-            new.shear[q] = find(oa, ob).or_else(|| find(ob, oa)).unwrap_or(0.0);
-        }
-    }
+    new.shear = if old.shear.is_empty() {
+        vec![0.0; np]
+    } else {
+        (0..np)
+            .into_par_iter()
+            .map(|q| {
+                let (oa, ob) = (perm[new.i[q] as usize] as usize, perm[new.j[q] as usize] as usize);
+                let find = |from: usize, to: usize| {
+                    (old.first[from] as usize..old.first[from + 1] as usize)
+                        .find(|&r| old.j[r] as usize == to)
+                        .map(|r| old.shear[r])
+                };
+                find(oa, ob).or_else(|| find(ob, oa)).unwrap_or(0.0)
+            })
+            .collect()
+    };
     new.force = vec![PairForce::default(); np];
 
     // CSR by second grain.
