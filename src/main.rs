@@ -69,9 +69,18 @@ enum Command {
         out: PathBuf,
         /// The reference run's output folder.
         reference: PathBuf,
-        /// Use samples from this time on in both [s] (default: each run's statistics_start_s).
+        /// The run's samples from this time on [s] (default: its statistics_start_s).
         #[arg(long = "from", value_name = "SECONDS")]
         from: Option<f64>,
+        /// The run's samples before this time [s] (default: all).
+        #[arg(long, value_name = "SECONDS")]
+        until: Option<f64>,
+        /// The reference's samples from this time on [s] (default: its statistics_start_s).
+        #[arg(long = "ref-from", value_name = "SECONDS")]
+        ref_from: Option<f64>,
+        /// The reference's samples before this time [s] (default: all).
+        #[arg(long = "ref-until", value_name = "SECONDS")]
+        ref_until: Option<f64>,
     },
     /// Benchmarks that print figures.
     Bench {
@@ -249,8 +258,9 @@ fn run(cli: Cli) -> Result<(), String> {
                 r.report_dir.display()
             );
         }
-        Command::Compare { out, reference, from } => {
-            let rows = saltecs::report::compare::compare(&out, &reference, from)?;
+        Command::Compare { out, reference, from, until, ref_from, ref_until } => {
+            use saltecs::report::compare::{Window, compare};
+            let rows = compare(&out, Window { from, until }, &reference, Window { from: ref_from, until: ref_until })?;
             let name = |p: &std::path::Path| p.file_name().map_or("run".into(), |n| n.to_string_lossy().into_owned());
             print!("{}", saltecs::report::compare::markdown(&rows, &name(&out), &name(&reference)));
         }

@@ -1,7 +1,9 @@
 //! `saltecs compare <OUT> <REF>`: how far each of the paper's distributions
 //! in one run lies from the same distribution in a reference run, by the
 //! two-sample Kolmogorov-Smirnov distance and its p-value. Each run's
-//! samples start at its own statistics start (run.json), or at `--from`.
+//! samples start at its own statistics start (run.json), or at `--from`, and
+//! end at `--until` (the same run against itself in two windows tells whether
+//! its distributions have settled).
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -52,14 +54,24 @@ pub struct Comparison {
     pub ks_p: f64,
 }
 
-/// A run's tables and where its statistics start [s].
+/// A run's tables and its statistics window [s].
 struct Run {
     events: Table,
     probes: Table,
     start_s: f64,
+    end_s: f64,
 }
 
-fn load(out: &Path, from: Option<f64>) -> Result<Run, String> {
+/// The time window of a run's samples [s]: `from` (default: run.json's
+/// statistics start, else 0) up to, not including, `until` (default: the end).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Window {
+    pub from: Option<f64>,
+    pub until: Option<f64>,
+}
+
+fn load(out: &Path, w: Window) -> Result<Run, String> {
+    let from = w.from;
     let start = from.unwrap_or_else(|| {
         std::fs::read_to_string(out.join("run.json"))
             .ok()
@@ -67,13 +79,20 @@ fn load(out: &Path, from: Option<f64>) -> Result<Run, String> {
             .and_then(|v| v.get("statistics_start_s").and_then(|t| t.as_f64()))
             .unwrap_or(0.0)
     });
-    Ok(Run { events: read_table(&out.join("events"))?, probes: read_table(&out.join("probes"))?, start_s: start })
+    Ok(Run {
+        events: read_table(&out.join("events"))?,
+        probes: read_table(&out.join("probes"))?,
+        start_s: start,
+        end_s: w.until.unwrap_or(f64::INFINITY),
+    })
 }
 
 /// Rows of `t` from the run's start on whose categorical `col` equals `value` (and `col2` equals `value2`).
-fn select(t: &Table, start: f64, filters: &[(&str, &str)]) -> Vec<usize> {
+fn select(t: &Table, start: f64, end: f64, filters: &[(&str, &str)]) -> Vec<usize> {
+    let time = t.f64("time_s").unwrap_or(&[]);
     t.rows_from(start)
         .into_iter()
+        .filter(|&i| time.get(i).is_none_or(|&ti| ti < end))
         .filter(|&i| filters.iter().all(|(c, v)| t.cat(c).is_some_and(|cat| cat.value(i) == *v)))
         .collect()
 }
@@ -87,11 +106,11 @@ fn samples(r: &Run, quantity: &str, source: &str) -> Vec<f64> {
             "impact_angle" => ("impact", "angle_deg"),
             _ => ("lift_off", "angle_deg"),
         };
-        let rows = select(&r.events, r.start_s, &[("method", method), ("kind", kind)]);
+        let rows = select(&r.events, r.start_s, r.end_s, &[("method", method), ("kind", kind)]);
         return r.events.gather(col, &rows);
     }
     let probe = source.strip_prefix("probes/").unwrap_or(source);
-    let rows = select(&r.probes, r.start_s, &[("probe", probe)]);
+    let rows = select(&r.probes, r.start_s, r.end_s, &[("probe", probe)]);
     match quantity {
         "u" => r.probes.gather("u_m_s", &rows),
         "v" => r.probes.gather("v_m_s", &rows),
@@ -105,8 +124,8 @@ fn samples(r: &Run, quantity: &str, source: &str) -> Vec<f64> {
 }
 
 /// Compares every distribution of `out` with `reference`.
-pub fn compare(out: &Path, reference: &Path, from: Option<f64>) -> Result<Vec<Comparison>, String> {
-    let (a, b) = (load(out, from)?, load(reference, from)?);
+pub fn compare(out: &Path, window: Window, reference: &Path, ref_window: Window) -> Result<Vec<Comparison>, String> {
+    let (a, b) = (load(out, window)?, load(reference, ref_window)?);
     let mut probes: Vec<String> = ["z_4mm", "z_20mm", "z_80mm"].iter().map(|s| s.to_string()).collect();
     if let Some(c) = a.probes.cat("probe") {
         for v in &c.values {
