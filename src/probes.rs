@@ -530,10 +530,10 @@ impl SteadyDetector {
         }
         let w = self.window_s;
         self.history.push_back(Watched { time_s, airborne, flux });
-        while self.history.front().is_some_and(|h| h.time_s <= time_s - 2.0 * w) {
+        while self.history.front().is_some_and(|h| h.time_s <= time_s - 3.0 * w) {
             self.history.pop_front();
         }
-        if time_s < 2.0 * w {
+        if time_s < 3.0 * w {
             return false;
         }
         let mean = |lo: f64, hi: f64, f: fn(&Watched) -> f64| {
@@ -541,10 +541,13 @@ impl SteadyDetector {
             let (s, n) = it.fold((0.0, 0usize), |(s, n), h| (s + f(h), n + 1));
             if n == 0 { f64::NAN } else { s / n as f64 }
         };
-        let (a1, a0) = (mean(time_s - w, time_s, |h| h.airborne), mean(time_s - 2.0 * w, time_s - w, |h| h.airborne));
-        let (q1, q0) = (mean(time_s - w, time_s, |h| h.flux), mean(time_s - 2.0 * w, time_s - w, |h| h.flux));
+        // The last window against each of the two before it: a flat top
+        // between a rise and a slow decay passes one comparison, not both.
+        let win = |k: f64, f: fn(&Watched) -> f64| mean(time_s - (k + 1.0) * w, time_s - k * w, f);
+        let (a, q) = ([0.0, 1.0, 2.0].map(|k| win(k, |h| h.airborne)), [0.0, 1.0, 2.0].map(|k| win(k, |h| h.flux)));
         let rel = |a: f64, b: f64, floor: f64| (a - b).abs() / a.abs().max(b.abs()).max(floor);
-        if rel(a1, a0, 1.0) < self.tolerance && rel(q1, q0, self.flux_floor) < self.tolerance {
+        let still = |x: [f64; 3], floor: f64| rel(x[0], x[1], floor) < self.tolerance && rel(x[0], x[2], floor) < self.tolerance;
+        if still(a, 1.0) && still(q, self.flux_floor) {
             self.detected_s = Some(time_s);
             return true;
         }

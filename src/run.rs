@@ -120,7 +120,7 @@ pub fn run_scene_with(
         impact_band_m: o.impact_band_m,
         bed_surface_final_m: sim.world.resource::<BedSurface>().y_m,
         steady_state_criterion: format!(
-            "mean airborne count and mean total horizontal mass flux over the last {} s within {}% of the {} s before",
+            "mean airborne count and mean total horizontal mass flux over the last {} s within {}% of each of the two {} s windows before",
             o.steady_state.window_s,
             100.0 * o.steady_state.tolerance,
             o.steady_state.window_s

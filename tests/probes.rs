@@ -295,19 +295,31 @@ fn steady_state_is_found_after_a_ramp_and_not_during_it() {
         }
     }
     let t = found.expect("steady state reached");
-    // The two windows agree within 5% once the older one is past t ~ 1 s minus a
-    // bit (a ramp at 400/s changes the window mean by 10% per 0.1 s at t = 1).
-    assert!(t > 0.95 && t < 1.25, "detected at {t} s");
+    // The three windows agree within 5% once the oldest is nearly past the end
+    // of the ramp (a ramp at 400/s changes the window mean by 10% per 0.1 s at t = 1).
+    assert!(t > 1.05 && t < 1.35, "detected at {t} s");
     // A series that keeps growing by 20% per window never is.
     let mut g = SteadyDetector::new(0.1, 0.05, 1e-3);
     assert!(!(1..=3000).any(|i| {
         let t = i as f64 * 1e-3;
         g.update(t, 10.0 * (1.8 * t).exp(), 0.1 * (1.8 * t).exp())
     }));
-    // A bed at rest is steady once two windows have passed.
+    // A bed at rest is steady once three windows have passed.
     let mut r = SteadyDetector::new(0.1, 0.05, 1e-3);
-    let t_rest = (1..=300).map(|i| i as f64 * 1e-3).find(|&t| r.update(t, 0.0, 0.0)).unwrap();
-    assert!((t_rest - 0.2).abs() < 1.5e-3, "{t_rest}");
+    let t_rest = (1..=400).map(|i| i as f64 * 1e-3).find(|&t| r.update(t, 0.0, 0.0)).unwrap();
+    assert!((t_rest - 0.3).abs() < 1.5e-3, "{t_rest}");
+    // An overshoot (what the paper's cases do: the initial wind's momentum
+    // lifts a burst, then the flux decays by 8% per 0.2 s) is not steady at its
+    // flat top: Case 1's flux series at 0.2 s resolution, interpolated.
+    let case1 = [4.84, 14.77, 19.69, 19.58, 18.09, 16.34, 14.67, 13.12, 11.85, 10.82, 10.03];
+    let mut o = SteadyDetector::new(0.25, 0.05, 1e-3);
+    let hit = (1..=2000).map(|i| i as f64 * 1e-3).find(|&t| {
+        let x = t / 0.2;
+        let k = (x as usize).min(case1.len() - 2);
+        let q = case1[k] + (x - k as f64) * (case1[k + 1] - case1[k]);
+        o.update(t, 100.0 * q, q)
+    });
+    assert!(hit.is_none(), "a 40%-per-second decay taken for steady at {hit:?}");
 }
 
 #[test]

@@ -325,12 +325,14 @@ fn default_flush() -> f64 {
 
 /// Steady-state criterion: the means of the airborne grain count and of the
 /// total horizontal mass flux over the last `window_s` differ from those over
-/// the window before by less than `tolerance` (relative, with a floor of one
-/// grain and of one grain's flux at 1 m/s so that a bed at rest counts as steady).
+/// each of the two windows before by less than `tolerance` (relative, with a
+/// floor of one grain and of one grain's flux at 1 m/s so that a bed at rest
+/// counts as steady). Two comparisons, so that the flat top of an overshoot
+/// is not taken for a steady state.
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct SteadyState {
-    /// Length of each of the two compared windows [s] (default 0.1 s).
+    /// Length of each of the three compared windows [s] (default 0.25 s).
     #[serde(default = "default_steady_window")]
     pub window_s: f64,
     /// Largest relative change between the two windows, dimensionless (default 0.05).
@@ -384,7 +386,7 @@ fn default_profile_window() -> f64 {
     0.05
 }
 fn default_steady_window() -> f64 {
-    0.1
+    0.25
 }
 fn default_steady_tolerance() -> f64 {
     0.05
