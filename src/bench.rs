@@ -219,9 +219,13 @@ pub fn coupled(
         format!("domain.width_m={}", s0.domain.width_m * scale),
         format!("grains.bed_count={}", (s0.grains.bed_count as f64 * scale).round()),
         format!("grains.launched_count={}", (s0.grains.launched_count as f64 * scale).round()),
-        format!("gas.nx={}", ((s0.gas.nx as f64 * scale).round() as u32).max(1)),
         "output.flush_interval_s=1e9".into(),
     ];
+    let mut sets = sets.to_vec();
+    if model == GasModel::SimplecKEpsilon {
+        // The 2D gas keeps its cell size; the column has one column whatever the width.
+        sets.push(format!("gas.nx={}", ((s0.gas.nx as f64 * scale).round() as u32).max(1)));
+    }
     let scene = from_scenario(s0.clone(), scene.base_dir.clone(), &sets).map_err(|e| e.to_string())?;
     let grains = crate::init::initial_state(&scene.scenario, &scene.base_dir)?;
     let mut sim = Simulation::new(&scene, &grains, threads)?;
