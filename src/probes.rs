@@ -546,7 +546,9 @@ impl SteadyDetector {
         let win = |k: f64, f: fn(&Watched) -> f64| mean(time_s - (k + 1.0) * w, time_s - k * w, f);
         let (a, q) = ([0.0, 1.0, 2.0].map(|k| win(k, |h| h.airborne)), [0.0, 1.0, 2.0].map(|k| win(k, |h| h.flux)));
         let rel = |a: f64, b: f64, floor: f64| (a - b).abs() / a.abs().max(b.abs()).max(floor);
-        let still = |x: [f64; 3], floor: f64| rel(x[0], x[1], floor) < self.tolerance && rel(x[0], x[2], floor) < self.tolerance;
+        let still = |x: [f64; 3], floor: f64| {
+            rel(x[0], x[1], floor) < self.tolerance && rel(x[0], x[2], floor) < self.tolerance
+        };
         if still(a, 1.0) && still(q, self.flux_floor) {
             self.detected_s = Some(time_s);
             return true;

@@ -58,40 +58,17 @@ impl Coefs {
     }
 }
 
-/// Cyclic tridiagonal solve (periodic rows): `a_i x_{i-1} + b_i x_i + c_i x_{i+1} = r_i`
-/// with `x_{-1} = x_{n-1}`, `x_n = x_0`, by Sherman-Morrison on the Thomas algorithm.
-fn solve_cyclic(a: &[f64], b: &[f64], c: &[f64], r: &mut [f64]) {
-    let n = b.len();
-    if n < 3 {
-        // Two or one cells: fold the periodic neighbours into the diagonal.
-        let bb: Vec<f64> = (0..n).map(|i| b[i] + if n == 1 { a[i] + c[i] } else { 0.0 }).collect();
-        if n == 1 {
-            r[0] /= bb[0];
-        } else {
-            let (a00, a01, a10, a11) = (b[0], a[0] + c[0], a[1] + c[1], b[1]);
-            let det = a00 * a11 - a01 * a10;
-            let (r0, r1) = (r[0], r[1]);
-            r[0] = (r0 * a11 - a01 * r1) / det;
-            r[1] = (a00 * r1 - a10 * r0) / det;
-        }
-        return;
-    }
-    let gamma = -b[0];
-    let mut bb = b.to_vec();
-    bb[0] -= gamma;
-    bb[n - 1] -= a[0] * c[n - 1] / gamma;
-    let mut aa = a.to_vec();
-    aa[0] = 0.0;
-    let mut cc = c.to_vec();
-    cc[n - 1] = 0.0;
-    crate::gas_column::solve_tridiagonal(&aa, &bb, &cc, r);
-    let mut z = vec![0.0; n];
-    z[0] = gamma;
-    z[n - 1] = c[n - 1];
-    crate::gas_column::solve_tridiagonal(&aa, &bb, &cc, &mut z);
-    let fact = (r[0] + a[0] * r[n - 1] / gamma) / (1.0 + z[0] + a[0] * z[n - 1] / gamma);
-    for i in 0..n {
-        r[i] -= fact * z[i];
+/// A periodic row of one or two cells: the periodic neighbours fold into the
+/// diagonal (longer rows go through [`CyclicFactor`]).
+fn solve_cyclic_small(a: &[f64], b: &[f64], c: &[f64], r: &mut [f64]) {
+    if b.len() == 1 {
+        r[0] /= b[0] + a[0] + c[0];
+    } else {
+        let (a00, a01, a10, a11) = (b[0], a[0] + c[0], a[1] + c[1], b[1]);
+        let det = a00 * a11 - a01 * a10;
+        let (r0, r1) = (r[0], r[1]);
+        r[0] = (r0 * a11 - a01 * r1) / det;
+        r[1] = (a00 * r1 - a10 * r0) / det;
     }
 }
 
@@ -129,7 +106,8 @@ impl TriFactor {
     }
 }
 
-/// A cyclic tridiagonal system factorised once (Sherman-Morrison on [`TriFactor`]).
+/// A cyclic tridiagonal system (periodic rows: `x_{-1} = x_{n-1}`, `x_n = x_0`)
+/// factorised once: Sherman-Morrison on [`TriFactor`].
 enum CyclicFactor {
     /// One or two cells: solved directly.
     Small {
@@ -171,7 +149,7 @@ impl CyclicFactor {
 
     fn solve(&self, r: &mut [f64]) {
         match self {
-            CyclicFactor::Small { a, b, c } => solve_cyclic(a, b, c, r),
+            CyclicFactor::Small { a, b, c } => solve_cyclic_small(a, b, c, r),
             CyclicFactor::Big { tri, z, a0_over_gamma, denom } => {
                 let n = r.len();
                 tri.solve(r);
@@ -643,6 +621,39 @@ pub fn initial_turbulence(f: &mut GasField, intensity: f64, rho: f64) {
             f.k[p] = k;
             f.eps[p] = C_MU.powf(0.75) * k.powf(1.5) / (KAPPA * y);
             f.mu_t[p] = rho * C_MU * k * k / f.eps[p];
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn cyclic_factor_solves_periodic_rows_of_any_length() {
+        // Diagonally dominant periodic rows; the residual of the solution must vanish.
+        for n in [1usize, 2, 3, 7, 20] {
+            let a: Vec<f64> = (0..n).map(|i| -1.0 - 0.1 * i as f64).collect();
+            let c: Vec<f64> = (0..n).map(|i| -0.5 - 0.05 * i as f64).collect();
+            let b: Vec<f64> = (0..n).map(|i| 4.0 + 0.3 * i as f64).collect();
+            let rhs: Vec<f64> = (0..n).map(|i| (i as f64 * 0.7).sin() + 1.0).collect();
+            let f = CyclicFactor::new(&a, &b, &c);
+            for _ in 0..2 {
+                // Solved twice with one factorisation, as the sweeps do.
+                let mut x = rhs.clone();
+                f.solve(&mut x);
+                for i in 0..n {
+                    let (w, e) = ((i + n - 1) % n, (i + 1) % n);
+                    let lhs = if n == 1 {
+                        (a[0] + b[0] + c[0]) * x[0]
+                    } else if n == 2 {
+                        b[i] * x[i] + (a[i] + c[i]) * x[1 - i]
+                    } else {
+                        a[i] * x[w] + b[i] * x[i] + c[i] * x[e]
+                    };
+                    assert!((lhs - rhs[i]).abs() < 1e-12, "n = {n}, row {i}: {lhs} vs {}", rhs[i]);
+                }
+            }
         }
     }
 }
