@@ -214,14 +214,13 @@ pub fn coupled(
     gas_steps: u64,
 ) -> Result<CoupledBench, String> {
     let s0 = &scene.scenario;
-    let sets = [
+    let mut sets = vec![
         format!("physics.gas={model:?}"),
         format!("domain.width_m={}", s0.domain.width_m * scale),
         format!("grains.bed_count={}", (s0.grains.bed_count as f64 * scale).round()),
         format!("grains.launched_count={}", (s0.grains.launched_count as f64 * scale).round()),
         "output.flush_interval_s=1e9".into(),
     ];
-    let mut sets = sets.to_vec();
     if model == GasModel::SimplecKEpsilon {
         // The 2D gas keeps its cell size; the column has one column whatever the width.
         sets.push(format!("gas.nx={}", ((s0.gas.nx as f64 * scale).round() as u32).max(1)));

@@ -316,7 +316,7 @@ pub struct Profiles {
     acc: ProfileSums,
 }
 
-#[derive(Clone, Default)]
+#[derive(Clone)]
 struct ProfileSums {
     start_s: Option<f64>,
     samples: u64,
@@ -331,6 +331,25 @@ struct ProfileSums {
     gas_eps: Vec<f64>,
 }
 
+impl ProfileSums {
+    fn zeroed(n: usize) -> ProfileSums {
+        let z = vec![0.0; n];
+        ProfileSums {
+            start_s: None,
+            samples: 0,
+            bed_sum_m: 0.0,
+            solid: z.clone(),
+            mass: z.clone(),
+            mom_u: z.clone(),
+            mom_v: z.clone(),
+            mom_v_up: z.clone(),
+            gas_u: z.clone(),
+            gas_k: z.clone(),
+            gas_eps: z,
+        }
+    }
+}
+
 impl Profiles {
     pub fn new(s: &Scenario) -> Profiles {
         let o = &s.output;
@@ -342,25 +361,12 @@ impl Profiles {
             window_s: o.profile_window_s,
             interval_s: o.sample_interval_s,
             model: s.physics.gas,
-            acc: ProfileSums::default(),
+            acc: ProfileSums::zeroed(bins),
         }
     }
 
     fn reset(&mut self) {
-        let n = self.bins;
-        self.acc = ProfileSums {
-            start_s: None,
-            samples: 0,
-            bed_sum_m: 0.0,
-            solid: vec![0.0; n],
-            mass: vec![0.0; n],
-            mom_u: vec![0.0; n],
-            mom_v: vec![0.0; n],
-            mom_v_up: vec![0.0; n],
-            gas_u: vec![0.0; n],
-            gas_k: vec![0.0; n],
-            gas_eps: vec![0.0; n],
-        };
+        self.acc = ProfileSums::zeroed(self.bins);
     }
 
     fn accumulate(&mut self, ctx: &SampleContext) {
@@ -474,9 +480,6 @@ impl Probe for Profiles {
     fn sample(&mut self, ctx: &SampleContext) -> Result<Option<RecordBatch>, ArrowError> {
         if !ctx.sample_due {
             return Ok(None);
-        }
-        if self.acc.solid.len() != self.bins {
-            self.reset();
         }
         self.accumulate(ctx);
         let start = self.acc.start_s.unwrap_or(ctx.time_s);

@@ -92,9 +92,7 @@ pub fn run_scene_with(
     sim.add_probe(HeightProbes::new(&o.probe_heights_m, o.probe_band_m), &out, &meta)?;
     sim.add_probe(Profiles::new(s), &out, &meta)?;
     add_probes(&mut sim, &out, &meta)?;
-    let tables = advance_with_progress(&mut sim, s, opts)?;
-    let wall = tables.1;
-    let tables = tables.0;
+    let (tables, wall) = advance_with_progress(&mut sim, s, opts)?;
 
     let times = sim.world.resource::<PhaseTimes>().clone();
     let steady = sim.probe::<TimeSeries>().and_then(|t| t.steady.detected_s);

@@ -74,7 +74,7 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     let s0 = 0.5 * p.skin_m;
     let s_cap = 4.0 * r_max;
     let reach_of = |v: DVec2| (v.length() * p.dt_s * p.adaptive_skin_steps).clamp(s0, s_cap.max(s0));
-    store.inv_reach2 = store.vel.iter().map(|&v| 1.0 / (reach_of(v) * reach_of(v))).collect();
+    let mut reach: Vec<f64> = store.vel.iter().map(|&v| reach_of(v)).collect();
 
     // Sort by cell, stable (grains keep their order within a cell, and a bed
     // that barely moved is nearly sorted already, which the sort exploits).
@@ -141,6 +141,9 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
         fluid_torque,
         inv_reach2,
     } = store;
+    permute(&mut reach, &perm);
+    // What the drift checks each step against: (displacement / reach)^2 > 1.
+    *inv_reach2 = reach.iter().map(|s| 1.0 / (s * s)).collect();
     permute(entity, &perm);
     permute(id, &perm);
     permute(pos, &perm);
@@ -156,9 +159,7 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     permute(contacts, &perm);
     permute(fluid_force, &perm);
     permute(fluid_torque, &perm);
-    permute(inv_reach2, &perm);
     pos_at_build.clone_from(pos);
-    let reach: Vec<f64> = inv_reach2.iter().map(|&i| 1.0 / i.sqrt()).collect();
     let fast: Vec<bool> = reach.iter().map(|&s| s > s0).collect();
     let s_fast = reach.iter().copied().fold(s0, f64::max);
     // Grains of the occupied cells of row `cy` with columns in `x0..=x1` (no wrap).
