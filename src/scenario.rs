@@ -297,6 +297,25 @@ fn validate_gas(s: &Scenario) -> Result<(), ScenarioError> {
         g.turbulence_intensity,
         "must be in [0, 1]",
     )?;
+    let sv = &g.solver;
+    if sv.outer_iterations == 0 || sv.outer_iterations > 50 {
+        return Err(invalid("gas.solver.outer_iterations", sv.outer_iterations, "must be in [1, 50]"));
+    }
+    if sv.momentum_sweeps == 0 || sv.momentum_sweeps > 100 {
+        return Err(invalid("gas.solver.momentum_sweeps", sv.momentum_sweeps, "must be in [1, 100]"));
+    }
+    if sv.turbulence_sweeps == 0 || sv.turbulence_sweeps > 100 {
+        return Err(invalid("gas.solver.turbulence_sweeps", sv.turbulence_sweeps, "must be in [1, 100]"));
+    }
+    check(
+        sv.pressure_tolerance > 0.0 && sv.pressure_tolerance < 1.0,
+        "gas.solver.pressure_tolerance",
+        sv.pressure_tolerance,
+        "must be in (0, 1), relative to the initial mass imbalance",
+    )?;
+    if sv.pressure_max_iterations == 0 || sv.pressure_max_iterations > 10_000 {
+        return Err(invalid("gas.solver.pressure_max_iterations", sv.pressure_max_iterations, "must be in [1, 10000]"));
+    }
     if g.nx == 0 || g.nx > 4096 {
         return Err(invalid("gas.nx", g.nx, "must be in [1, 4096] cells"));
     }

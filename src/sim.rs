@@ -235,6 +235,7 @@ pub fn gas_params(scene: &LoadedScenario) -> GasParams {
         dt_s: s.time.particle_step_s * s.time.substeps_per_gas_step as f64,
         depth_m: s.grains.diameter_m,
         grain_diameter_m: s.grains.diameter_m,
+        solver: s.gas.solver,
     }
 }
 

@@ -3,7 +3,7 @@
 use bevy_ecs::prelude::*;
 use glam::DVec2;
 
-use crate::scenario::GasModel;
+use crate::scenario::{GasModel, SimplecSolver};
 
 /// von Karman's constant (paper: 0.4).
 pub const KAPPA: f64 = 0.4;
@@ -32,6 +32,8 @@ pub struct GasParams {
     pub depth_m: f64,
     /// Grain diameter for the drag law [m].
     pub grain_diameter_m: f64,
+    /// Iterations and tolerances of the SIMPLEC solve.
+    pub solver: SimplecSolver,
 }
 
 /// The gas on a cell-centred grid, row-major: cell (i, j) is `j * nx + i`,

@@ -205,6 +205,40 @@ pub struct Gas {
     /// Initial turbulence intensity, dimensionless (paper: 0.037).
     #[serde(default = "default_ti")]
     pub turbulence_intensity: f64,
+    /// Iteration counts and tolerances of the `SimplecKEpsilon` solve (ignored by the other models).
+    #[serde(default)]
+    pub solver: SimplecSolver,
+}
+
+/// How hard the SIMPLEC solve works per gas step: the cost and mass-balance
+/// knobs of the paper's gas model. The defaults were set from measured
+/// residuals (systems/src/gas_simplec.rs): two line sweeps leave a momentum
+/// residual ~1e-4 of its starting value at the paper's gas step.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimplecSolver {
+    /// SIMPLEC outer iterations per gas step (momentum, pressure, k-epsilon).
+    pub outer_iterations: u32,
+    /// Alternating line Gauss-Seidel sweeps for u and v per outer iteration.
+    pub momentum_sweeps: u32,
+    /// Line sweeps for k and epsilon per outer iteration.
+    pub turbulence_sweeps: u32,
+    /// Pressure correction: relative residual at which conjugate gradients stop, dimensionless.
+    pub pressure_tolerance: f64,
+    /// Pressure correction: most conjugate-gradient iterations per outer iteration.
+    pub pressure_max_iterations: u32,
+}
+
+impl Default for SimplecSolver {
+    fn default() -> Self {
+        SimplecSolver {
+            outer_iterations: 2,
+            momentum_sweeps: 2,
+            turbulence_sweeps: 2,
+            pressure_tolerance: 1e-3,
+            pressure_max_iterations: 40,
+        }
+    }
 }
 
 fn default_rho_f() -> f64 {
@@ -236,6 +270,7 @@ impl Default for Gas {
             nx: default_nx(),
             ny: default_ny(),
             turbulence_intensity: default_ti(),
+            solver: SimplecSolver::default(),
         }
     }
 }

@@ -26,8 +26,6 @@ pub const C1: f64 = 1.44;
 pub const C2: f64 = 1.92;
 pub const SIGMA_K: f64 = 1.0;
 pub const SIGMA_EPS: f64 = 1.3;
-/// SIMPLEC outer iterations per gas step.
-pub const OUTER_ITERATIONS: usize = 2;
 
 /// The log-law slope constant this k-epsilon model implies,
 /// `kappa^2 = (c2 - c1) sigma_eps sqrt(c_mu)`: 0.433 for the standard constants.
@@ -171,7 +169,7 @@ fn block_correction(c: &Coefs, x: &[f64], nx: usize, ny: usize) -> Vec<f64> {
     for j in 0..ny {
         for i in 0..nx {
             let p = j * nx + i;
-            let (e, w) = (j * nx + (i + 1) % nx, j * nx + (i + nx - 1) % nx);
+            let (e, w) = (j * nx + if i + 1 == nx { 0 } else { i + 1 }, j * nx + if i == 0 { nx - 1 } else { i - 1 });
             let mut res = c.b[p] + c.ae[p] * x[e] + c.aw[p] * x[w] - c.ap[p] * x[p];
             if j > 0 {
                 res += c.as_[p] * x[p - nx];
@@ -189,15 +187,10 @@ fn block_correction(c: &Coefs, x: &[f64], nx: usize, ny: usize) -> Vec<f64> {
     r
 }
 
-/// Alternating line Gauss-Seidel: each sweep solves every column (y lines,
-/// tridiagonal) and then every row (x lines, cyclic tridiagonal), so that
-/// both directions, and the horizontally uniform part of the solution, converge
-/// in a few sweeps.
-fn line_gauss_seidel(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
-    let (mut a, mut b, mut cc, mut r) = (vec![0.0; ny], vec![0.0; ny], vec![0.0; ny], vec![0.0; ny]);
-    let (mut ax, mut bx, mut cx, mut rx) = (vec![0.0; nx], vec![0.0; nx], vec![0.0; nx], vec![0.0; nx]);
-    // The lines' matrices do not change between sweeps: factorise each once.
-    let rows: Vec<CyclicFactor> = (0..ny)
+/// Each row's cyclic tridiagonal matrix (the x couplings), factorised.
+fn row_factors(c: &Coefs, nx: usize, ny: usize) -> Vec<CyclicFactor> {
+    let (mut ax, mut bx, mut cx) = (vec![0.0; nx], vec![0.0; nx], vec![0.0; nx]);
+    (0..ny)
         .map(|j| {
             for i in 0..nx {
                 let p = j * nx + i;
@@ -205,7 +198,18 @@ fn line_gauss_seidel(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usi
             }
             CyclicFactor::new(&ax, &bx, &cx)
         })
-        .collect();
+        .collect()
+}
+
+/// Alternating line Gauss-Seidel: each sweep solves every column (y lines,
+/// tridiagonal) and then every row (x lines, cyclic tridiagonal), so that
+/// both directions, and the horizontally uniform part of the solution, converge
+/// in a few sweeps.
+fn line_gauss_seidel(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
+    let (mut a, mut b, mut cc, mut r) = (vec![0.0; ny], vec![0.0; ny], vec![0.0; ny], vec![0.0; ny]);
+    let mut rx = vec![0.0; nx];
+    // The lines' matrices do not change between sweeps: factorise each once.
+    let rows = row_factors(c, nx, ny);
     let cols: Vec<TriFactor> = (0..nx)
         .map(|i| {
             for j in 0..ny {
@@ -234,7 +238,7 @@ fn line_gauss_seidel(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usi
         }
         for step in 0..nx {
             let i = if s % 2 == 0 { step } else { nx - 1 - step };
-            let (e, w) = ((i + 1) % nx, (i + nx - 1) % nx);
+            let (e, w) = (if i + 1 == nx { 0 } else { i + 1 }, if i == 0 { nx - 1 } else { i - 1 });
             for j in 0..ny {
                 let p = j * nx + i;
                 r[j] = c.b[p] + c.ae[p] * x[j * nx + e] + c.aw[p] * x[j * nx + w];
@@ -247,26 +251,43 @@ fn line_gauss_seidel(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usi
     }
 }
 
-/// Conjugate gradients for the pressure correction (symmetric, singular up to
-/// a constant: the right-hand side is projected to zero mean and so is the result).
+/// `out = A v` for the five-point operator `a_P v_P - sum a_nb v_nb`, periodic
+/// in x; the first and last cell of each row handled apart so that the inner
+/// loop has no wrap-around arithmetic.
+fn apply_operator(c: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) {
+    for j in 0..ny {
+        let row = j * nx;
+        let cell = |p: usize, e: usize, w: usize| {
+            let mut s = c.ap[p] * v[p] - c.ae[p] * v[e] - c.aw[p] * v[w];
+            if j + 1 < ny {
+                s -= c.an[p] * v[p + nx];
+            }
+            if j > 0 {
+                s -= c.as_[p] * v[p - nx];
+            }
+            s
+        };
+        if nx == 1 {
+            out[row] = cell(row, row, row);
+            continue;
+        }
+        out[row] = cell(row, row + 1, row + nx - 1);
+        for p in row + 1..row + nx - 1 {
+            out[p] = cell(p, p + 1, p - 1);
+        }
+        out[row + nx - 1] = cell(row + nx - 1, row, row + nx - 2);
+    }
+}
+
+/// Preconditioned conjugate gradients for the pressure correction (symmetric,
+/// singular up to a constant: the right-hand side is projected to zero mean
+/// and so is the result). The preconditioner solves each row of cells exactly
+/// (cyclic tridiagonal): the grid's cells are wider in y than in x (3.5 mm by
+/// 2 mm in the paper), so the x couplings are the strong ones, and a row solve
+/// takes them out; it costs about one operator apply and needs about half the
+/// iterations of a diagonal preconditioner to the same residual.
 fn pressure_cg(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, tol: f64, abs_tol: f64, max_iter: usize) -> usize {
     let n = nx * ny;
-    let apply = |v: &[f64], out: &mut [f64]| {
-        for j in 0..ny {
-            for i in 0..nx {
-                let p = j * nx + i;
-                let (e, w) = (j * nx + (i + 1) % nx, j * nx + (i + nx - 1) % nx);
-                let mut s = c.ap[p] * v[p] - c.ae[p] * v[e] - c.aw[p] * v[w];
-                if j + 1 < ny {
-                    s -= c.an[p] * v[p + nx];
-                }
-                if j > 0 {
-                    s -= c.as_[p] * v[p - nx];
-                }
-                out[p] = s;
-            }
-        }
-    };
     let mean = c.b.iter().sum::<f64>() / n as f64;
     let mut r: Vec<f64> = c.b.iter().map(|b| b - mean).collect();
     x.iter_mut().for_each(|v| *v = 0.0);
@@ -274,30 +295,37 @@ fn pressure_cg(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, tol: f64, abs_tol
     if norm0 <= abs_tol {
         return 0; // continuity already holds to round-off
     }
-    let inv_diag: Vec<f64> = c.ap.iter().map(|a| if *a > 0.0 { 1.0 / a } else { 0.0 }).collect();
-    let mut z: Vec<f64> = r.iter().zip(&inv_diag).map(|(r, d)| r * d).collect();
+    let rows = row_factors(c, nx, ny);
+    let precondition = |r: &[f64], z: &mut [f64]| {
+        z.copy_from_slice(r);
+        for (j, f) in rows.iter().enumerate() {
+            f.solve(&mut z[j * nx..(j + 1) * nx]);
+        }
+    };
+    let mut z = vec![0.0; n];
+    precondition(&r, &mut z);
     let mut p = z.clone();
     let mut q = vec![0.0; n];
     let mut rz: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
     let mut it = 0;
     while it < max_iter {
-        apply(&p, &mut q);
+        apply_operator(c, &p, &mut q, nx, ny);
         let pq: f64 = p.iter().zip(&q).map(|(a, b)| a * b).sum();
         if pq <= 0.0 {
             break;
         }
         let a = rz / pq;
+        let mut rr = 0.0;
         for k in 0..n {
             x[k] += a * p[k];
             r[k] -= a * q[k];
+            rr += r[k] * r[k];
         }
         it += 1;
-        if r.iter().map(|v| v * v).sum::<f64>().sqrt() < (tol * norm0).max(abs_tol) {
+        if rr.sqrt() < (tol * norm0).max(abs_tol) {
             break;
         }
-        for k in 0..n {
-            z[k] = r[k] * inv_diag[k];
-        }
+        precondition(&r, &mut z);
         let rz_new: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
         let beta = rz_new / rz;
         rz = rz_new;
@@ -344,11 +372,16 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
     let (dx, dy, dt, rho) = (f.dx_m, f.dy_m, g.dt_s, g.rho_kg_m3);
     let vol = dx * dy;
     let idx = |i: usize, j: usize| j * nx + i;
-    let ea = |i: usize| (i + 1) % nx;
-    let we = |i: usize| (i + nx - 1) % nx;
+    // Periodic neighbours from tables: an integer `%` per lookup was a
+    // measurable share of the step.
+    let east: Vec<usize> = (0..nx).map(|i| (i + 1) % nx).collect();
+    let west: Vec<usize> = (0..nx).map(|i| (i + nx - 1) % nx).collect();
+    let ea = |i: usize| east[i];
+    let we = |i: usize| west[i];
     let (u_old, v_old, k_old, e_old) = (f.u.clone(), f.v.clone(), f.k.clone(), f.eps.clone());
     let y_p = 0.5 * dy;
-    for _outer in 0..OUTER_ITERATIONS {
+    let sv = g.solver;
+    for _outer in 0..sv.outer_iterations {
         let mu_eff: Vec<f64> = f.mu_t.iter().map(|m| g.mu_pa_s + m).collect();
         // Face mass fluxes (per unit depth) and diffusion conductances.
         let mut fe = vec![0.0; n];
@@ -443,8 +476,8 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
                 }
             }
         }
-        line_gauss_seidel(&cu, &mut f.u, nx, ny, 4);
-        line_gauss_seidel(&cv, &mut f.v, nx, ny, 4);
+        line_gauss_seidel(&cu, &mut f.u, nx, ny, sv.momentum_sweeps as usize);
+        line_gauss_seidel(&cv, &mut f.v, nx, ny, sv.momentum_sweeps as usize);
 
         // Rhie-Chow face velocities with the pressure-gradient coefficients.
         let eu: Vec<f64> = (0..n).map(|p| f.alpha[p] * dy / cu.ap[p]).collect();
@@ -505,10 +538,10 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
         let mut pc = vec![0.0; n];
         // Mass imbalance below 1e-12 kg/(m s) per cell is round-off of fluxes of order rho u dy.
         let abs_tol = 1e-12 * (n as f64).sqrt();
-        // Inexact by design: 1e-3 or 40 iterations per outer iteration; what is
-        // left is corrected in the next one (the step's mass balance is
-        // measured by the tests).
-        pressure_cg(&cp, &mut pc, nx, ny, 1e-3, abs_tol, 40);
+        // Inexact by design (gas.solver.pressure_tolerance, 1e-3 by default, or
+        // its iteration cap): what is left is corrected in the next outer
+        // iteration (the step's mass balance is measured by the tests).
+        pressure_cg(&cp, &mut pc, nx, ny, sv.pressure_tolerance, abs_tol, sv.pressure_max_iterations as usize);
         for j in 0..ny {
             for i in 0..nx {
                 let p = idx(i, j);
@@ -593,7 +626,7 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
                 }
             }
             let target = if which == 0 { &mut f.k } else { &mut f.eps };
-            line_gauss_seidel(&c, target, nx, ny, 2);
+            line_gauss_seidel(&c, target, nx, ny, sv.turbulence_sweeps as usize);
             target.iter_mut().for_each(|x| *x = x.max(1e-10));
         }
         for p in 0..n {
@@ -655,5 +688,51 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// A pressure-correction-like system (periodic x, closed top and bottom,
+    /// x couplings 3x the y ones, coefficients varying as over a bed): the
+    /// preconditioned CG must reach the requested residual, and leave the
+    /// null space (a constant) out of the answer.
+    #[test]
+    fn pressure_cg_reaches_its_tolerance_on_a_variable_periodic_poisson_problem() {
+        let (nx, ny) = (30, 40);
+        let n = nx * ny;
+        let mut c = Coefs::new(n);
+        let coef = |i: usize, j: usize| 1.0 + 0.8 * ((i as f64 * 0.4).sin() * (j as f64 * 0.3).cos()).abs();
+        for j in 0..ny {
+            for i in 0..nx {
+                let p = j * nx + i;
+                c.ae[p] = 3.0 * 0.5 * (coef(i, j) + coef((i + 1) % nx, j));
+                c.aw[p] = 3.0 * 0.5 * (coef(i, j) + coef((i + nx - 1) % nx, j));
+                c.an[p] = if j + 1 < ny { 0.5 * (coef(i, j) + coef(i, j + 1)) } else { 0.0 };
+                c.as_[p] = if j > 0 { 0.5 * (coef(i, j) + coef(i, j - 1)) } else { 0.0 };
+                c.ap[p] = c.ae[p] + c.aw[p] + c.an[p] + c.as_[p];
+                c.b[p] = ((i * 7 + j * 13) % 11) as f64 - 5.0;
+            }
+        }
+        let mean = c.b.iter().sum::<f64>() / n as f64;
+        let norm0 = c.b.iter().map(|b| (b - mean).powi(2)).sum::<f64>().sqrt();
+        let mut x = vec![0.0; n];
+        let its = pressure_cg(&c, &mut x, nx, ny, 1e-8, 0.0, 1000);
+        // The residual written out cell by cell, not through `apply_operator`.
+        let mut res = 0.0;
+        for j in 0..ny {
+            for i in 0..nx {
+                let p = j * nx + i;
+                let mut ax = c.ap[p] * x[p] - c.ae[p] * x[j * nx + (i + 1) % nx] - c.aw[p] * x[j * nx + (i + nx - 1) % nx];
+                if j + 1 < ny {
+                    ax -= c.an[p] * x[p + nx];
+                }
+                if j > 0 {
+                    ax -= c.as_[p] * x[p - nx];
+                }
+                res += (c.b[p] - mean - ax).powi(2);
+            }
+        }
+        let res = res.sqrt();
+        assert!(res < 1e-8 * norm0 * 1.0001, "residual {res:e} of {norm0:e} after {its} iterations");
+        assert!(its < 200, "{its} iterations");
+        assert!(x.iter().sum::<f64>().abs() < 1e-9 * n as f64, "the result keeps a constant");
     }
 }
