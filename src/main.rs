@@ -82,6 +82,32 @@ enum Command {
         #[arg(long = "ref-until", value_name = "SECONDS")]
         ref_until: Option<f64>,
     },
+    /// Run variants of a scene (the product of the --vary lists) and tabulate cost against accuracy.
+    Sweep {
+        #[command(flatten)]
+        scene: SceneArgs,
+        /// `field=v1,v2,...`; `a=1,2;b=3,4` varies a and b together (repeatable; variants are the product).
+        #[arg(long = "vary", value_name = "FIELD=V1,V2,...", required = true)]
+        vary: Vec<String>,
+        /// The reference variant (index, label or folder; default: the one with the largest wall time).
+        #[arg(long)]
+        reference: Option<String>,
+        /// Sweep folder (default: out/sweep_<scene name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Replace an existing sweep folder.
+        #[arg(long)]
+        force: bool,
+        /// Worker threads per variant.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Variants run at once (default: cores / threads).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Simulated time of every variant [s] (overrides time.duration_s).
+        #[arg(long)]
+        duration: Option<f64>,
+    },
     /// Benchmarks that print figures.
     Bench {
         #[command(subcommand)]
@@ -245,6 +271,26 @@ fn run(cli: Cli) -> Result<(), String> {
             );
             print!("{}", phase_table(&sum));
             println!("output: {}", sum.output_folder);
+        }
+        Command::Sweep { scene, vary, reference, out, force, threads, jobs, duration } => {
+            let axes = vary.iter().map(|v| saltecs::sweep::parse_vary(v)).collect::<Result<Vec<_>, _>>()?;
+            let mut sets = scene.sets.clone();
+            if scene.allow_large_step {
+                sets.push("time.allow_above_tsuji_limit=true".into());
+            }
+            sets.extend(duration.map(|d| format!("time.duration_s={d}")));
+            let path = scenario::resolve_path(&scene.scene);
+            let base = scenario::load(&path, &sets).map_err(|e| e.to_string())?;
+            let out = out.unwrap_or_else(|| PathBuf::from(format!("out/sweep_{}", base.scenario.name)));
+            let exe = std::env::current_exe().map_err(|e| format!("cannot find the saltecs binary: {e}"))?;
+            let opts = saltecs::sweep::SweepOptions { scene: path, sets, axes, reference, out, force, threads, jobs, exe };
+            let summary = saltecs::sweep::run_sweep(&opts)?;
+            print!("{}", saltecs::sweep::markdown(&summary));
+            println!("\nwritten to {} (sweep.parquet, sweep.json, summary.md)", opts.out.display());
+        }
+        Command::Report { out, .. } if out.join("sweep.json").exists() => {
+            let r = saltecs::report::pareto::sweep_report(&out)?;
+            println!("sweep report: {} variants; written to {}", r.variants, r.report_dir.display());
         }
         Command::Report { out, from } => {
             let r = saltecs::report::run_report(&out, from)?;

@@ -63,6 +63,8 @@ pub struct RunSummary {
     pub probe_mean_u_m_s: std::collections::BTreeMap<String, f64>,
     /// Wall time per phase [s].
     pub phase_seconds: std::collections::BTreeMap<String, f64>,
+    /// Peak resident memory of the process [bytes] (Linux VmHWM; None elsewhere).
+    pub peak_memory_bytes: Option<u64>,
     pub output_folder: String,
 }
 
@@ -133,6 +135,7 @@ pub fn run_scene_with(
             .map(|p| p.counts.iter().map(|(k, &(n, su))| (k.clone(), su / n.max(1) as f64)).collect())
             .unwrap_or_default(),
         phase_seconds: Phase::ALL.iter().map(|&p| (p.name().to_string(), times.get(p))).collect(),
+        peak_memory_bytes: crate::bench::peak_memory_bytes(),
         output_folder: out.display().to_string(),
     };
     let json = serde_json::to_string_pretty(&summary).expect("summary serialises");

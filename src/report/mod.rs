@@ -11,6 +11,7 @@
 
 pub mod compare;
 pub mod fit;
+pub mod pareto;
 pub mod plot;
 
 use std::collections::BTreeMap;

@@ -1,0 +1,158 @@
+//! `saltecs report` on a sweep folder: the Pareto charts (cost, wall time,
+//! against error, one labelled point per variant) and a table that marks the
+//! variants no other variant beats on both cost and error.
+
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use plotters::prelude::*;
+
+use super::plot::ensure_font;
+use crate::sweep::{SweepSummary, VariantResult, markdown, read_summary};
+
+const FAMILY: &str = "sans-serif";
+
+/// What a sweep report produced.
+#[derive(Clone, Debug)]
+pub struct SweepReport {
+    pub variants: usize,
+    pub report_dir: PathBuf,
+    pub plots: Vec<PathBuf>,
+}
+
+/// One error measure of the charts.
+struct Measure {
+    file: &'static str,
+    title: &'static str,
+    y_label: &'static str,
+    value: fn(&VariantResult) -> f64,
+}
+
+const MEASURES: [Measure; 3] = [
+    Measure {
+        file: "pareto_ks.png",
+        title: "Distributions: largest KS distance to the reference",
+        y_label: "KS D (max over distributions)",
+        value: |r| r.ks_max,
+    },
+    Measure {
+        file: "pareto_flux.png",
+        title: "Total mass flux: relative error",
+        y_label: "|flux - flux_ref| / flux_ref",
+        value: |r| r.flux_rel_error.abs(),
+    },
+    Measure {
+        file: "pareto_restitution.png",
+        title: "Restitution one collision gives (wall)",
+        y_label: "|e - e_ref|",
+        value: |r| r.restitution_wall_error.abs(),
+    },
+];
+
+/// Indices of the points no other point beats on both cost and error (ties kept).
+pub fn pareto_front(points: &[(f64, f64)]) -> Vec<usize> {
+    (0..points.len())
+        .filter(|&i| {
+            let (ci, ei) = points[i];
+            ci.is_finite()
+                && ei.is_finite()
+                && !points.iter().enumerate().any(|(j, &(cj, ej))| {
+                    j != i && cj.is_finite() && ej.is_finite() && cj <= ci && ej <= ei && (cj < ci || ej < ei)
+                })
+        })
+        .collect()
+}
+
+/// Draws the charts and `report.md` of the sweep in `dir` into `dir/report/`.
+pub fn sweep_report(dir: &Path) -> Result<SweepReport, String> {
+    let s = read_summary(dir)?;
+    let report_dir = dir.join("report");
+    fs::create_dir_all(&report_dir).map_err(|e| format!("cannot create `{}`: {e}", report_dir.display()))?;
+    let text = ensure_font().is_some();
+    let mut plots = Vec::new();
+    let mut md = markdown(&s);
+    md.push_str("\n## Pareto fronts (cheapest for its error)\n\n");
+    for m in &MEASURES {
+        let ok: Vec<&VariantResult> = s.results.iter().filter(|r| r.error.is_none() && !r.is_reference).collect();
+        let points: Vec<(f64, f64)> = ok.iter().map(|r| (r.wall_s, (m.value)(r))).collect();
+        let front = pareto_front(&points);
+        let names: Vec<String> = front.iter().map(|&i| format!("`{}`", ok[i].variant.label)).collect();
+        md.push_str(&format!("- {}: {}\n", m.title, if names.is_empty() { "-".into() } else { names.join(", ") }));
+        let path = report_dir.join(m.file);
+        draw(&path, &s, m, text)?;
+        plots.push(path);
+    }
+    md.push_str("\nThe reference itself has error 0 by definition and is drawn as a square at the bottom edge.\n");
+    fs::write(report_dir.join("report.md"), md).map_err(|e| format!("cannot write report.md: {e}"))?;
+    Ok(SweepReport { variants: s.results.len(), report_dir, plots })
+}
+
+fn draw(path: &Path, s: &SweepSummary, m: &Measure, text: bool) -> Result<(), String> {
+    let err = |e: &dyn std::fmt::Display| format!("drawing `{}`: {e}", path.display());
+    let pts: Vec<(String, f64, f64, bool)> = s
+        .results
+        .iter()
+        .filter(|r| r.error.is_none())
+        .map(|r| (format!("{} ({:.0} s)", r.variant.label, r.wall_s), r.wall_s, if r.is_reference { 0.0 } else { (m.value)(r) }, r.is_reference))
+        .filter(|p| p.1.is_finite() && p.1 > 0.0 && p.2.is_finite())
+        .collect();
+    let (mut x0, mut x1, mut y1) = (f64::INFINITY, 0.0f64, 0.0f64);
+    for p in &pts {
+        x0 = x0.min(p.1);
+        x1 = x1.max(p.1);
+        y1 = y1.max(p.2);
+    }
+    if !(x0.is_finite() && x1 > 0.0) {
+        (x0, x1) = (1.0, 10.0);
+    }
+    let (x0, x1) = (x0 / 1.5, x1 * 1.5);
+    let y1 = if y1 > 0.0 { y1 * 1.15 } else { 1.0 };
+    let root = BitMapBackend::new(path, (900, 620)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let mut b = ChartBuilder::on(&root);
+    b.margin(16);
+    if text {
+        b.caption(m.title, (FAMILY, 20)).x_label_area_size(46).y_label_area_size(70);
+    }
+    let mut chart = b.build_cartesian_2d((x0..x1).log_scale(), 0.0..y1).map_err(|e| err(&e))?;
+    if text {
+        chart
+            .configure_mesh()
+            .x_desc("wall time per variant [s] (log)")
+            .y_desc(m.y_label)
+            .label_style((FAMILY, 14))
+            .draw()
+            .map_err(|e| err(&e))?;
+    }
+    let blue = RGBColor(31, 119, 180);
+    for (label, x, y, is_ref) in &pts {
+        if *is_ref {
+            chart
+                .draw_series(std::iter::once(Rectangle::new(
+                    [(*x / 1.04, 0.0), (*x * 1.04, y1 * 0.015)],
+                    RGBColor(214, 39, 40).filled(),
+                )))
+                .map_err(|e| err(&e))?;
+        } else {
+            chart.draw_series(std::iter::once(Circle::new((*x, *y), 5, blue.filled()))).map_err(|e| err(&e))?;
+        }
+        if text {
+            chart
+                .draw_series(std::iter::once(Text::new(label.clone(), (*x * 1.03, *y + y1 * 0.02), (FAMILY, 13))))
+                .map_err(|e| err(&e))?;
+        }
+    }
+    root.present().map_err(|e| err(&e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::pareto_front;
+
+    #[test]
+    fn the_front_keeps_only_undominated_points() {
+        // (cost, error): 1 is beaten by 0 on both; 3 is the cheapest; NaN never on the front.
+        let p = [(2.0, 0.1), (3.0, 0.2), (1.0, 0.5), (0.5, 0.9), (f64::NAN, 0.0), (2.0, 0.1)];
+        assert_eq!(pareto_front(&p), vec![0, 2, 3, 5]);
+    }
+}

@@ -1,0 +1,122 @@
+//! `saltecs sweep` end to end on a small scene: variants run into their own
+//! folders, the table has one row per variant with the reference at zero
+//! error, the measured restitution follows the step, bad variants are refused
+//! before anything runs, and `saltecs report` draws the Pareto charts.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use saltecs::arrow;
+use saltecs::arrow::array::Array;
+
+fn saltecs() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_saltecs"));
+    c.current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+fn temp_out(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("saltecs-sweep-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// A small quick scene: 300 grains, 0.01 s, column gas (cheap).
+fn base_args(out: &Path) -> Vec<String> {
+    [
+        "sweep",
+        "quick",
+        "--set",
+        "grains.bed_count=300",
+        "--set",
+        "physics.gas=Column",
+        "--duration",
+        "0.01",
+        "--jobs",
+        "2",
+        "--out",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .chain([out.display().to_string()])
+    .collect()
+}
+
+#[test]
+fn sweep_tabulates_variants_against_the_finest_and_reports_the_pareto_front() {
+    let out = temp_out("steps");
+    let mut args = base_args(&out);
+    // 1 us and 3.5 us (near the Eq. 19 limit of 3.9 us), with the stiffness fixed.
+    args.extend(["--vary".into(), "time.particle_step_s=1e-6,3.5e-6".into()]);
+    let o = saltecs().args(&args).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("particle_step_s=1e-6") && stdout.contains("(ref)"), "{stdout}");
+    for v in ["v00_particle_step_s=1e-6", "v01_particle_step_s=3.5e-6"] {
+        assert!(out.join(v).join("run.json").exists(), "{v} has its own output folder");
+    }
+    // sweep.parquet: one row per variant.
+    let file = std::fs::File::open(out.join("sweep.parquet")).unwrap();
+    let reader = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file).unwrap().build().unwrap();
+    let batches: Vec<_> = reader.map(|b| b.unwrap()).collect();
+    let rows: usize = batches.iter().map(|b| b.num_rows()).sum();
+    assert_eq!(rows, 2);
+    let b = &batches[0];
+    let col = |name: &str| -> Vec<f64> {
+        let c = b.column_by_name(name).unwrap_or_else(|| panic!("column {name}"));
+        let c = arrow::compute::cast(c, &arrow::datatypes::DataType::Float64).unwrap();
+        let c = c.as_any().downcast_ref::<arrow::array::Float64Array>().unwrap();
+        (0..c.len()).map(|i| if c.is_null(i) { f64::NAN } else { c.value(i) }).collect()
+    };
+    let is_ref = b.column_by_name("is_reference").unwrap();
+    let is_ref = is_ref.as_any().downcast_ref::<arrow::array::BooleanArray>().unwrap();
+    // The finer step costs more wall time, so it is the reference.
+    assert!(is_ref.value(0) && !is_ref.value(1));
+    let wall = col("wall_s");
+    assert!(wall[0] > wall[1], "3.5x more steps must cost more: {wall:?}");
+    let steps_per_s = col("particle_steps_per_s");
+    assert!(steps_per_s.iter().all(|s| *s > 1e5), "{steps_per_s:?}");
+    assert!(col("peak_memory_mib").iter().all(|m| *m > 1.0 && *m < 4096.0));
+    assert_eq!(col("flux_rel_error")[0], 0.0);
+    assert_eq!(col("ks_max")[0], 0.0);
+    // Measured restitution: the fine step is within 0.01 of Eq. (18) (0.694); at
+    // 3.5 us a wall contact lasts ~5 steps and the step's own error shows, but
+    // stays within 0.1.
+    let (e, e18) = (col("restitution_wall_measured"), col("restitution_wall_eq18"));
+    assert!((e18[0] - 0.6937).abs() < 1e-3, "{e18:?}");
+    assert!((e[0] - e18[0]).abs() < 0.01, "1 us: {} vs {}", e[0], e18[0]);
+    assert!((e[1] - e18[1]).abs() < 0.1 && (e[1] - e[0]).abs() > 1e-4, "3.5 us: {} vs {}", e[1], e[0]);
+    let ew = col("restitution_wall_error");
+    assert!((ew[1] - (e[1] - e[0])).abs() < 1e-12);
+    // Never clobbered without --force.
+    let o = saltecs().args(&args).output().unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--force"));
+    // The Pareto report.
+    let o = saltecs().args(["report", &out.display().to_string()]).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for f in ["pareto_ks.png", "pareto_flux.png", "pareto_restitution.png", "report.md"] {
+        let len = std::fs::metadata(out.join("report").join(f)).map(|m| m.len()).unwrap_or(0);
+        assert!(len > 1000, "{f}: {len} bytes");
+    }
+    let md = std::fs::read_to_string(out.join("report/report.md")).unwrap();
+    assert!(md.contains("Pareto") && md.contains("particle_step_s=3.5e-6"), "{md}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn a_bad_variant_is_refused_before_anything_runs() {
+    let out = temp_out("bad");
+    let mut args = base_args(&out);
+    args.extend(["--vary".into(), "contact.stiffness_n_m=1500,-1".into()]);
+    let o = saltecs().args(&args).output().unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("variant `stiffness_n_m=-1`") && err.contains("contact.stiffness_n_m"), "{err}");
+    assert!(!out.exists(), "nothing was created");
+    let mut args = base_args(&out);
+    args.extend(["--vary".into(), "contact.stiffness_n_m=375,1500;time.particle_step_s=4e-6".into()]);
+    let o = saltecs().args(&args).output().unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("equal lists"));
+}
