@@ -78,6 +78,18 @@ pub fn peak_memory_bytes() -> Option<u64> {
     Some(kb * 1024)
 }
 
+/// CPU time this process has used, user plus system [s] (Linux `/proc/self/stat`,
+/// in USER_HZ = 100 ticks), if known. Unlike wall time it does not grow when
+/// other processes share the cores, so runs made side by side compare.
+pub fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are the 14th and 15th fields.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let (u, s): (u64, u64) = (f.get(11)?.parse().ok()?, f.get(12)?.parse().ok()?);
+    Some((u + s) as f64 / 100.0)
+}
+
 /// Figures of one DEM benchmark run.
 #[derive(Clone, Debug)]
 pub struct DemBench {

@@ -65,6 +65,8 @@ pub struct RunSummary {
     pub phase_seconds: std::collections::BTreeMap<String, f64>,
     /// Peak resident memory of the process [bytes] (Linux VmHWM; None elsewhere).
     pub peak_memory_bytes: Option<u64>,
+    /// CPU time of the whole process, user plus system [s] (Linux; None elsewhere).
+    pub cpu_s: Option<f64>,
     pub output_folder: String,
 }
 
@@ -136,6 +138,7 @@ pub fn run_scene_with(
             .unwrap_or_default(),
         phase_seconds: Phase::ALL.iter().map(|&p| (p.name().to_string(), times.get(p))).collect(),
         peak_memory_bytes: crate::bench::peak_memory_bytes(),
+        cpu_s: crate::bench::cpu_seconds(),
         output_folder: out.display().to_string(),
     };
     let json = serde_json::to_string_pretty(&summary).expect("summary serialises");

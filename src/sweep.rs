@@ -165,6 +165,10 @@ pub struct VariantResult {
     pub is_reference: bool,
     #[serde(deserialize_with = "nan_if_null")]
     pub wall_s: f64,
+    /// CPU time of the variant's process [s]: the cost the charts use (it
+    /// does not grow when variants share the machine); NaN when unknown.
+    #[serde(deserialize_with = "nan_if_null")]
+    pub cpu_s: f64,
     #[serde(deserialize_with = "nan_if_null")]
     pub particle_steps_per_s: f64,
     pub peak_memory_bytes: Option<u64>,
@@ -207,6 +211,13 @@ pub struct VariantResult {
     pub q_v_decay_rel_error: f64,
     #[serde(deserialize_with = "nan_if_null")]
     pub restitution_wall_error: f64,
+}
+
+impl VariantResult {
+    /// The cost the sweep compares: CPU time where known, else wall time [s].
+    pub fn cost_s(&self) -> f64 {
+        if self.cpu_s.is_finite() { self.cpu_s } else { self.wall_s }
+    }
 }
 
 /// JSON has no NaN (serde_json writes null): read null back as NaN.
@@ -311,7 +322,7 @@ pub fn run_sweep(opts: &SweepOptions) -> Result<SweepSummary, String> {
         reference,
         reference_rule: match &opts.reference {
             Some(r) => format!("named with --reference {r}"),
-            None => "the variant with the largest wall time (taken as the most resolved)".into(),
+            None => "the variant with the largest CPU time (taken as the most resolved)".into(),
         },
         results,
     };
@@ -407,6 +418,7 @@ fn measure_variant(out: &Path, v: &Variant, scene: &LoadedScenario, outcome: Out
         }
     };
     r.wall_s = run.get("wall_s").and_then(|x| x.as_f64()).unwrap_or(wall);
+    r.cpu_s = run.get("cpu_s").and_then(|x| x.as_f64()).unwrap_or(nan);
     r.particle_steps_per_s = run.get("particle_steps_per_s").and_then(|x| x.as_f64()).unwrap_or(nan);
     r.peak_memory_bytes = run.get("peak_memory_bytes").and_then(|x| x.as_u64());
     r.steady_state_s = run.get("steady_state_s").and_then(|x| x.as_f64());
@@ -469,7 +481,7 @@ fn pick_reference(results: &[VariantResult], named: Option<&str>) -> Result<Opti
         .iter()
         .enumerate()
         .filter(|(_, r)| r.error.is_none())
-        .max_by(|a, b| a.1.wall_s.total_cmp(&b.1.wall_s))
+        .max_by(|a, b| a.1.cost_s().total_cmp(&b.1.cost_s()))
         .map(|(i, _)| i))
 }
 
@@ -560,6 +572,7 @@ fn write_parquet(path: &Path, s: &SweepSummary) -> Result<(), String> {
     };
     let fin = |x: f64| if x.is_finite() { Some(x) } else { None };
     num("wall_s", &|r| fin(r.wall_s).filter(|_| r.error.is_none()));
+    num("cpu_s", &|r| fin(r.cpu_s));
     num("particle_steps_per_s", &|r| fin(r.particle_steps_per_s));
     num("peak_memory_mib", &|r| r.peak_memory_bytes.map(|b| b as f64 / 1048576.0));
     num("steady_state_s", &|r| r.steady_state_s);
@@ -614,17 +627,18 @@ pub fn markdown(s: &SweepSummary) -> String {
         s.jobs
     );
     out.push_str(
-        "| variant | wall s | particle-steps/s | peak MiB | steady s | flux kg/(m s) | flux err | bed surface mm | \
-         q_v decay mm | e wall (Eq. 18) | KS max |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| variant | CPU s | wall s | particle-steps/s | peak MiB | steady s | flux kg/(m s) | flux err | bed surface mm | \
+         q_v decay mm | e wall (Eq. 18) | KS max |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in &s.results {
         let name = if r.is_reference { format!("**{}** (ref)", r.variant.label) } else { r.variant.label.clone() };
         if let Some(e) = &r.error {
-            out.push_str(&format!("| {name} | failed: {e} |||||||||\n"));
+            out.push_str(&format!("| {name} | failed: {e} ||||||||||\n"));
             continue;
         }
         out.push_str(&format!(
-            "| {name} | {:.1} | {:.3e} | {} | {} | {:.3} | {} | {:.2} | {} | {:.3} ({:.3}) | {} |\n",
+            "| {name} | {} | {:.1} | {:.3e} | {} | {} | {:.3} | {} | {:.2} | {} | {:.3} ({:.3}) | {} |\n",
+            opt(Some(r.cpu_s), 1),
             r.wall_s,
             r.particle_steps_per_s,
             opt(r.peak_memory_bytes.map(|b| b as f64 / 1048576.0), 0),

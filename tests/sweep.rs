@@ -70,10 +70,10 @@ fn sweep_tabulates_variants_against_the_finest_and_reports_the_pareto_front() {
     };
     let is_ref = b.column_by_name("is_reference").unwrap();
     let is_ref = is_ref.as_any().downcast_ref::<arrow::array::BooleanArray>().unwrap();
-    // The finer step costs more wall time, so it is the reference.
+    // The finer step costs more CPU time, so it is the reference.
     assert!(is_ref.value(0) && !is_ref.value(1));
-    let wall = col("wall_s");
-    assert!(wall[0] > wall[1], "3.5x more steps must cost more: {wall:?}");
+    let (wall, cpu) = (col("wall_s"), col("cpu_s"));
+    assert!(cpu[0] > cpu[1] && wall[0] > wall[1], "3.5x more steps must cost more: {cpu:?} {wall:?}");
     let steps_per_s = col("particle_steps_per_s");
     assert!(steps_per_s.iter().all(|s| *s > 1e5), "{steps_per_s:?}");
     assert!(col("peak_memory_mib").iter().all(|m| *m > 1.0 && *m < 4096.0));

@@ -1,4 +1,4 @@
-//! `saltecs report` on a sweep folder: the Pareto charts (cost, wall time,
+//! `saltecs report` on a sweep folder: the Pareto charts (cost, CPU time,
 //! against error, one labelled point per variant) and a table that marks the
 //! variants no other variant beats on both cost and error.
 
@@ -74,7 +74,7 @@ pub fn sweep_report(dir: &Path) -> Result<SweepReport, String> {
     md.push_str("\n## Pareto fronts (cheapest for its error)\n\n");
     for m in &MEASURES {
         let ok: Vec<&VariantResult> = s.results.iter().filter(|r| r.error.is_none() && !r.is_reference).collect();
-        let points: Vec<(f64, f64)> = ok.iter().map(|r| (r.wall_s, (m.value)(r))).collect();
+        let points: Vec<(f64, f64)> = ok.iter().map(|r| (r.cost_s(), (m.value)(r))).collect();
         let front = pareto_front(&points);
         let names: Vec<String> = front.iter().map(|&i| format!("`{}`", ok[i].variant.label)).collect();
         md.push_str(&format!("- {}: {}\n", m.title, if names.is_empty() { "-".into() } else { names.join(", ") }));
@@ -93,7 +93,7 @@ fn draw(path: &Path, s: &SweepSummary, m: &Measure, text: bool) -> Result<(), St
         .results
         .iter()
         .filter(|r| r.error.is_none())
-        .map(|r| (format!("{} ({:.0} s)", r.variant.label, r.wall_s), r.wall_s, if r.is_reference { 0.0 } else { (m.value)(r) }, r.is_reference))
+        .map(|r| (format!("{} ({:.0} s)", r.variant.label, r.cost_s()), r.cost_s(), if r.is_reference { 0.0 } else { (m.value)(r) }, r.is_reference))
         .filter(|p| p.1.is_finite() && p.1 > 0.0 && p.2.is_finite())
         .collect();
     let (mut x0, mut x1, mut y1) = (f64::INFINITY, 0.0f64, 0.0f64);
@@ -118,7 +118,7 @@ fn draw(path: &Path, s: &SweepSummary, m: &Measure, text: bool) -> Result<(), St
     if text {
         chart
             .configure_mesh()
-            .x_desc("wall time per variant [s] (log)")
+            .x_desc("CPU time per variant [s] (log)")
             .y_desc(m.y_label)
             .label_style((FAMILY, 14))
             .draw()

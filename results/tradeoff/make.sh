@@ -1,0 +1,42 @@
+#!/usr/bin/env bash
+# The speed-accuracy sweeps of results/tradeoff/: the quick scene (the paper's
+# grains, contact law, forcing and SIMPLEC gas at the paper's cell size in a
+# 4 cm x 10 cm box, 2030 grains, 0.5 s), one knob at a time around the
+# paper's settings. Raw outputs go to out/tradeoff/ (not committed); the
+# tables, summaries and charts are copied here.
+# Usage: bash results/tradeoff/make.sh [knob ...]   (default: all)
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+# SALTECS_BIN: a saltecs binary built elsewhere (default: build this tree).
+bin=${SALTECS_BIN:-}
+if [ -z "$bin" ]; then cargo build --release -q; bin=target/release/saltecs; fi
+jobs=${JOBS:-1}
+run() {
+    local knob=$1; shift
+    # One statistics window for every variant (0.2 s to the end at 0.5 s), so
+    # that the comparison is not of different stretches of the transient.
+    "$bin" sweep quick --out "out/tradeoff/$knob" --force --jobs "$jobs" \
+        --set output.steady_state.statistics_start_s=0.2 "$@"
+    "$bin" report "out/tradeoff/$knob"
+    mkdir -p "results/tradeoff/$knob"
+    cp "out/tradeoff/$knob"/{summary.md,sweep.parquet,sweep.json} "results/tradeoff/$knob/"
+    cp "out/tradeoff/$knob"/report/{report.md,pareto_ks.png,pareto_flux.png,pareto_restitution.png} "results/tradeoff/$knob/"
+}
+knobs=${*:-"step stiffness grid gas substeps seed"}
+for k in $knobs; do
+    case $k in
+    # The gas step stays at ~20 us (the paper's) while the particle step varies:
+    # substeps zipped with the step (3.5 us x 6 = 21 us).
+    step) run step --vary "time.particle_step_s=0.5e-6,1e-6,2e-6,3.5e-6;time.substeps_per_gas_step=40,20,10,6" ;;
+    # Steps per contact fixed: dt scales with 1/sqrt(k) (2 us at the paper's 1500 N/m),
+    # the gas step again ~20 us; the damping keeps the paper's restitution (contact.restitution).
+    stiffness) run stiffness --set contact.damping_n_s_m=none --set contact.restitution=0.694 \
+        --vary "contact.stiffness_n_m=375,750,1500,3000,6000;time.particle_step_s=4e-6,2.828e-6,2e-6,1.414e-6,1e-6;time.substeps_per_gas_step=5,7,10,14,20" ;;
+    grid) run grid --vary "gas.nx=10,20,30;gas.ny=14,28,42" ;;
+    gas) run gas --vary physics.gas=Column,SimplecKEpsilon --reference 1 ;;
+    substeps) run substeps --vary time.substeps_per_gas_step=1,10,20 ;;
+    # The noise floor: the paper's settings with other seeds, against seed 7.
+    seed) run seed --vary grains.seed=7,8,9 --reference 0 ;;
+    *) echo "unknown knob $k" >&2; exit 2 ;;
+    esac
+done
