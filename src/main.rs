@@ -107,6 +107,9 @@ enum Command {
         /// Simulated time of every variant [s] (overrides time.duration_s).
         #[arg(long)]
         duration: Option<f64>,
+        /// Run nothing; measure again the variant folders an earlier sweep left in --out.
+        #[arg(long)]
+        analyse_only: bool,
     },
     /// Benchmarks that print figures.
     Bench {
@@ -272,7 +275,7 @@ fn run(cli: Cli) -> Result<(), String> {
             print!("{}", phase_table(&sum));
             println!("output: {}", sum.output_folder);
         }
-        Command::Sweep { scene, vary, reference, out, force, threads, jobs, duration } => {
+        Command::Sweep { scene, vary, reference, out, force, threads, jobs, duration, analyse_only } => {
             let axes = vary.iter().map(|v| saltecs::sweep::parse_vary(v)).collect::<Result<Vec<_>, _>>()?;
             let mut sets = scene.sets.clone();
             if scene.allow_large_step {
@@ -283,7 +286,8 @@ fn run(cli: Cli) -> Result<(), String> {
             let base = scenario::load(&path, &sets).map_err(|e| e.to_string())?;
             let out = out.unwrap_or_else(|| PathBuf::from(format!("out/sweep_{}", base.scenario.name)));
             let exe = std::env::current_exe().map_err(|e| format!("cannot find the saltecs binary: {e}"))?;
-            let opts = saltecs::sweep::SweepOptions { scene: path, sets, axes, reference, out, force, threads, jobs, exe };
+            let opts =
+                saltecs::sweep::SweepOptions { scene: path, sets, axes, reference, out, force, threads, jobs, exe, analyse_only };
             let summary = saltecs::sweep::run_sweep(&opts)?;
             print!("{}", saltecs::sweep::markdown(&summary));
             println!("\nwritten to {} (sweep.parquet, sweep.json, summary.md)", opts.out.display());

@@ -154,6 +154,8 @@ pub struct SweepOptions {
     pub jobs: Option<usize>,
     /// The saltecs binary that runs each variant.
     pub exe: PathBuf,
+    /// Run nothing: measure the variant folders an earlier sweep left in `out`.
+    pub analyse_only: bool,
 }
 
 /// Everything measured of one variant.
@@ -225,8 +227,12 @@ fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> 
     Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
 }
 
-/// Distributions with fewer samples than this are left out of `ks_max`.
-pub const MIN_SAMPLES: usize = 30;
+/// Distributions with fewer samples than this are left out of `ks_max`: a
+/// probe sees the same grain in many consecutive samples, so the effective
+/// sample is smaller than the count, and a few hundred rows (the top probe of
+/// a small box) give KS distances of 0.2-0.3 between runs that differ only in
+/// their seed.
+pub const MIN_SAMPLES: usize = 300;
 
 /// A finished sweep.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -254,16 +260,29 @@ pub fn run_sweep(opts: &SweepOptions) -> Result<SweepSummary, String> {
         let scene = crate::scenario::load(&opts.scene, &sets).map_err(|e| format!("variant `{}`: {e}", v.label))?;
         scenes.push(scene);
     }
-    if opts.out.exists() {
-        if !opts.force {
-            return Err(format!("sweep folder `{}` exists; use --force to replace it", opts.out.display()));
-        }
-        fs::remove_dir_all(&opts.out).map_err(|e| format!("cannot remove `{}`: {e}", opts.out.display()))?;
-    }
-    fs::create_dir_all(opts.out.join("logs")).map_err(|e| format!("cannot create `{}`: {e}", opts.out.display()))?;
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let jobs = opts.jobs.unwrap_or((cores / opts.threads.max(1)).max(1)).max(1);
-    let outcomes = run_children(opts, &list, jobs)?;
+    let outcomes = if opts.analyse_only {
+        if !opts.out.is_dir() {
+            return Err(format!("--analyse-only: no sweep folder `{}`", opts.out.display()));
+        }
+        list.iter()
+            .map(|v| {
+                let run = opts.out.join(&v.folder).join("run.json");
+                if run.exists() { Ok(f64::NAN) } else { Err(format!("no {}", run.display())) }
+            })
+            .collect()
+    } else {
+        if opts.out.exists() {
+            if !opts.force {
+                return Err(format!("sweep folder `{}` exists; use --force to replace it", opts.out.display()));
+            }
+            fs::remove_dir_all(&opts.out).map_err(|e| format!("cannot remove `{}`: {e}", opts.out.display()))?;
+        }
+        fs::create_dir_all(opts.out.join("logs"))
+            .map_err(|e| format!("cannot create `{}`: {e}", opts.out.display()))?;
+        run_children(opts, &list, jobs)?
+    };
 
     let mut results: Vec<VariantResult> = list
         .iter()

@@ -88,6 +88,14 @@ fn sweep_tabulates_variants_against_the_finest_and_reports_the_pareto_front() {
     assert!((e[1] - e18[1]).abs() < 0.1 && (e[1] - e[0]).abs() > 1e-4, "3.5 us: {} vs {}", e[1], e[0]);
     let ew = col("restitution_wall_error");
     assert!((ew[1] - (e[1] - e[0])).abs() < 1e-12);
+    // Measured again from the folders, nothing run: the same table.
+    let before = std::fs::read_to_string(out.join("summary.md")).unwrap();
+    let mut again = args.clone();
+    again.push("--analyse-only".into());
+    let o = saltecs().args(&again).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!String::from_utf8_lossy(&o.stderr).contains("started"), "nothing is run again");
+    assert_eq!(std::fs::read_to_string(out.join("summary.md")).unwrap(), before);
     // Never clobbered without --force.
     let o = saltecs().args(&args).output().unwrap();
     assert!(!o.status.success());

@@ -11,11 +11,14 @@ cd "$(dirname "$0")/../.."
 bin=${SALTECS_BIN:-}
 if [ -z "$bin" ]; then cargo build --release -q; bin=target/release/saltecs; fi
 jobs=${JOBS:-1}
+# ANALYSE=1: run nothing, measure the folders under out/tradeoff/ again.
+mode=--force
+if [ -n "${ANALYSE:-}" ]; then mode=--analyse-only; fi
 run() {
     local knob=$1; shift
     # One statistics window for every variant (0.2 s to the end at 0.5 s), so
     # that the comparison is not of different stretches of the transient.
-    "$bin" sweep quick --out "out/tradeoff/$knob" --force --jobs "$jobs" \
+    "$bin" sweep quick --out "out/tradeoff/$knob" $mode --jobs "$jobs" \
         --set output.steady_state.statistics_start_s=0.2 "$@"
     "$bin" report "out/tradeoff/$knob"
     mkdir -p "results/tradeoff/$knob"
