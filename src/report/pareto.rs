@@ -87,25 +87,40 @@ pub fn sweep_report(dir: &Path) -> Result<SweepReport, String> {
     Ok(SweepReport { variants: s.results.len(), report_dir, plots })
 }
 
+/// The label on a chart: the first field of each `--vary` (zipped fields follow it).
+fn short_label(s: &SweepSummary, r: &VariantResult) -> String {
+    let firsts: Vec<&str> = s.axes.iter().filter_map(|a| a.fields.first().map(String::as_str)).collect();
+    let parts: Vec<String> = r
+        .variant
+        .sets
+        .iter()
+        .filter_map(|set| set.split_once('='))
+        .filter(|(f, _)| firsts.contains(f))
+        .map(|(f, v)| format!("{}={v}", f.rsplit('.').next().unwrap_or(f)))
+        .collect();
+    if parts.is_empty() { r.variant.label.clone() } else { parts.join(", ") }
+}
+
 fn draw(path: &Path, s: &SweepSummary, m: &Measure, text: bool) -> Result<(), String> {
     let err = |e: &dyn std::fmt::Display| format!("drawing `{}`: {e}", path.display());
     let pts: Vec<(String, f64, f64, bool)> = s
         .results
         .iter()
         .filter(|r| r.error.is_none())
-        .map(|r| (format!("{} ({:.0} s)", r.variant.label, r.cost_s()), r.cost_s(), if r.is_reference { 0.0 } else { (m.value)(r) }, r.is_reference))
+        .map(|r| (format!("{} ({:.0} s)", short_label(s, r), r.cost_s()), r.cost_s(), if r.is_reference { 0.0 } else { (m.value)(r) }, r.is_reference))
         .filter(|p| p.1.is_finite() && p.1 > 0.0 && p.2.is_finite())
         .collect();
-    let (mut x0, mut x1, mut y1) = (f64::INFINITY, 0.0f64, 0.0f64);
+    let (mut x1, mut y1) = (0.0f64, 0.0f64);
     for p in &pts {
-        x0 = x0.min(p.1);
         x1 = x1.max(p.1);
         y1 = y1.max(p.2);
     }
-    if !(x0.is_finite() && x1 > 0.0) {
-        (x0, x1) = (1.0, 10.0);
+    if x1 <= 0.0 {
+        x1 = 1.0;
     }
-    let (x0, x1) = (x0 / 1.5, x1 * 1.5);
+    // Linear from 0: the costs of a sweep span a factor of a few, where a
+    // log axis would show no tick labels; room on the right for the labels.
+    let (x0, x1) = (0.0, x1 * 1.35);
     let y1 = if y1 > 0.0 { y1 * 1.15 } else { 1.0 };
     let root = BitMapBackend::new(path, (900, 620)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
@@ -114,11 +129,11 @@ fn draw(path: &Path, s: &SweepSummary, m: &Measure, text: bool) -> Result<(), St
     if text {
         b.caption(m.title, (FAMILY, 20)).x_label_area_size(46).y_label_area_size(70);
     }
-    let mut chart = b.build_cartesian_2d((x0..x1).log_scale(), 0.0..y1).map_err(|e| err(&e))?;
+    let mut chart = b.build_cartesian_2d(x0..x1, 0.0..y1).map_err(|e| err(&e))?;
     if text {
         chart
             .configure_mesh()
-            .x_desc("CPU time per variant [s] (log)")
+            .x_desc("CPU time per variant [s]")
             .y_desc(m.y_label)
             .label_style((FAMILY, 14))
             .draw()
@@ -129,7 +144,7 @@ fn draw(path: &Path, s: &SweepSummary, m: &Measure, text: bool) -> Result<(), St
         if *is_ref {
             chart
                 .draw_series(std::iter::once(Rectangle::new(
-                    [(*x / 1.04, 0.0), (*x * 1.04, y1 * 0.015)],
+                    [(*x - x1 * 0.006, 0.0), (*x + x1 * 0.006, y1 * 0.015)],
                     RGBColor(214, 39, 40).filled(),
                 )))
                 .map_err(|e| err(&e))?;
@@ -138,7 +153,7 @@ fn draw(path: &Path, s: &SweepSummary, m: &Measure, text: bool) -> Result<(), St
         }
         if text {
             chart
-                .draw_series(std::iter::once(Text::new(label.clone(), (*x * 1.03, *y + y1 * 0.02), (FAMILY, 13))))
+                .draw_series(std::iter::once(Text::new(label.clone(), (*x + x1 * 0.01, *y + y1 * 0.02), (FAMILY, 13))))
                 .map_err(|e| err(&e))?;
         }
     }
