@@ -89,7 +89,7 @@ enum Command {
         /// `field=v1,v2,...`; `a=1,2;b=3,4` varies a and b together (repeatable; variants are the product).
         #[arg(long = "vary", value_name = "FIELD=V1,V2,...", required = true)]
         vary: Vec<String>,
-        /// The reference variant (index, label or folder; default: the one with the largest wall time).
+        /// The reference variant (index, label or folder; default: the one with the largest CPU time).
         #[arg(long)]
         reference: Option<String>,
         /// Sweep folder (default: out/sweep_<scene name>).
