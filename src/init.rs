@@ -66,7 +66,120 @@ pub fn initial_state(s: &Scenario, base_dir: &Path) -> Result<Vec<GrainState>, S
     }
     let top = grains.iter().map(|g| g.pos.y + 0.5 * g.diameter_m).fold(0.0, f64::max);
     launch(s, top, &mut grains, &mut rng);
+    check_overlaps(s, &grains)?;
     Ok(grains)
+}
+
+/// The deepest overlap allowed in an initial state, as a fraction of the
+/// smaller diameter of the pair (or of the grain's, against the wall). A
+/// settled bed overlaps by about 1e-4 d (the peer's beds: 1.2e-4 d; the static
+/// overlap under n grains is n m g / k); an overlap `delta` is a compressed
+/// spring that throws the pair apart at `delta sqrt(k / m_eff)` in its first
+/// steps: 0.8 m/s at 1% of the paper's grains, 24 m/s at 30% (a bed that explodes).
+pub const MAX_INITIAL_OVERLAP_FRAC: f64 = 0.01;
+
+/// Refuses an initial state in which two grains, or a grain and the bottom
+/// wall, overlap by more than [`MAX_INITIAL_OVERLAP_FRAC`]: the message gives
+/// how many do, the deepest one and what to change.
+pub fn check_overlaps(s: &Scenario, grains: &[GrainState]) -> Result<(), String> {
+    let limit = MAX_INITIAL_OVERLAP_FRAC;
+    let (pairs, worst) = deep_overlaps(grains, s.domain.width_m, limit);
+    let wall: Vec<&GrainState> =
+        grains.iter().filter(|g| 0.5 * g.diameter_m - g.pos.y > limit * g.diameter_m).collect();
+    let source = match &s.grains.bed_csv {
+        Some(f) => format!("the bed CSV `{f}` (grains.bed_csv)"),
+        None => "the initial state".to_string(),
+    };
+    let k = s.contact.stiffness_n_m;
+    let mass = |d: f64| s.grains.density_kg_m3 * std::f64::consts::PI * d.powi(3) / 6.0;
+    if let Some((a, b, frac)) = worst {
+        let (ga, gb) = (&grains[a], &grains[b]);
+        let d = ga.diameter_m.min(gb.diameter_m);
+        let (ma, mb) = (mass(ga.diameter_m), mass(gb.diameter_m));
+        let speed = frac * d * (k * (ma + mb) / (ma * mb)).sqrt();
+        return Err(format!(
+            "{source} has {pairs} pair{} of grains overlapping by more than {limit} of a diameter (the most a \
+             settled bed has is about 1e-4); the deepest, grains {} at ({:.6e}, {:.6e}) m and {} at ({:.6e}, \
+             {:.6e}) m, overlap by {frac:.3} d = {:.3e} m, a compressed spring (k = {k} N/m) that would throw \
+             them apart at about {speed:.2} m/s. Move the grains apart so that no two overlap by more than \
+             {limit} d (for example start from a settled bed written by a previous run, or space the lattice \
+             by at least one diameter)",
+            if pairs == 1 { "" } else { "s" },
+            ga.id,
+            ga.pos.x,
+            ga.pos.y,
+            gb.id,
+            gb.pos.x,
+            gb.pos.y,
+            frac * d
+        ));
+    }
+    if let Some(g) =
+        wall.iter().max_by(|a, b| (a.diameter_m - 2.0 * a.pos.y).total_cmp(&(b.diameter_m - 2.0 * b.pos.y)))
+    {
+        let frac = (0.5 * g.diameter_m - g.pos.y) / g.diameter_m;
+        return Err(format!(
+            "{source} has {} grain{} overlapping the bottom wall by more than {limit} of a diameter; the deepest, \
+             grain {} at y = {:.6e} m, by {frac:.3} d. Raise them to y >= d/2 = {:.6e} m",
+            wall.len(),
+            if wall.len() == 1 { "" } else { "s" },
+            g.id,
+            g.pos.y,
+            0.5 * g.diameter_m
+        ));
+    }
+    Ok(())
+}
+
+/// Pairs of grains (periodic in x over `width_m`) overlapping by more than
+/// `limit` of the smaller diameter: their count and the deepest, as indices
+/// into `grains` and its overlap fraction. Sorts the grains into cells of the
+/// largest diameter and looks only at neighbouring cells: N log N, not N^2.
+pub fn deep_overlaps(grains: &[GrainState], width_m: f64, limit: f64) -> (usize, Option<(usize, usize, f64)>) {
+    let d_max = grains.iter().map(|g| g.diameter_m).fold(0.0, f64::max);
+    if grains.len() < 2 || d_max <= 0.0 {
+        return (0, None);
+    }
+    let nx = ((width_m / d_max).floor() as i64).max(1);
+    let cell_w = width_m / nx as f64;
+    let key = |g: &GrainState| {
+        let cx = ((g.pos.x / cell_w).floor() as i64).clamp(0, nx - 1);
+        ((g.pos.y / d_max).floor() as i64, cx)
+    };
+    let mut order: Vec<usize> = (0..grains.len()).collect();
+    order.sort_by_key(|&i| key(&grains[i]));
+    let keys: Vec<(i64, i64)> = order.iter().map(|&i| key(&grains[i])).collect();
+    let (mut count, mut worst): (usize, Option<(usize, usize, f64)>) = (0, None);
+    for (pos_a, &a) in order.iter().enumerate() {
+        let (cy, cx) = keys[pos_a];
+        let mut cols: Vec<i64> = (-1..=1).map(|o| (cx + o).rem_euclid(nx)).collect();
+        cols.sort_unstable();
+        cols.dedup();
+        for dy in -1..=1 {
+            for &c in &cols {
+                let k = (cy + dy, c);
+                let lo = keys.partition_point(|&q| q < k);
+                let hi = keys.partition_point(|&q| q <= k);
+                for &b in &order[lo..hi] {
+                    if b <= a {
+                        continue;
+                    }
+                    let (ga, gb) = (&grains[a], &grains[b]);
+                    let mut dx = gb.pos.x - ga.pos.x;
+                    dx -= width_m * (dx / width_m).round();
+                    let dist = (dx * dx + (gb.pos.y - ga.pos.y).powi(2)).sqrt();
+                    let frac = (0.5 * (ga.diameter_m + gb.diameter_m) - dist) / ga.diameter_m.min(gb.diameter_m);
+                    if frac > limit {
+                        count += 1;
+                        if worst.is_none_or(|w| frac > w.2) {
+                            worst = Some((a, b, frac));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    (count, worst)
 }
 
 /// A bed as in the paper: rows of grains on a slightly loose hexagonal lattice
@@ -156,6 +269,11 @@ pub fn read_csv(path: &Path) -> Result<Vec<GrainState>, String> {
         let d = num(6)?;
         if d.is_nan() || d <= 0.0 {
             return Err(bad("diameter_m must be > 0"));
+        }
+        for k in 1..6 {
+            if !num(k)?.is_finite() {
+                return Err(bad("not a finite number"));
+            }
         }
         out.push(GrainState {
             id,

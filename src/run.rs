@@ -63,6 +63,9 @@ pub struct RunSummary {
     pub probe_mean_u_m_s: std::collections::BTreeMap<String, f64>,
     /// Wall time per phase [s].
     pub phase_seconds: std::collections::BTreeMap<String, f64>,
+    /// Why the run stopped before its end (a non-finite state), if it did:
+    /// then the tables hold everything sampled before it.
+    pub error: Option<String>,
     /// Peak resident memory of the process [bytes] (Linux VmHWM; None elsewhere).
     pub peak_memory_bytes: Option<u64>,
     /// CPU time of the whole process, user plus system [s] (Linux; None elsewhere).
@@ -96,7 +99,16 @@ pub fn run_scene_with(
     sim.add_probe(HeightProbes::new(&o.probe_heights_m, o.probe_band_m), &out, &meta)?;
     sim.add_probe(Profiles::new(s), &out, &meta)?;
     add_probes(&mut sim, &out, &meta)?;
-    let (tables, wall) = advance_with_progress(&mut sim, s, opts)?;
+    let Advanced { tables, wall_s: wall, failure } = advance_with_progress(&mut sim, s, opts)?;
+    let error = failure.map(|f| {
+        format!(
+            "{f}. The run stopped there; what was sampled before it is kept in {} (run.json records this \
+             error). A state turns non-finite when the forces outgrow the step: lower time.particle_step_s \
+             (Eq. (19) limit {:.4e} s) or the forcing, or check the initial state",
+            out.display(),
+            scene.derived.tsuji_limit_s
+        )
+    });
 
     let times = sim.world.resource::<PhaseTimes>().clone();
     let steady = sim.probe::<TimeSeries>().and_then(|t| t.steady.detected_s);
@@ -137,13 +149,17 @@ pub fn run_scene_with(
             .map(|p| p.counts.iter().map(|(k, &(n, su))| (k.clone(), su / n.max(1) as f64)).collect())
             .unwrap_or_default(),
         phase_seconds: Phase::ALL.iter().map(|&p| (p.name().to_string(), times.get(p))).collect(),
+        error: error.clone(),
         peak_memory_bytes: crate::bench::peak_memory_bytes(),
         cpu_s: crate::bench::cpu_seconds(),
         output_folder: out.display().to_string(),
     };
     let json = serde_json::to_string_pretty(&summary).expect("summary serialises");
     std::fs::write(out.join("run.json"), json).map_err(|e| format!("cannot write run.json: {e}"))?;
-    Ok(summary)
+    match error {
+        Some(e) => Err(e),
+        None => Ok(summary),
+    }
 }
 
 fn engine_counts(sim: &Simulation) -> std::collections::BTreeMap<String, u64> {
@@ -157,14 +173,24 @@ fn engine_counts(sim: &Simulation) -> std::collections::BTreeMap<String, u64> {
     c
 }
 
+/// How stepping a scene ended: each table's totals, the wall time [s] and,
+/// when a particle step made the state non-finite, that failure.
+struct Advanced {
+    tables: Vec<(String, TableStats)>,
+    wall_s: f64,
+    failure: Option<saltecs_systems::check::NonFinite>,
+}
+
 /// Steps the scene to its end with a progress bar; flushes the probes' rows to
 /// parts every `output.flush_interval_s` of wall time (so that a killed run keeps them) and
-/// finishes them at the end. Returns the tables' totals and the wall time [s].
+/// finishes them at the end. When a particle step makes the state
+/// non-finite the run stops there, and the rows sampled before it are written
+/// (flushed, not finished: a partly filled profile window would average a bad state).
 fn advance_with_progress(
     sim: &mut Simulation,
     s: &saltecs_components::scenario::Scenario,
     opts: &RunOptions,
-) -> Result<(Vec<(String, TableStats)>, f64), String> {
+) -> Result<Advanced, String> {
     let dt_gas = s.time.particle_step_s * sim.substeps as f64;
     let gas_steps = (s.time.duration_s / dt_gas).round().max(1.0) as u64;
     let bar = if opts.progress { ProgressBar::new(gas_steps) } else { ProgressBar::hidden() };
@@ -179,7 +205,11 @@ fn advance_with_progress(
     let mut done = 0;
     while done < gas_steps {
         let chunk = (gas_steps - done).min(50);
-        sim.advance(chunk);
+        if let Err(failure) = sim.try_advance(chunk) {
+            bar.finish_and_clear();
+            let wall = start.elapsed().as_secs_f64();
+            return Ok(Advanced { tables: sim.flush_probes()?, wall_s: wall, failure: Some(failure) });
+        }
         done += chunk;
         let rate = sim.steps() as f64 * n / start.elapsed().as_secs_f64().max(1e-9);
         bar.set_position(done);
@@ -196,7 +226,7 @@ fn advance_with_progress(
     }
     let wall = start.elapsed().as_secs_f64();
     bar.finish_and_clear();
-    Ok((sim.finish_probes()?, wall))
+    Ok(Advanced { tables: sim.finish_probes()?, wall_s: wall, failure: None })
 }
 
 /// The phase table printed at the end of a run, as LAMMPS prints its timing breakdown.

@@ -4,7 +4,7 @@
 
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::ScheduleLabel;
-use saltecs_components::scenario::{BottomWall, GasModel, Rebuild, Scenario};
+use saltecs_components::scenario::{GasModel, Rebuild, Scenario};
 use saltecs_components::*;
 use saltecs_systems as sys;
 
@@ -39,7 +39,9 @@ pub fn dem_params(s: &Scenario, d: &Derived) -> DemParams {
         dt_s: s.time.particle_step_s,
         width_m: s.domain.width_m,
         height_m: s.domain.height_m,
-        rough_wall: s.bottom_wall == BottomWall::Rough,
+        // The rough wall's holding is its own system (`hold_on_rough_wall`),
+        // scheduled only for a rough wall; the wall kernel's own switch stays off.
+        rough_wall: false,
         skin_m: s.neighbour.skin_fraction * s.grains.diameter_m,
         rebuild_every_step: s.neighbour.rebuild == Rebuild::EveryStep,
         adaptive_skin_steps: s.neighbour.adaptive_skin_steps as f64,
@@ -93,6 +95,7 @@ impl Simulation {
         world.insert_resource(params.clone());
         world.insert_resource(Clock::default());
         world.insert_resource(StepStats::default());
+        world.insert_resource(sys::check::Health::default());
         world.insert_resource(PhaseTimes::default());
         world.insert_resource(NeighbourState { max_reach_frac2: 0.0, force_rebuild: true });
         world.insert_resource(SampleClock { interval_s: s.output.sample_interval_s, next_s: 0.0 });
@@ -104,7 +107,7 @@ impl Simulation {
         if model != GasModel::None {
             world.insert_resource(gas_params(scene));
         }
-        let gas = sys::gas_schedule(model);
+        let gas = sys::gas_schedule(model, s.physics.magnus, s.physics.fluid_torque);
         if gas.is_some() {
             let mut field = gas_field(scene, bed.y_m);
             // The void fraction at t = 0, so that the first step sees no d(alpha)/dt from nothing.
@@ -119,9 +122,11 @@ impl Simulation {
             world.insert_resource(CouplingLedger::default());
         }
         let mut substep = sys::substep_schedule();
+        sys::add_wall_kind(&mut substep, s.bottom_wall);
         sys::add_fluid_forces(&mut substep, model);
 
         let mut setup = sys::setup_schedule();
+        sys::add_wall_kind(&mut setup, s.bottom_wall);
         pool.install(|| setup.run(&mut world));
         let mut writeback = Schedule::new(WritebackNow);
         writeback.add_systems(sys::writeback::write_back);
@@ -154,19 +159,53 @@ impl Simulation {
 
     /// `n` gas steps. Entering the thread pool costs tens of microseconds (a
     /// hand-over to a worker thread), so it is entered once for all of them.
+    ///
+    /// Stops at the first particle step that makes any grain's position,
+    /// velocity or spin non-finite, and takes no step after that: see
+    /// [`Simulation::health`], or use [`Simulation::try_advance`], which says so.
     pub fn advance(&mut self, n: u64) {
+        let _ = self.try_advance(n);
+    }
+
+    /// `n` gas steps, like [`Simulation::advance`]; returns the failure when a
+    /// particle step made the state non-finite (that step is completed, the
+    /// rest of its gas step is not: no gas solve, probe or sample sees the
+    /// bad state). Once failed, it takes no more steps and returns the same failure.
+    pub fn try_advance(&mut self, n: u64) -> Result<(), sys::check::NonFinite> {
         let Simulation { world, gas, substep, outer, pool, substeps, .. } = self;
         pool.install(|| {
+            let failed = |world: &World| world.resource::<sys::check::Health>().failure.clone();
+            // State put into the store from outside since the last call: found before any system sees it.
+            let step = world.resource::<Clock>().step;
+            let dt = world.resource::<DemParams>().dt_s;
+            world.resource_scope(|world, mut health: Mut<sys::check::Health>| {
+                let store = world.resource::<GrainStore>();
+                if let Some(k) = sys::check::scan(store) {
+                    sys::check::record(&mut health, store, k, step, dt);
+                }
+            });
+            if let Some(f) = failed(world) {
+                return Err(f);
+            }
             for _ in 0..n {
                 if let Some(gas) = gas.as_mut() {
                     gas.run(world);
                 }
                 for _ in 0..*substeps {
                     substep.run(world);
+                    if let Some(f) = failed(world) {
+                        return Err(f);
+                    }
                 }
                 outer.run(world);
             }
-        });
+            Ok(())
+        })
+    }
+
+    /// The first non-finite value the run met, if any (the run stopped there).
+    pub fn health(&self) -> Option<&sys::check::NonFinite> {
+        self.world.resource::<sys::check::Health>().failure.as_ref()
     }
 
     /// Simulated time [s].

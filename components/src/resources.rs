@@ -23,7 +23,9 @@ pub struct DemParams {
     pub width_m: f64,
     /// Height of the reflective top [m].
     pub height_m: f64,
-    /// Bottom wall holds touching grains fixed (Case 2).
+    /// The wall kernel itself holds touching grains fixed (Case 2). A run
+    /// leaves this off and schedules `integrate::hold_on_rough_wall` instead,
+    /// only when the scene's wall is rough (so a smooth wall runs no rough-wall code).
     pub rough_wall: bool,
     /// Verlet skin [m].
     pub skin_m: f64,

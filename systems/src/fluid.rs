@@ -104,8 +104,9 @@ pub struct DragLinearisation {
 }
 
 /// System (Gas, before the solve): void fraction Eq. (4) per cell, each
-/// grain's drag coefficient from its slip against its cell's gas, the
-/// Magnus force (explicit), and their sums per cell for the implicit solve.
+/// grain's drag coefficient from its slip against its cell's gas, and their
+/// sums per cell for the implicit solve. The Magnus force is
+/// [`magnus_prepare`]'s, scheduled only when it is on.
 pub fn couple_prepare(
     store: Res<GrainStore>,
     gas: Res<GasParams>,
@@ -125,12 +126,11 @@ pub fn couple_prepare(
     f.drag_coef.iter_mut().for_each(|x| *x = 0.0);
     f.drag_coef_up.iter_mut().for_each(|x| *x = DVec2::ZERO);
     f.magnus_reaction.iter_mut().for_each(|x| *x = DVec2::ZERO);
-    let curl = gas.magnus.then(|| curl_field(f));
+    lin.magnus.iter_mut().for_each(|x| *x = DVec2::ZERO);
     for k in 0..n {
         let c = lin.cell[k] as usize;
         if store.inv_mass[k] == 0.0 {
             lin.beta[k] = 0.0;
-            lin.magnus[k] = DVec2::ZERO;
             continue;
         }
         let slip = DVec2::new(f.u[c], f.v[c]) - store.vel[k];
@@ -138,10 +138,33 @@ pub fn couple_prepare(
         lin.beta[k] = beta;
         f.drag_coef[c] += beta / dv;
         f.drag_coef_up[c] += beta * store.vel[k] / dv;
-        lin.magnus[k] = match &curl {
-            Some(cu) => magnus_force(d, gas.rho_kg_m3, cu[c], store.omega[k], slip),
-            None => DVec2::ZERO,
-        };
+    }
+    times.add(Phase::Coupling, t0);
+}
+
+/// System (Gas, after [`couple_prepare`], before the solve; only with
+/// `physics.magnus`): each grain's Magnus force Eq. (10) from its slip and
+/// spin against its cell's gas, explicit and frozen for the gas step, and its
+/// reaction on the gas per cell.
+pub fn magnus_prepare(
+    store: Res<GrainStore>,
+    gas: Res<GasParams>,
+    mut field: ResMut<GasField>,
+    mut lin: ResMut<DragLinearisation>,
+    mut times: ResMut<PhaseTimes>,
+) {
+    let t0 = std::time::Instant::now();
+    let f = &mut *field;
+    let dv = f.cell_volume(gas.depth_m);
+    let d = gas.grain_diameter_m;
+    let curl = curl_field(f);
+    for k in 0..store.len() {
+        if store.inv_mass[k] == 0.0 {
+            continue;
+        }
+        let c = lin.cell[k] as usize;
+        let slip = DVec2::new(f.u[c], f.v[c]) - store.vel[k];
+        lin.magnus[k] = magnus_force(d, gas.rho_kg_m3, curl[c], store.omega[k], slip);
         f.magnus_reaction[c] -= lin.magnus[k] / dv;
     }
     times.add(Phase::Coupling, t0);
@@ -205,19 +228,14 @@ pub fn couple_finish(
 ) {
     let t0 = std::time::Instant::now();
     let n = store.len();
-    let d = gas.grain_diameter_m;
-    let curl = gas.fluid_torque.then(|| curl_field(&field));
-    let GrainStore { vel, omega, inv_mass, fluid_force, fluid_torque: ftq, .. } = &mut *store;
+    let GrainStore { vel, fluid_force, fluid_torque: ftq, .. } = &mut *store;
     fluid_force.resize(n, DVec2::ZERO);
     ftq.resize(n, 0.0);
+    ftq.iter_mut().for_each(|t| *t = 0.0);
     for k in 0..n {
         let c = lin.cell[k] as usize;
         let uf = DVec2::new(field.u[c], field.v[c]);
         fluid_force[k] = lin.beta[k] * (uf - vel[k]) + lin.magnus[k];
-        ftq[k] = match &curl {
-            Some(cu) if inv_mass[k] != 0.0 => fluid_torque(d, gas.mu_pa_s, cu[c], omega[k]),
-            _ => 0.0,
-        };
     }
     // What the gas lost in the step: the implicit drag sum at the new velocity
     // plus the explicit Magnus reaction.
@@ -228,6 +246,28 @@ pub fn couple_finish(
         loss += (field.drag_coef[c] * uf - field.drag_coef_up[c] - field.magnus_reaction[c]) * dv * gas.dt_s;
     }
     *ledger = CouplingLedger { gas_loss_n_s: loss, grain_gain_n_s: DVec2::ZERO };
+    times.add(Phase::Coupling, t0);
+}
+
+/// System (Gas, after [`couple_finish`]; only with `physics.fluid_torque`):
+/// each grain's fluid torque Eq. (15) from the new gas's curl in its cell,
+/// frozen for the gas step.
+pub fn fluid_torque_finish(
+    mut store: ResMut<GrainStore>,
+    gas: Res<GasParams>,
+    field: Res<GasField>,
+    lin: Res<DragLinearisation>,
+    mut times: ResMut<PhaseTimes>,
+) {
+    let t0 = std::time::Instant::now();
+    let d = gas.grain_diameter_m;
+    let curl = curl_field(&field);
+    let GrainStore { omega, inv_mass, fluid_torque: ftq, .. } = &mut *store;
+    for k in 0..ftq.len() {
+        if inv_mass[k] != 0.0 {
+            ftq[k] = fluid_torque(d, gas.mu_pa_s, curl[lin.cell[k] as usize], omega[k]);
+        }
+    }
     times.add(Phase::Coupling, t0);
 }
 

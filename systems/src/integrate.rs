@@ -5,6 +5,8 @@ use bevy_ecs::prelude::*;
 use rayon::prelude::*;
 use saltecs_components::*;
 
+use crate::check::{self, Health};
+
 /// Grains per rayon task: large enough that the split costs little.
 pub const GRAIN_CHUNK: usize = 1024;
 
@@ -59,23 +61,41 @@ pub fn kick_drift_kernel(store: &mut GrainStore, p: &DemParams) -> f64 {
         .reduce(|| 0.0, f64::max)
 }
 
-/// Second half kick with the forces of the new positions.
-pub fn kick_kernel(store: &mut GrainStore, p: &DemParams) {
+/// Second half kick with the forces of the new positions. Returns true when
+/// some grain's new velocity or spin is not finite (see `check`).
+///
+/// This is the one place the state is checked during the steps: every force
+/// (contacts, wall, fluid) reaches the state through a half kick, and the
+/// first half kick and the drift add nothing but the same force, gravity and
+/// `v dt` to values found finite here, so a NaN or an infinity that arises in
+/// a step shows here, in that step. The check is a probe, `sum (u + v +
+/// omega) * 0`: 0 while every value is finite, NaN from the first NaN or
+/// infinity on; two adds and a multiply-add per grain, on values in registers.
+pub fn kick_kernel(store: &mut GrainStore, p: &DemParams) -> bool {
     let half = 0.5 * p.dt_s;
     let g = p.gravity_m_s2;
     let GrainStore { vel, omega, inv_mass, inv_inertia, force, torque, .. } = store;
-    vel.par_chunks_mut(GRAIN_CHUNK).zip(omega.par_chunks_mut(GRAIN_CHUNK)).enumerate().for_each(|(c, (vel, omega))| {
-        let base = c * GRAIN_CHUNK;
-        for l in 0..vel.len() {
-            let k = base + l;
-            let im = inv_mass[k];
-            if im == 0.0 {
-                continue;
+    vel.par_chunks_mut(GRAIN_CHUNK)
+        .zip(omega.par_chunks_mut(GRAIN_CHUNK))
+        .enumerate()
+        .map(|(c, (vel, omega))| {
+            let base = c * GRAIN_CHUNK;
+            let mut probe = 0.0f64;
+            for l in 0..vel.len() {
+                let k = base + l;
+                let im = inv_mass[k];
+                if im == 0.0 {
+                    continue;
+                }
+                let v = vel[l] + (force[k] * im + g) * half;
+                let spin = omega[l] + torque[k] * inv_inertia[k] * half;
+                probe += (v.x + v.y + spin) * 0.0;
+                vel[l] = v;
+                omega[l] = spin;
             }
-            vel[l] += (force[k] * im + g) * half;
-            omega[l] += torque[k] * inv_inertia[k] * half;
-        }
-    });
+            probe.is_nan()
+        })
+        .reduce(|| false, |a, b| a | b)
 }
 
 /// System: first half kick and drift; records the displacement for the neighbour check.
@@ -91,17 +111,49 @@ pub fn kick_drift(
     times.add(Phase::Integrate, t0);
 }
 
-/// System: second half kick, then the clock advances by one particle step.
+/// System: second half kick, then the clock advances by one particle step;
+/// a non-finite velocity or spin is recorded in [`Health`], with the grain it
+/// most likely started from ([`check::origin`]).
 pub fn kick(
     mut store: ResMut<GrainStore>,
     params: Res<DemParams>,
     mut clock: ResMut<Clock>,
+    mut health: ResMut<Health>,
     mut times: ResMut<PhaseTimes>,
 ) {
     let t0 = std::time::Instant::now();
-    kick_kernel(&mut store, &params);
+    let non_finite = kick_kernel(&mut store, &params);
     clock.step += 1;
     // Multiply rather than accumulate, so that time carries no round-off drift.
     clock.time_s = clock.step as f64 * params.dt_s;
+    if non_finite && let Some(k) = check::origin(&store) {
+        check::record(&mut health, &store, k, clock.step, params.dt_s);
+    }
     times.add(Phase::Integrate, t0);
+}
+
+/// A rough bottom wall (Case 2): every grain that touches the wall is held
+/// fixed from then on (it leaves the integration: zero inverse mass and
+/// inertia, at rest). Returns how many grains it fixed now.
+pub fn hold_on_rough_wall_kernel(store: &mut GrainStore) -> usize {
+    let GrainStore { pos, vel, omega, radius, inv_mass, inv_inertia, .. } = store;
+    let mut held = 0;
+    for k in 0..pos.len() {
+        if inv_mass[k] != 0.0 && radius[k] - pos[k].y > 0.0 {
+            inv_mass[k] = 0.0;
+            inv_inertia[k] = 0.0;
+            vel[k] = DVec2::ZERO;
+            omega[k] = 0.0;
+            held += 1;
+        }
+    }
+    held
+}
+
+/// System (Walls, after the wall contacts, only with `bottom_wall: Rough`):
+/// holds the grains that touch the wall.
+pub fn hold_on_rough_wall(mut store: ResMut<GrainStore>, mut times: ResMut<PhaseTimes>) {
+    let t0 = std::time::Instant::now();
+    hold_on_rough_wall_kernel(&mut store);
+    times.add(Phase::Walls, t0);
 }

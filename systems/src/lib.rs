@@ -14,6 +14,7 @@
 // more plainly than zipping five iterators.
 #![allow(clippy::needless_range_loop)]
 
+pub mod check;
 pub mod contact;
 pub mod fluid;
 pub mod gas_column;

@@ -8,7 +8,7 @@
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::{ScheduleLabel, SingleThreadedExecutor};
 
-use saltecs_components::scenario::GasModel;
+use saltecs_components::scenario::{BottomWall, GasModel};
 
 use crate::{contact, fluid, gas_column, gas_simplec, integrate, measure, neighbour, writeback};
 
@@ -33,7 +33,7 @@ pub enum SubstepSet {
     Bin,
     /// Grain-grain contact forces.
     Contacts,
-    /// Bottom-wall contacts (smooth or rough).
+    /// Bottom-wall contacts, then (rough wall only) holding the grains that touch it.
     Walls,
     /// Drag, Magnus and fluid torque (gas models add systems here).
     FluidForces,
@@ -121,10 +121,11 @@ pub fn system_names(schedule: &Schedule) -> Vec<String> {
     }
 }
 
-/// The gas solve of a gridded gas model (couple, solve, couple), or `None`
-/// when the model has no gas equations (`None`, `LogProfile`): then no gas
-/// system exists at all.
-pub fn gas_schedule(model: GasModel) -> Option<Schedule> {
+/// The gas solve of a gridded gas model (couple, solve, couple), with the
+/// Magnus force and the fluid torque as systems of their own only when they
+/// are on, or `None` when the model has no gas equations (`None`,
+/// `LogProfile`): then no gas system exists at all.
+pub fn gas_schedule(model: GasModel, magnus: bool, fluid_torque: bool) -> Option<Schedule> {
     let mut s = Schedule::new(GasStep);
     s.set_executor(SingleThreadedExecutor::new());
     // Each arm names its solver (a shared fn-pointer variable would lose the system's name).
@@ -132,12 +133,33 @@ pub fn gas_schedule(model: GasModel) -> Option<Schedule> {
         GasModel::None | GasModel::LogProfile => return None,
         GasModel::Column => {
             s.add_systems((fluid::couple_prepare, gas_column::column_solve, fluid::couple_finish).chain());
+            if magnus {
+                s.add_systems(fluid::magnus_prepare.after(fluid::couple_prepare).before(gas_column::column_solve));
+            }
         }
         GasModel::SimplecKEpsilon => {
             s.add_systems((fluid::couple_prepare, gas_simplec::simplec_solve, fluid::couple_finish).chain());
+            if magnus {
+                s.add_systems(fluid::magnus_prepare.after(fluid::couple_prepare).before(gas_simplec::simplec_solve));
+            }
         }
     }
+    if fluid_torque {
+        s.add_systems(fluid::fluid_torque_finish.after(fluid::couple_finish));
+    }
     Some(s)
+}
+
+/// Adds what a rough bottom wall does beyond the smooth one (holding every
+/// grain that touches it) to a particle-step or setup schedule, after the wall
+/// contacts; a smooth wall adds nothing.
+pub fn add_wall_kind(schedule: &mut Schedule, wall: BottomWall) {
+    match wall {
+        BottomWall::Smooth => {}
+        BottomWall::Rough => {
+            schedule.add_systems(integrate::hold_on_rough_wall.in_set(SubstepSet::Walls).after(contact::wall_contacts));
+        }
+    }
 }
 
 /// Adds the fluid forces of a gas model to the particle step (nothing for `None`).

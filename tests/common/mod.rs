@@ -97,21 +97,57 @@ pub fn run_through_contact(sim: &mut Simulation, max_steps: usize) {
 pub fn wall_restitution(dt: f64, v: f64, gap_steps: f64) -> f64 {
     let mut s = base_scenario();
     s.time.particle_step_s = dt;
-    let y = R + v * dt * gap_steps;
-    let mut sim = sim(s, &[grain(0, 0.005, y, 0.0, -v)], 1);
-    run_through_contact(&mut sim, (200.0 * 2e-6 / dt) as usize);
-    sim.snapshot()[0].vel.y / v
+    wall_restitution_in(s, v, gap_steps)
 }
 
 /// Restitution of a head-on pair closing at `v` [m/s].
 pub fn pair_restitution(dt: f64, v: f64, gap_steps: f64) -> f64 {
     let mut s = base_scenario();
     s.time.particle_step_s = dt;
+    pair_restitution_in(s, v, gap_steps)
+}
+
+/// Steps a collision may take before `run_through_contact` gives up: 200
+/// paper steps' worth of the scene's contact time.
+fn contact_step_budget(s: &Scenario) -> usize {
+    let d = s.grains.diameter_m;
+    let m = s.grains.density_kg_m3 * std::f64::consts::PI * d.powi(3) / 6.0;
+    let t_contact = std::f64::consts::PI * (m / s.contact.stiffness_n_m).sqrt();
+    (200.0 * t_contact / (9.06 * s.time.particle_step_s)).max(200.0) as usize
+}
+
+/// [`wall_restitution`] in any scene (its grain diameter, contact law and step),
+/// the grain thrown down in the middle of the box.
+pub fn wall_restitution_in(s: Scenario, v: f64, gap_steps: f64) -> f64 {
+    let (d, dt) = (s.grains.diameter_m, s.time.particle_step_s);
+    let x = 0.5 * s.domain.width_m;
+    let y = 0.5 * d + v * dt * gap_steps;
+    let budget = contact_step_budget(&s);
+    let mut g = grain(0, x, y, 0.0, -v);
+    g.diameter_m = d;
+    let mut sim = sim(s, &[g], 1);
+    run_through_contact(&mut sim, budget);
+    let out = sim.snapshot()[0];
+    assert!(out.pos.is_finite() && out.vel.is_finite(), "{out:?}");
+    out.vel.y / v
+}
+
+/// [`pair_restitution`] in any scene (its grain diameter, contact law and
+/// step), the pair centred in the box.
+pub fn pair_restitution_in(s: Scenario, v: f64, gap_steps: f64) -> f64 {
+    let (d, dt) = (s.grains.diameter_m, s.time.particle_step_s);
+    let (xc, yc) = (0.5 * s.domain.width_m, 0.5 * s.domain.height_m);
     let gap = v * dt * gap_steps;
-    let (x1, x2) = (0.005 - R - 0.5 * gap, 0.005 + R + 0.5 * gap);
-    let mut sim = sim(s, &[grain(0, x1, 0.005, 0.5 * v, 0.0), grain(1, x2, 0.005, -0.5 * v, 0.0)], 1);
-    run_through_contact(&mut sim, (200.0 * 2e-6 / dt) as usize);
+    let (x1, x2) = (xc - 0.5 * d - 0.5 * gap, xc + 0.5 * d + 0.5 * gap);
+    let budget = contact_step_budget(&s);
+    let mut a = grain(0, x1, yc, 0.5 * v, 0.0);
+    let mut b = grain(1, x2, yc, -0.5 * v, 0.0);
+    a.diameter_m = d;
+    b.diameter_m = d;
+    let mut sim = sim(s, &[a, b], 1);
+    run_through_contact(&mut sim, budget);
     let g = sim.snapshot();
+    assert!(g.iter().all(|g| g.pos.is_finite() && g.vel.is_finite()), "{g:?}");
     (g[1].vel.x - g[0].vel.x) / v
 }
 

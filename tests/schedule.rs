@@ -1,0 +1,197 @@
+//! Model only what a scene requires (issue 6 §4): the systems a scene
+//! schedules, and nothing of the physics it leaves out.
+//!
+//! With a gridded gas the Magnus force and the fluid torque are systems of
+//! their own (`magnus_prepare`, `fluid_torque_finish`), scheduled only when
+//! `physics.magnus` / `physics.fluid_torque` are on; the tests also check what
+//! is computed when they are off: nothing. (Under `LogProfile` both are
+//! switches inside the one per-grain force system.)
+
+mod common;
+
+use common::*;
+use saltecs::components::scenario::*;
+use saltecs::components::*;
+use saltecs::scenario::{LoadedScenario, load as load_file, resolve_path};
+use saltecs::sim::Simulation;
+use saltecs::systems::fluid::DragLinearisation;
+
+/// The particle step and the rest of the gas step of every scene.
+const CORE: [&str; 10] = [
+    "kick_drift",
+    "rebuild_neighbours",
+    "pair_contacts",
+    "sum_pair_forces",
+    "wall_contacts",
+    "kick",
+    "write_back",
+    "apply_deferred",
+    "measure_bed_surface",
+    "advance_sample_clock",
+];
+
+/// Names of the scheduled systems without their module paths.
+fn names(sim: &mut Simulation) -> Vec<String> {
+    sim.scheduled_systems().iter().map(|n| n.rsplit("::").next().unwrap().to_string()).collect()
+}
+
+/// The core list with each `(after, extra)` system inserted after `after`, in
+/// the order given, and the gas solve `gas` in front.
+fn expected(gas: &[&str], inserts: &[(&str, &str)]) -> Vec<String> {
+    let mut v: Vec<String> = gas.iter().map(|s| s.to_string()).collect();
+    for c in CORE {
+        v.push(c.to_string());
+        for (after, extra) in inserts {
+            if *after == c {
+                v.push(extra.to_string());
+            }
+        }
+    }
+    v
+}
+
+/// No system of a left-out feature: no name containing any of `words`.
+fn assert_absent(list: &[String], words: &[&str], what: &str) {
+    for w in words {
+        assert!(!list.iter().any(|n| n.contains(w)), "{what}: `{w}` scheduled in {list:?}");
+    }
+}
+
+fn build(scene: &LoadedScenario) -> Simulation {
+    let grains = saltecs::init::initial_state(&scene.scenario, &scene.base_dir).unwrap();
+    Simulation::new(scene, &grains, 1).unwrap()
+}
+
+/// A small bed under the column gas (or none), with two grains spinning in the wind.
+fn small_scene(model: GasModel, magnus: bool) -> (LoadedScenario, Vec<GrainState>) {
+    let mut s = base_scenario();
+    s.physics.gravity_m_s2 = 9.81;
+    s.physics.gas = model;
+    s.physics.magnus = magnus;
+    s.gas.ny = 25;
+    s.grains.bed_count = 60;
+    let l = load(s);
+    let mut grains = saltecs::init::initial_state(&l.scenario, &l.base_dir).unwrap();
+    for (k, y) in [(0usize, 0.006), (1, 0.008)] {
+        grains[k].pos = DVec2::new(0.002 + 0.004 * k as f64, y);
+        grains[k].omega = 300.0;
+    }
+    (l, grains)
+}
+
+#[test]
+fn a_scene_without_gas_schedules_no_gas_coupling_or_drag() {
+    let (l, grains) = small_scene(GasModel::None, false);
+    let mut sim = Simulation::new(&l, &grains, 1).unwrap();
+    let list = names(&mut sim);
+    assert_eq!(list, expected(&[], &[]), "no gas");
+    assert_absent(
+        &list,
+        &["gas", "couple", "fluid", "drag", "magnus", "column", "simplec", "log_profile", "rough"],
+        "no gas",
+    );
+    // No gas resources either.
+    assert!(sim.world.get_resource::<GasField>().is_none() && sim.world.get_resource::<GasParams>().is_none());
+    assert!(sim.world.get_resource::<DragLinearisation>().is_none());
+}
+
+#[test]
+fn the_column_gas_without_magnus_schedules_its_solve_and_coupling_and_computes_no_magnus_force() {
+    let (l, grains) = small_scene(GasModel::Column, false);
+    let mut sim = Simulation::new(&l, &grains, 1).unwrap();
+    let list = names(&mut sim);
+    assert_eq!(
+        list,
+        expected(&["couple_prepare", "column_solve", "couple_finish"], &[("wall_contacts", "apply_fluid_forces")]),
+        "column gas"
+    );
+    assert_absent(&list, &["magnus", "simplec", "log_profile", "rough"], "column gas");
+    // One gas step: the spinning grains in the wind get drag and no Magnus force.
+    sim.step();
+    let lin = sim.world.resource::<DragLinearisation>();
+    assert!(lin.beta.iter().all(|b| *b > 0.0), "drag on every grain");
+    assert!(lin.magnus.iter().all(|m| *m == DVec2::ZERO), "Magnus force computed although off");
+    assert!(sim.world.resource::<GasField>().magnus_reaction.iter().all(|m| *m == DVec2::ZERO));
+    // The same scene with the switch on schedules and computes it (so the checks above can fail).
+    let (l, grains) = small_scene(GasModel::Column, true);
+    let mut on = Simulation::new(&l, &grains, 1).unwrap();
+    assert_eq!(
+        names(&mut on),
+        expected(
+            &["couple_prepare", "magnus_prepare", "column_solve", "couple_finish"],
+            &[("wall_contacts", "apply_fluid_forces")]
+        ),
+        "column gas with Magnus"
+    );
+    on.step();
+    let lin = on.world.resource::<DragLinearisation>();
+    assert!(lin.magnus.iter().filter(|m| m.length() > 0.0).count() >= 2, "{:?}", &lin.magnus[..2]);
+}
+
+#[test]
+fn the_log_profile_schedules_only_its_per_grain_forces() {
+    let (l, grains) = small_scene(GasModel::LogProfile, false);
+    let mut sim = Simulation::new(&l, &grains, 1).unwrap();
+    let list = names(&mut sim);
+    assert_eq!(list, expected(&[], &[("wall_contacts", "log_profile_forces")]), "log profile");
+    assert_absent(&list, &["couple", "solve", "apply_fluid_forces", "rough"], "log profile");
+    assert!(sim.world.get_resource::<GasField>().is_none(), "a prescribed wind has no grid");
+}
+
+#[test]
+fn the_papers_case3_schedules_simplec_and_coupling_with_magnus_and_no_rough_wall() {
+    // Built, not run: 8030 grains and the 75 x 125 grid (tens of milliseconds).
+    let scene = load_file(&resolve_path("case3"), &[]).unwrap();
+    let s = &scene.scenario;
+    assert_eq!((s.physics.gas, s.physics.magnus, s.bottom_wall), (GasModel::SimplecKEpsilon, true, BottomWall::Smooth));
+    let mut sim = build(&scene);
+    assert_eq!(sim.n_grains, 8030);
+    let list = names(&mut sim);
+    assert_eq!(
+        list,
+        expected(
+            &["couple_prepare", "magnus_prepare", "simplec_solve", "couple_finish"],
+            &[("wall_contacts", "apply_fluid_forces")]
+        ),
+        "case 3"
+    );
+    assert_absent(&list, &["column", "log_profile", "rough", "torque"], "case 3");
+    // The fluid torque (off in all three cases) is scheduled when switched on.
+    let torque = load_file(&resolve_path("case3"), &["physics.fluid_torque=true".into()]).unwrap();
+    assert!(names(&mut build(&torque)).contains(&"fluid_torque_finish".to_string()));
+}
+
+#[test]
+fn the_rough_wall_system_is_scheduled_only_for_a_rough_wall_and_holds_the_grains() {
+    let case2 = load_file(&resolve_path("case2"), &[]).unwrap();
+    assert_eq!(case2.scenario.bottom_wall, BottomWall::Rough);
+    let list = names(&mut build(&case2));
+    assert_eq!(
+        list,
+        expected(
+            &["couple_prepare", "simplec_solve", "couple_finish"],
+            &[("wall_contacts", "hold_on_rough_wall"), ("wall_contacts", "apply_fluid_forces")]
+        ),
+        "case 2"
+    );
+    let case1 = load_file(&resolve_path("case1"), &[]).unwrap();
+    assert_absent(&names(&mut build(&case1)), &["rough"], "case 1 (smooth wall)");
+
+    // What it does: a grain dropped onto a rough wall is held where it lands;
+    // on a smooth one it bounces. A grain touching the rough wall at t = 0
+    // never moves (the setup holds it too).
+    let drop = |wall: BottomWall| {
+        let mut s = base_scenario();
+        s.bottom_wall = wall;
+        let mut sim = sim(s, &[grain(0, 0.005, R + 1e-5, 0.0, -0.5), grain(1, 0.002, R - 1e-6, 0.3, 0.0)], 1);
+        sim.advance(200);
+        sim.snapshot()
+    };
+    let rough = drop(BottomWall::Rough);
+    assert!(rough.iter().all(|g| g.fixed && g.vel == DVec2::ZERO), "{rough:?}");
+    assert!(rough[0].pos.y < R && rough[0].pos.y > R - 1e-5, "held at first touch: {:?}", rough[0].pos);
+    assert_eq!(rough[1].pos, DVec2::new(0.002, R - 1e-6), "touching at t = 0: never moves");
+    let smooth = drop(BottomWall::Smooth);
+    assert!(smooth.iter().all(|g| !g.fixed), "{smooth:?}");
+    assert!(smooth[0].vel.y > 0.2 && smooth[0].pos.y > R, "bounced: {:?}", smooth[0]);
+}
