@@ -2,9 +2,8 @@
 # What a feature a scene does not use saves: runs `saltecs scenario quick`
 # (2030 grains, the paper's physics, SIMPLEC gas on 20 x 28 cells) for a short
 # time with one feature switched at a time, and prints each run's wall time
-# and its ratio to the feature switched on. A left-out gas model or rough
-# wall schedules no system at all; the Magnus force and the fluid torque are
-# switches inside the coupling systems that compute nothing when off
+# and its ratio to the feature switched on. A left-out gas model, rough
+# wall, Magnus force or fluid torque (gridded gas) schedules no system at all
 # (tests/schedule.rs). So each ratio is what the feature costs.
 #   bench/disabled_features.sh [DURATION_S] [REPEATS]    (default 0.05 s, 1)
 # Takes about 30 s at the defaults on one core (2 min for 3 repeats). Wall times include the
