@@ -11,7 +11,6 @@ use arrow::array::{AsArray, RecordBatch};
 use arrow::datatypes::Float64Type;
 use bevy_ecs::prelude::*;
 use common::*;
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use saltecs::components::scenario::*;
 use saltecs::components::*;
 use saltecs::run::{RunOptions, run_scene, run_scene_with};
@@ -725,7 +724,7 @@ fn a_nan_mid_run_stops_run_scene_with_step_grain_and_quantity_and_keeps_the_outp
     // up to the last good one (0, 0.1, ..., 2.0 ms), all finite.
     let mut tables = 0;
     for table in ["events", "probes", "profiles", "timeseries"] {
-        let batches = read_table(&out.join(table));
+        let batches = read_table_parts(&out.join(table));
         tables += 1;
         if table == "timeseries" {
             let t = f64s(&batches, "time_s");
@@ -739,26 +738,6 @@ fn a_nan_mid_run_stops_run_scene_with_step_grain_and_quantity_and_keeps_the_outp
     std::fs::remove_dir_all(&out).unwrap();
 }
 
-/// Every row of a table folder, parts in order (finished parts only).
-fn read_table(dir: &Path) -> Vec<RecordBatch> {
-    let mut parts: Vec<_> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.file_name().unwrap().to_str().unwrap().starts_with("part-"))
-        .collect();
-    parts.sort();
-    parts
-        .iter()
-        .flat_map(|p| {
-            let f = std::fs::File::open(p).unwrap();
-            ParquetRecordBatchReaderBuilder::try_new(f)
-                .unwrap_or_else(|e| panic!("{} unreadable: {e}", p.display()))
-                .build()
-                .unwrap()
-                .map(|b| b.unwrap())
-        })
-        .collect()
-}
 
 fn f64s(batches: &[RecordBatch], col: &str) -> Vec<f64> {
     batches

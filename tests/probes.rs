@@ -9,7 +9,6 @@ use std::path::{Path, PathBuf};
 use arrow::array::{Array, AsArray, RecordBatch};
 use arrow::datatypes::{Float64Type, UInt64Type};
 use common::*;
-use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use saltecs::components::scenario::Domain;
 use saltecs::components::{BedSurface, GrainState};
 use saltecs::init::{Rng, generate_bed};
@@ -23,22 +22,6 @@ fn temp_out(name: &str) -> PathBuf {
     d
 }
 
-/// Every row of a table folder, parts in order.
-fn read_table(dir: &Path) -> Vec<RecordBatch> {
-    let mut parts: Vec<_> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .filter(|p| p.file_name().unwrap().to_str().unwrap().starts_with("part-"))
-        .collect();
-    parts.sort();
-    parts
-        .iter()
-        .flat_map(|p| {
-            let f = std::fs::File::open(p).unwrap();
-            ParquetRecordBatchReaderBuilder::try_new(f).unwrap().build().unwrap().map(|b| b.unwrap())
-        })
-        .collect()
-}
 
 fn f64s(batches: &[RecordBatch], col: &str) -> Vec<f64> {
     batches
@@ -172,7 +155,7 @@ fn grains_crossing_the_band_are_counted_once_with_their_velocity() {
     let bed = sim.world.resource::<BedSurface>().y_m;
     assert!((bed - surface).abs() < 0.1 * D, "{bed} vs {surface}");
     sim.finish_probes().unwrap();
-    let ev = read_table(&out.join("events"));
+    let ev = read_table_parts(&out.join("events"));
     let (method, kind, id) = (strings(&ev, "method"), strings(&ev, "kind"), u64s(&ev, "grain_id"));
     let (t, z, v) = (f64s(&ev, "time_s"), f64s(&ev, "z_above_bed_m"), f64s(&ev, "v_m_s"));
     let (speed, angle) = (f64s(&ev, "speed_m_s"), f64s(&ev, "angle_deg"));
@@ -231,7 +214,7 @@ fn height_probes_and_profiles_see_exactly_the_grains_set_at_those_heights() {
     let mut sim = probe_sim(s, &grains, &out);
     sim.advance(50); // 1 ms: 11 samples (the first at the first gas step), one profile window
     sim.finish_probes().unwrap();
-    let p = read_table(&out.join("probes"));
+    let p = read_table_parts(&out.join("probes"));
     let probe = strings(&p, "probe");
     let u = f64s(&p, "u_m_s");
     let z = f64s(&p, "z_above_bed_m");
@@ -247,7 +230,7 @@ fn height_probes_and_profiles_see_exactly_the_grains_set_at_those_heights() {
 
     // Profiles: one window; the bin holding the 20 mm grains carries
     // q = 4 m u / (W dz d) and its mean grain velocity is theirs.
-    let pr = read_table(&out.join("profiles"));
+    let pr = read_table_parts(&out.join("profiles"));
     let y = f64s(&pr, "y_m");
     let q = f64s(&pr, "q_kg_m2_s");
     let c = f64s(&pr, "concentration");
@@ -271,7 +254,7 @@ fn height_probes_and_profiles_see_exactly_the_grains_set_at_those_heights() {
     assert!((solid - grains_volume).abs() < 1e-9 * grains_volume, "{solid} vs {grains_volume}");
 
     // The time series: flux of the mobile grains, nothing steady-state yet (too short).
-    let ts = read_table(&out.join("timeseries"));
+    let ts = read_table_parts(&out.join("timeseries"));
     let flux = f64s(&ts, "flux_kg_m_s");
     let q_total = (5.0 + 3.0) * mass() * 2.0 / (w * D) - 4.0 * mass() / (w * D);
     assert!(flux.iter().all(|f| (f - q_total).abs() < 1e-9 * q_total.abs()), "{flux:?} vs {q_total}");

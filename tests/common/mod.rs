@@ -2,7 +2,7 @@
 //! through the real schedules.
 #![allow(dead_code)]
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use saltecs::components::scenario::*;
 use saltecs::components::{DVec2, GrainState};
@@ -165,4 +165,25 @@ pub fn empty_channel_scene(model: GasModel, gas_step_s: f64) -> Scenario {
     s.time.allow_above_tsuji_limit = true;
     s.time.substeps_per_gas_step = 1;
     s
+}
+
+/// Every row of a table folder, its finished parts (`part-*.parquet`) in order.
+pub fn read_table_parts(dir: &Path) -> Vec<saltecs::arrow::array::RecordBatch> {
+    let mut parts: Vec<_> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.file_name().unwrap().to_str().unwrap().starts_with("part-"))
+        .collect();
+    parts.sort();
+    parts
+        .iter()
+        .flat_map(|p| {
+            let f = std::fs::File::open(p).unwrap();
+            parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(f)
+                .unwrap_or_else(|e| panic!("{} unreadable: {e}", p.display()))
+                .build()
+                .unwrap()
+                .map(|b| b.unwrap())
+        })
+        .collect()
 }
