@@ -366,7 +366,7 @@ mod tests {
                 (a.min(b), a.max(b), p.shear[q])
             })
             .collect();
-        v.sort_by(|x, y| (x.0, x.1).cmp(&(y.0, y.1)));
+        v.sort_by_key(|x| (x.0, x.1));
         v
     }
 
