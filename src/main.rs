@@ -286,8 +286,18 @@ fn run(cli: Cli) -> Result<(), String> {
             let base = scenario::load(&path, &sets).map_err(|e| e.to_string())?;
             let out = out.unwrap_or_else(|| PathBuf::from(format!("out/sweep_{}", base.scenario.name)));
             let exe = std::env::current_exe().map_err(|e| format!("cannot find the saltecs binary: {e}"))?;
-            let opts =
-                saltecs::sweep::SweepOptions { scene: path, sets, axes, reference, out, force, threads, jobs, exe, analyse_only };
+            let opts = saltecs::sweep::SweepOptions {
+                scene: path,
+                sets,
+                axes,
+                reference,
+                out,
+                force,
+                threads,
+                jobs,
+                exe,
+                analyse_only,
+            };
             let summary = saltecs::sweep::run_sweep(&opts)?;
             print!("{}", saltecs::sweep::markdown(&summary));
             println!("\nwritten to {} (sweep.parquet, sweep.json, summary.md)", opts.out.display());

@@ -460,11 +460,8 @@ fn measure_variant(out: &Path, v: &Variant, scene: &LoadedScenario, outcome: Out
                     continue;
                 }
                 let tail = f.source.rsplit('/').next().unwrap_or("");
-                let key = if f.source.starts_with("probes/") {
-                    format!("{}.{tail}", f.quantity)
-                } else {
-                    f.quantity.clone()
-                };
+                let key =
+                    if f.source.starts_with("probes/") { format!("{}.{tail}", f.quantity) } else { f.quantity.clone() };
                 if f.p1.is_finite() {
                     r.fits.insert(format!("{key}.{}", f.p1_name), f.p1);
                 }
@@ -488,7 +485,8 @@ fn pick_reference(results: &[VariantResult], named: Option<&str>) -> Result<Opti
             .iter()
             .position(|r| r.variant.index.to_string() == name || r.variant.label == name || r.variant.folder == name)
             .ok_or_else(|| {
-                let labels: Vec<String> = results.iter().map(|r| format!("{}: {}", r.variant.index, r.variant.label)).collect();
+                let labels: Vec<String> =
+                    results.iter().map(|r| format!("{}: {}", r.variant.index, r.variant.label)).collect();
                 format!("--reference `{name}` is not a variant; the variants are {}", labels.join("; "))
             })?;
         if let Some(e) = &results[i].error {

@@ -738,7 +738,6 @@ fn a_nan_mid_run_stops_run_scene_with_step_grain_and_quantity_and_keeps_the_outp
     std::fs::remove_dir_all(&out).unwrap();
 }
 
-
 fn f64s(batches: &[RecordBatch], col: &str) -> Vec<f64> {
     batches
         .iter()

@@ -22,7 +22,6 @@ fn temp_out(name: &str) -> PathBuf {
     d
 }
 
-
 fn f64s(batches: &[RecordBatch], col: &str) -> Vec<f64> {
     batches
         .iter()

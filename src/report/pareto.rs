@@ -107,7 +107,14 @@ fn draw(path: &Path, s: &SweepSummary, m: &Measure, text: bool) -> Result<(), St
         .results
         .iter()
         .filter(|r| r.error.is_none())
-        .map(|r| (format!("{} ({:.0} s)", short_label(s, r), r.cost_s()), r.cost_s(), if r.is_reference { 0.0 } else { (m.value)(r) }, r.is_reference))
+        .map(|r| {
+            (
+                format!("{} ({:.0} s)", short_label(s, r), r.cost_s()),
+                r.cost_s(),
+                if r.is_reference { 0.0 } else { (m.value)(r) },
+                r.is_reference,
+            )
+        })
         .filter(|p| p.1.is_finite() && p.1 > 0.0 && p.2.is_finite())
         .collect();
     let (mut x1, mut y1) = (0.0f64, 0.0f64);

@@ -720,7 +720,8 @@ mod tests {
         for j in 0..ny {
             for i in 0..nx {
                 let p = j * nx + i;
-                let mut ax = c.ap[p] * x[p] - c.ae[p] * x[j * nx + (i + 1) % nx] - c.aw[p] * x[j * nx + (i + nx - 1) % nx];
+                let mut ax =
+                    c.ap[p] * x[p] - c.ae[p] * x[j * nx + (i + 1) % nx] - c.aw[p] * x[j * nx + (i + nx - 1) % nx];
                 if j + 1 < ny {
                     ax -= c.an[p] * x[p + nx];
                 }
