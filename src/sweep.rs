@@ -28,7 +28,7 @@ use saltecs_components::{DVec2, GrainState, StepStats};
 use serde::{Deserialize, Serialize};
 
 use crate::report::compare::{Window, compare};
-use crate::report::{read_table, run_report};
+use crate::report::run_report;
 use crate::scenario::{LoadedScenario, from_scenario};
 use crate::sim::Simulation;
 
@@ -261,7 +261,14 @@ pub fn run_sweep(opts: &SweepOptions) -> Result<SweepSummary, String> {
         scenes.push(scene);
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let jobs = opts.jobs.unwrap_or((cores / opts.threads.max(1)).max(1)).max(1);
+    let mut jobs = opts.jobs.unwrap_or((cores / opts.threads.max(1)).max(1)).max(1);
+    let mut threads = opts.threads;
+    if opts.analyse_only {
+        // How the variants were run is the earlier sweep's, not this command's.
+        if let Ok(prev) = read_summary(&opts.out) {
+            (jobs, threads) = (prev.jobs, prev.threads_per_variant);
+        }
+    }
     let outcomes = if opts.analyse_only {
         if !opts.out.is_dir() {
             return Err(format!("--analyse-only: no sweep folder `{}`", opts.out.display()));
@@ -336,7 +343,7 @@ pub fn run_sweep(opts: &SweepOptions) -> Result<SweepSummary, String> {
         scene: opts.scene.display().to_string(),
         sets: opts.sets.clone(),
         axes: opts.axes.clone(),
-        threads_per_variant: opts.threads,
+        threads_per_variant: threads,
         jobs,
         reference,
         reference_rule: match &opts.reference {
@@ -400,17 +407,6 @@ fn run_children(opts: &SweepOptions, list: &[Variant], jobs: usize) -> Result<Ve
     Ok(outcomes.into_iter().map(|o| o.expect("every variant ran")).collect())
 }
 
-fn mean_from(values: &[f64], times: &[f64], start: f64) -> f64 {
-    let (mut s, mut n) = (0.0, 0usize);
-    for (v, t) in values.iter().zip(times) {
-        if *t >= start && v.is_finite() {
-            s += v;
-            n += 1;
-        }
-    }
-    if n == 0 { f64::NAN } else { s / n as f64 }
-}
-
 /// Reads one finished variant: run.json, report fits, time-series means, restitution.
 fn measure_variant(out: &Path, v: &Variant, scene: &LoadedScenario, outcome: Outcome) -> VariantResult {
     let mut r = VariantResult { variant: v.clone(), ..VariantResult::default() };
@@ -442,18 +438,10 @@ fn measure_variant(out: &Path, v: &Variant, scene: &LoadedScenario, outcome: Out
     r.peak_memory_bytes = run.get("peak_memory_bytes").and_then(|x| x.as_u64());
     r.steady_state_s = run.get("steady_state_s").and_then(|x| x.as_f64());
     r.statistics_start_s = run.get("statistics_start_s").and_then(|x| x.as_f64()).unwrap_or(0.0);
-    match read_table(&dir.join("timeseries")) {
-        Ok(t) => {
-            let times = t.f64("time_s").unwrap_or(&[]);
-            let m = |c: &str| t.f64(c).map_or(nan, |v| mean_from(v, times, r.statistics_start_s));
-            r.flux_kg_m_s = m("flux_kg_m_s");
-            r.bed_surface_m = m("bed_surface_m");
-            r.airborne = m("airborne");
-        }
-        Err(e) => r.error = Some(e),
-    }
     match run_report(&dir, None) {
         Ok(rep) => {
+            let m = |c: &str| rep.series_means.get(c).copied().unwrap_or(nan);
+            (r.flux_kg_m_s, r.bed_surface_m, r.airborne) = (m("flux_kg_m_s"), m("bed_surface_m"), m("airborne"));
             for f in &rep.fits {
                 let wanted = f.source == "events/crossing" || f.source.starts_with("probes/") || f.source == "profiles";
                 if !wanted {

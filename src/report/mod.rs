@@ -102,6 +102,9 @@ impl StartSource {
     }
 }
 
+/// The time-series columns a report averages over its statistics window.
+pub const SERIES_MEANS: [&str; 3] = ["flux_kg_m_s", "airborne", "bed_surface_m"];
+
 /// Options of [`run_report_with`].
 #[derive(Clone, Debug)]
 pub struct ReportOptions {
@@ -128,6 +131,8 @@ pub struct ReportSummary {
     pub start_s: f64,
     pub start_source: StartSource,
     pub fits: Vec<Fit>,
+    /// Means over the statistics window of the time series' [`SERIES_MEANS`] columns.
+    pub series_means: std::collections::BTreeMap<String, f64>,
     /// Distributions that had no samples, as "quantity (source)".
     pub no_samples: Vec<String>,
     /// PNG files written.
@@ -548,6 +553,14 @@ pub fn run_report_with(out: &Path, opts: &ReportOptions) -> Result<ReportSummary
     let pr_rows = probes_t.rows_from(start_s);
     let pf_rows = profiles.rows_from(start_s);
     let ts_rows = timeseries.rows_from(start_s);
+    // Means of the time series over the statistics window (NaN without rows).
+    let series_means: std::collections::BTreeMap<String, f64> = SERIES_MEANS
+        .iter()
+        .map(|c| {
+            let v: Vec<f64> = timeseries.gather(c, &ts_rows).into_iter().filter(|v| v.is_finite()).collect();
+            (c.to_string(), if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 })
+        })
+        .collect();
 
     let mut fits: Vec<Fit> = Vec::new();
     let mut no_samples: Vec<String> = Vec::new();
@@ -941,17 +954,13 @@ pub fn run_report_with(out: &Path, opts: &ReportOptions) -> Result<ReportSummary
     let _ =
         writeln!(md, "\nProfiles: {windows} averaging windows with time_s >= start, {} height bins.", profile.len());
     if !ts_rows.is_empty() {
-        let mean = |c: &str| {
-            let v: Vec<f64> = timeseries.gather(c, &ts_rows).into_iter().filter(|v| v.is_finite()).collect();
-            if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 }
-        };
         let _ = writeln!(
             md,
             "\nTime series over the statistics window: mean horizontal flux {} kg/(m s), mean airborne grains {}, \
              mean bed surface {} m.",
-            num(mean("flux_kg_m_s")),
-            num(mean("airborne")),
-            num(mean("bed_surface_m"))
+            num(series_means["flux_kg_m_s"]),
+            num(series_means["airborne"]),
+            num(series_means["bed_surface_m"])
         );
     }
     let _ = writeln!(md, "\n## Method\n");
@@ -1034,7 +1043,17 @@ pub fn run_report_with(out: &Path, opts: &ReportOptions) -> Result<ReportSummary
     let md_path = report_dir.join("report.md");
     fs::write(&md_path, md).map_err(|e| format!("writing `{}`: {e}", md_path.display()))?;
     write_fits(&report_dir.join("fits.parquet"), &fits)?;
-    Ok(ReportSummary { name: info.name, report_dir, start_s, start_source, fits, no_samples, plots, font })
+    Ok(ReportSummary {
+        name: info.name,
+        report_dir,
+        start_s,
+        start_source,
+        fits,
+        series_means,
+        no_samples,
+        plots,
+        font,
+    })
 }
 
 /// The figures and fits of the events table.
