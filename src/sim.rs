@@ -39,9 +39,6 @@ pub fn dem_params(s: &Scenario, d: &Derived) -> DemParams {
         dt_s: s.time.particle_step_s,
         width_m: s.domain.width_m,
         height_m: s.domain.height_m,
-        // The rough wall's holding is its own system (`hold_on_rough_wall`),
-        // scheduled only for a rough wall; the wall kernel's own switch stays off.
-        rough_wall: false,
         skin_m: s.neighbour.skin_fraction * s.grains.diameter_m,
         rebuild_every_step: s.neighbour.rebuild == Rebuild::EveryStep,
         adaptive_skin_steps: s.neighbour.adaptive_skin_steps as f64,

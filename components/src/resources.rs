@@ -23,10 +23,6 @@ pub struct DemParams {
     pub width_m: f64,
     /// Height of the reflective top [m].
     pub height_m: f64,
-    /// The wall kernel itself holds touching grains fixed (Case 2). A run
-    /// leaves this off and schedules `integrate::hold_on_rough_wall` instead,
-    /// only when the scene's wall is rough (so a smooth wall runs no rough-wall code).
-    pub rough_wall: bool,
     /// Verlet skin [m].
     pub skin_m: f64,
     /// Rebuild the pair list every step instead of when grains moved half the skin.
@@ -49,7 +45,6 @@ impl DemParams {
             dt_s: 2e-6,
             width_m,
             height_m,
-            rough_wall: false,
             skin_m: 6.6e-5,
             rebuild_every_step: false,
             adaptive_skin_steps: 10.0,

@@ -157,7 +157,7 @@ pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
 /// contact's tangential history per grain, and on a rough wall holds every
 /// touching grain fixed from then on. Returns (wall contacts, largest overlap [m]).
 pub fn wall_kernel(store: &mut GrainStore, p: &DemParams) -> (u64, f64) {
-    let GrainStore { pos, vel, omega, radius, inv_mass, inv_inertia, force, torque, wall_shear, .. } = store;
+    let GrainStore { pos, vel, omega, radius, force, torque, wall_shear, .. } = store;
     let mut count = 0u64;
     let mut max_ov = 0.0f64;
     for k in 0..pos.len() {
@@ -175,12 +175,6 @@ pub fn wall_kernel(store: &mut GrainStore, p: &DemParams) -> (u64, f64) {
         torque[k] += radius[k] * c.ft_n;
         count += 1;
         max_ov = max_ov.max(delta);
-        if p.rough_wall && inv_mass[k] != 0.0 {
-            inv_mass[k] = 0.0;
-            inv_inertia[k] = 0.0;
-            vel[k] = DVec2::ZERO;
-            omega[k] = 0.0;
-        }
     }
     (count, max_ov)
 }
@@ -251,8 +245,7 @@ mod tests {
 
     #[test]
     fn wall_contact_pushes_up_and_rough_wall_fixes_the_grain() {
-        let mut p = params();
-        p.rough_wall = true;
+        let p = params();
         let mut s = GrainStore {
             entity: vec![Entity::PLACEHOLDER],
             id: vec![0],
@@ -274,6 +267,8 @@ mod tests {
         assert_eq!(n, 1);
         assert!((ov - 5e-6).abs() < 1e-12);
         assert!(s.force[0].y > 0.0 && s.force[0].x < 0.0, "{:?}", s.force[0]);
+        // A rough wall: the hold that runs after the wall contacts fixes it.
+        assert_eq!(crate::integrate::hold_on_rough_wall_kernel(&mut s), 1);
         assert!(s.is_fixed(0) && s.vel[0] == DVec2::ZERO);
     }
 }
