@@ -7,8 +7,6 @@ mod common;
 
 use std::path::{Path, PathBuf};
 
-use arrow::array::{AsArray, RecordBatch};
-use arrow::datatypes::Float64Type;
 use bevy_ecs::prelude::*;
 use common::*;
 use saltecs::components::scenario::*;
@@ -736,11 +734,4 @@ fn a_nan_mid_run_stops_run_scene_with_step_grain_and_quantity_and_keeps_the_outp
     assert_eq!(tables, 4);
     assert_eq!(summary["tables"]["timeseries"]["rows"], 21);
     std::fs::remove_dir_all(&out).unwrap();
-}
-
-fn f64s(batches: &[RecordBatch], col: &str) -> Vec<f64> {
-    batches
-        .iter()
-        .flat_map(|b| b.column_by_name(col).unwrap().as_primitive::<Float64Type>().values().to_vec())
-        .collect()
 }

@@ -22,13 +22,6 @@ fn temp_out(name: &str) -> PathBuf {
     d
 }
 
-fn f64s(batches: &[RecordBatch], col: &str) -> Vec<f64> {
-    batches
-        .iter()
-        .flat_map(|b| b.column_by_name(col).unwrap().as_primitive::<Float64Type>().values().to_vec())
-        .collect()
-}
-
 fn u64s(batches: &[RecordBatch], col: &str) -> Vec<u64> {
     batches.iter().flat_map(|b| b.column_by_name(col).unwrap().as_primitive::<UInt64Type>().values().to_vec()).collect()
 }

@@ -187,3 +187,14 @@ pub fn read_table_parts(dir: &Path) -> Vec<saltecs::arrow::array::RecordBatch> {
         })
         .collect()
 }
+
+/// A Float64 column of every batch, in order.
+pub fn f64s(batches: &[saltecs::arrow::array::RecordBatch], col: &str) -> Vec<f64> {
+    use saltecs::arrow::array::AsArray;
+    batches
+        .iter()
+        .flat_map(|b| {
+            b.column_by_name(col).unwrap().as_primitive::<saltecs::arrow::datatypes::Float64Type>().values().to_vec()
+        })
+        .collect()
+}
