@@ -219,7 +219,7 @@ pub struct Gas {
 pub struct SimplecSolver {
     /// SIMPLEC outer iterations per gas step (momentum, pressure, k-epsilon).
     pub outer_iterations: u32,
-    /// Alternating line Gauss-Seidel sweeps for u and v per outer iteration.
+    /// Alternating (red-black) line sweeps for u and v per outer iteration.
     pub momentum_sweeps: u32,
     /// Line sweeps for k and epsilon per outer iteration.
     pub turbulence_sweeps: u32,

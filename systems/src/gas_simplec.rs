@@ -56,226 +56,317 @@ impl Coefs {
     }
 }
 
-/// A periodic row of one or two cells: the periodic neighbours fold into the
-/// diagonal (longer rows go through [`CyclicFactor`]).
-fn solve_cyclic_small(a: &[f64], b: &[f64], c: &[f64], r: &mut [f64]) {
-    if b.len() == 1 {
-        r[0] /= b[0] + a[0] + c[0];
-    } else {
-        let (a00, a01, a10, a11) = (b[0], a[0] + c[0], a[1] + c[1], b[1]);
-        let det = a00 * a11 - a01 * a10;
-        let (r0, r1) = (r[0], r[1]);
-        r[0] = (r0 * a11 - a01 * r1) / det;
-        r[1] = (a00 * r1 - a10 * r0) / det;
-    }
-}
-
-/// A tridiagonal system `a_j x_{j-1} + b_j x_j + c_j x_{j+1} = r_j` factorised
-/// once (Thomas algorithm) and solved for many right-hand sides: the line
-/// sweeps keep their coefficients for all sweeps of one equation.
-struct TriFactor {
+/// Many tridiagonal systems solved side by side: `lanes` independent lines of
+/// `len` unknowns, stored position-major (`k * lanes + l` is unknown `k` of
+/// line `l`), each optionally periodic (`x_{-1} = x_{len-1}`, `x_len = x_0`).
+///
+/// Why side by side: the Thomas recurrence of one line is latency bound (each
+/// unknown waits for the one before it); with the lines interleaved every
+/// inner loop runs over the lanes with unit stride, so the CPU works on many
+/// lines at once (SIMD) and the divisions of the factorisation pipeline. The
+/// grid's columns are already laid out this way; its rows are transposed into
+/// it (see [`transpose`]). One factorisation serves every sweep of an equation.
+struct Lines {
+    lanes: usize,
+    len: usize,
+    /// Sub-diagonal `a_k` (coefficient of `x_{k-1}`), 0 in the first row.
     a: Vec<f64>,
+    /// Thomas factors: `c_k / m_k` and `1 / m_k`.
     cp: Vec<f64>,
     inv_m: Vec<f64>,
+    /// Periodic lines of three or more unknowns: Sherman-Morrison on the
+    /// non-periodic factorisation (`gamma = -b_0`).
+    periodic: Option<Periodic>,
 }
 
-impl TriFactor {
-    fn new(a: &[f64], b: &[f64], c: &[f64]) -> TriFactor {
-        let n = b.len();
-        let (mut cp, mut inv_m) = (vec![0.0; n], vec![0.0; n]);
-        inv_m[0] = 1.0 / b[0];
-        cp[0] = c[0] * inv_m[0];
-        for j in 1..n {
-            inv_m[j] = 1.0 / (b[j] - a[j] * cp[j - 1]);
-            cp[j] = c[j] * inv_m[j];
+struct Periodic {
+    /// `T^-1 u` with `u = (gamma, 0, ..., 0, c_{len-1})`, per lane.
+    z: Vec<f64>,
+    a0_over_gamma: Vec<f64>,
+    inv_denom: Vec<f64>,
+}
+
+impl Lines {
+    /// Factorises the lines `a_k x_{k-1} + b_k x_k + c_k x_{k+1} = r_k` (arrays in
+    /// the position-major layout). Non-periodic lines ignore `a_0` and `c_{len-1}`.
+    fn new(lanes: usize, len: usize, periodic: bool, mut a: Vec<f64>, mut b: Vec<f64>, mut c: Vec<f64>) -> Lines {
+        let last = (len - 1) * lanes;
+        let mut sm = None;
+        if periodic && len < 3 {
+            // One or two unknowns: the periodic neighbours are the line itself
+            // or its other unknown, so the line folds into a plain one.
+            for l in 0..lanes {
+                if len == 1 {
+                    b[l] += a[l] + c[l];
+                } else {
+                    let (c0, a1) = (a[l] + c[l], a[lanes + l] + c[lanes + l]);
+                    c[l] = c0;
+                    a[lanes + l] = a1;
+                }
+            }
+        } else if periodic {
+            let (mut z, mut a0g) = (vec![0.0; lanes * len], vec![0.0; lanes]);
+            for l in 0..lanes {
+                let gamma = -b[l];
+                a0g[l] = a[l] / gamma;
+                b[l] -= gamma;
+                b[last + l] -= a[l] * c[last + l] / gamma;
+                z[l] = gamma;
+                z[last + l] = c[last + l];
+            }
+            sm = Some((z, a0g));
         }
-        TriFactor { a: a.to_vec(), cp, inv_m }
+        a[..lanes].iter_mut().for_each(|v| *v = 0.0);
+        c[last..].iter_mut().for_each(|v| *v = 0.0);
+        let (mut cp, mut inv_m) = (vec![0.0; lanes * len], vec![0.0; lanes * len]);
+        for l in 0..lanes {
+            inv_m[l] = 1.0 / b[l];
+            cp[l] = c[l] * inv_m[l];
+        }
+        for k in 1..len {
+            let (row, prev) = (k * lanes..(k + 1) * lanes, (k - 1) * lanes);
+            for (q, l) in row.zip(0..) {
+                inv_m[q] = 1.0 / (b[q] - a[q] * cp[prev + l]);
+                cp[q] = c[q] * inv_m[q];
+            }
+        }
+        let mut lines = Lines { lanes, len, a, cp, inv_m, periodic: None };
+        if let Some((mut z, a0g)) = sm {
+            lines.solve_plain(&mut z);
+            let inv_denom = (0..lanes).map(|l| 1.0 / (1.0 + z[l] + a0g[l] * z[last + l])).collect();
+            lines.periodic = Some(Periodic { z, a0_over_gamma: a0g, inv_denom });
+        }
+        lines
     }
 
+    /// Forward elimination and back substitution of the non-periodic part.
+    fn solve_plain(&self, r: &mut [f64]) {
+        let m = self.lanes;
+        r[..m].iter_mut().zip(&self.inv_m[..m]).for_each(|(x, i)| *x *= i);
+        for k in 1..self.len {
+            let (done, rest) = r.split_at_mut(k * m);
+            let prev = &done[(k - 1) * m..];
+            let (a, inv) = (&self.a[k * m..(k + 1) * m], &self.inv_m[k * m..(k + 1) * m]);
+            for (((x, p), a), i) in rest[..m].iter_mut().zip(prev).zip(a).zip(inv) {
+                *x = (*x - a * p) * i;
+            }
+        }
+        for k in (0..self.len - 1).rev() {
+            let (head, tail) = r.split_at_mut((k + 1) * m);
+            let cp = &self.cp[k * m..(k + 1) * m];
+            for ((x, n), c) in head[k * m..].iter_mut().zip(&tail[..m]).zip(cp) {
+                *x -= c * n;
+            }
+        }
+    }
+
+    /// Solves every line for the right-hand sides in `r`, in place.
     fn solve(&self, r: &mut [f64]) {
-        let n = r.len();
-        r[0] *= self.inv_m[0];
-        for j in 1..n {
-            r[j] = (r[j] - self.a[j] * r[j - 1]) * self.inv_m[j];
-        }
-        for j in (0..n - 1).rev() {
-            r[j] -= self.cp[j] * r[j + 1];
-        }
-    }
-}
-
-/// A cyclic tridiagonal system (periodic rows: `x_{-1} = x_{n-1}`, `x_n = x_0`)
-/// factorised once: Sherman-Morrison on [`TriFactor`].
-enum CyclicFactor {
-    /// One or two cells: solved directly.
-    Small {
-        a: Vec<f64>,
-        b: Vec<f64>,
-        c: Vec<f64>,
-    },
-    Big {
-        tri: TriFactor,
-        z: Vec<f64>,
-        a0_over_gamma: f64,
-        denom: f64,
-    },
-}
-
-impl CyclicFactor {
-    fn new(a: &[f64], b: &[f64], c: &[f64]) -> CyclicFactor {
-        let n = b.len();
-        if n < 3 {
-            return CyclicFactor::Small { a: a.to_vec(), b: b.to_vec(), c: c.to_vec() };
-        }
-        let gamma = -b[0];
-        let mut bb = b.to_vec();
-        bb[0] -= gamma;
-        bb[n - 1] -= a[0] * c[n - 1] / gamma;
-        let mut aa = a.to_vec();
-        aa[0] = 0.0;
-        let mut cc = c.to_vec();
-        cc[n - 1] = 0.0;
-        let tri = TriFactor::new(&aa, &bb, &cc);
-        let mut z = vec![0.0; n];
-        z[0] = gamma;
-        z[n - 1] = c[n - 1];
-        tri.solve(&mut z);
-        let a0_over_gamma = a[0] / gamma;
-        let denom = 1.0 + z[0] + a0_over_gamma * z[n - 1];
-        CyclicFactor::Big { tri, z, a0_over_gamma, denom }
-    }
-
-    fn solve(&self, r: &mut [f64]) {
-        match self {
-            CyclicFactor::Small { a, b, c } => solve_cyclic_small(a, b, c, r),
-            CyclicFactor::Big { tri, z, a0_over_gamma, denom } => {
-                let n = r.len();
-                tri.solve(r);
-                let fact = (r[0] + a0_over_gamma * r[n - 1]) / denom;
-                for (ri, zi) in r.iter_mut().zip(z) {
-                    *ri -= fact * zi;
+        self.solve_plain(r);
+        if let Some(p) = &self.periodic {
+            let m = self.lanes;
+            let last = (self.len - 1) * m;
+            let fact: Vec<f64> = (0..m).map(|l| (r[l] + p.a0_over_gamma[l] * r[last + l]) * p.inv_denom[l]).collect();
+            for (rk, zk) in r.chunks_exact_mut(m).zip(p.z.chunks_exact(m)) {
+                for ((x, z), f) in rk.iter_mut().zip(zk).zip(&fact) {
+                    *x -= f * z;
                 }
             }
         }
     }
 }
 
+/// Grid lines solved side by side ([`Lines`]): unknown `k` of lane `l` is the
+/// grid cell `cells[k * lanes + l]`. For the relaxation each unknown also
+/// keeps its equation's right-hand side `b` and its two couplings across the
+/// lines (`c1 x[n1] + c2 x[n2]`, coefficient 0 where there is no neighbour),
+/// gathered once per equation, so that a sweep's inner loops have no branches.
+struct LineSet {
+    lines: Lines,
+    cells: Vec<u32>,
+    b: Vec<f64>,
+    c1: Vec<f64>,
+    n1: Vec<u32>,
+    c2: Vec<f64>,
+    n2: Vec<u32>,
+}
+
+/// Which lines of the grid a [`LineSet`] holds.
+#[derive(Clone, Copy)]
+enum Along {
+    /// Rows (x lines, periodic) `j` with `j % 2 == parity`, or all rows.
+    Rows(Option<usize>),
+    /// Columns (y lines, closed at bottom and top) `i` with `i % 2 == parity`.
+    Columns(usize),
+}
+
+impl LineSet {
+    fn new(c: &Coefs, nx: usize, ny: usize, along: Along) -> Option<LineSet> {
+        let (lanes_at, len, periodic): (Vec<usize>, usize, bool) = match along {
+            Along::Rows(par) => ((0..ny).filter(|j| par.is_none_or(|q| j % 2 == q)).collect(), nx, true),
+            Along::Columns(q) => ((0..nx).filter(|i| i % 2 == q).collect(), ny, false),
+        };
+        let lanes = lanes_at.len();
+        if lanes == 0 {
+            return None; // e.g. the odd rows of a one-row grid
+        }
+        let m = lanes * len;
+        let mut cells = vec![0u32; m];
+        let (mut la, mut lb, mut lc) = (vec![0.0; m], vec![0.0; m], vec![0.0; m]);
+        let (mut b, mut c1, mut c2) = (vec![0.0; m], vec![0.0; m], vec![0.0; m]);
+        let (mut n1, mut n2) = (vec![0u32; m], vec![0u32; m]);
+        // Position-major, as the arrays are written: the reads stride instead.
+        for k in 0..len {
+            for (l, &line) in lanes_at.iter().enumerate() {
+                let q = k * lanes + l;
+                let (i, j) = if periodic { (k, line) } else { (line, k) };
+                let p = j * nx + i;
+                cells[q] = p as u32;
+                b[q] = c.b[p];
+                lb[q] = c.ap[p];
+                if periodic {
+                    // Along x; across: south and north.
+                    (la[q], lc[q]) = (-c.aw[p], -c.ae[p]);
+                    (c1[q], n1[q]) = if j > 0 { (c.as_[p], (p - nx) as u32) } else { (0.0, p as u32) };
+                    (c2[q], n2[q]) = if j + 1 < ny { (c.an[p], (p + nx) as u32) } else { (0.0, p as u32) };
+                } else {
+                    // Along y; across: west and east (periodic).
+                    (la[q], lc[q]) = (-c.as_[p], -c.an[p]);
+                    let (e, w) =
+                        (if i + 1 == nx { p + 1 - nx } else { p + 1 }, if i == 0 { p + nx - 1 } else { p - 1 });
+                    (c1[q], n1[q], c2[q], n2[q]) = (c.aw[p], w as u32, c.ae[p], e as u32);
+                }
+            }
+        }
+        Some(LineSet { lines: Lines::new(lanes, len, periodic, la, lb, lc), cells, b, c1, n1, c2, n2 })
+    }
+
+    /// One relaxation of these lines: their equations with the couplings
+    /// across the lines taken from `x`, solved, written into `x`.
+    fn relax(&self, x: &mut [f64], t: &mut [f64]) {
+        let t = &mut t[..self.cells.len()];
+        for q in 0..t.len() {
+            t[q] = self.b[q] + self.c1[q] * x[self.n1[q] as usize] + self.c2[q] * x[self.n2[q] as usize];
+        }
+        self.lines.solve(t);
+        for (v, &p) in t.iter().zip(&self.cells) {
+            x[p as usize] = *v;
+        }
+    }
+
+    /// `z = M^-1 r` on these lines alone (the couplings across them dropped).
+    fn precondition(&self, r: &[f64], z: &mut [f64], t: &mut [f64]) {
+        let t = &mut t[..self.cells.len()];
+        for (v, &p) in t.iter_mut().zip(&self.cells) {
+            *v = r[p as usize];
+        }
+        self.lines.solve(t);
+        for (v, &p) in t.iter().zip(&self.cells) {
+            z[p as usize] = *v;
+        }
+    }
+}
+
+/// The row sums of an equation's coefficients for [`block_correction`]:
+/// summed along a periodic row the x couplings cancel, leaving a tridiagonal
+/// system in y for the row means (`a_j m_{j-1} + b_j m_j + c_j m_{j+1}`).
+struct RowSums {
+    a: Vec<f64>,
+    b: Vec<f64>,
+    c: Vec<f64>,
+}
+
+fn row_sums(c: &Coefs, nx: usize, ny: usize) -> RowSums {
+    let sum = |v: &[f64], j: usize| v[j * nx..(j + 1) * nx].iter().sum::<f64>();
+    RowSums {
+        a: (0..ny).map(|j| -sum(&c.as_, j)).collect(),
+        b: (0..ny).map(|j| sum(&c.ap, j) - sum(&c.ae, j) - sum(&c.aw, j)).collect(),
+        c: (0..ny).map(|j| -sum(&c.an, j)).collect(),
+    }
+}
+
+/// `sum(b - q)` with four partial sums, so that the adds do not form one
+/// serial chain (fixed order: deterministic).
+fn sum_of_difference(b: &[f64], q: &[f64]) -> f64 {
+    let (bc, qc) = (b.chunks_exact(4), q.chunks_exact(4));
+    let tail: f64 = bc.remainder().iter().zip(qc.remainder()).map(|(x, y)| x - y).sum();
+    let mut acc = [0.0; 4];
+    for (bb, qq) in bc.zip(qc) {
+        for k in 0..4 {
+            acc[k] += bb[k] - qq[k];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
 /// Additive block correction (Hutchinson & Raithby 1986): one correction per
 /// row, from the equations summed along the row (the x couplings cancel), so
 /// that the row-averaged part of the solution, slow for line sweeps when the x
-/// coupling dominates, converges at once.
-fn block_correction(c: &Coefs, x: &[f64], nx: usize, ny: usize) -> Vec<f64> {
-    let (mut a, mut b, mut cc, mut r) = (vec![0.0; ny], vec![0.0; ny], vec![0.0; ny], vec![0.0; ny]);
-    for j in 0..ny {
-        for i in 0..nx {
-            let p = j * nx + i;
-            let (e, w) = (j * nx + if i + 1 == nx { 0 } else { i + 1 }, j * nx + if i == 0 { nx - 1 } else { i - 1 });
-            let mut res = c.b[p] + c.ae[p] * x[e] + c.aw[p] * x[w] - c.ap[p] * x[p];
-            if j > 0 {
-                res += c.as_[p] * x[p - nx];
-                a[j] -= c.as_[p];
-            }
-            if j + 1 < ny {
-                res += c.an[p] * x[p + nx];
-                cc[j] -= c.an[p];
-            }
-            b[j] += c.ap[p] - c.ae[p] - c.aw[p];
-            r[j] += res;
-        }
-    }
-    crate::gas_column::solve_tridiagonal(&a, &b, &cc, &mut r);
+/// coupling dominates, converges at once. `q` is scratch of the grid's size.
+fn block_correction(c: &Coefs, sums: &RowSums, x: &[f64], q: &mut [f64], nx: usize, ny: usize) -> Vec<f64> {
+    apply_operator(c, x, q, nx, ny);
+    let mut r: Vec<f64> =
+        (0..ny).map(|j| sum_of_difference(&c.b[j * nx..(j + 1) * nx], &q[j * nx..(j + 1) * nx])).collect();
+    crate::gas_column::solve_tridiagonal(&sums.a, &sums.b, &sums.c, &mut r);
     r
 }
 
-/// Each row's cyclic tridiagonal matrix (the x couplings), factorised.
-fn row_factors(c: &Coefs, nx: usize, ny: usize) -> Vec<CyclicFactor> {
-    let (mut ax, mut bx, mut cx) = (vec![0.0; nx], vec![0.0; nx], vec![0.0; nx]);
-    (0..ny)
-        .map(|j| {
-            for i in 0..nx {
-                let p = j * nx + i;
-                (ax[i], bx[i], cx[i]) = (-c.aw[p], c.ap[p], -c.ae[p]);
-            }
-            CyclicFactor::new(&ax, &bx, &cx)
-        })
-        .collect()
-}
-
-/// Alternating line Gauss-Seidel: each sweep solves every column (y lines,
-/// tridiagonal) and then every row (x lines, cyclic tridiagonal), so that
-/// both directions, and the horizontally uniform part of the solution, converge
-/// in a few sweeps.
-fn line_gauss_seidel(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
-    let (mut a, mut b, mut cc, mut r) = (vec![0.0; ny], vec![0.0; ny], vec![0.0; ny], vec![0.0; ny]);
-    let mut rx = vec![0.0; nx];
+/// Alternating line relaxation, red-black: each sweep corrects the row means
+/// (block correction), solves the even rows (x lines, cyclic) with the y
+/// neighbours of the last iterate, then the odd rows with the even ones just
+/// found, then the even and the odd columns (y lines) the same way. The lines
+/// of one colour do not couple, so they are solved side by side ([`Lines`],
+/// vectorised), 1.5-2.5x cheaper per sweep than one line at a time. At the
+/// paper's gas step (transient diagonal dominant) two sweeps converge as far
+/// as the sequential line Gauss-Seidel they replace; at much longer gas steps
+/// they converge more slowly per sweep (numbers in the test below).
+fn line_sweeps(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
+    let n = nx * ny;
     // The lines' matrices do not change between sweeps: factorise each once.
-    let rows = row_factors(c, nx, ny);
-    let cols: Vec<TriFactor> = (0..nx)
-        .map(|i| {
-            for j in 0..ny {
-                let p = j * nx + i;
-                (a[j], b[j], cc[j]) = (-c.as_[p], c.ap[p], -c.an[p]);
-            }
-            a[0] = 0.0;
-            cc[ny - 1] = 0.0;
-            TriFactor::new(&a, &b, &cc)
-        })
+    let sets: Vec<LineSet> = [Along::Rows(Some(0)), Along::Rows(Some(1)), Along::Columns(0), Along::Columns(1)]
+        .into_iter()
+        .filter_map(|along| LineSet::new(c, nx, ny, along))
         .collect();
-    for s in 0..sweeps {
-        let corr = block_correction(c, x, nx, ny);
-        for (k, v) in x.iter_mut().enumerate() {
-            *v += corr[k / nx];
+    let sums = row_sums(c, nx, ny);
+    let mut t = vec![0.0; n];
+    for _ in 0..sweeps {
+        let corr = block_correction(c, &sums, x, &mut t, nx, ny);
+        for (row, d) in x.chunks_exact_mut(nx).zip(&corr) {
+            row.iter_mut().for_each(|v| *v += d);
         }
-        for j in 0..ny {
-            for i in 0..nx {
-                let p = j * nx + i;
-                rx[i] = c.b[p]
-                    + if j > 0 { c.as_[p] * x[p - nx] } else { 0.0 }
-                    + if j + 1 < ny { c.an[p] * x[p + nx] } else { 0.0 };
-            }
-            rows[j].solve(&mut rx);
-            x[j * nx..(j + 1) * nx].copy_from_slice(&rx);
-        }
-        for step in 0..nx {
-            let i = if s % 2 == 0 { step } else { nx - 1 - step };
-            let (e, w) = (if i + 1 == nx { 0 } else { i + 1 }, if i == 0 { nx - 1 } else { i - 1 });
-            for j in 0..ny {
-                let p = j * nx + i;
-                r[j] = c.b[p] + c.ae[p] * x[j * nx + e] + c.aw[p] * x[j * nx + w];
-            }
-            cols[i].solve(&mut r);
-            for j in 0..ny {
-                x[j * nx + i] = r[j];
-            }
+        for set in &sets {
+            set.relax(x, &mut t);
         }
     }
 }
 
 /// `out = A v` for the five-point operator `a_P v_P - sum a_nb v_nb`, periodic
-/// in x; the first and last cell of each row handled apart so that the inner
-/// loop has no wrap-around arithmetic.
+/// in x. Row by row in slices (the first and last cell of each row apart, for
+/// the wrap), so that every inner loop vectorises.
 fn apply_operator(c: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) {
     for j in 0..ny {
-        let row = j * nx;
-        let cell = |p: usize, e: usize, w: usize| {
-            let mut s = c.ap[p] * v[p] - c.ae[p] * v[e] - c.aw[p] * v[w];
-            if j + 1 < ny {
-                s -= c.an[p] * v[p + nx];
-            }
-            if j > 0 {
-                s -= c.as_[p] * v[p - nx];
-            }
-            s
-        };
+        let row = j * nx..(j + 1) * nx;
+        let (o, vr) = (&mut out[row.clone()], &v[row.clone()]);
+        let (ap, ae, aw) = (&c.ap[row.clone()], &c.ae[row.clone()], &c.aw[row.clone()]);
         if nx == 1 {
-            out[row] = cell(row, row, row);
-            continue;
+            o[0] = (ap[0] - ae[0] - aw[0]) * vr[0];
+        } else {
+            o[0] = ap[0] * vr[0] - ae[0] * vr[1] - aw[0] * vr[nx - 1];
+            for i in 1..nx - 1 {
+                o[i] = ap[i] * vr[i] - ae[i] * vr[i + 1] - aw[i] * vr[i - 1];
+            }
+            o[nx - 1] = ap[nx - 1] * vr[nx - 1] - ae[nx - 1] * vr[0] - aw[nx - 1] * vr[nx - 2];
         }
-        out[row] = cell(row, row + 1, row + nx - 1);
-        for p in row + 1..row + nx - 1 {
-            out[p] = cell(p, p + 1, p - 1);
+        if j + 1 < ny {
+            for ((o, a), x) in o.iter_mut().zip(&c.an[row.clone()]).zip(&v[row.end..row.end + nx]) {
+                *o -= a * x;
+            }
         }
-        out[row + nx - 1] = cell(row + nx - 1, row, row + nx - 2);
+        if j > 0 {
+            for ((o, a), x) in o.iter_mut().zip(&c.as_[row.clone()]).zip(&v[row.start - nx..row.start]) {
+                *o -= a * x;
+            }
+        }
     }
 }
 
@@ -295,13 +386,9 @@ fn pressure_cg(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, tol: f64, abs_tol
     if norm0 <= abs_tol {
         return 0; // continuity already holds to round-off
     }
-    let rows = row_factors(c, nx, ny);
-    let precondition = |r: &[f64], z: &mut [f64]| {
-        z.copy_from_slice(r);
-        for (j, f) in rows.iter().enumerate() {
-            f.solve(&mut z[j * nx..(j + 1) * nx]);
-        }
-    };
+    let rows = LineSet::new(c, nx, ny, Along::Rows(None)).expect("a grid has rows");
+    let mut t = vec![0.0; n];
+    let mut precondition = |r: &[f64], z: &mut [f64]| rows.precondition(r, z, &mut t);
     let mut z = vec![0.0; n];
     precondition(&r, &mut z);
     let mut p = z.clone();
@@ -476,8 +563,8 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
                 }
             }
         }
-        line_gauss_seidel(&cu, &mut f.u, nx, ny, sv.momentum_sweeps as usize);
-        line_gauss_seidel(&cv, &mut f.v, nx, ny, sv.momentum_sweeps as usize);
+        line_sweeps(&cu, &mut f.u, nx, ny, sv.momentum_sweeps as usize);
+        line_sweeps(&cv, &mut f.v, nx, ny, sv.momentum_sweeps as usize);
 
         // Rhie-Chow face velocities with the pressure-gradient coefficients.
         let eu: Vec<f64> = (0..n).map(|p| f.alpha[p] * dy / cu.ap[p]).collect();
@@ -626,7 +713,7 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
                 }
             }
             let target = if which == 0 { &mut f.k } else { &mut f.eps };
-            line_gauss_seidel(&c, target, nx, ny, sv.turbulence_sweeps as usize);
+            line_sweeps(&c, target, nx, ny, sv.turbulence_sweeps as usize);
             target.iter_mut().for_each(|x| *x = x.max(1e-10));
         }
         for p in 0..n {
@@ -663,28 +750,46 @@ mod tests {
     use super::*;
 
     #[test]
-    fn cyclic_factor_solves_periodic_rows_of_any_length() {
-        // Diagonally dominant periodic rows; the residual of the solution must vanish.
-        for n in [1usize, 2, 3, 7, 20] {
-            let a: Vec<f64> = (0..n).map(|i| -1.0 - 0.1 * i as f64).collect();
-            let c: Vec<f64> = (0..n).map(|i| -0.5 - 0.05 * i as f64).collect();
-            let b: Vec<f64> = (0..n).map(|i| 4.0 + 0.3 * i as f64).collect();
-            let rhs: Vec<f64> = (0..n).map(|i| (i as f64 * 0.7).sin() + 1.0).collect();
-            let f = CyclicFactor::new(&a, &b, &c);
-            for _ in 0..2 {
-                // Solved twice with one factorisation, as the sweeps do.
-                let mut x = rhs.clone();
-                f.solve(&mut x);
-                for i in 0..n {
-                    let (w, e) = ((i + n - 1) % n, (i + 1) % n);
-                    let lhs = if n == 1 {
-                        (a[0] + b[0] + c[0]) * x[0]
-                    } else if n == 2 {
-                        b[i] * x[i] + (a[i] + c[i]) * x[1 - i]
-                    } else {
-                        a[i] * x[w] + b[i] * x[i] + c[i] * x[e]
-                    };
-                    assert!((lhs - rhs[i]).abs() < 1e-12, "n = {n}, row {i}: {lhs} vs {}", rhs[i]);
+    fn lines_solve_periodic_and_closed_lines_of_any_length_side_by_side() {
+        // Three diagonally dominant lines per system, different coefficients in
+        // each lane; the residual of every line's solution must vanish.
+        let lanes = 3;
+        for periodic in [true, false] {
+            for len in [1usize, 2, 3, 7, 20] {
+                let at = |k: usize, l: usize| k * lanes + l;
+                let (mut a, mut b, mut c, mut rhs) =
+                    (vec![0.0; len * lanes], vec![0.0; len * lanes], vec![0.0; len * lanes], vec![0.0; len * lanes]);
+                for k in 0..len {
+                    for l in 0..lanes {
+                        let s = 1.0 + 0.3 * l as f64;
+                        a[at(k, l)] = -s - 0.1 * k as f64;
+                        c[at(k, l)] = -0.5 * s - 0.05 * k as f64;
+                        b[at(k, l)] = 4.0 * s + 0.3 * k as f64;
+                        rhs[at(k, l)] = (k as f64 * 0.7 + l as f64).sin() + 1.0;
+                    }
+                }
+                let f = Lines::new(lanes, len, periodic, a.clone(), b.clone(), c.clone());
+                for _ in 0..2 {
+                    // Solved twice with one factorisation, as the sweeps do.
+                    let mut x = rhs.clone();
+                    f.solve(&mut x);
+                    for l in 0..lanes {
+                        for k in 0..len {
+                            let (q, w, e) = (at(k, l), at((k + len - 1) % len, l), at((k + 1) % len, l));
+                            let mut lhs = b[q] * x[q];
+                            if periodic || k > 0 {
+                                lhs += a[q] * x[w];
+                            }
+                            if periodic || k + 1 < len {
+                                lhs += c[q] * x[e];
+                            }
+                            assert!(
+                                (lhs - rhs[q]).abs() < 1e-12,
+                                "periodic {periodic}, len {len}, lane {l}, unknown {k}: {lhs} vs {}",
+                                rhs[q]
+                            );
+                        }
+                    }
                 }
             }
         }
@@ -735,5 +840,61 @@ mod tests {
         assert!(res < 1e-8 * norm0 * 1.0001, "residual {res:e} of {norm0:e} after {its} iterations");
         assert!(its < 200, "{its} iterations");
         assert!(x.iter().sum::<f64>().abs() < 1e-9 * n as f64, "the result keeps a constant");
+    }
+
+    /// A momentum-like system: periodic x, convection along +x with a log-like
+    /// profile, eddy diffusion, transient diagonal, grains' drag in the bed.
+    fn momentum_system(nx: usize, ny: usize, dt: f64, drag: f64) -> Coefs {
+        let (dx, dy, rho) = (2e-3, 3.5e-3, 1.2);
+        let n = nx * ny;
+        let mut c = Coefs::new(n);
+        for j in 0..ny {
+            let y = (j as f64 + 0.5) * dy;
+            let u = (0.35 / 0.4 * (y / 1e-5).ln()).max(0.1);
+            let mu_t = rho * 0.4 * 0.35 * y;
+            for i in 0..nx {
+                let p = j * nx + i;
+                let ue = u * (1.0 + 0.2 * (i as f64 * 0.3).sin());
+                let f_e = rho * ue * dy;
+                let d_x = mu_t * dy / dx;
+                let d_y = mu_t * dx / dy;
+                c.ae[p] = d_x;
+                c.aw[p] = d_x + f_e;
+                c.an[p] = if j + 1 < ny { d_y } else { 0.0 };
+                c.as_[p] = if j > 0 { d_y } else { 0.0 };
+                let bed = if j < 20 { drag * (1.0 + (i * 7 % 5) as f64) } else { 0.0 };
+                c.ap[p] = c.ae[p] + c.aw[p] + c.an[p] + c.as_[p] + rho * dx * dy / dt + bed * dx * dy;
+                c.b[p] = ((i * 7 + j * 13) % 11) as f64 * 1e-3 + rho * dx * dy / dt * u;
+            }
+        }
+        c
+    }
+
+    fn residual(c: &Coefs, x: &[f64], nx: usize, ny: usize) -> f64 {
+        let mut q = vec![0.0; x.len()];
+        apply_operator(c, x, &mut q, nx, ny);
+        q.iter().zip(&c.b).map(|(a, b)| (b - a).powi(2)).sum::<f64>().sqrt()
+    }
+
+    /// The relaxation on a momentum-like system: at the paper's gas step the
+    /// transient diagonal dominates and two sweeps take the residual down by
+    /// more than 1e5 (measured 1.8e-6; the former sequential line Gauss-Seidel
+    /// reached 3.8e-6); at a 500 times longer step with drag in the bed it is
+    /// slower (1.4e-2 after three sweeps, sequential 1.5e-3; 4e-6 after 60):
+    /// a user who lengthens the gas step needs more `momentum_sweeps`.
+    #[test]
+    fn line_sweeps_converge_on_momentum_like_systems() {
+        let (nx, ny) = (75, 100);
+        for (dt, drag, sweeps, bound) in
+            [(2e-5, 0.0, 2, 1e-5), (2e-5, 1e4, 2, 1e-5), (1e-2, 1e3, 3, 3e-2), (1e-2, 1e3, 60, 1e-4)]
+        {
+            let c = momentum_system(nx, ny, dt, drag);
+            let x0: Vec<f64> = (0..nx * ny).map(|p| ((p % 17) as f64) * 0.1).collect();
+            let r0 = residual(&c, &x0, nx, ny);
+            let mut x = x0.clone();
+            line_sweeps(&c, &mut x, nx, ny, sweeps);
+            let rel = residual(&c, &x, nx, ny) / r0;
+            assert!(rel < bound, "dt {dt:e}, drag {drag:e}, {sweeps} sweeps: residual {rel:e} of the start");
+        }
     }
 }
