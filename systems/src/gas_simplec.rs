@@ -277,7 +277,7 @@ struct RowSums {
 }
 
 fn row_sums(c: &Coefs, nx: usize, ny: usize) -> RowSums {
-    let sum = |v: &[f64], j: usize| v[j * nx..(j + 1) * nx].iter().sum::<f64>();
+    let sum = |v: &[f64], j: usize| sum(&v[j * nx..(j + 1) * nx]);
     RowSums {
         a: (0..ny).map(|j| -sum(&c.as_, j)).collect(),
         b: (0..ny).map(|j| sum(&c.ap, j) - sum(&c.ae, j) - sum(&c.aw, j)).collect(),
@@ -285,18 +285,28 @@ fn row_sums(c: &Coefs, nx: usize, ny: usize) -> RowSums {
     }
 }
 
-/// `sum(b - q)` with four partial sums, so that the adds do not form one
-/// serial chain (fixed order: deterministic).
-fn sum_of_difference(b: &[f64], q: &[f64]) -> f64 {
-    let (bc, qc) = (b.chunks_exact(4), q.chunks_exact(4));
-    let tail: f64 = bc.remainder().iter().zip(qc.remainder()).map(|(x, y)| x - y).sum();
-    let mut acc = [0.0; 4];
-    for (bb, qq) in bc.zip(qc) {
-        for k in 0..4 {
-            acc[k] += bb[k] - qq[k];
+/// `sum f(a_k, b_k)` with eight partial sums, so that the adds do not form one
+/// serial chain (a reduction over the grid was latency bound); fixed order,
+/// so deterministic.
+#[inline]
+fn sum_pairs(a: &[f64], b: &[f64], f: impl Fn(f64, f64) -> f64) -> f64 {
+    let (ac, bc) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f64 = ac.remainder().iter().zip(bc.remainder()).map(|(x, y)| f(*x, *y)).sum();
+    let mut acc = [0.0; 8];
+    for (aa, bb) in ac.zip(bc) {
+        for k in 0..8 {
+            acc[k] += f(aa[k], bb[k]);
         }
     }
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+    ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7])) + tail
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    sum_pairs(a, b, |x, y| x * y)
+}
+
+fn sum(a: &[f64]) -> f64 {
+    sum_pairs(a, a, |x, _| x)
 }
 
 /// Additive block correction (Hutchinson & Raithby 1986): one correction per
@@ -306,7 +316,7 @@ fn sum_of_difference(b: &[f64], q: &[f64]) -> f64 {
 fn block_correction(c: &Coefs, sums: &RowSums, x: &[f64], q: &mut [f64], nx: usize, ny: usize) -> Vec<f64> {
     apply_operator(c, x, q, nx, ny);
     let mut r: Vec<f64> =
-        (0..ny).map(|j| sum_of_difference(&c.b[j * nx..(j + 1) * nx], &q[j * nx..(j + 1) * nx])).collect();
+        (0..ny).map(|j| sum_pairs(&c.b[j * nx..(j + 1) * nx], &q[j * nx..(j + 1) * nx], |b, q| b - q)).collect();
     crate::gas_column::solve_tridiagonal(&sums.a, &sums.b, &sums.c, &mut r);
     r
 }
@@ -379,10 +389,10 @@ fn apply_operator(c: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) {
 /// iterations of a diagonal preconditioner to the same residual.
 fn pressure_cg(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, tol: f64, abs_tol: f64, max_iter: usize) -> usize {
     let n = nx * ny;
-    let mean = c.b.iter().sum::<f64>() / n as f64;
+    let mean = sum(&c.b) / n as f64;
     let mut r: Vec<f64> = c.b.iter().map(|b| b - mean).collect();
     x.iter_mut().for_each(|v| *v = 0.0);
-    let norm0 = r.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let norm0 = dot(&r, &r).sqrt();
     if norm0 <= abs_tol {
         return 0; // continuity already holds to round-off
     }
@@ -393,34 +403,33 @@ fn pressure_cg(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, tol: f64, abs_tol
     precondition(&r, &mut z);
     let mut p = z.clone();
     let mut q = vec![0.0; n];
-    let mut rz: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
+    let mut rz = dot(&r, &z);
     let mut it = 0;
     while it < max_iter {
         apply_operator(c, &p, &mut q, nx, ny);
-        let pq: f64 = p.iter().zip(&q).map(|(a, b)| a * b).sum();
+        let pq = dot(&p, &q);
         if pq <= 0.0 {
             break;
         }
         let a = rz / pq;
-        let mut rr = 0.0;
         for k in 0..n {
             x[k] += a * p[k];
             r[k] -= a * q[k];
-            rr += r[k] * r[k];
         }
+        let rr = dot(&r, &r);
         it += 1;
         if rr.sqrt() < (tol * norm0).max(abs_tol) {
             break;
         }
         precondition(&r, &mut z);
-        let rz_new: f64 = r.iter().zip(&z).map(|(a, b)| a * b).sum();
+        let rz_new = dot(&r, &z);
         let beta = rz_new / rz;
         rz = rz_new;
         for k in 0..n {
             p[k] = z[k] + beta * p[k];
         }
     }
-    let m = x.iter().sum::<f64>() / n as f64;
+    let m = sum(x) / n as f64;
     x.iter_mut().for_each(|v| *v -= m);
     it
 }
@@ -677,11 +686,13 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
         }
         for (which, sigma) in [(0, SIGMA_K), (1, SIGMA_EPS)] {
             let mut c = Coefs::new(n);
+            // Diffusivity of each cell, once (five uses per cell).
+            let gam_of: Vec<f64> = (0..n).map(|q| f.alpha[q] * (g.mu_pa_s + f.mu_t[q] / sigma)).collect();
             for j in 0..ny {
                 for i in 0..nx {
                     let p = idx(i, j);
                     let (e, w) = (idx(ea(i), j), idx(we(i), j));
-                    let gam = |q: usize| f.alpha[q] * (g.mu_pa_s + f.mu_t[q] / sigma);
+                    let gam = |q: usize| gam_of[q];
                     let (f_e, f_w) = (fe[p], fe[w]);
                     let (f_n, f_s) = (fnn[(j + 1) * nx + i], fnn[j * nx + i]);
                     c.ae[p] = 0.5 * (gam(p) + gam(e)) * dy / dx + (-f_e).max(0.0);
