@@ -572,8 +572,9 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
                 }
             }
         }
-        line_sweeps(&cu, &mut f.u, nx, ny, sv.momentum_sweeps as usize);
-        line_sweeps(&cv, &mut f.v, nx, ny, sv.momentum_sweeps as usize);
+        // u and v are independent systems: on two threads they relax side by side.
+        let (u, v, sweeps) = (&mut f.u, &mut f.v, sv.momentum_sweeps as usize);
+        rayon::join(|| line_sweeps(&cu, u, nx, ny, sweeps), || line_sweeps(&cv, v, nx, ny, sweeps));
 
         // Rhie-Chow face velocities with the pressure-gradient coefficients.
         let eu: Vec<f64> = (0..n).map(|p| f.alpha[p] * dy / cu.ap[p]).collect();
