@@ -467,6 +467,10 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
     let n = nx * ny;
     let (dx, dy, dt, rho) = (f.dx_m, f.dy_m, g.dt_s, g.rho_kg_m3);
     let vol = dx * dy;
+    // Per-cell constants, divided once: a division per cell and term was a
+    // visible share of the assembly.
+    let (dy_dx, dx_dy, rho_vol_dt) = (dy / dx, dx / dy, rho * vol / dt);
+    let (inv_2dx, inv_dy, inv_2dy) = (1.0 / (2.0 * dx), 1.0 / dy, 1.0 / (2.0 * dy));
     let idx = |i: usize, j: usize| j * nx + i;
     // Periodic neighbours from tables: an integer `%` per lookup was a
     // measurable share of the step.
@@ -490,12 +494,12 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
                 let e = idx(ea(i), j);
                 let ae = 0.5 * (f.alpha[p] + f.alpha[e]);
                 fe[p] = rho * ae * f.u_east[p] * dy;
-                de[p] = ae * 0.5 * (mu_eff[p] + mu_eff[e]) * dy / dx;
+                de[p] = ae * 0.5 * (mu_eff[p] + mu_eff[e]) * dy_dx;
                 if j + 1 < ny {
                     let nn = idx(i, j + 1);
                     let an = 0.5 * (f.alpha[p] + f.alpha[nn]);
                     fnn[(j + 1) * nx + i] = rho * an * f.v_north[(j + 1) * nx + i] * dx;
-                    dn[p] = an * 0.5 * (mu_eff[p] + mu_eff[nn]) * dx / dy;
+                    dn[p] = an * 0.5 * (mu_eff[p] + mu_eff[nn]) * dx_dy;
                 }
             }
         }
@@ -512,7 +516,7 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
                 cu.an[p] = if j + 1 < ny { dn[p] + (-f_n).max(0.0) } else { 0.0 };
                 cu.as_[p] = if j > 0 { dn[idx(i, j - 1)] + f_s.max(0.0) } else { 0.0 };
                 let sum = cu.ae[p] + cu.aw[p] + cu.an[p] + cu.as_[p];
-                cu.ap[p] = sum + f.alpha[p] * rho * vol / dt + f.drag_coef[p] * vol;
+                cu.ap[p] = sum + f.alpha[p] * rho_vol_dt + f.drag_coef[p] * vol;
             }
         }
         let mut cv = Coefs {
@@ -532,7 +536,7 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
                 let p = idx(i, j);
                 let (e, w) = (idx(ea(i), j), idx(we(i), j));
                 let (ee, ww) = (idx(ea(ea(i)), j), idx(we(we(i)), j));
-                let transient = f.alpha[p] * rho * vol / dt;
+                let transient = f.alpha[p] * rho_vol_dt;
                 let (f_e, f_w) = (fe[p], fe[w]);
                 let (f_n, f_s) = (fnn[(j + 1) * nx + i], fnn[j * nx + i]);
                 // Deferred QUICK correction for a field phi.
@@ -629,7 +633,7 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
                 cp.an[p] = a_n;
                 cp.as_[p] = a_s;
                 cp.ap[p] = a_e + a_w + a_n + a_s;
-                cp.b[p] = -out - (f.alpha[p] - f.alpha_prev[p]) * rho * vol / dt;
+                cp.b[p] = -out - (f.alpha[p] - f.alpha_prev[p]) * rho_vol_dt;
             }
         }
         let mut pc = vec![0.0; n];
@@ -658,15 +662,15 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
 
         // k and epsilon: upwind convection, production with mu_t.
         let grad = |phi: &[f64], i: usize, j: usize| -> (f64, f64) {
-            let ddx = (phi[idx(ea(i), j)] - phi[idx(we(i), j)]) / (2.0 * dx);
+            let ddx = (phi[idx(ea(i), j)] - phi[idx(we(i), j)]) * inv_2dx;
             let ddy = if ny == 1 {
                 0.0
             } else if j == 0 {
-                (phi[idx(i, 1)] - phi[idx(i, 0)]) / dy
+                (phi[idx(i, 1)] - phi[idx(i, 0)]) * inv_dy
             } else if j + 1 == ny {
-                (phi[idx(i, j)] - phi[idx(i, j - 1)]) / dy
+                (phi[idx(i, j)] - phi[idx(i, j - 1)]) * inv_dy
             } else {
-                (phi[idx(i, j + 1)] - phi[idx(i, j - 1)]) / (2.0 * dy)
+                (phi[idx(i, j + 1)] - phi[idx(i, j - 1)]) * inv_2dy
             };
             (ddx, ddy)
         };
@@ -696,16 +700,17 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
                     let gam = |q: usize| gam_of[q];
                     let (f_e, f_w) = (fe[p], fe[w]);
                     let (f_n, f_s) = (fnn[(j + 1) * nx + i], fnn[j * nx + i]);
-                    c.ae[p] = 0.5 * (gam(p) + gam(e)) * dy / dx + (-f_e).max(0.0);
-                    c.aw[p] = 0.5 * (gam(p) + gam(w)) * dy / dx + f_w.max(0.0);
+                    c.ae[p] = 0.5 * (gam(p) + gam(e)) * dy_dx + (-f_e).max(0.0);
+                    c.aw[p] = 0.5 * (gam(p) + gam(w)) * dy_dx + f_w.max(0.0);
                     c.an[p] =
-                        if j + 1 < ny { 0.5 * (gam(p) + gam(idx(i, j + 1))) * dx / dy + (-f_n).max(0.0) } else { 0.0 };
-                    c.as_[p] = if j > 0 { 0.5 * (gam(p) + gam(idx(i, j - 1))) * dx / dy + f_s.max(0.0) } else { 0.0 };
-                    let transient = f.alpha[p] * rho * vol / dt;
+                        if j + 1 < ny { 0.5 * (gam(p) + gam(idx(i, j + 1))) * dx_dy + (-f_n).max(0.0) } else { 0.0 };
+                    c.as_[p] = if j > 0 { 0.5 * (gam(p) + gam(idx(i, j - 1))) * dx_dy + f_s.max(0.0) } else { 0.0 };
+                    let transient = f.alpha[p] * rho_vol_dt;
                     let sum = c.ae[p] + c.aw[p] + c.an[p] + c.as_[p];
                     let (kp, ep) = (f.k[p].max(1e-12), f.eps[p].max(1e-12));
+                    let e_k = ep / kp;
                     if which == 0 {
-                        c.ap[p] = sum + transient + f.alpha[p] * rho * ep / kp * vol;
+                        c.ap[p] = sum + transient + f.alpha[p] * rho * e_k * vol;
                         c.b[p] = transient * k_old[p] + f.alpha[p] * prod[p] * vol;
                     } else if j == 0 {
                         // Wall function: epsilon fixed in the first row.
@@ -713,8 +718,8 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
                         c.ap[p] = 1e30;
                         c.b[p] = 1e30 * fixed;
                     } else {
-                        c.ap[p] = sum + transient + f.alpha[p] * C2 * rho * ep / kp * vol;
-                        c.b[p] = transient * e_old[p] + f.alpha[p] * C1 * ep / kp * prod[p] * vol;
+                        c.ap[p] = sum + transient + f.alpha[p] * C2 * rho * e_k * vol;
+                        c.b[p] = transient * e_old[p] + f.alpha[p] * C1 * e_k * prod[p] * vol;
                         if j + 1 == ny {
                             // Top: the log layer's own gradient, d(eps)/dy = -eps / y, leaves
                             // through the top face (zero gradient would pile epsilon up there).
