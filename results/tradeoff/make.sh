@@ -25,7 +25,7 @@ run() {
     cp "out/tradeoff/$knob"/{summary.md,sweep.parquet,sweep.json} "results/tradeoff/$knob/"
     cp "out/tradeoff/$knob"/report/{report.md,pareto_ks.png,pareto_flux.png,pareto_restitution.png} "results/tradeoff/$knob/"
 }
-knobs=${*:-"step stiffness grid gas substeps seed"}
+knobs=${*:-"step stiffness grid gas substeps switches seed"}
 for k in $knobs; do
     case $k in
     # The gas step stays at ~20 us (the paper's) while the particle step varies:
@@ -38,6 +38,11 @@ for k in $knobs; do
     grid) run grid --vary "gas.nx=10,20,30;gas.ny=14,28,42" ;;
     gas) run gas --vary physics.gas=Column,SimplecKEpsilon --reference 1 ;;
     substeps) run substeps --vary time.substeps_per_gas_step=1,10,20 ;;
+    # The paper's claim that Magnus and the rough wall change nothing, on equal
+    # windows and with a second seed: Case 3 also differs from Case 1 in its
+    # domain height, these variants do not.
+    switches) run switches --vary "physics.magnus=false,true,false;bottom_wall=Smooth,Smooth,Rough" \
+        --vary grains.seed=7,8 --reference 0 ;;
     # The noise floor: the paper's settings with other seeds, against seed 7.
     seed) run seed --vary grains.seed=7,8,9 --reference 0 ;;
     *) echo "unknown knob $k" >&2; exit 2 ;;
