@@ -19,9 +19,6 @@ use crate::integrate::GRAIN_CHUNK;
 /// Pairs per rayon task.
 pub const PAIR_CHUNK: usize = 2048;
 
-/// Pairs per block of the pair kernel's two passes (a multiple of the SIMD width).
-const BLOCK: usize = 8;
-
 /// Result of one contact evaluation.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ContactForce {
@@ -86,59 +83,40 @@ pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (
             let base = c * PAIR_CHUNK;
             let (ii, jj) = (&i[base..base + force.len()], &j[base..base + force.len()]);
             let (mut count, mut max_ov) = (0u64, 0.0f64);
-            // Blocks of pairs in two passes: first the separation, its square
-            // root and the unit normal of every pair of the block, then the
-            // contact law for those in contact. The square root and the
-            // division are long-latency and were one serial chain per pair;
-            // side by side they vectorise and overlap. The same IEEE
-            // operations as one pair at a time, so the same bits.
-            for b0 in (0..force.len()).step_by(BLOCK) {
-                let m = BLOCK.min(force.len() - b0);
-                let (mut dx, mut dy, mut r2, mut rs) = ([0.0; BLOCK], [0.0; BLOCK], [1.0; BLOCK], [0.0; BLOCK]);
-                for k in 0..m {
-                    let (a, b) = (ii[b0 + k] as usize, jj[b0 + k] as usize);
-                    // SAFETY: a, b < n, asserted above for the whole list.
-                    let (pa, pb, ra, rb) = unsafe {
-                        (*pos.get_unchecked(a), *pos.get_unchecked(b), *radius.get_unchecked(a), *radius.get_unchecked(b))
-                    };
-                    let mut d = pb - pa;
-                    if d.x > half_w {
-                        d.x -= w;
-                    } else if d.x < -half_w {
-                        d.x += w;
-                    }
-                    (dx[k], dy[k], r2[k], rs[k]) = (d.x, d.y, d.length_squared(), ra + rb);
+            for l in 0..force.len() {
+                let (a, b) = (ii[l] as usize, jj[l] as usize);
+                // SAFETY: a, b < n, asserted above for the whole list.
+                let (pa, pb, ra, rb) = unsafe {
+                    (*pos.get_unchecked(a), *pos.get_unchecked(b), *radius.get_unchecked(a), *radius.get_unchecked(b))
+                };
+                let mut d = pb - pa;
+                if d.x > half_w {
+                    d.x -= w;
+                } else if d.x < -half_w {
+                    d.x += w;
                 }
-                let (mut dist, mut nx, mut ny) = ([0.0; BLOCK], [0.0; BLOCK], [0.0; BLOCK]);
-                for k in 0..BLOCK {
-                    dist[k] = r2[k].sqrt();
-                    nx[k] = dx[k] / dist[k];
-                    ny[k] = dy[k] / dist[k];
+                let rs = ra + rb;
+                let r2 = d.length_squared();
+                if r2 >= rs * rs {
+                    force[l] = PairForce::default();
+                    shear[l] = 0.0;
+                    continue;
                 }
-                for k in 0..m {
-                    let l = b0 + k;
-                    if r2[k] >= rs[k] * rs[k] {
-                        force[l] = PairForce::default();
-                        shear[l] = 0.0;
-                        continue;
-                    }
-                    let (a, b) = (ii[l] as usize, jj[l] as usize);
-                    let (ra, rb) = unsafe { (*radius.get_unchecked(a), *radius.get_unchecked(b)) };
-                    let (va, vb, wa, wb) = unsafe {
-                        (*vel.get_unchecked(a), *vel.get_unchecked(b), *omega.get_unchecked(a), *omega.get_unchecked(b))
-                    };
-                    let n = DVec2::new(nx[k], ny[k]);
-                    let t = DVec2::new(-n.y, n.x);
-                    let delta = rs[k] - dist[k];
-                    let dv = va - vb;
-                    let vn = dv.dot(n);
-                    let vt = dv.dot(t) + wa * ra + wb * rb;
-                    let c = contact_law(p, delta, vn, vt, shear[l]);
-                    force[l] = PairForce { f: -c.fn_n * n + c.ft_n * t, ft: c.ft_n };
-                    shear[l] = c.shear_m;
-                    count += 1;
-                    max_ov = max_ov.max(delta);
-                }
+                let (va, vb, wa, wb) = unsafe {
+                    (*vel.get_unchecked(a), *vel.get_unchecked(b), *omega.get_unchecked(a), *omega.get_unchecked(b))
+                };
+                let dist = r2.sqrt();
+                let n = d / dist;
+                let t = DVec2::new(-n.y, n.x);
+                let delta = rs - dist;
+                let dv = va - vb;
+                let vn = dv.dot(n);
+                let vt = dv.dot(t) + wa * ra + wb * rb;
+                let c = contact_law(p, delta, vn, vt, shear[l]);
+                force[l] = PairForce { f: -c.fn_n * n + c.ft_n * t, ft: c.ft_n };
+                shear[l] = c.shear_m;
+                count += 1;
+                max_ov = max_ov.max(delta);
             }
             (count, max_ov)
         })
