@@ -1,37 +1,35 @@
 #!/usr/bin/env bash
-# Rebuilds results/ from the three case runs (raw tables stay in out/, not committed):
-#   saltecs scenario case1 --duration 5 --out out/case1_5s        (commit 463b1a3)
-#   saltecs scenario case1 --duration 2.0 --threads 2 --out out/case1   (commit cc1671d)
-#   saltecs scenario case2 --duration 1.2 --out out/case2                (commit cc1671d)
-#   saltecs scenario case3 --duration 1.2 --out out/case3                (commit cc1671d)
+# Rebuilds results/ from the three 5 s case runs (raw tables stay in out/, not committed):
+#   saltecs scenario case1 --duration 5 --out out/case1_5s --threads 1   (commit 463b1a3)
+#   saltecs scenario case2 --duration 5 --out out/case2_5s --threads 1   (commit 7a3638e)
+#   saltecs scenario case3 --duration 5 --out out/case3_5s --threads 1   (commit 7a3638e)
 #   results/make.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bin=./target/release/saltecs
 py=python3
-# Case 1: the 5 s run.
-$bin report out/case1_5s
-mkdir -p results/case1
-rm -f results/case1/*.png
-cp out/case1_5s/report/report.md out/case1_5s/report/fits.parquet out/case1_5s/report/*.png results/case1/
-cp out/case1_5s/run.json out/case1_5s/scenario.ron results/case1/
-for c in case2 case3; do
-  $bin report out/$c
+json() { $py -c "import json; r=json.load(open('$1/run.json')); print(r['$2'])"; }
+for c in case1 case2 case3; do
+  run=out/${c}_5s
+  $bin report $run
   mkdir -p results/$c
-  cp out/$c/report/report.md out/$c/report/fits.parquet out/$c/report/*.png results/$c/
-  cp out/$c/run.json out/$c/scenario.ron results/$c/
+  rm -f results/$c/*.png results/$c/ks_*.md
+  cp $run/report/report.md $run/report/fits.parquet $run/report/*.png results/$c/
+  cp $run/run.json $run/scenario.ron results/$c/
+  # Has it settled? Its statistics window cut in two halves, one against the other.
+  start=$(json $run statistics_start_s)
+  end=$(json $run simulated_s)
+  mid=$($py -c "print(($start + $end) / 2)")
+  $bin compare $run --from "$start" --until "$mid" $run --ref-from "$mid" > results/$c/ks_first_vs_second_half.md
+  echo "halves: [$start, $mid) vs [$mid, $end]" >> results/$c/ks_first_vs_second_half.md
 done
-# Cases 2 and 3 (1.2 s) against the Case 1 run made with the same code (2.0 s),
-# each from its own statistics start, and over the same window of the transient.
+# Cases 2 and 3 against Case 1: each from its own steady state to 5 s, and over
+# the same window (from the latest of the three steady states to 5 s).
+latest=$($py -c "
+import json
+print(max(json.load(open(f'out/{c}_5s/run.json'))['statistics_start_s'] for c in ('case1', 'case2', 'case3')))")
 for c in case2 case3; do
-  $bin compare out/$c out/case1 > results/$c/ks_vs_case1.md
-  $bin compare out/$c --from 0.56 --until 1.2 out/case1 --ref-from 0.56 --ref-until 1.2 \
-    > results/$c/ks_vs_case1_same_window.md
+  $bin compare out/${c}_5s out/case1_5s > results/$c/ks_vs_case1.md
+  $bin compare out/${c}_5s --from "$latest" out/case1_5s --ref-from "$latest" > results/$c/ks_vs_case1_same_window.md
+  echo "window: [$latest, 5.0] s in both runs" >> results/$c/ks_vs_case1_same_window.md
 done
-# Has Case 1 settled? Its last seconds cut in two halves, one against the other.
-c1=out/case1_5s
-start=$($py -c "import json; r=json.load(open('$c1/run.json')); print(r['statistics_start_s'] if r['statistics_start_s'] is not None else 3.0)")
-end=$($py -c "import json; print(json.load(open('$c1/run.json'))['simulated_s'])")
-mid=$($py -c "print(($start + $end) / 2)")
-$bin compare $c1 --from "$start" --until "$mid" $c1 --ref-from "$mid" > results/case1/ks_first_vs_second_half.md
-echo "halves: [$start, $mid) vs [$mid, $end]" >> results/case1/ks_first_vs_second_half.md
