@@ -19,7 +19,7 @@ for c in case1 case2 case3; do
   # Has it settled? Its statistics window cut in two halves, one against the other.
   start=$(json $run statistics_start_s)
   end=$(json $run simulated_s)
-  mid=$($py -c "print(($start + $end) / 2)")
+  mid=$($py -c "print(round(($start + $end) / 2, 6))")
   $bin compare $run --from "$start" --until "$mid" $run --ref-from "$mid" > results/$c/ks_first_vs_second_half.md
   echo "halves: [$start, $mid) vs [$mid, $end]" >> results/$c/ks_first_vs_second_half.md
 done
