@@ -17,7 +17,7 @@ use saltecs_components::*;
 use crate::integrate::GRAIN_CHUNK;
 
 /// Pairs per rayon task.
-pub const PAIR_CHUNK: usize = 2048;
+pub const PAIR_CHUNK: usize = 512;
 
 /// Result of one contact evaluation.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -8,7 +8,7 @@ use saltecs_components::*;
 use crate::check::{self, Health};
 
 /// Grains per rayon task: large enough that the split costs little.
-pub const GRAIN_CHUNK: usize = 1024;
+pub const GRAIN_CHUNK: usize = 512;
 
 /// First half kick `v += (F/m + g) dt/2`, `omega += T/I dt/2`, then drift `x += v dt`,
 /// wrap x into `[0, width)` and reflect at the top. Returns the largest
