@@ -54,12 +54,13 @@ impl CellGrid {
     }
 }
 
-/// Applies the permutation `perm` (new index -> old index) to a slice.
-fn permute<T: Copy + Send + Sync>(v: &mut Vec<T>, perm: &[u32]) {
+/// Applies the permutation `perm` (new index -> old index) to an array
+/// (serially: the build permutes its arrays two groups at a time).
+fn permute<T: Copy>(v: &mut Vec<T>, perm: &[u32]) {
     if v.is_empty() {
         return; // an optional array (e.g. fluid forces without gas)
     }
-    let out: Vec<T> = perm.par_iter().map(|&o| v[o as usize]).collect();
+    let out: Vec<T> = perm.iter().map(|&o| v[o as usize]).collect();
     *v = out;
 }
 
@@ -141,24 +142,35 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
         fluid_torque,
         inv_reach2,
     } = store;
-    permute(&mut reach, &perm);
+    // The arrays in two groups, one per side of a single join: a parallel
+    // region per array was 16 fork-joins per build, and between them the
+    // idle worker went to sleep and had to be woken (10% of the agitated
+    // bed's time in the scheduler).
+    let perm_ref = &perm;
+    rayon::join(
+        || {
+            permute(&mut reach, perm_ref);
+            permute(entity, perm_ref);
+            permute(id, perm_ref);
+            permute(pos, perm_ref);
+            permute(vel, perm_ref);
+            permute(omega, perm_ref);
+            permute(radius, perm_ref);
+            permute(inv_mass, perm_ref);
+        },
+        || {
+            permute(inv_inertia, perm_ref);
+            permute(mass, perm_ref);
+            permute(force, perm_ref);
+            permute(torque, perm_ref);
+            permute(wall_shear, perm_ref);
+            permute(contacts, perm_ref);
+            permute(fluid_force, perm_ref);
+            permute(fluid_torque, perm_ref);
+        },
+    );
     // What the drift checks each step against: (displacement / reach)^2 > 1.
     *inv_reach2 = reach.iter().map(|s| 1.0 / (s * s)).collect();
-    permute(entity, &perm);
-    permute(id, &perm);
-    permute(pos, &perm);
-    permute(vel, &perm);
-    permute(omega, &perm);
-    permute(radius, &perm);
-    permute(inv_mass, &perm);
-    permute(inv_inertia, &perm);
-    permute(mass, &perm);
-    permute(force, &perm);
-    permute(torque, &perm);
-    permute(wall_shear, &perm);
-    permute(contacts, &perm);
-    permute(fluid_force, &perm);
-    permute(fluid_torque, &perm);
     pos_at_build.clone_from(pos);
     let fast: Vec<bool> = reach.iter().map(|&s| s > s0).collect();
     let s_fast = reach.iter().copied().fold(s0, f64::max);
