@@ -63,9 +63,9 @@ impl Coefs {
 /// Why side by side: the Thomas recurrence of one line is latency bound (each
 /// unknown waits for the one before it); with the lines interleaved every
 /// inner loop runs over the lanes with unit stride, so the CPU works on many
-/// lines at once (SIMD) and the divisions of the factorisation pipeline. The
-/// grid's columns are already laid out this way; its rows are transposed into
-/// it (see [`transpose`]). One factorisation serves every sweep of an equation.
+/// lines at once (SIMD) and the divisions of the factorisation pipeline.
+/// [`LineSet`] gathers a set of the grid's rows or columns into this layout.
+/// One factorisation serves every sweep of an equation.
 struct Lines {
     lanes: usize,
     len: usize,
