@@ -177,13 +177,20 @@ impl Lines {
 }
 
 /// Grid lines solved side by side ([`Lines`]): unknown `k` of lane `l` is the
-/// grid cell `cells[k * lanes + l]`. For the relaxation each unknown also
-/// keeps its equation's right-hand side `b` and its two couplings across the
-/// lines (`c1 x[n1] + c2 x[n2]`, coefficient 0 where there is no neighbour),
-/// gathered once per equation, so that a sweep's inner loops have no branches.
+/// grid cell `cells[k * lanes + l]`. A set made for relaxation also keeps, per
+/// unknown, its equation's right-hand side and its two couplings across the
+/// lines ([`Across`]), gathered once per equation so that a sweep's inner loop
+/// has no branches; the pressure preconditioner drops those couplings and
+/// does not gather them.
 struct LineSet {
     lines: Lines,
     cells: Vec<u32>,
+    across: Option<Across>,
+}
+
+/// `b + c1 x[n1] + c2 x[n2]` per unknown of a [`LineSet`] (coefficient 0 and
+/// the cell itself where there is no neighbour).
+struct Across {
     b: Vec<f64>,
     c1: Vec<f64>,
     n1: Vec<u32>,
@@ -201,7 +208,17 @@ enum Along {
 }
 
 impl LineSet {
-    fn new(c: &Coefs, nx: usize, ny: usize, along: Along) -> Option<LineSet> {
+    /// The lines of `along` with their couplings across, for [`LineSet::relax`].
+    fn for_relaxation(c: &Coefs, nx: usize, ny: usize, along: Along) -> Option<LineSet> {
+        LineSet::new(c, nx, ny, along, true)
+    }
+
+    /// The lines of `along` alone, for [`LineSet::precondition`].
+    fn for_preconditioning(c: &Coefs, nx: usize, ny: usize, along: Along) -> Option<LineSet> {
+        LineSet::new(c, nx, ny, along, false)
+    }
+
+    fn new(c: &Coefs, nx: usize, ny: usize, along: Along, couplings: bool) -> Option<LineSet> {
         let (lanes_at, len, periodic): (Vec<usize>, usize, bool) = match along {
             Along::Rows(par) => ((0..ny).filter(|j| par.is_none_or(|q| j % 2 == q)).collect(), nx, true),
             Along::Columns(q) => ((0..nx).filter(|i| i % 2 == q).collect(), ny, false),
@@ -213,8 +230,13 @@ impl LineSet {
         let m = lanes * len;
         let mut cells = vec![0u32; m];
         let (mut la, mut lb, mut lc) = (vec![0.0; m], vec![0.0; m], vec![0.0; m]);
-        let (mut b, mut c1, mut c2) = (vec![0.0; m], vec![0.0; m], vec![0.0; m]);
-        let (mut n1, mut n2) = (vec![0u32; m], vec![0u32; m]);
+        let mut across = couplings.then(|| Across {
+            b: vec![0.0; m],
+            c1: vec![0.0; m],
+            n1: vec![0; m],
+            c2: vec![0.0; m],
+            n2: vec![0; m],
+        });
         // Position-major, as the arrays are written: the reads stride instead.
         for k in 0..len {
             for (l, &line) in lanes_at.iter().enumerate() {
@@ -222,31 +244,36 @@ impl LineSet {
                 let (i, j) = if periodic { (k, line) } else { (line, k) };
                 let p = j * nx + i;
                 cells[q] = p as u32;
-                b[q] = c.b[p];
                 lb[q] = c.ap[p];
                 if periodic {
                     // Along x; across: south and north.
                     (la[q], lc[q]) = (-c.aw[p], -c.ae[p]);
-                    (c1[q], n1[q]) = if j > 0 { (c.as_[p], (p - nx) as u32) } else { (0.0, p as u32) };
-                    (c2[q], n2[q]) = if j + 1 < ny { (c.an[p], (p + nx) as u32) } else { (0.0, p as u32) };
                 } else {
                     // Along y; across: west and east (periodic).
                     (la[q], lc[q]) = (-c.as_[p], -c.an[p]);
+                }
+                let Some(a) = across.as_mut() else { continue };
+                a.b[q] = c.b[p];
+                if periodic {
+                    (a.c1[q], a.n1[q]) = if j > 0 { (c.as_[p], (p - nx) as u32) } else { (0.0, p as u32) };
+                    (a.c2[q], a.n2[q]) = if j + 1 < ny { (c.an[p], (p + nx) as u32) } else { (0.0, p as u32) };
+                } else {
                     let (e, w) =
                         (if i + 1 == nx { p + 1 - nx } else { p + 1 }, if i == 0 { p + nx - 1 } else { p - 1 });
-                    (c1[q], n1[q], c2[q], n2[q]) = (c.aw[p], w as u32, c.ae[p], e as u32);
+                    (a.c1[q], a.n1[q], a.c2[q], a.n2[q]) = (c.aw[p], w as u32, c.ae[p], e as u32);
                 }
             }
         }
-        Some(LineSet { lines: Lines::new(lanes, len, periodic, la, lb, lc), cells, b, c1, n1, c2, n2 })
+        Some(LineSet { lines: Lines::new(lanes, len, periodic, la, lb, lc), cells, across })
     }
 
     /// One relaxation of these lines: their equations with the couplings
     /// across the lines taken from `x`, solved, written into `x`.
     fn relax(&self, x: &mut [f64], t: &mut [f64]) {
+        let a = self.across.as_ref().expect("a set made for relaxation");
         let t = &mut t[..self.cells.len()];
         for q in 0..t.len() {
-            t[q] = self.b[q] + self.c1[q] * x[self.n1[q] as usize] + self.c2[q] * x[self.n2[q] as usize];
+            t[q] = a.b[q] + a.c1[q] * x[a.n1[q] as usize] + a.c2[q] * x[a.n2[q] as usize];
         }
         self.lines.solve(t);
         for (v, &p) in t.iter().zip(&self.cells) {
@@ -277,11 +304,11 @@ struct RowSums {
 }
 
 fn row_sums(c: &Coefs, nx: usize, ny: usize) -> RowSums {
-    let sum = |v: &[f64], j: usize| sum(&v[j * nx..(j + 1) * nx]);
+    let row = |v: &[f64], j: usize| sum(&v[j * nx..(j + 1) * nx]);
     RowSums {
-        a: (0..ny).map(|j| -sum(&c.as_, j)).collect(),
-        b: (0..ny).map(|j| sum(&c.ap, j) - sum(&c.ae, j) - sum(&c.aw, j)).collect(),
-        c: (0..ny).map(|j| -sum(&c.an, j)).collect(),
+        a: (0..ny).map(|j| -row(&c.as_, j)).collect(),
+        b: (0..ny).map(|j| row(&c.ap, j) - row(&c.ae, j) - row(&c.aw, j)).collect(),
+        c: (0..ny).map(|j| -row(&c.an, j)).collect(),
     }
 }
 
@@ -335,7 +362,7 @@ fn line_sweeps(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
     // The lines' matrices do not change between sweeps: factorise each once.
     let sets: Vec<LineSet> = [Along::Rows(Some(0)), Along::Rows(Some(1)), Along::Columns(0), Along::Columns(1)]
         .into_iter()
-        .filter_map(|along| LineSet::new(c, nx, ny, along))
+        .filter_map(|along| LineSet::for_relaxation(c, nx, ny, along))
         .collect();
     let sums = row_sums(c, nx, ny);
     let mut t = vec![0.0; n];
@@ -396,7 +423,7 @@ fn pressure_cg(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, tol: f64, abs_tol
     if norm0 <= abs_tol {
         return 0; // continuity already holds to round-off
     }
-    let rows = LineSet::new(c, nx, ny, Along::Rows(None)).expect("a grid has rows");
+    let rows = LineSet::for_preconditioning(c, nx, ny, Along::Rows(None)).expect("a grid has rows");
     let mut t = vec![0.0; n];
     let mut precondition = |r: &[f64], z: &mut [f64]| rows.precondition(r, z, &mut t);
     let mut z = vec![0.0; n];

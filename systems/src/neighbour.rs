@@ -146,27 +146,26 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     // region per array was 16 fork-joins per build, and between them the
     // idle worker went to sleep and had to be woken (10% of the agitated
     // bed's time in the scheduler).
-    let perm_ref = &perm;
     rayon::join(
         || {
-            permute(&mut reach, perm_ref);
-            permute(entity, perm_ref);
-            permute(id, perm_ref);
-            permute(pos, perm_ref);
-            permute(vel, perm_ref);
-            permute(omega, perm_ref);
-            permute(radius, perm_ref);
-            permute(inv_mass, perm_ref);
+            permute(&mut reach, &perm);
+            permute(entity, &perm);
+            permute(id, &perm);
+            permute(pos, &perm);
+            permute(vel, &perm);
+            permute(omega, &perm);
+            permute(radius, &perm);
+            permute(inv_mass, &perm);
         },
         || {
-            permute(inv_inertia, perm_ref);
-            permute(mass, perm_ref);
-            permute(force, perm_ref);
-            permute(torque, perm_ref);
-            permute(wall_shear, perm_ref);
-            permute(contacts, perm_ref);
-            permute(fluid_force, perm_ref);
-            permute(fluid_torque, perm_ref);
+            permute(inv_inertia, &perm);
+            permute(mass, &perm);
+            permute(force, &perm);
+            permute(torque, &perm);
+            permute(wall_shear, &perm);
+            permute(contacts, &perm);
+            permute(fluid_force, &perm);
+            permute(fluid_torque, &perm);
         },
     );
     // What the drift checks each step against: (displacement / reach)^2 > 1.
