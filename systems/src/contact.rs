@@ -53,11 +53,15 @@ pub fn contact_law(p: &DemParams, delta: f64, vn: f64, vt: f64, shear: f64) -> C
     let shear = shear + vt * p.dt_s;
     let trial = -p.k_n_m * shear - p.eta_t_n_s_m * vt;
     let limit = p.mu * fn_n.abs();
-    if trial.abs() > limit {
-        let ft = limit.copysign(trial);
-        ContactForce { fn_n, ft_n: ft, shear_m: -(ft + p.eta_t_n_s_m * vt) / p.k_n_m }
-    } else {
-        ContactForce { fn_n, ft_n: trial, shear_m: shear }
+    // Both outcomes computed and one selected: whether a contact slides is
+    // hard to predict in a sheared bed, and a select costs less than a miss.
+    let capped = limit.copysign(trial);
+    let capped_shear = -(capped + p.eta_t_n_s_m * vt) * (1.0 / p.k_n_m);
+    let slides = trial.abs() > limit;
+    ContactForce {
+        fn_n,
+        ft_n: if slides { capped } else { trial },
+        shear_m: if slides { capped_shear } else { shear },
     }
 }
 
@@ -82,7 +86,14 @@ pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (
         .map(|(c, (force, shear))| {
             let base = c * PAIR_CHUNK;
             let (ii, jj) = (&i[base..base + force.len()], &j[base..base + force.len()]);
-            let (mut count, mut max_ov) = (0u64, 0.0f64);
+            // Two passes: first which pairs touch (compacted without a branch:
+            // whether a listed pair touches is close to random in a bed, and a
+            // mispredicted branch per pair cost more than the law), then the law
+            // on the touching ones only.
+            let mut touching = [0u16; PAIR_CHUNK];
+            let mut sep = [DVec2::ZERO; PAIR_CHUNK];
+            let mut history = [0.0f64; PAIR_CHUNK];
+            let mut m = 0usize;
             for l in 0..force.len() {
                 let (a, b) = (ii[l] as usize, jj[l] as usize);
                 // SAFETY: a, b < n, asserted above for the whole list.
@@ -90,35 +101,47 @@ pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (
                     (*pos.get_unchecked(a), *pos.get_unchecked(b), *radius.get_unchecked(a), *radius.get_unchecked(b))
                 };
                 let mut d = pb - pa;
-                if d.x > half_w {
-                    d.x -= w;
-                } else if d.x < -half_w {
-                    d.x += w;
-                }
+                d.x -= if d.x > half_w { w } else if d.x < -half_w { -w } else { 0.0 };
                 let rs = ra + rb;
-                let r2 = d.length_squared();
-                if r2 >= rs * rs {
-                    force[l] = PairForce::default();
-                    shear[l] = 0.0;
-                    continue;
+                // SAFETY: m <= l < PAIR_CHUNK.
+                unsafe {
+                    *touching.get_unchecked_mut(m) = l as u16;
+                    *sep.get_unchecked_mut(m) = d;
+                    *history.get_unchecked_mut(m) = shear[l];
                 }
-                let (va, vb, wa, wb) = unsafe {
-                    (*vel.get_unchecked(a), *vel.get_unchecked(b), *omega.get_unchecked(a), *omega.get_unchecked(b))
+                m += (d.length_squared() < rs * rs) as usize;
+                force[l] = PairForce::default();
+                shear[l] = 0.0;
+            }
+            let mut max_ov = 0.0f64;
+            for q in 0..m {
+                let l = touching[q] as usize;
+                let (a, b) = (ii[l] as usize, jj[l] as usize);
+                let d = sep[q];
+                // SAFETY: as above.
+                let (ra, rb, va, vb, wa, wb) = unsafe {
+                    (
+                        *radius.get_unchecked(a),
+                        *radius.get_unchecked(b),
+                        *vel.get_unchecked(a),
+                        *vel.get_unchecked(b),
+                        *omega.get_unchecked(a),
+                        *omega.get_unchecked(b),
+                    )
                 };
-                let dist = r2.sqrt();
+                let dist = d.length_squared().sqrt();
                 let n = d / dist;
                 let t = DVec2::new(-n.y, n.x);
-                let delta = rs - dist;
+                let delta = (ra + rb) - dist;
                 let dv = va - vb;
                 let vn = dv.dot(n);
                 let vt = dv.dot(t) + wa * ra + wb * rb;
-                let c = contact_law(p, delta, vn, vt, shear[l]);
+                let c = contact_law(p, delta, vn, vt, history[q]);
                 force[l] = PairForce { f: -c.fn_n * n + c.ft_n * t, ft: c.ft_n };
                 shear[l] = c.shear_m;
-                count += 1;
                 max_ov = max_ov.max(delta);
             }
-            (count, max_ov)
+            (m as u64, max_ov)
         })
         .reduce(|| (0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
 }
