@@ -184,19 +184,21 @@ impl Simulation {
             if let Some(f) = failed(world) {
                 return Err(f);
             }
-            for _ in 0..n {
-                if let Some(gas) = gas.as_mut() {
-                    gas.run(world);
-                }
-                for _ in 0..*substeps {
-                    substep.run(world);
-                    if let Some(f) = failed(world) {
-                        return Err(f);
+            with_workers_awake(|| {
+                for _ in 0..n {
+                    if let Some(gas) = gas.as_mut() {
+                        gas.run(world);
                     }
+                    for _ in 0..*substeps {
+                        substep.run(world);
+                        if let Some(f) = failed(world) {
+                            return Err(f);
+                        }
+                    }
+                    outer.run(world);
                 }
-                outer.run(world);
-            }
-            Ok(())
+                Ok(())
+            })
         })
     }
 
@@ -327,4 +329,44 @@ pub fn kinetic_energy(s: &GrainStore) -> f64 {
         e += 0.5 * m * s.vel[k].length_squared() + 0.5 * (0.4 * m * r * r) * s.omega[k] * s.omega[k];
     }
     e
+}
+
+/// Runs `f` on this worker while the pool's other workers wait for work
+/// spinning, instead of going to sleep between the parallel phases. A step
+/// of 8000 grains is a few hundred microseconds in five or six parallel
+/// phases; a worker that fell asleep between them took tens of microseconds
+/// to wake, about as long as its share of a phase, and the second thread
+/// gave 1.27x on the agitated bed. The cost: with more than one thread the
+/// workers keep their cores busy for the whole `advance` call, so a run
+/// should get no more threads than there are free cores (the CLI's default
+/// is one).
+fn with_workers_awake<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    let others = rayon::current_num_threads().saturating_sub(1);
+    if others == 0 {
+        return f();
+    }
+    let (stop, started) = (AtomicBool::new(false), AtomicUsize::new(0));
+    rayon::scope(|s| {
+        for _ in 0..others {
+            s.spawn(|_| {
+                started.fetch_add(1, Ordering::AcqRel);
+                while !stop.load(Ordering::Acquire) {
+                    // Takes and runs one pending job of the pool, if there is one.
+                    if rayon::yield_now() != Some(rayon::Yield::Executed) {
+                        std::hint::spin_loop();
+                    }
+                }
+            });
+        }
+        // Until every spinner runs on another worker: one still queued here
+        // could otherwise be picked up by this worker while it waits inside a
+        // join, and spin there until a stop this worker would never reach.
+        while started.load(Ordering::Acquire) < others {
+            std::hint::spin_loop();
+        }
+        let r = f();
+        stop.store(true, Ordering::Release);
+        r
+    })
 }

@@ -58,11 +58,7 @@ pub fn contact_law(p: &DemParams, delta: f64, vn: f64, vt: f64, shear: f64) -> C
     let capped = limit.copysign(trial);
     let capped_shear = -(capped + p.eta_t_n_s_m * vt) * (1.0 / p.k_n_m);
     let slides = trial.abs() > limit;
-    ContactForce {
-        fn_n,
-        ft_n: if slides { capped } else { trial },
-        shear_m: if slides { capped_shear } else { shear },
-    }
+    ContactForce { fn_n, ft_n: if slides { capped } else { trial }, shear_m: if slides { capped_shear } else { shear } }
 }
 
 /// Evaluates every pair of the list: force on i, tangential force, overlap and
@@ -101,7 +97,13 @@ pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (
                     (*pos.get_unchecked(a), *pos.get_unchecked(b), *radius.get_unchecked(a), *radius.get_unchecked(b))
                 };
                 let mut d = pb - pa;
-                d.x -= if d.x > half_w { w } else if d.x < -half_w { -w } else { 0.0 };
+                d.x -= if d.x > half_w {
+                    w
+                } else if d.x < -half_w {
+                    -w
+                } else {
+                    0.0
+                };
                 let rs = ra + rb;
                 // SAFETY: m <= l < PAIR_CHUNK.
                 unsafe {

@@ -27,34 +27,40 @@ pub fn kick_drift_kernel(store: &mut GrainStore, p: &DemParams) -> f64 {
         .map(|(c, ((pos, vel), omega))| {
             let base = c * GRAIN_CHUNK;
             let mut max_d2 = 0.0f64;
+            // Without branches (selects instead): the loop is short and a
+            // mispredicted wrap or reflection cost as much as the update.
+            let (force, torque, inv_inertia) = (&force[base..], &torque[base..], &inv_inertia[base..]);
+            let (radius, pos_at_build, inv_reach2) = (&radius[base..], &pos_at_build[base..], &inv_reach2[base..]);
             for l in 0..pos.len() {
-                let k = base + l;
-                let im = inv_mass[k];
-                if im == 0.0 {
-                    continue;
-                }
-                let mut v = vel[l] + (force[k] * im + g) * half;
-                omega[l] += torque[k] * inv_inertia[k] * half;
+                let im = inv_mass[base + l];
+                let live = im != 0.0; // fixed grains do not move
+                let mut v = vel[l] + (force[l] * im + g) * half;
+                let spin = omega[l] + torque[l] * inv_inertia[l] * half;
                 let mut x = pos[l] + v * dt;
-                if x.x >= w {
-                    x.x -= w;
+                x.x -= if x.x >= w {
+                    w
                 } else if x.x < 0.0 {
-                    x.x += w;
-                }
-                let top = h - radius[k];
-                if x.y > top {
-                    x.y = 2.0 * top - x.y;
-                    v.y = -v.y.abs();
-                }
-                vel[l] = v;
+                    -w
+                } else {
+                    0.0
+                };
+                let top = h - radius[l];
+                let reflect = x.y > top;
+                x.y = if reflect { 2.0 * top - x.y } else { x.y };
+                v.y = if reflect { -v.y.abs() } else { v.y };
+                let x = if live { x } else { pos[l] };
+                vel[l] = if live { v } else { vel[l] };
+                omega[l] = if live { spin } else { omega[l] };
                 pos[l] = x;
-                let mut d = x - pos_at_build[k];
-                if d.x > half_w {
-                    d.x -= w;
+                let mut d = x - pos_at_build[l];
+                d.x -= if d.x > half_w {
+                    w
                 } else if d.x < -half_w {
-                    d.x += w;
-                }
-                max_d2 = max_d2.max(d.length_squared() * inv_reach2[k]);
+                    -w
+                } else {
+                    0.0
+                };
+                max_d2 = max_d2.max(d.length_squared() * inv_reach2[l]);
             }
             max_d2
         })
@@ -81,17 +87,15 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams) -> bool {
         .map(|(c, (vel, omega))| {
             let base = c * GRAIN_CHUNK;
             let mut probe = 0.0f64;
+            let (force, torque, inv_inertia) = (&force[base..], &torque[base..], &inv_inertia[base..]);
             for l in 0..vel.len() {
-                let k = base + l;
-                let im = inv_mass[k];
-                if im == 0.0 {
-                    continue;
-                }
-                let v = vel[l] + (force[k] * im + g) * half;
-                let spin = omega[l] + torque[k] * inv_inertia[k] * half;
+                let im = inv_mass[base + l];
+                let live = im != 0.0; // fixed grains do not move
+                let v = vel[l] + (force[l] * im + g) * half;
+                let spin = omega[l] + torque[l] * inv_inertia[l] * half;
                 probe += (v.x + v.y + spin) * 0.0;
-                vel[l] = v;
-                omega[l] = spin;
+                vel[l] = if live { v } else { vel[l] };
+                omega[l] = if live { spin } else { omega[l] };
             }
             probe.is_nan()
         })

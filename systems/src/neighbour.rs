@@ -80,46 +80,84 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     // Sort by cell, stable (grains keep their order within a cell, and a bed
     // that barely moved is nearly sorted already, which the sort exploits).
     // Only occupied cells are stored, so a tall, mostly empty domain costs nothing.
-    let key_of = |x: DVec2| {
-        let (cx, cy) = grid.cell_of(x);
-        cy as u64 * grid.nx as u64 + cx as u64
+    // Each grain's cell (column, row) is kept beside its key: the pair search
+    // works with rows and columns.
+    let old_cells: Vec<(u32, u32)> = store
+        .pos
+        .iter()
+        .map(|&x| {
+            let (cx, cy) = grid.cell_of(x);
+            (cx as u32, cy as u32)
+        })
+        .collect();
+    let key_of = |(cx, cy): (u32, u32)| cy as u64 * grid.nx as u64 + cx as u64;
+    // Stable by construction: the grain's index is the low half of what is
+    // sorted, so ties keep their order. (The parallel merge sort of indices by
+    // key this replaces was slower on two threads than on one.)
+    let perm: Vec<u32> = if ((grid.nx * grid.ny) as u64) < 1 << 32 {
+        let mut sorted: Vec<u64> = old_cells.iter().enumerate().map(|(k, &c)| key_of(c) << 32 | k as u64).collect();
+        sorted.sort_unstable();
+        sorted.iter().map(|&s| s as u32).collect()
+    } else {
+        // More cells than a u32 counts (a domain of kilometres): the plain stable sort.
+        let mut perm: Vec<u32> = (0..n as u32).collect();
+        perm.sort_by_key(|&k| key_of(old_cells[k as usize]));
+        perm
     };
-    let old_keys: Vec<u64> = store.pos.iter().map(|&x| key_of(x)).collect();
-    let mut perm: Vec<u32> = (0..n as u32).collect();
-    perm.par_sort_by_key(|&k| old_keys[k as usize]); // stable, as the serial sort
-    let keys: Vec<u64> = perm.iter().map(|&o| old_keys[o as usize]).collect();
+    let cells: Vec<(u32, u32)> = perm.iter().map(|&o| old_cells[o as usize]).collect();
+    let keys: Vec<u64> = cells.iter().map(|&c| key_of(c)).collect();
     // Occupied cells: their keys and where their grains start.
     let mut occ_key: Vec<u64> = Vec::new();
     let mut occ_start: Vec<u32> = Vec::new();
+    // Where each row's occupied cells sit in `occ_key`: a full row (the bed) is
+    // indexed directly, a sparse one (the air) by a short binary search.
+    let mut row_occ = vec![(0u32, 0u32); grid.ny];
     for (k, &key) in keys.iter().enumerate() {
         if occ_key.last() != Some(&key) {
+            let r = &mut row_occ[cells[k].1 as usize];
+            let o = occ_key.len() as u32;
+            if r.1 == r.0 {
+                r.0 = o;
+            }
+            r.1 = o + 1;
             occ_key.push(key);
             occ_start.push(k as u32);
         }
     }
     occ_start.push(n as u32);
-    // Where each row's occupied cells sit in `occ_key`: a full row (the bed) is
-    // indexed directly, a sparse one (the air) by a short binary search.
-    let mut row_occ = vec![(0u32, 0u32); grid.ny];
-    for (o, &key) in occ_key.iter().enumerate() {
-        let r = &mut row_occ[(key / grid.nx as u64) as usize];
-        if r.1 == r.0 {
-            r.0 = o as u32;
-        }
-        r.1 = o as u32 + 1;
-    }
     // Occupied-cell index of the first cell of row `cy` at column >= x (or the row's end).
+    // Rows with at least a quarter of their cells occupied (the bed, where
+    // about one cell in three is empty) get a table column -> occupied-cell
+    // index; a binary search there was most of the build's time (a handful of
+    // mispredicted branches per lookup, four lookups per grain).
+    let mut dense_base = vec![u32::MAX; grid.ny];
+    let mut dense: Vec<u32> = Vec::new();
+    for (cy, &(lo, hi)) in row_occ.iter().enumerate() {
+        if 4 * (hi - lo) as usize >= grid.nx {
+            dense_base[cy] = dense.len() as u32;
+            let row0 = (cy * grid.nx) as u64;
+            let mut o = lo;
+            for x in 0..=grid.nx as u64 {
+                while o < hi && occ_key[o as usize] < row0 + x {
+                    o += 1;
+                }
+                dense.push(o);
+            }
+        }
+    }
     let occ_at = |cy: usize, x: usize| -> usize {
-        let (lo, hi) = (row_occ[cy].0 as usize, row_occ[cy].1 as usize);
-        if hi - lo == grid.nx {
-            lo + x
+        let base = dense_base[cy];
+        if base != u32::MAX {
+            dense[base as usize + x] as usize
         } else {
+            let (lo, hi) = (row_occ[cy].0 as usize, row_occ[cy].1 as usize);
             let key = (cy * grid.nx + x) as u64;
             lo + occ_key[lo..hi].partition_point(|&k| k < key)
         }
     };
-    let range_of = |key: u64| -> (usize, usize) {
-        let (cy, cx) = ((key / grid.nx as u64) as usize, (key % grid.nx as u64) as usize);
+    // Grains of the cell in row `cy`, column `cx` (empty if it has none).
+    let range_of = |cy: usize, cx: usize| -> (usize, usize) {
+        let key = (cy * grid.nx + cx) as u64;
         let o = occ_at(cy, cx);
         if o < occ_key.len() && occ_key[o] == key { (occ_start[o] as usize, occ_start[o + 1] as usize) } else { (0, 0) }
     };
@@ -194,9 +232,8 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
         occ_of[a] = occ_of[a - 1] + (keys[a] != keys[a - 1]) as u32;
     }
     // The pairs (a, b) listed for grain a, in a fixed order.
-    let pairs_of = |a: usize, is: &mut Vec<u32>, js: &mut Vec<u32>| {
-        let key = keys[a];
-        let (cx, cy) = ((key % grid.nx as u64) as usize, (key / grid.nx as u64) as usize);
+    let pairs_of = |a: usize, js: &mut Vec<u32>| {
+        let (cx, cy) = (cells[a].0 as usize, cells[a].1 as usize);
         let (pa, ra, sa) = (pos[a], radius[a], reach[a]);
         let mut consider = |b: usize| {
             let mut d = pos[b] - pa;
@@ -206,22 +243,28 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
                 d.x += p.width_m;
             }
             let cut = ra + radius[b] + sa + reach[b];
-            if d.length_squared() < cut * cut {
-                is.push(a as u32);
-                js.push(b as u32);
+            // Branch-free: the candidate is written and kept only if listed
+            // (about half are, in no pattern a branch predictor can learn).
+            if js.len() == js.capacity() {
+                js.reserve(256);
+            }
+            let len = js.len();
+            // SAFETY: len < capacity (just ensured), and u32 needs no drop.
+            unsafe {
+                js.as_mut_ptr().add(len).write(b as u32);
+                js.set_len(len + (d.length_squared() < cut * cut) as usize);
             }
         };
         if !fast[a] {
             // Slow-slow pairs through the forward half-stencil (own cell after
             // us, east, and the three above); a fast partner finds us.
-            let east = (cx + 1) % grid.nx;
-            let west = (cx + grid.nx - 1) % grid.nx;
-            let row = |y: usize, x: usize| y as u64 * grid.nx as u64 + x as u64;
-            let mut stencil = [range_of(row(cy, east)), (0, 0), (0, 0), (0, 0)];
+            let east = if cx + 1 == grid.nx { 0 } else { cx + 1 };
+            let west = if cx == 0 { grid.nx - 1 } else { cx - 1 };
+            let mut stencil = [range_of(cy, east), (0, 0), (0, 0), (0, 0)];
             if cy + 1 < grid.ny {
-                stencil[1] = range_of(row(cy + 1, west));
-                stencil[2] = range_of(row(cy + 1, cx));
-                stencil[3] = range_of(row(cy + 1, east));
+                stencil[1] = range_of(cy + 1, west);
+                stencil[2] = range_of(cy + 1, cx);
+                stencil[3] = range_of(cy + 1, east);
             }
             for b in (a + 1)..occ_start[occ_of[a] as usize + 1] as usize {
                 if !fast[b] {
@@ -261,14 +304,22 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
         }
     };
     // Chunks of grains in parallel, joined in grain order: the same list for any thread count.
+    // (The second grains are collected first, branch-free; the first is the grain itself.)
     let chunks: Vec<(Vec<u32>, Vec<u32>, Vec<u32>)> = (0..n.div_ceil(BUILD_CHUNK))
         .into_par_iter()
         .map(|c| {
-            let (mut is, mut js) = (Vec::new(), Vec::new());
+            let mut js = Vec::new();
             let mut ends = Vec::with_capacity(BUILD_CHUNK);
-            for a in c * BUILD_CHUNK..((c + 1) * BUILD_CHUNK).min(n) {
-                pairs_of(a, &mut is, &mut js);
-                ends.push(is.len() as u32);
+            let grains = c * BUILD_CHUNK..((c + 1) * BUILD_CHUNK).min(n);
+            for a in grains.clone() {
+                pairs_of(a, &mut js);
+                ends.push(js.len() as u32);
+            }
+            let mut is = Vec::with_capacity(js.len());
+            let mut start = 0;
+            for (a, &end) in grains.zip(&ends) {
+                is.extend(std::iter::repeat_n(a as u32, (end - start) as usize));
+                start = end;
             }
             (is, js, ends)
         })
@@ -277,7 +328,7 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     new.i.reserve(total);
     new.j.reserve(total);
     for (is, js, ends) in chunks {
-        let base = new.i.len() as u32;
+        let base = new.j.len() as u32;
         new.first.extend(ends.iter().map(|e| base + e));
         new.i.extend_from_slice(&is);
         new.j.extend_from_slice(&js);
@@ -288,38 +339,45 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     // pair's orientation flips: n, t and the relative velocity all flip, so the
     // displacement along t is the same number.
     let np = new.i.len();
-    new.shear = if old.shear.is_empty() {
-        vec![0.0; np]
-    } else {
-        (0..np)
-            .into_par_iter()
-            .map(|q| {
-                let (oa, ob) = (perm[new.i[q] as usize] as usize, perm[new.j[q] as usize] as usize);
-                let find = |from: usize, to: usize| {
-                    (old.first[from] as usize..old.first[from + 1] as usize)
-                        .find(|&r| old.j[r] as usize == to)
-                        .map(|r| old.shear[r])
-                };
-                find(oa, ob).or_else(|| find(ob, oa)).unwrap_or(0.0)
-            })
-            .collect()
-    };
+    let (ni, nj) = (&new.i, &new.j);
+    // The history (parallel) and the CSR by second grain (serial) side by side.
+    let (shear, (second, second_pairs)) = rayon::join(
+        || {
+            if old.shear.is_empty() {
+                return vec![0.0; np];
+            }
+            (0..np)
+                .into_par_iter()
+                .map(|q| {
+                    let (oa, ob) = (perm[ni[q] as usize] as usize, perm[nj[q] as usize] as usize);
+                    let find = |from: usize, to: usize| {
+                        (old.first[from] as usize..old.first[from + 1] as usize)
+                            .find(|&r| old.j[r] as usize == to)
+                            .map(|r| old.shear[r])
+                    };
+                    find(oa, ob).or_else(|| find(ob, oa)).unwrap_or(0.0)
+                })
+                .collect()
+        },
+        || {
+            let mut second = vec![0u32; n + 1];
+            for &b in nj {
+                second[b as usize + 1] += 1;
+            }
+            for k in 0..n {
+                second[k + 1] += second[k];
+            }
+            let mut fill = second.clone();
+            let mut second_pairs = vec![0u32; np];
+            for (q, &b) in nj.iter().enumerate() {
+                second_pairs[fill[b as usize] as usize] = q as u32;
+                fill[b as usize] += 1;
+            }
+            (second, second_pairs)
+        },
+    );
+    (new.shear, new.second, new.second_pairs) = (shear, second, second_pairs);
     new.force = vec![PairForce::default(); np];
-
-    // CSR by second grain.
-    new.second = vec![0u32; n + 1];
-    for &b in &new.j {
-        new.second[b as usize + 1] += 1;
-    }
-    for k in 0..n {
-        new.second[k + 1] += new.second[k];
-    }
-    let mut fill = new.second.clone();
-    new.second_pairs = vec![0u32; np];
-    for (q, &b) in new.j.iter().enumerate() {
-        new.second_pairs[fill[b as usize] as usize] = q as u32;
-        fill[b as usize] += 1;
-    }
     *pairs = new;
 }
 
