@@ -183,25 +183,36 @@ pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
 /// touching grain fixed from then on. Returns (wall contacts, largest overlap [m]).
 pub fn wall_kernel(store: &mut GrainStore, p: &DemParams) -> (u64, f64) {
     let GrainStore { pos, vel, omega, radius, force, torque, wall_shear, .. } = store;
-    let mut count = 0u64;
-    let mut max_ov = 0.0f64;
-    for k in 0..pos.len() {
-        let delta = radius[k] - pos[k].y;
-        if delta <= 0.0 {
-            wall_shear[k] = 0.0;
-            continue;
-        }
-        // n = (0, -1), t = (1, 0); the wall is at rest with R_wall = 0.
-        let vn = -vel[k].y;
-        let vt = vel[k].x + omega[k] * radius[k];
-        let c = contact_law(p, delta, vn, vt, wall_shear[k]);
-        wall_shear[k] = c.shear_m;
-        force[k] += DVec2::new(c.ft_n, c.fn_n);
-        torque[k] += radius[k] * c.ft_n;
-        count += 1;
-        max_ov = max_ov.max(delta);
-    }
-    (count, max_ov)
+    // In parallel over grains (each writes its own slots): serial, this pass
+    // was a tenth of a two-thread step on the agitated bed.
+    force
+        .par_chunks_mut(GRAIN_CHUNK)
+        .zip(torque.par_chunks_mut(GRAIN_CHUNK))
+        .zip(wall_shear.par_chunks_mut(GRAIN_CHUNK))
+        .enumerate()
+        .map(|(c, ((force, torque), wall_shear))| {
+            let base = c * GRAIN_CHUNK;
+            let (pos, vel, omega, radius) = (&pos[base..], &vel[base..], &omega[base..], &radius[base..]);
+            let (mut count, mut max_ov) = (0u64, 0.0f64);
+            for k in 0..force.len() {
+                let delta = radius[k] - pos[k].y;
+                if delta <= 0.0 {
+                    wall_shear[k] = 0.0;
+                    continue;
+                }
+                // n = (0, -1), t = (1, 0); the wall is at rest with R_wall = 0.
+                let vn = -vel[k].y;
+                let vt = vel[k].x + omega[k] * radius[k];
+                let c = contact_law(p, delta, vn, vt, wall_shear[k]);
+                wall_shear[k] = c.shear_m;
+                force[k] += DVec2::new(c.ft_n, c.fn_n);
+                torque[k] += radius[k] * c.ft_n;
+                count += 1;
+                max_ov = max_ov.max(delta);
+            }
+            (count, max_ov)
+        })
+        .reduce(|| (0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
 }
 
 /// System: pair contacts.

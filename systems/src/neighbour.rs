@@ -14,7 +14,9 @@
 //! "rebuild at half the skin"; the per-grain reach keeps saltating grains at
 //! 10 m/s (a skin crossed in two steps) from forcing a rebuild every step.
 //! Slow grains pair through the forward half-stencil of cells sized for them;
-//! fast grains search every cell within their reach.
+//! a fast grain searches the cells within its radius plus the largest radius
+//! plus twice its reach, for the slow grains and for the fast ones that reach
+//! less far (each fast pair is listed by its faster grain).
 
 use bevy_ecs::prelude::*;
 use glam::DVec2;
@@ -210,7 +212,6 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     *inv_reach2 = reach.iter().map(|s| 1.0 / (s * s)).collect();
     pos_at_build.clone_from(pos);
     let fast: Vec<bool> = reach.iter().map(|&s| s > s0).collect();
-    let s_fast = reach.iter().copied().fold(s0, f64::max);
     // Grains of the occupied cells of row `cy` with columns in `x0..=x1` (no wrap).
     let row_span = |cy: usize, x0: usize, x1: usize| -> (usize, usize) {
         let (lo, hi) = (occ_at(cy, x0), if x1 + 1 < grid.nx { occ_at(cy, x1 + 1) } else { row_occ[cy].1 as usize });
@@ -279,8 +280,12 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
                 }
             }
         } else {
-            // Every slow grain within reach, and the fast ones after us (each fast pair once).
-            let range = ra + r_max + sa + s_fast;
+            // Every slow grain within reach, and the fast ones that reach less
+            // far than we do (equal reach: the later ones), so each fast pair
+            // is listed once, by its faster grain. So the search needs only our
+            // own reach twice, not the fastest grain's (which had every fast
+            // grain search as far as the fastest one).
+            let range = ra + r_max + 2.0 * sa;
             let (ncx, ncy) = ((range / grid.cell_w).ceil() as usize, (range / grid.cell_h).ceil() as usize);
             for y in cy.saturating_sub(ncy)..(cy + ncy + 1).min(grid.ny) {
                 // The columns within reach, split in two where they wrap around the seam.
@@ -295,7 +300,7 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
                 };
                 for &(lo, hi) in &spans {
                     for b in lo..hi {
-                        if b != a && (!fast[b] || b > a) {
+                        if b != a && (!fast[b] || reach[b] < sa || (reach[b] == sa && b > a)) {
                             consider(b);
                         }
                     }
