@@ -365,8 +365,41 @@ fn with_workers_awake<R: Send>(f: impl FnOnce() -> R + Send) -> R {
         while started.load(Ordering::Acquire) < others {
             std::hint::spin_loop();
         }
-        let r = f();
-        stop.store(true, Ordering::Release);
-        r
+        // Stopped on the way out, also when `f` panics: the scope waits for
+        // its spinners before it passes the panic on, and would wait forever.
+        struct StopOnDrop<'a>(&'a AtomicBool);
+        impl Drop for StopOnDrop<'_> {
+            fn drop(&mut self) {
+                self.0.store(true, Ordering::Release);
+            }
+        }
+        let _stop = StopOnDrop(&stop);
+        f()
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rayon::prelude::*;
+
+    /// With the workers spinning, parallel work still runs, and a panic in
+    /// the steps reaches the caller instead of leaving the scope waiting on
+    /// its spinners (run on a thread of its own, so that a hang fails).
+    #[test]
+    fn spinning_workers_run_the_work_and_let_a_panic_through() {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+            let sum: u64 = pool.install(|| with_workers_awake(|| (0..100_000u64).into_par_iter().sum()));
+            let panicked = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                pool.install(|| with_workers_awake(|| -> u64 { panic!("a system failed") }))
+            }))
+            .is_err();
+            tx.send((sum, panicked)).unwrap();
+        });
+        let (sum, panicked) = rx.recv_timeout(std::time::Duration::from_secs(60)).expect("no hang");
+        assert_eq!(sum, 99_999 * 100_000 / 2);
+        assert!(panicked);
+    }
 }

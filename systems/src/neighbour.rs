@@ -111,8 +111,7 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     // Occupied cells: their keys and where their grains start.
     let mut occ_key: Vec<u64> = Vec::new();
     let mut occ_start: Vec<u32> = Vec::new();
-    // Where each row's occupied cells sit in `occ_key`: a full row (the bed) is
-    // indexed directly, a sparse one (the air) by a short binary search.
+    // Where each row's occupied cells sit in `occ_key`.
     let mut row_occ = vec![(0u32, 0u32); grid.ny];
     for (k, &key) in keys.iter().enumerate() {
         if occ_key.last() != Some(&key) {
@@ -127,11 +126,12 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
         }
     }
     occ_start.push(n as u32);
-    // Occupied-cell index of the first cell of row `cy` at column >= x (or the row's end).
-    // Rows with at least a quarter of their cells occupied (the bed, where
-    // about one cell in three is empty) get a table column -> occupied-cell
-    // index; a binary search there was most of the build's time (a handful of
-    // mispredicted branches per lookup, four lookups per grain).
+    // Occupied-cell index of the first cell of row `cy` at column >= x (or the
+    // row's end). Rows with at least a quarter of their cells occupied (the
+    // bed, where about one cell in three is empty) get a table column ->
+    // occupied-cell index; a binary search there (a handful of mispredicted
+    // branches per lookup, four lookups per grain) was a quarter of the build
+    // on the agitated bed. Sparser rows (the air) keep the binary search.
     let mut dense_base = vec![u32::MAX; grid.ny];
     let mut dense: Vec<u32> = Vec::new();
     for (cy, &(lo, hi)) in row_occ.iter().enumerate() {
@@ -245,7 +245,7 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
             }
             let cut = ra + radius[b] + sa + reach[b];
             // Branch-free: the candidate is written and kept only if listed
-            // (about half are, in no pattern a branch predictor can learn).
+            // (two in five on the agitated bed, in no pattern a branch predictor can learn).
             if js.len() == js.capacity() {
                 js.reserve(256);
             }
