@@ -352,9 +352,12 @@ fn with_workers_awake<R: Send>(f: impl FnOnce() -> R + Send) -> R {
             s.spawn(|_| {
                 started.fetch_add(1, Ordering::AcqRel);
                 while !stop.load(Ordering::Acquire) {
-                    // Takes and runs one pending job of the pool, if there is one.
+                    // Takes and runs one pending job of the pool, if there is one;
+                    // if not, hands the core to any other runnable thread (a no-op
+                    // on an idle core, but on a busy machine a spinner that kept
+                    // its core would slow the thread doing the work).
                     if rayon::yield_now() != Some(rayon::Yield::Executed) {
-                        std::hint::spin_loop();
+                        std::thread::yield_now();
                     }
                 }
             });
