@@ -337,9 +337,9 @@ pub fn kinetic_energy(s: &GrainStore) -> f64 {
 /// phases; a worker that fell asleep between them took tens of microseconds
 /// to wake, about as long as its share of a phase, and the second thread
 /// gave 1.27x on the agitated bed. The cost: with more than one thread the
-/// workers keep their cores busy for the whole `advance` call, so a run
-/// should get no more threads than there are free cores (the CLI's default
-/// is one).
+/// workers keep their cores busy for the whole `advance` call (yielding them
+/// to any other runnable thread), so a run gains most when it gets no more
+/// threads than there are free cores (the CLI's default is one).
 fn with_workers_awake<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
     let others = rayon::current_num_threads().saturating_sub(1);
