@@ -68,7 +68,7 @@ pub fn contact_law(p: &DemParams, delta: f64, vn: f64, vt: f64, shear: f64) -> C
 /// history. Each pair writes only its own slots, so the result does not depend
 /// on how rayon splits the work. Returns (contacts, largest overlap [m]).
 pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (u64, f64) {
-    let (w, half_w) = (p.width_m, 0.5 * p.width_m);
+    let w = p.width_m;
     let GrainStore { pos, vel, omega, radius, .. } = store;
     let PairList { i, j, shear, force, .. } = pairs;
     let n = pos.len();
@@ -99,13 +99,7 @@ pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (
                     (*pos.get_unchecked(a), *pos.get_unchecked(b), *radius.get_unchecked(a), *radius.get_unchecked(b))
                 };
                 let mut d = pb - pa;
-                d.x -= if d.x > half_w {
-                    w
-                } else if d.x < -half_w {
-                    -w
-                } else {
-                    0.0
-                };
+                d.x = crate::min_image_x(d.x, w);
                 let rs = ra + rb;
                 // SAFETY: m <= l < PAIR_CHUNK.
                 unsafe {
@@ -186,7 +180,7 @@ pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
 pub fn wall_kernel(store: &mut GrainStore, p: &DemParams) -> (u64, f64) {
     let GrainStore { pos, vel, omega, radius, force, torque, wall_shear, .. } = store;
     // In parallel over grains (each writes its own slots): serial, this pass
-    // was a tenth of a two-thread step on the agitated bed.
+    // was 5% of a two-thread step on the agitated bed.
     force
         .par_chunks_mut(GRAIN_CHUNK)
         .zip(torque.par_chunks_mut(GRAIN_CHUNK))

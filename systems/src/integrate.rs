@@ -17,7 +17,6 @@ pub const GRAIN_CHUNK: usize = 512;
 pub fn kick_drift_kernel(store: &mut GrainStore, p: &DemParams) -> f64 {
     let half = 0.5 * p.dt_s;
     let (w, h, dt, g) = (p.width_m, p.height_m, p.dt_s, p.gravity_m_s2);
-    let half_w = 0.5 * w;
     let GrainStore { pos, vel, omega, radius, inv_mass, inv_inertia, force, torque, pos_at_build, inv_reach2, .. } =
         store;
     pos.par_chunks_mut(GRAIN_CHUNK)
@@ -53,13 +52,7 @@ pub fn kick_drift_kernel(store: &mut GrainStore, p: &DemParams) -> f64 {
                 omega[l] = if live { spin } else { omega[l] };
                 pos[l] = x;
                 let mut d = x - pos_at_build[l];
-                d.x -= if d.x > half_w {
-                    w
-                } else if d.x < -half_w {
-                    -w
-                } else {
-                    0.0
-                };
+                d.x = crate::min_image_x(d.x, w);
                 max_d2 = max_d2.max(d.length_squared() * inv_reach2[l]);
             }
             max_d2

@@ -26,3 +26,30 @@ pub mod schedule;
 pub mod writeback;
 
 pub use schedule::*;
+
+/// The x separation `dx` [m] brought to its minimum image in a domain
+/// periodic with width `w` [m] (for |dx| < 1.5 w, which holds for grains
+/// wrapped into [0, w)). A select, not a branch: the kernels that use it are
+/// short loops where a mispredicted wrap cost as much as the work.
+#[inline(always)]
+pub fn min_image_x(dx: f64, w: f64) -> f64 {
+    dx - if dx > 0.5 * w {
+        w
+    } else if dx < -0.5 * w {
+        -w
+    } else {
+        0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn min_image_takes_the_nearer_copy_across_the_seam() {
+        let w = 0.01;
+        assert_eq!(super::min_image_x(0.009, w), 0.009 - w); // east neighbour seen west
+        assert_eq!(super::min_image_x(-0.009, w), -0.009 + w);
+        assert_eq!(super::min_image_x(0.004, w), 0.004); // within half a width: unchanged
+        assert_eq!(super::min_image_x(-0.004, w), -0.004);
+    }
+}

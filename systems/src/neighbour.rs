@@ -223,7 +223,6 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
 
     // Pairs: own cell (later grains only) and the forward half of the 8 neighbours.
     let old = std::mem::take(pairs);
-    let half_w = 0.5 * p.width_m;
     let mut new = PairList { builds: old.builds + 1, ..Default::default() };
     new.first.reserve(n + 1);
     new.first.push(0);
@@ -238,11 +237,7 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
         let (pa, ra, sa) = (pos[a], radius[a], reach[a]);
         let mut consider = |b: usize| {
             let mut d = pos[b] - pa;
-            if d.x > half_w {
-                d.x -= p.width_m;
-            } else if d.x < -half_w {
-                d.x += p.width_m;
-            }
+            d.x = crate::min_image_x(d.x, p.width_m);
             let cut = ra + radius[b] + sa + reach[b];
             // Branch-free: the candidate is written and kept only if listed
             // (two in five on the agitated bed, in no pattern a branch predictor can learn).
