@@ -19,6 +19,7 @@
 //! Eqs. (1)-(2), (11)-(12).
 
 use bevy_ecs::prelude::*;
+use rayon::prelude::*;
 use saltecs_components::*;
 
 pub const C_MU: f64 = 0.09;
@@ -34,6 +35,7 @@ pub fn implied_kappa() -> f64 {
 }
 
 /// Five-point coefficients of one scalar equation, `a_p x_P = sum a_nb x_nb + b`.
+#[derive(Default)]
 struct Coefs {
     ap: Vec<f64>,
     ae: Vec<f64>,
@@ -41,6 +43,16 @@ struct Coefs {
     an: Vec<f64>,
     as_: Vec<f64>,
     b: Vec<f64>,
+}
+
+/// One grid row of a [`Coefs`], for the loops that fill the rows in parallel.
+struct CoefRow<'a> {
+    ap: &'a mut [f64],
+    ae: &'a mut [f64],
+    aw: &'a mut [f64],
+    an: &'a mut [f64],
+    as_: &'a mut [f64],
+    b: &'a mut [f64],
 }
 
 impl Coefs {
@@ -54,6 +66,24 @@ impl Coefs {
             b: vec![0.0; n],
         }
     }
+
+    /// The rows of the grid (`nx` cells each), to be filled in parallel.
+    fn rows(&mut self, nx: usize) -> impl IndexedParallelIterator<Item = CoefRow<'_>> {
+        let Coefs { ap, ae, aw, an, as_, b } = self;
+        ap.par_chunks_mut(nx)
+            .zip(ae.par_chunks_mut(nx))
+            .zip(aw.par_chunks_mut(nx))
+            .zip(an.par_chunks_mut(nx))
+            .zip(as_.par_chunks_mut(nx))
+            .zip(b.par_chunks_mut(nx))
+            .map(|(((((ap, ae), aw), an), as_), b)| CoefRow { ap, ae, aw, an, as_, b })
+    }
+}
+
+/// Rows per task of the loops over grid rows: a few tasks per thread, so that
+/// the two halves of a two-thread pool balance without a task per row.
+fn rows_per_task(ny: usize) -> usize {
+    ny.div_ceil(4 * rayon::current_num_threads()).max(1)
 }
 
 /// Many tridiagonal systems solved side by side: `lanes` independent lines of
@@ -65,34 +95,73 @@ impl Coefs {
 /// inner loop runs over the lanes with unit stride, so the CPU works on many
 /// lines at once (SIMD) and the divisions of the factorisation pipeline.
 /// [`LineSet`] gathers a set of the grid's rows or columns into this layout.
-/// One factorisation serves every sweep of an equation.
+/// One factorisation serves every sweep of an equation; the arrays are kept
+/// and refilled for the next equation.
 struct Lines {
     lanes: usize,
     len: usize,
-    /// Sub-diagonal `a_k` (coefficient of `x_{k-1}`), 0 in the first row.
+    periodic: bool,
+    /// The matrix `a_k x_{k-1} + b_k x_k + c_k x_{k+1}` as gathered;
+    /// [`Lines::factorise`] overwrites it (`a` stays the sub-diagonal).
     a: Vec<f64>,
+    b: Vec<f64>,
+    c: Vec<f64>,
     /// Thomas factors: `c_k / m_k` and `1 / m_k`.
     cp: Vec<f64>,
     inv_m: Vec<f64>,
     /// Periodic lines of three or more unknowns: Sherman-Morrison on the
-    /// non-periodic factorisation (`gamma = -b_0`).
-    periodic: Option<Periodic>,
-}
-
-struct Periodic {
-    /// `T^-1 u` with `u = (gamma, 0, ..., 0, c_{len-1})`, per lane.
+    /// non-periodic factorisation (`gamma = -b_0`). `z = T^-1 u` with
+    /// `u = (gamma, 0, ..., 0, c_{len-1})`, per lane; `fact` is each solve's
+    /// multiple of `z`. Empty otherwise.
     z: Vec<f64>,
     a0_over_gamma: Vec<f64>,
     inv_denom: Vec<f64>,
+    fact: Vec<f64>,
 }
 
 impl Lines {
+    /// Room for `lanes` lines of `len` unknowns, to be filled and factorised.
+    fn with_size(lanes: usize, len: usize, periodic: bool) -> Lines {
+        let m = lanes * len;
+        let sm = if periodic && len >= 3 { lanes } else { 0 };
+        Lines {
+            lanes,
+            len,
+            periodic,
+            a: vec![0.0; m],
+            b: vec![0.0; m],
+            c: vec![0.0; m],
+            cp: vec![0.0; m],
+            inv_m: vec![0.0; m],
+            z: vec![0.0; sm * len],
+            a0_over_gamma: vec![0.0; sm],
+            inv_denom: vec![0.0; sm],
+            fact: vec![0.0; sm],
+        }
+    }
+
     /// Factorises the lines `a_k x_{k-1} + b_k x_k + c_k x_{k+1} = r_k` (arrays in
     /// the position-major layout). Non-periodic lines ignore `a_0` and `c_{len-1}`.
-    fn new(lanes: usize, len: usize, periodic: bool, mut a: Vec<f64>, mut b: Vec<f64>, mut c: Vec<f64>) -> Lines {
+    #[cfg(test)]
+    fn new(lanes: usize, len: usize, periodic: bool, a: Vec<f64>, b: Vec<f64>, c: Vec<f64>) -> Lines {
+        let mut lines = Lines::with_size(lanes, len, periodic);
+        (lines.a, lines.b, lines.c) = (a, b, c);
+        lines.factorise();
+        lines
+    }
+
+    fn sherman_morrison(&self) -> bool {
+        self.periodic && self.len >= 3
+    }
+
+    /// Factorises the matrix in `a`, `b`, `c` in place.
+    fn factorise(&mut self) {
+        let (lanes, len) = (self.lanes, self.len);
         let last = (len - 1) * lanes;
-        let mut sm = None;
-        if periodic && len < 3 {
+        let sm = self.sherman_morrison();
+        // Slices: indexed through `self`, the loops reloaded every pointer.
+        let (a, b, c) = (&mut self.a[..], &mut self.b[..], &mut self.c[..]);
+        if self.periodic && len < 3 {
             // One or two unknowns: the periodic neighbours are the line itself
             // or its other unknown, so the line folds into a plain one.
             for l in 0..lanes {
@@ -104,21 +173,20 @@ impl Lines {
                     a[lanes + l] = a1;
                 }
             }
-        } else if periodic {
-            let (mut z, mut a0g) = (vec![0.0; lanes * len], vec![0.0; lanes]);
+        } else if sm {
+            self.z.fill(0.0);
             for l in 0..lanes {
                 let gamma = -b[l];
-                a0g[l] = a[l] / gamma;
+                self.a0_over_gamma[l] = a[l] / gamma;
                 b[l] -= gamma;
                 b[last + l] -= a[l] * c[last + l] / gamma;
-                z[l] = gamma;
-                z[last + l] = c[last + l];
+                self.z[l] = gamma;
+                self.z[last + l] = c[last + l];
             }
-            sm = Some((z, a0g));
         }
         a[..lanes].iter_mut().for_each(|v| *v = 0.0);
         c[last..].iter_mut().for_each(|v| *v = 0.0);
-        let (mut cp, mut inv_m) = (vec![0.0; lanes * len], vec![0.0; lanes * len]);
+        let (cp, inv_m) = (&mut self.cp[..], &mut self.inv_m[..]);
         for l in 0..lanes {
             inv_m[l] = 1.0 / b[l];
             cp[l] = c[l] * inv_m[l];
@@ -130,13 +198,14 @@ impl Lines {
                 cp[q] = c[q] * inv_m[q];
             }
         }
-        let mut lines = Lines { lanes, len, a, cp, inv_m, periodic: None };
-        if let Some((mut z, a0g)) = sm {
-            lines.solve_plain(&mut z);
-            let inv_denom = (0..lanes).map(|l| 1.0 / (1.0 + z[l] + a0g[l] * z[last + l])).collect();
-            lines.periodic = Some(Periodic { z, a0_over_gamma: a0g, inv_denom });
+        if sm {
+            let mut z = std::mem::take(&mut self.z);
+            self.solve_plain(&mut z);
+            for l in 0..lanes {
+                self.inv_denom[l] = 1.0 / (1.0 + z[l] + self.a0_over_gamma[l] * z[last + l]);
+            }
+            self.z = z;
         }
-        lines
     }
 
     /// Forward elimination and back substitution of the non-periodic part.
@@ -161,14 +230,16 @@ impl Lines {
     }
 
     /// Solves every line for the right-hand sides in `r`, in place.
-    fn solve(&self, r: &mut [f64]) {
+    fn solve(&mut self, r: &mut [f64]) {
         self.solve_plain(r);
-        if let Some(p) = &self.periodic {
+        if self.sherman_morrison() {
             let m = self.lanes;
             let last = (self.len - 1) * m;
-            let fact: Vec<f64> = (0..m).map(|l| (r[l] + p.a0_over_gamma[l] * r[last + l]) * p.inv_denom[l]).collect();
-            for (rk, zk) in r.chunks_exact_mut(m).zip(p.z.chunks_exact(m)) {
-                for ((x, z), f) in rk.iter_mut().zip(zk).zip(&fact) {
+            for l in 0..m {
+                self.fact[l] = (r[l] + self.a0_over_gamma[l] * r[last + l]) * self.inv_denom[l];
+            }
+            for (rk, zk) in r.chunks_exact_mut(m).zip(self.z.chunks_exact(m)) {
+                for ((x, z), f) in rk.iter_mut().zip(zk).zip(&self.fact) {
                     *x -= f * z;
                 }
             }
@@ -181,11 +252,16 @@ impl Lines {
 /// unknown, its equation's right-hand side and its two couplings across the
 /// lines ([`Across`]), gathered once per equation so that a sweep's inner loop
 /// has no branches; the pressure preconditioner drops those couplings and
-/// does not gather them.
+/// does not gather them. The cells and neighbours are fixed; the coefficients
+/// are gathered anew for each equation ([`LineSet::fill`]).
 struct LineSet {
     lines: Lines,
+    /// Lines along x (rows, periodic) rather than along y (columns, closed).
+    rows: bool,
     cells: Vec<u32>,
     across: Option<Across>,
+    /// Right-hand sides, then solutions, of one solve.
+    t: Vec<f64>,
 }
 
 /// `b + c1 x[n1] + c2 x[n2]` per unknown of a [`LineSet`] (coefficient 0 and
@@ -198,98 +274,93 @@ struct Across {
     n2: Vec<u32>,
 }
 
-/// Which lines of the grid a [`LineSet`] holds.
-#[derive(Clone, Copy)]
-enum Along {
-    /// Rows (x lines, periodic) `j` with `j % 2 == parity`, or all rows.
-    Rows(Option<usize>),
-    /// Columns (y lines, closed at bottom and top) `i` with `i % 2 == parity`.
-    Columns(usize),
-}
-
 impl LineSet {
-    /// The lines of `along` with their couplings across, for [`LineSet::relax`].
-    fn for_relaxation(c: &Coefs, nx: usize, ny: usize, along: Along) -> Option<LineSet> {
-        LineSet::new(c, nx, ny, along, true)
-    }
-
-    /// The lines of `along` alone, for [`LineSet::precondition`].
-    fn for_preconditioning(c: &Coefs, nx: usize, ny: usize, along: Along) -> Option<LineSet> {
-        LineSet::new(c, nx, ny, along, false)
-    }
-
-    fn new(c: &Coefs, nx: usize, ny: usize, along: Along, couplings: bool) -> Option<LineSet> {
-        let (lanes_at, len, periodic): (Vec<usize>, usize, bool) = match along {
-            Along::Rows(par) => ((0..ny).filter(|j| par.is_none_or(|q| j % 2 == q)).collect(), nx, true),
-            Along::Columns(q) => ((0..nx).filter(|i| i % 2 == q).collect(), ny, false),
-        };
-        let lanes = lanes_at.len();
-        if lanes == 0 {
-            return None; // e.g. the odd rows of a one-row grid
-        }
+    /// The rows (`rows`, lines along x) or columns listed in `lanes_at`, with
+    /// room for their couplings across if `couplings` (for [`LineSet::relax`]).
+    fn new(nx: usize, ny: usize, lanes_at: &[usize], rows: bool, couplings: bool) -> LineSet {
+        let (lanes, len) = (lanes_at.len(), if rows { nx } else { ny });
         let m = lanes * len;
         let mut cells = vec![0u32; m];
-        let (mut la, mut lb, mut lc) = (vec![0.0; m], vec![0.0; m], vec![0.0; m]);
-        let mut across = couplings.then(|| Across {
-            b: vec![0.0; m],
-            c1: vec![0.0; m],
-            n1: vec![0; m],
-            c2: vec![0.0; m],
-            n2: vec![0; m],
-        });
-        // Position-major, as the arrays are written: the reads stride instead.
+        let (mut n1, mut n2) = (vec![0u32; m], vec![0u32; m]);
         for k in 0..len {
             for (l, &line) in lanes_at.iter().enumerate() {
                 let q = k * lanes + l;
-                let (i, j) = if periodic { (k, line) } else { (line, k) };
+                let (i, j) = if rows { (k, line) } else { (line, k) };
                 let p = j * nx + i;
                 cells[q] = p as u32;
-                lb[q] = c.ap[p];
-                if periodic {
-                    // Along x; across: south and north.
-                    (la[q], lc[q]) = (-c.aw[p], -c.ae[p]);
+                if rows {
+                    // Across: south and north (none at the bottom and the top).
+                    n1[q] = if j > 0 { p - nx } else { p } as u32;
+                    n2[q] = if j + 1 < ny { p + nx } else { p } as u32;
                 } else {
-                    // Along y; across: west and east (periodic).
-                    (la[q], lc[q]) = (-c.as_[p], -c.an[p]);
-                }
-                let Some(a) = across.as_mut() else { continue };
-                a.b[q] = c.b[p];
-                if periodic {
-                    (a.c1[q], a.n1[q]) = if j > 0 { (c.as_[p], (p - nx) as u32) } else { (0.0, p as u32) };
-                    (a.c2[q], a.n2[q]) = if j + 1 < ny { (c.an[p], (p + nx) as u32) } else { (0.0, p as u32) };
-                } else {
-                    let (e, w) =
-                        (if i + 1 == nx { p + 1 - nx } else { p + 1 }, if i == 0 { p + nx - 1 } else { p - 1 });
-                    (a.c1[q], a.n1[q], a.c2[q], a.n2[q]) = (c.aw[p], w as u32, c.ae[p], e as u32);
+                    // Across: west and east (periodic).
+                    n1[q] = if i == 0 { p + nx - 1 } else { p - 1 } as u32;
+                    n2[q] = if i + 1 == nx { p + 1 - nx } else { p + 1 } as u32;
                 }
             }
         }
-        Some(LineSet { lines: Lines::new(lanes, len, periodic, la, lb, lc), cells, across })
+        let across = couplings.then(|| Across { b: vec![0.0; m], c1: vec![0.0; m], n1, c2: vec![0.0; m], n2 });
+        LineSet { lines: Lines::with_size(lanes, len, rows), rows, cells, across, t: vec![0.0; m] }
     }
 
-    /// One relaxation of these lines: their equations with the couplings
-    /// across the lines taken from `x`, solved, written into `x`.
-    fn relax(&self, x: &mut [f64], t: &mut [f64]) {
+    /// Gathers the lines' coefficients (and their couplings across) from `c`
+    /// and factorises them.
+    fn fill(&mut self, c: &Coefs) {
+        // Position-major, as the arrays are written: the reads stride instead.
+        // Slices, not the `Vec`s: indexed through `self` the loops reloaded
+        // every pointer per element.
+        let (cells, lb) = (&self.cells[..], &mut self.lines.b[..]);
+        let (la, lc) = (&mut self.lines.a[..], &mut self.lines.c[..]);
+        let (minus, plus) = if self.rows { (&c.aw, &c.ae) } else { (&c.as_, &c.an) };
+        for (q, &p) in cells.iter().enumerate() {
+            let p = p as usize;
+            (la[q], lb[q], lc[q]) = (-minus[p], c.ap[p], -plus[p]);
+        }
+        if let Some(a) = self.across.as_mut() {
+            let (b, c1, c2, n1, n2) = (&mut a.b[..], &mut a.c1[..], &mut a.c2[..], &a.n1[..], &a.n2[..]);
+            for (q, &p) in cells.iter().enumerate() {
+                b[q] = c.b[p as usize];
+            }
+            if self.rows {
+                // The neighbour is the cell itself where there is none.
+                for (q, &p) in cells.iter().enumerate() {
+                    c1[q] = if n1[q] != p { c.as_[p as usize] } else { 0.0 };
+                    c2[q] = if n2[q] != p { c.an[p as usize] } else { 0.0 };
+                }
+            } else {
+                for (q, &p) in cells.iter().enumerate() {
+                    (c1[q], c2[q]) = (c.aw[p as usize], c.ae[p as usize]);
+                }
+            }
+        }
+        self.lines.factorise();
+    }
+
+    /// These lines' equations with the couplings across them taken from `x`,
+    /// solved; the solution stays in `self.t` for [`LineSet::scatter`].
+    fn relax(&mut self, x: &[f64]) {
         let a = self.across.as_ref().expect("a set made for relaxation");
-        let t = &mut t[..self.cells.len()];
+        let t = &mut self.t[..];
+        let (b, c1, c2, n1, n2) = (&a.b[..], &a.c1[..], &a.c2[..], &a.n1[..], &a.n2[..]);
         for q in 0..t.len() {
-            t[q] = a.b[q] + a.c1[q] * x[a.n1[q] as usize] + a.c2[q] * x[a.n2[q] as usize];
+            t[q] = b[q] + c1[q] * x[n1[q] as usize] + c2[q] * x[n2[q] as usize];
         }
         self.lines.solve(t);
-        for (v, &p) in t.iter().zip(&self.cells) {
-            x[p as usize] = *v;
-        }
     }
 
-    /// `z = M^-1 r` on these lines alone (the couplings across them dropped).
-    fn precondition(&self, r: &[f64], z: &mut [f64], t: &mut [f64]) {
-        let t = &mut t[..self.cells.len()];
-        for (v, &p) in t.iter_mut().zip(&self.cells) {
+    /// `M^-1 r` on these lines alone (the couplings across them dropped), into
+    /// `self.t` for [`LineSet::scatter`].
+    fn precondition(&mut self, r: &[f64]) {
+        for (v, &p) in self.t.iter_mut().zip(&self.cells) {
             *v = r[p as usize];
         }
-        self.lines.solve(t);
-        for (v, &p) in t.iter().zip(&self.cells) {
-            z[p as usize] = *v;
+        self.lines.solve(&mut self.t);
+    }
+
+    /// Writes the last solve's values into their cells of `x`.
+    fn scatter(&self, x: &mut [f64]) {
+        for (v, &p) in self.t.iter().zip(&self.cells) {
+            x[p as usize] = *v;
         }
     }
 }
@@ -297,18 +368,24 @@ impl LineSet {
 /// The row sums of an equation's coefficients for [`block_correction`]:
 /// summed along a periodic row the x couplings cancel, leaving a tridiagonal
 /// system in y for the row means (`a_j m_{j-1} + b_j m_j + c_j m_{j+1}`).
+#[derive(Default)]
 struct RowSums {
     a: Vec<f64>,
     b: Vec<f64>,
     c: Vec<f64>,
 }
 
-fn row_sums(c: &Coefs, nx: usize, ny: usize) -> RowSums {
-    let row = |v: &[f64], j: usize| sum(&v[j * nx..(j + 1) * nx]);
-    RowSums {
-        a: (0..ny).map(|j| -row(&c.as_, j)).collect(),
-        b: (0..ny).map(|j| row(&c.ap, j) - row(&c.ae, j) - row(&c.aw, j)).collect(),
-        c: (0..ny).map(|j| -row(&c.an, j)).collect(),
+impl RowSums {
+    fn fill(&mut self, c: &Coefs, nx: usize, ny: usize) {
+        let row = |v: &[f64], j: usize| sum(&v[j * nx..(j + 1) * nx]);
+        self.a.resize(ny, 0.0);
+        self.b.resize(ny, 0.0);
+        self.c.resize(ny, 0.0);
+        (self.a.par_iter_mut().zip(&mut self.b).zip(&mut self.c)).enumerate().for_each(|(j, ((a, b), cc))| {
+            *a = -row(&c.as_, j);
+            *b = row(&c.ap, j) - row(&c.ae, j) - row(&c.aw, j);
+            *cc = -row(&c.an, j);
+        });
     }
 }
 
@@ -339,13 +416,13 @@ fn sum(a: &[f64]) -> f64 {
 /// Additive block correction (Hutchinson & Raithby 1986): one correction per
 /// row, from the equations summed along the row (the x couplings cancel), so
 /// that the row-averaged part of the solution, slow for line sweeps when the x
-/// coupling dominates, converges at once. `q` is scratch of the grid's size.
-fn block_correction(c: &Coefs, sums: &RowSums, x: &[f64], q: &mut [f64], nx: usize, ny: usize) -> Vec<f64> {
+/// coupling dominates, converges at once. `q` is scratch of the grid's size;
+/// the corrections are left in `r`.
+fn block_correction(c: &Coefs, sums: &RowSums, x: &[f64], q: &mut [f64], r: &mut Vec<f64>, nx: usize, ny: usize) {
     apply_operator(c, x, q, nx, ny);
-    let mut r: Vec<f64> =
-        (0..ny).map(|j| sum_pairs(&c.b[j * nx..(j + 1) * nx], &q[j * nx..(j + 1) * nx], |b, q| b - q)).collect();
-    crate::gas_column::solve_tridiagonal(&sums.a, &sums.b, &sums.c, &mut r);
-    r
+    r.clear();
+    r.extend((0..ny).map(|j| sum_pairs(&c.b[j * nx..(j + 1) * nx], &q[j * nx..(j + 1) * nx], |b, q| b - q)));
+    crate::gas_column::solve_tridiagonal(&sums.a, &sums.b, &sums.c, r);
 }
 
 /// Alternating line relaxation, red-black: each sweep corrects the row means
@@ -353,37 +430,62 @@ fn block_correction(c: &Coefs, sums: &RowSums, x: &[f64], q: &mut [f64], nx: usi
 /// neighbours of the last iterate, then the odd rows with the even ones just
 /// found, then the even and the odd columns (y lines) the same way. The lines
 /// of one colour do not couple, so they are solved side by side ([`Lines`],
-/// vectorised), 1.5-2.5x cheaper per sweep than one line at a time. At the
-/// paper's gas step (transient diagonal dominant) two sweeps converge as far
-/// as the sequential line Gauss-Seidel they replace; at much longer gas steps
-/// they converge more slowly per sweep (numbers in the test below).
-fn line_sweeps(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
-    let n = nx * ny;
-    // The lines' matrices do not change between sweeps: factorise each once.
-    let sets: Vec<LineSet> = [Along::Rows(Some(0)), Along::Rows(Some(1)), Along::Columns(0), Along::Columns(1)]
-        .into_iter()
-        .filter_map(|along| LineSet::for_relaxation(c, nx, ny, along))
-        .collect();
-    let sums = row_sums(c, nx, ny);
-    let mut t = vec![0.0; n];
-    for _ in 0..sweeps {
-        let corr = block_correction(c, &sums, x, &mut t, nx, ny);
-        for (row, d) in x.chunks_exact_mut(nx).zip(&corr) {
-            row.iter_mut().for_each(|v| *v += d);
-        }
-        for set in &sets {
-            set.relax(x, &mut t);
+/// vectorised; 1.5-2.5x cheaper per sweep than one line at a time). At the paper's gas step (transient diagonal dominant) two
+/// sweeps converge as far as the sequential line Gauss-Seidel they replace;
+/// at much longer gas steps they converge more slowly per sweep (numbers in
+/// the test below). The line sets are kept from equation to equation.
+struct Relaxation {
+    /// Even rows, odd rows, even columns, odd columns.
+    colours: Vec<LineSet>,
+    sums: RowSums,
+    q: Vec<f64>,
+    corr: Vec<f64>,
+}
+
+impl Relaxation {
+    fn new(nx: usize, ny: usize) -> Relaxation {
+        let pick = |n: usize, q: usize| (0..n).filter(|k| k % 2 == q).collect::<Vec<_>>();
+        let colours = [(pick(ny, 0), true), (pick(ny, 1), true), (pick(nx, 0), false), (pick(nx, 1), false)]
+            .iter()
+            .filter(|(at, _)| !at.is_empty()) // e.g. the odd rows of a one-row grid
+            .map(|(at, rows)| LineSet::new(nx, ny, at, *rows, true))
+            .collect();
+        Relaxation { colours, sums: RowSums::default(), q: vec![0.0; nx * ny], corr: Vec::new() }
+    }
+
+    /// `sweeps` sweeps of the equation `c` from the iterate in `x`.
+    fn sweeps(&mut self, c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
+        // The lines' matrices do not change between sweeps: factorise each once.
+        self.colours.par_iter_mut().for_each(|s| s.fill(c));
+        self.sums.fill(c, nx, ny);
+        for _ in 0..sweeps {
+            block_correction(c, &self.sums, x, &mut self.q, &mut self.corr, nx, ny);
+            for (row, d) in x.chunks_exact_mut(nx).zip(&self.corr) {
+                row.iter_mut().for_each(|v| *v += d);
+            }
+            for set in &mut self.colours {
+                set.relax(x);
+                set.scatter(x);
+            }
         }
     }
 }
 
+#[cfg(test)]
+fn line_sweeps(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
+    Relaxation::new(nx, ny).sweeps(c, x, nx, ny, sweeps);
+}
+
 /// `out = A v` for the five-point operator `a_P v_P - sum a_nb v_nb`, periodic
 /// in x. Row by row in slices (the first and last cell of each row apart, for
-/// the wrap), so that every inner loop vectorises.
+/// the wrap), so that every inner loop vectorises. Serial: split over two
+/// threads it made the pressure solve slower (0.53 -> 0.64 s per 300 gas
+/// steps; a few microseconds of work per call, and the vectors then move
+/// between the cores' caches).
 fn apply_operator(c: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) {
-    for j in 0..ny {
+    out.chunks_mut(nx).enumerate().for_each(|(j, o)| {
         let row = j * nx..(j + 1) * nx;
-        let (o, vr) = (&mut out[row.clone()], &v[row.clone()]);
+        let vr = &v[row.clone()];
         let (ap, ae, aw) = (&c.ap[row.clone()], &c.ae[row.clone()], &c.aw[row.clone()]);
         if nx == 1 {
             o[0] = (ap[0] - ae[0] - aw[0]) * vr[0];
@@ -404,7 +506,7 @@ fn apply_operator(c: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) {
                 *o -= a * x;
             }
         }
-    }
+    });
 }
 
 /// Preconditioned conjugate gradients for the pressure correction (symmetric,
@@ -413,52 +515,96 @@ fn apply_operator(c: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) {
 /// (cyclic tridiagonal): the grid's cells are wider in y than in x (3.5 mm by
 /// 2 mm in the paper), so the x couplings are the strong ones, and a row solve
 /// takes them out; it costs about one operator apply and needs about half the
-/// iterations of a diagonal preconditioner to the same residual.
+/// iterations of a diagonal preconditioner to the same residual. The rows
+/// and the vectors are kept from gas step to gas step.
+struct PressureSolver {
+    rows: LineSet,
+    r: Vec<f64>,
+    z: Vec<f64>,
+    p: Vec<f64>,
+    q: Vec<f64>,
+}
+
+impl PressureSolver {
+    fn new(nx: usize, ny: usize) -> PressureSolver {
+        let all: Vec<usize> = (0..ny).collect();
+        let n = nx * ny;
+        PressureSolver {
+            rows: LineSet::new(nx, ny, &all, true, false),
+            r: vec![0.0; n],
+            z: vec![0.0; n],
+            p: vec![0.0; n],
+            q: vec![0.0; n],
+        }
+    }
+
+    /// Solves `c` into `x` to `tol` of the first residual (or `abs_tol`), at
+    /// most `max_iter` iterations; returns the iterations taken.
+    #[allow(clippy::too_many_arguments)]
+    fn solve(
+        &mut self,
+        c: &Coefs,
+        x: &mut [f64],
+        nx: usize,
+        ny: usize,
+        tol: f64,
+        abs_tol: f64,
+        max_iter: usize,
+    ) -> usize {
+        let n = nx * ny;
+        let PressureSolver { rows, r, z, p, q } = self;
+        // As slices: indexed through the `Vec`s, the loops below reloaded
+        // their pointers every element and did not vectorise.
+        let (r, z, p, q) = (&mut r[..], &mut z[..], &mut p[..], &mut q[..]);
+        let mean = sum(&c.b) / n as f64;
+        r.iter_mut().zip(&c.b).for_each(|(r, b)| *r = b - mean);
+        x.iter_mut().for_each(|v| *v = 0.0);
+        let norm0 = dot(r, r).sqrt();
+        if norm0 <= abs_tol {
+            return 0; // continuity already holds to round-off
+        }
+        rows.fill(c);
+        let precondition = |rows: &mut LineSet, r: &[f64], z: &mut [f64]| {
+            rows.precondition(r);
+            rows.scatter(z);
+        };
+        precondition(rows, r, z);
+        p.copy_from_slice(z);
+        let mut rz = dot(r, z);
+        let mut it = 0;
+        while it < max_iter {
+            apply_operator(c, p, q, nx, ny);
+            let pq = dot(p, q);
+            if pq <= 0.0 {
+                break;
+            }
+            let a = rz / pq;
+            for (((x, r), p), q) in x.iter_mut().zip(r.iter_mut()).zip(&*p).zip(&*q) {
+                *x += a * p;
+                *r -= a * q;
+            }
+            let rr = dot(r, r);
+            it += 1;
+            if rr.sqrt() < (tol * norm0).max(abs_tol) {
+                break;
+            }
+            precondition(rows, r, z);
+            let rz_new = dot(r, z);
+            let beta = rz_new / rz;
+            rz = rz_new;
+            for (p, z) in p.iter_mut().zip(&*z) {
+                *p = z + beta * *p;
+            }
+        }
+        let m = sum(x) / n as f64;
+        x.iter_mut().for_each(|v| *v -= m);
+        it
+    }
+}
+
+#[cfg(test)]
 fn pressure_cg(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, tol: f64, abs_tol: f64, max_iter: usize) -> usize {
-    let n = nx * ny;
-    let mean = sum(&c.b) / n as f64;
-    let mut r: Vec<f64> = c.b.iter().map(|b| b - mean).collect();
-    x.iter_mut().for_each(|v| *v = 0.0);
-    let norm0 = dot(&r, &r).sqrt();
-    if norm0 <= abs_tol {
-        return 0; // continuity already holds to round-off
-    }
-    let rows = LineSet::for_preconditioning(c, nx, ny, Along::Rows(None)).expect("a grid has rows");
-    let mut t = vec![0.0; n];
-    let mut precondition = |r: &[f64], z: &mut [f64]| rows.precondition(r, z, &mut t);
-    let mut z = vec![0.0; n];
-    precondition(&r, &mut z);
-    let mut p = z.clone();
-    let mut q = vec![0.0; n];
-    let mut rz = dot(&r, &z);
-    let mut it = 0;
-    while it < max_iter {
-        apply_operator(c, &p, &mut q, nx, ny);
-        let pq = dot(&p, &q);
-        if pq <= 0.0 {
-            break;
-        }
-        let a = rz / pq;
-        for k in 0..n {
-            x[k] += a * p[k];
-            r[k] -= a * q[k];
-        }
-        let rr = dot(&r, &r);
-        it += 1;
-        if rr.sqrt() < (tol * norm0).max(abs_tol) {
-            break;
-        }
-        precondition(&r, &mut z);
-        let rz_new = dot(&r, &z);
-        let beta = rz_new / rz;
-        rz = rz_new;
-        for k in 0..n {
-            p[k] = z[k] + beta * p[k];
-        }
-    }
-    let m = sum(x) / n as f64;
-    x.iter_mut().for_each(|v| *v -= m);
-    it
+    PressureSolver::new(nx, ny).solve(c, x, nx, ny, tol, abs_tol, max_iter)
 }
 
 /// QUICK face value minus the upwind one, for the deferred correction; `None`
@@ -488,10 +634,87 @@ fn wall_coef(g: &GasParams, k: f64, y_p: f64) -> f64 {
     g.rho_kg_m3 * implied_kappa() * C_MU.powf(0.25) * k.max(0.0).sqrt() / (y_p / g.y0_m).ln().max(1.0)
 }
 
-/// One gas step of the SIMPLEC k-epsilon model.
-pub fn simplec_step(g: &GasParams, f: &mut GasField) {
+/// What a SIMPLEC step needs besides the field, kept from gas step to gas step
+/// (allocating and zeroing it per outer iteration, and gathering the line
+/// sets' cells, was a fifth of the gas); made for one grid and the pool the
+/// step first runs in.
+pub struct SimplecWork {
+    nx: usize,
+    ny: usize,
+    east: Vec<usize>,
+    west: Vec<usize>,
+    u_old: Vec<f64>,
+    v_old: Vec<f64>,
+    k_old: Vec<f64>,
+    e_old: Vec<f64>,
+    mu_eff: Vec<f64>,
+    /// Face mass fluxes per unit depth (east faces; north faces with the
+    /// bottom and top rows 0) and diffusion conductances (0 at the top).
+    fe: Vec<f64>,
+    fnn: Vec<f64>,
+    de: Vec<f64>,
+    dn: Vec<f64>,
+    eu: Vec<f64>,
+    ev: Vec<f64>,
+    du: Vec<f64>,
+    dv: Vec<f64>,
+    pc: Vec<f64>,
+    prod: Vec<f64>,
+    gam: Vec<f64>,
+    cu: Coefs,
+    cv: Coefs,
+    cp: Coefs,
+    ct: Coefs,
+    /// u's line sets also serve k and epsilon, which are solved after it.
+    relax_u: Relaxation,
+    relax_v: Relaxation,
+    pressure: PressureSolver,
+}
+
+impl SimplecWork {
+    pub fn new(nx: usize, ny: usize) -> SimplecWork {
+        let n = nx * ny;
+        let z = || vec![0.0; n];
+        SimplecWork {
+            nx,
+            ny,
+            // Periodic neighbours from tables: an integer `%` per lookup was a
+            // measurable share of the step.
+            east: (0..nx).map(|i| (i + 1) % nx).collect(),
+            west: (0..nx).map(|i| (i + nx - 1) % nx).collect(),
+            u_old: z(),
+            v_old: z(),
+            k_old: z(),
+            e_old: z(),
+            mu_eff: z(),
+            fe: z(),
+            fnn: vec![0.0; n + nx],
+            de: z(),
+            dn: z(),
+            eu: z(),
+            ev: z(),
+            du: z(),
+            dv: z(),
+            pc: z(),
+            prod: z(),
+            gam: z(),
+            cu: Coefs::new(n),
+            cv: Coefs::new(n),
+            cp: Coefs::new(n),
+            ct: Coefs::new(n),
+            relax_u: Relaxation::new(nx, ny),
+            relax_v: Relaxation::new(nx, ny),
+            pressure: PressureSolver::new(nx, ny),
+        }
+    }
+}
+
+/// One gas step of the SIMPLEC k-epsilon model. The loops over cells run
+/// over grid rows in parallel; every cell's arithmetic is the same whatever
+/// the number of threads, so the result is too.
+pub fn simplec_step(g: &GasParams, f: &mut GasField, w: &mut SimplecWork) {
     let (nx, ny) = (f.nx, f.ny);
-    let n = nx * ny;
+    assert!((w.nx, w.ny) == (nx, ny), "SimplecWork made for another grid");
     let (dx, dy, dt, rho) = (f.dx_m, f.dy_m, g.dt_s, g.rho_kg_m3);
     let vol = dx * dy;
     // Per-cell constants, divided once: a division per cell and term was a
@@ -499,278 +722,354 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField) {
     let (dy_dx, dx_dy, rho_vol_dt) = (dy / dx, dx / dy, rho * vol / dt);
     let (inv_2dx, inv_dy, inv_2dy) = (1.0 / (2.0 * dx), 1.0 / dy, 1.0 / (2.0 * dy));
     let idx = |i: usize, j: usize| j * nx + i;
-    // Periodic neighbours from tables: an integer `%` per lookup was a
-    // measurable share of the step.
-    let east: Vec<usize> = (0..nx).map(|i| (i + 1) % nx).collect();
-    let west: Vec<usize> = (0..nx).map(|i| (i + nx - 1) % nx).collect();
+    let SimplecWork {
+        east,
+        west,
+        u_old,
+        v_old,
+        k_old,
+        e_old,
+        mu_eff,
+        fe,
+        fnn,
+        de,
+        dn,
+        eu,
+        ev,
+        du,
+        dv,
+        pc,
+        prod,
+        gam,
+        cu,
+        cv,
+        cp,
+        ct,
+        relax_u,
+        relax_v,
+        pressure,
+        ..
+    } = w;
+    let (east, west) = (&*east, &*west);
     let ea = |i: usize| east[i];
     let we = |i: usize| west[i];
-    let (u_old, v_old, k_old, e_old) = (f.u.clone(), f.v.clone(), f.k.clone(), f.eps.clone());
+    let GasField {
+        u,
+        v,
+        p: pr,
+        k,
+        eps,
+        u_east,
+        v_north,
+        alpha_prev,
+        mu_t,
+        alpha,
+        drag_coef,
+        drag_coef_up,
+        magnus_reaction,
+        ..
+    } = f;
+    let alpha = &*alpha;
+    u_old.copy_from_slice(u);
+    v_old.copy_from_slice(v);
+    k_old.copy_from_slice(k);
+    e_old.copy_from_slice(eps);
     let y_p = 0.5 * dy;
     let sv = g.solver;
+    let rows = rows_per_task(ny);
+    // Zero gradient at bottom and top.
+    let pval = |p: &[f64], i: usize, j: isize| -> f64 { p[idx(i, j.clamp(0, ny as isize - 1) as usize)] };
     for _outer in 0..sv.outer_iterations {
-        let mu_eff: Vec<f64> = f.mu_t.iter().map(|m| g.mu_pa_s + m).collect();
-        // Face mass fluxes (per unit depth) and diffusion conductances.
-        let mut fe = vec![0.0; n];
-        let mut fnn = vec![0.0; ny * nx + nx];
-        let mut de = vec![0.0; n];
-        let mut dn = vec![0.0; n]; // north face of each cell (0 at the top)
-        for j in 0..ny {
-            for i in 0..nx {
-                let p = idx(i, j);
-                let e = idx(ea(i), j);
-                let ae = 0.5 * (f.alpha[p] + f.alpha[e]);
-                fe[p] = rho * ae * f.u_east[p] * dy;
-                de[p] = ae * 0.5 * (mu_eff[p] + mu_eff[e]) * dy_dx;
-                if j + 1 < ny {
-                    let nn = idx(i, j + 1);
-                    let an = 0.5 * (f.alpha[p] + f.alpha[nn]);
-                    fnn[(j + 1) * nx + i] = rho * an * f.v_north[(j + 1) * nx + i] * dx;
-                    dn[p] = an * 0.5 * (mu_eff[p] + mu_eff[nn]) * dx_dy;
-                }
-            }
-        }
-        // Momentum coefficients, shared by u and v apart from the boundaries.
-        let mut cu = Coefs::new(n);
-        for j in 0..ny {
-            for i in 0..nx {
-                let p = idx(i, j);
-                let w = idx(we(i), j);
-                let (f_e, f_w) = (fe[p], fe[w]);
-                let (f_n, f_s) = (fnn[(j + 1) * nx + i], fnn[j * nx + i]);
-                cu.ae[p] = de[p] + (-f_e).max(0.0);
-                cu.aw[p] = de[w] + f_w.max(0.0);
-                cu.an[p] = if j + 1 < ny { dn[p] + (-f_n).max(0.0) } else { 0.0 };
-                cu.as_[p] = if j > 0 { dn[idx(i, j - 1)] + f_s.max(0.0) } else { 0.0 };
-                let sum = cu.ae[p] + cu.aw[p] + cu.an[p] + cu.as_[p];
-                cu.ap[p] = sum + f.alpha[p] * rho_vol_dt + f.drag_coef[p] * vol;
-            }
-        }
-        let mut cv = Coefs {
-            ap: cu.ap.clone(),
-            ae: cu.ae.clone(),
-            aw: cu.aw.clone(),
-            an: cu.an.clone(),
-            as_: cu.as_.clone(),
-            b: vec![0.0; n],
-        };
-        let pval = |p: &[f64], i: usize, j: isize| -> f64 {
-            let jj = j.clamp(0, ny as isize - 1) as usize; // zero gradient at bottom and top
-            p[idx(i, jj)]
-        };
-        for j in 0..ny {
-            for i in 0..nx {
-                let p = idx(i, j);
-                let (e, w) = (idx(ea(i), j), idx(we(i), j));
-                let (ee, ww) = (idx(ea(ea(i)), j), idx(we(we(i)), j));
-                let transient = f.alpha[p] * rho_vol_dt;
-                let (f_e, f_w) = (fe[p], fe[w]);
-                let (f_n, f_s) = (fnn[(j + 1) * nx + i], fnn[j * nx + i]);
-                // Deferred QUICK correction for a field phi.
-                let dc = |phi: &[f64]| -> f64 {
-                    let (pp, pe, pw, pee, pww) = (phi[p], phi[e], phi[w], phi[ee], phi[ww]);
-                    let east = quick_minus_upwind(f_e, Some(pw), pp, pe, pp, Some(pee));
-                    let west = quick_minus_upwind(f_w, Some(pww), pw, pp, pw, Some(pe));
-                    let n_up2 = if j >= 1 { Some(phi[idx(i, j - 1)]) } else { None };
-                    let north = if j + 1 < ny {
-                        let nn2 = if j + 2 < ny { Some(phi[idx(i, j + 2)]) } else { None };
-                        quick_minus_upwind(f_n, n_up2, pp, phi[idx(i, j + 1)], pp, nn2)
+        mu_eff.par_iter_mut().zip(&*mu_t).for_each(|(m, t)| *m = g.mu_pa_s + t);
+        // Face mass fluxes (per unit depth) and diffusion conductances; the
+        // north faces of row j are row j + 1 of `fnn` (row 0, the bottom, is 0).
+        {
+            let (mu_eff, u_east, v_north) = (&*mu_eff, &*u_east, &*v_north);
+            fnn[..nx].iter_mut().for_each(|v| *v = 0.0);
+            (fe.par_chunks_mut(nx)
+                .zip(de.par_chunks_mut(nx))
+                .zip(dn.par_chunks_mut(nx))
+                .zip(fnn[nx..].par_chunks_mut(nx)))
+            .enumerate()
+            .with_min_len(rows)
+            .for_each(|(j, (((fe, de), dn), fnn))| {
+                for i in 0..nx {
+                    let p = idx(i, j);
+                    let e = idx(ea(i), j);
+                    let ae = 0.5 * (alpha[p] + alpha[e]);
+                    fe[i] = rho * ae * u_east[p] * dy;
+                    de[i] = ae * 0.5 * (mu_eff[p] + mu_eff[e]) * dy_dx;
+                    if j + 1 < ny {
+                        let nn = idx(i, j + 1);
+                        let an = 0.5 * (alpha[p] + alpha[nn]);
+                        fnn[i] = rho * an * v_north[(j + 1) * nx + i] * dx;
+                        dn[i] = an * 0.5 * (mu_eff[p] + mu_eff[nn]) * dx_dy;
                     } else {
-                        0.0
-                    };
-                    let south = if j >= 1 {
-                        let s2 = if j >= 2 { Some(phi[idx(i, j - 2)]) } else { None };
-                        let up2 = if j + 1 < ny { Some(phi[idx(i, j + 1)]) } else { None };
-                        quick_minus_upwind(f_s, s2, phi[idx(i, j - 1)], pp, phi[idx(i, j - 1)], up2)
-                    } else {
-                        0.0
-                    };
-                    -(f_e * east - f_w * west + f_n * north - f_s * south)
-                };
-                let dpdx = (pval(&f.p, ea(i), j as isize) - pval(&f.p, we(i), j as isize)) / 2.0;
-                let dpdy = (pval(&f.p, i, j as isize + 1) - pval(&f.p, i, j as isize - 1)) / 2.0;
-                cu.b[p] = transient * u_old[p] + dc(&f.u) - f.alpha[p] * dpdx * dy
-                    + (f.drag_coef_up[p].x + f.magnus_reaction[p].x) * vol;
-                cv.b[p] = transient * v_old[p] + dc(&f.v) - f.alpha[p] * dpdy * dx
-                    + (f.drag_coef_up[p].y + f.magnus_reaction[p].y) * vol;
-                if j == 0 {
-                    cu.ap[p] += f.alpha[p] * wall_coef(g, f.k[p], y_p) * dx;
-                    cv.ap[p] += f.alpha[p] * mu_eff[p] * dx / y_p; // v = 0 at the wall
+                        (fnn[i], dn[i]) = (0.0, 0.0); // the top
+                    }
                 }
-                if j + 1 == ny {
-                    cu.b[p] += g.tau_top_pa * dx;
-                    cv.ap[p] += f.alpha[p] * mu_eff[p] * dx / y_p; // v = 0 at the top (no penetration)
-                }
-            }
+            });
         }
-        // u and v are independent systems: on two threads they relax side by side.
-        let (u, v, sweeps) = (&mut f.u, &mut f.v, sv.momentum_sweeps as usize);
-        rayon::join(|| line_sweeps(&cu, u, nx, ny, sweeps), || line_sweeps(&cv, v, nx, ny, sweeps));
-
-        // Rhie-Chow face velocities with the pressure-gradient coefficients.
-        let eu: Vec<f64> = (0..n).map(|p| f.alpha[p] * dy / cu.ap[p]).collect();
-        let ev: Vec<f64> = (0..n).map(|p| f.alpha[p] * dx / cv.ap[p]).collect();
-        let du: Vec<f64> =
-            (0..n).map(|p| f.alpha[p] * dy / (cu.ap[p] - cu.ae[p] - cu.aw[p] - cu.an[p] - cu.as_[p])).collect();
-        let dv: Vec<f64> =
-            (0..n).map(|p| f.alpha[p] * dx / (cv.ap[p] - cv.ae[p] - cv.aw[p] - cv.an[p] - cv.as_[p])).collect();
-        for j in 0..ny {
-            for i in 0..nx {
-                let p = idx(i, j);
-                let e = idx(ea(i), j);
-                let gp = (pval(&f.p, ea(i), j as isize) - pval(&f.p, we(i), j as isize)) / 2.0;
-                let ge = (pval(&f.p, ea(ea(i)), j as isize) - f.p[p]) / 2.0;
-                f.u_east[p] = 0.5 * (f.u[p] + f.u[e]) + 0.5 * (eu[p] + eu[e]) * (0.5 * (gp + ge) - (f.p[e] - f.p[p]));
-                if j + 1 < ny {
-                    let nn = idx(i, j + 1);
-                    let gp = (pval(&f.p, i, j as isize + 1) - pval(&f.p, i, j as isize - 1)) / 2.0;
-                    let gn = (pval(&f.p, i, j as isize + 2) - f.p[p]) / 2.0;
-                    f.v_north[(j + 1) * nx + i] =
-                        0.5 * (f.v[p] + f.v[nn]) + 0.5 * (ev[p] + ev[nn]) * (0.5 * (gp + gn) - (f.p[nn] - f.p[p]));
-                }
-            }
-        }
-        // Pressure correction: continuity of alpha rho u with d(alpha)/dt.
-        let mut cp = Coefs::new(n);
-        for j in 0..ny {
-            for i in 0..nx {
-                let p = idx(i, j);
-                let (e, w) = (idx(ea(i), j), idx(we(i), j));
-                let a_e = rho * 0.5 * (f.alpha[p] + f.alpha[e]) * 0.5 * (du[p] + du[e]) * dy;
-                let a_w = rho * 0.5 * (f.alpha[p] + f.alpha[w]) * 0.5 * (du[p] + du[w]) * dy;
-                let a_n = if j + 1 < ny {
-                    let nn = idx(i, j + 1);
-                    rho * 0.5 * (f.alpha[p] + f.alpha[nn]) * 0.5 * (dv[p] + dv[nn]) * dx
-                } else {
-                    0.0
-                };
-                let a_s = if j > 0 {
-                    let s = idx(i, j - 1);
-                    rho * 0.5 * (f.alpha[p] + f.alpha[s]) * 0.5 * (dv[p] + dv[s]) * dx
-                } else {
-                    0.0
-                };
-                let flux =
-                    |pp: usize, q: usize, vel: f64, area: f64| rho * 0.5 * (f.alpha[pp] + f.alpha[q]) * vel * area;
-                let out = flux(p, e, f.u_east[p], dy) - flux(w, p, f.u_east[w], dy)
-                    + if j + 1 < ny { flux(p, idx(i, j + 1), f.v_north[(j + 1) * nx + i], dx) } else { 0.0 }
-                    - if j > 0 { flux(idx(i, j - 1), p, f.v_north[j * nx + i], dx) } else { 0.0 };
-                cp.ae[p] = a_e;
-                cp.aw[p] = a_w;
-                cp.an[p] = a_n;
-                cp.as_[p] = a_s;
-                cp.ap[p] = a_e + a_w + a_n + a_s;
-                cp.b[p] = -out - (f.alpha[p] - f.alpha_prev[p]) * rho_vol_dt;
-            }
-        }
-        let mut pc = vec![0.0; n];
-        // Mass imbalance below 1e-12 kg/(m s) per cell is round-off of fluxes of order rho u dy.
-        let abs_tol = 1e-12 * (n as f64).sqrt();
-        // Inexact by design (gas.solver.pressure_tolerance, 1e-3 by default, or
-        // its iteration cap): what is left is corrected in the next outer
-        // iteration (the step's mass balance is measured by the tests).
-        pressure_cg(&cp, &mut pc, nx, ny, sv.pressure_tolerance, abs_tol, sv.pressure_max_iterations as usize);
-        for j in 0..ny {
-            for i in 0..nx {
-                let p = idx(i, j);
-                let e = idx(ea(i), j);
-                f.u[p] -= du[p] * (pval(&pc, ea(i), j as isize) - pval(&pc, we(i), j as isize)) / 2.0;
-                f.v[p] -= dv[p] * (pval(&pc, i, j as isize + 1) - pval(&pc, i, j as isize - 1)) / 2.0;
-                f.u_east[p] -= 0.5 * (du[p] + du[e]) * (pc[e] - pc[p]);
-                if j + 1 < ny {
-                    let nn = idx(i, j + 1);
-                    f.v_north[(j + 1) * nx + i] -= 0.5 * (dv[p] + dv[nn]) * (pc[nn] - pc[p]);
-                }
-            }
-        }
-        for k in 0..n {
-            f.p[k] += pc[k];
-        }
-
-        // k and epsilon: upwind convection, production with mu_t.
-        let grad = |phi: &[f64], i: usize, j: usize| -> (f64, f64) {
-            let ddx = (phi[idx(ea(i), j)] - phi[idx(we(i), j)]) * inv_2dx;
-            let ddy = if ny == 1 {
-                0.0
-            } else if j == 0 {
-                (phi[idx(i, 1)] - phi[idx(i, 0)]) * inv_dy
-            } else if j + 1 == ny {
-                (phi[idx(i, j)] - phi[idx(i, j - 1)]) * inv_dy
-            } else {
-                (phi[idx(i, j + 1)] - phi[idx(i, j - 1)]) * inv_2dy
-            };
-            (ddx, ddy)
-        };
-        let mut prod = vec![0.0; n];
-        for j in 0..ny {
-            for i in 0..nx {
-                let p = idx(i, j);
-                if j == 0 {
-                    // Wall function: G = tau_w du/dy with du/dy = u_tau / (kappa y_P).
-                    let tau_w = wall_coef(g, f.k[p], y_p) * f.u[p].abs();
-                    prod[p] = tau_w * C_MU.powf(0.25) * f.k[p].max(0.0).sqrt() / (implied_kappa() * y_p);
-                } else {
-                    let (ux, uy) = grad(&f.u, i, j);
-                    let (vx, vy) = grad(&f.v, i, j);
-                    prod[p] = f.mu_t[p] * (2.0 * ux * ux + 2.0 * vy * vy + (uy + vx).powi(2));
-                }
-            }
-        }
-        for (which, sigma) in [(0, SIGMA_K), (1, SIGMA_EPS)] {
-            let mut c = Coefs::new(n);
-            // Diffusivity of each cell, once (five uses per cell).
-            let gam_of: Vec<f64> = (0..n).map(|q| f.alpha[q] * (g.mu_pa_s + f.mu_t[q] / sigma)).collect();
-            for j in 0..ny {
+        // Momentum coefficients, shared by u and v apart from the boundaries,
+        // and the right-hand sides.
+        {
+            let (fe, fnn, de, dn, mu_eff) = (&*fe, &*fnn, &*de, &*dn, &*mu_eff);
+            let (uu, vv, pp) = (&*u, &*v, &*pr);
+            let (u_old, v_old) = (&*u_old, &*v_old);
+            let (drag_coef, drag_coef_up, magnus_reaction, kk) = (&*drag_coef, &*drag_coef_up, &*magnus_reaction, &*k);
+            cu.rows(nx).zip(cv.rows(nx)).enumerate().with_min_len(rows).for_each(|(j, (ru, rv))| {
                 for i in 0..nx {
                     let p = idx(i, j);
                     let (e, w) = (idx(ea(i), j), idx(we(i), j));
-                    let gam = |q: usize| gam_of[q];
+                    let (ee, ww) = (idx(ea(ea(i)), j), idx(we(we(i)), j));
                     let (f_e, f_w) = (fe[p], fe[w]);
                     let (f_n, f_s) = (fnn[(j + 1) * nx + i], fnn[j * nx + i]);
-                    c.ae[p] = 0.5 * (gam(p) + gam(e)) * dy_dx + (-f_e).max(0.0);
-                    c.aw[p] = 0.5 * (gam(p) + gam(w)) * dy_dx + f_w.max(0.0);
-                    c.an[p] =
-                        if j + 1 < ny { 0.5 * (gam(p) + gam(idx(i, j + 1))) * dx_dy + (-f_n).max(0.0) } else { 0.0 };
-                    c.as_[p] = if j > 0 { 0.5 * (gam(p) + gam(idx(i, j - 1))) * dx_dy + f_s.max(0.0) } else { 0.0 };
-                    let transient = f.alpha[p] * rho_vol_dt;
-                    let sum = c.ae[p] + c.aw[p] + c.an[p] + c.as_[p];
-                    let (kp, ep) = (f.k[p].max(1e-12), f.eps[p].max(1e-12));
-                    let e_k = ep / kp;
-                    if which == 0 {
-                        c.ap[p] = sum + transient + f.alpha[p] * rho * e_k * vol;
-                        c.b[p] = transient * k_old[p] + f.alpha[p] * prod[p] * vol;
-                    } else if j == 0 {
-                        // Wall function: epsilon fixed in the first row.
-                        let fixed = C_MU.powf(0.75) * kp.powf(1.5) / (implied_kappa() * y_p);
-                        c.ap[p] = 1e30;
-                        c.b[p] = 1e30 * fixed;
-                    } else {
-                        c.ap[p] = sum + transient + f.alpha[p] * C2 * rho * e_k * vol;
-                        c.b[p] = transient * e_old[p] + f.alpha[p] * C1 * e_k * prod[p] * vol;
-                        if j + 1 == ny {
-                            // Top: the log layer's own gradient, d(eps)/dy = -eps / y, leaves
-                            // through the top face (zero gradient would pile epsilon up there).
-                            let y_top = ny as f64 * dy;
-                            c.ap[p] += f.alpha[p] * (f.mu_t[p] / SIGMA_EPS) * dx / y_top;
+                    let a_e = de[p] + (-f_e).max(0.0);
+                    let a_w = de[w] + f_w.max(0.0);
+                    let a_n = if j + 1 < ny { dn[p] + (-f_n).max(0.0) } else { 0.0 };
+                    let a_s = if j > 0 { dn[idx(i, j - 1)] + f_s.max(0.0) } else { 0.0 };
+                    let sum = a_e + a_w + a_n + a_s;
+                    let a_p = sum + alpha[p] * rho_vol_dt + drag_coef[p] * vol;
+                    (ru.ae[i], ru.aw[i], ru.an[i], ru.as_[i]) = (a_e, a_w, a_n, a_s);
+                    (rv.ae[i], rv.aw[i], rv.an[i], rv.as_[i]) = (a_e, a_w, a_n, a_s);
+                    let transient = alpha[p] * rho_vol_dt;
+                    // Deferred QUICK correction for a field phi.
+                    let dc = |phi: &[f64]| -> f64 {
+                        let (pp, pe, pw, pee, pww) = (phi[p], phi[e], phi[w], phi[ee], phi[ww]);
+                        let east = quick_minus_upwind(f_e, Some(pw), pp, pe, pp, Some(pee));
+                        let west = quick_minus_upwind(f_w, Some(pww), pw, pp, pw, Some(pe));
+                        let n_up2 = if j >= 1 { Some(phi[idx(i, j - 1)]) } else { None };
+                        let north = if j + 1 < ny {
+                            let nn2 = if j + 2 < ny { Some(phi[idx(i, j + 2)]) } else { None };
+                            quick_minus_upwind(f_n, n_up2, pp, phi[idx(i, j + 1)], pp, nn2)
+                        } else {
+                            0.0
+                        };
+                        let south = if j >= 1 {
+                            let s2 = if j >= 2 { Some(phi[idx(i, j - 2)]) } else { None };
+                            let up2 = if j + 1 < ny { Some(phi[idx(i, j + 1)]) } else { None };
+                            quick_minus_upwind(f_s, s2, phi[idx(i, j - 1)], pp, phi[idx(i, j - 1)], up2)
+                        } else {
+                            0.0
+                        };
+                        -(f_e * east - f_w * west + f_n * north - f_s * south)
+                    };
+                    let dpdx = (pval(pp, ea(i), j as isize) - pval(pp, we(i), j as isize)) / 2.0;
+                    let dpdy = (pval(pp, i, j as isize + 1) - pval(pp, i, j as isize - 1)) / 2.0;
+                    let mut bu = transient * u_old[p] + dc(uu) - alpha[p] * dpdx * dy
+                        + (drag_coef_up[p].x + magnus_reaction[p].x) * vol;
+                    let bv = transient * v_old[p] + dc(vv) - alpha[p] * dpdy * dx
+                        + (drag_coef_up[p].y + magnus_reaction[p].y) * vol;
+                    let (mut apu, mut apv) = (a_p, a_p);
+                    if j == 0 {
+                        apu += alpha[p] * wall_coef(g, kk[p], y_p) * dx;
+                        apv += alpha[p] * mu_eff[p] * dx / y_p; // v = 0 at the wall
+                    }
+                    if j + 1 == ny {
+                        bu += g.tau_top_pa * dx;
+                        apv += alpha[p] * mu_eff[p] * dx / y_p; // v = 0 at the top (no penetration)
+                    }
+                    (ru.ap[i], ru.b[i], rv.ap[i], rv.b[i]) = (apu, bu, apv, bv);
+                }
+            });
+        }
+        // u and v are independent systems: on two threads they relax side by side.
+        let sweeps = sv.momentum_sweeps as usize;
+        rayon::join(|| relax_u.sweeps(cu, u, nx, ny, sweeps), || relax_v.sweeps(cv, v, nx, ny, sweeps));
+
+        // Rhie-Chow face velocities with the pressure-gradient coefficients.
+        {
+            let (cu, cv) = (&*cu, &*cv);
+            (eu.par_iter_mut().zip(&mut *ev).zip(&mut *du).zip(&mut *dv)).enumerate().with_min_len(rows * nx).for_each(
+                |(p, (((eu, ev), du), dv))| {
+                    *eu = alpha[p] * dy / cu.ap[p];
+                    *ev = alpha[p] * dx / cv.ap[p];
+                    *du = alpha[p] * dy / (cu.ap[p] - cu.ae[p] - cu.aw[p] - cu.an[p] - cu.as_[p]);
+                    *dv = alpha[p] * dx / (cv.ap[p] - cv.ae[p] - cv.aw[p] - cv.an[p] - cv.as_[p]);
+                },
+            );
+            let (uu, vv, pp, eu, ev) = (&*u, &*v, &*pr, &*eu, &*ev);
+            (u_east.par_chunks_mut(nx).zip(v_north[nx..].par_chunks_mut(nx))).enumerate().with_min_len(rows).for_each(
+                |(j, (ue, vn))| {
+                    for i in 0..nx {
+                        let p = idx(i, j);
+                        let e = idx(ea(i), j);
+                        let gp = (pval(pp, ea(i), j as isize) - pval(pp, we(i), j as isize)) / 2.0;
+                        let ge = (pval(pp, ea(ea(i)), j as isize) - pp[p]) / 2.0;
+                        ue[i] = 0.5 * (uu[p] + uu[e]) + 0.5 * (eu[p] + eu[e]) * (0.5 * (gp + ge) - (pp[e] - pp[p]));
+                        if j + 1 < ny {
+                            let nn = idx(i, j + 1);
+                            let gp = (pval(pp, i, j as isize + 1) - pval(pp, i, j as isize - 1)) / 2.0;
+                            let gn = (pval(pp, i, j as isize + 2) - pp[p]) / 2.0;
+                            vn[i] =
+                                0.5 * (vv[p] + vv[nn]) + 0.5 * (ev[p] + ev[nn]) * (0.5 * (gp + gn) - (pp[nn] - pp[p]));
                         }
                     }
+                },
+            );
+        }
+        // Pressure correction: continuity of alpha rho u with d(alpha)/dt.
+        {
+            let (du, dv, u_east, v_north, alpha_prev) = (&*du, &*dv, &*u_east, &*v_north, &*alpha_prev);
+            cp.rows(nx).enumerate().with_min_len(rows).for_each(|(j, c)| {
+                for i in 0..nx {
+                    let p = idx(i, j);
+                    let (e, w) = (idx(ea(i), j), idx(we(i), j));
+                    let a_e = rho * 0.5 * (alpha[p] + alpha[e]) * 0.5 * (du[p] + du[e]) * dy;
+                    let a_w = rho * 0.5 * (alpha[p] + alpha[w]) * 0.5 * (du[p] + du[w]) * dy;
+                    let a_n = if j + 1 < ny {
+                        let nn = idx(i, j + 1);
+                        rho * 0.5 * (alpha[p] + alpha[nn]) * 0.5 * (dv[p] + dv[nn]) * dx
+                    } else {
+                        0.0
+                    };
+                    let a_s = if j > 0 {
+                        let s = idx(i, j - 1);
+                        rho * 0.5 * (alpha[p] + alpha[s]) * 0.5 * (dv[p] + dv[s]) * dx
+                    } else {
+                        0.0
+                    };
+                    let flux =
+                        |pp: usize, q: usize, vel: f64, area: f64| rho * 0.5 * (alpha[pp] + alpha[q]) * vel * area;
+                    let out = flux(p, e, u_east[p], dy) - flux(w, p, u_east[w], dy)
+                        + if j + 1 < ny { flux(p, idx(i, j + 1), v_north[(j + 1) * nx + i], dx) } else { 0.0 }
+                        - if j > 0 { flux(idx(i, j - 1), p, v_north[j * nx + i], dx) } else { 0.0 };
+                    (c.ae[i], c.aw[i], c.an[i], c.as_[i]) = (a_e, a_w, a_n, a_s);
+                    c.ap[i] = a_e + a_w + a_n + a_s;
+                    c.b[i] = -out - (alpha[p] - alpha_prev[p]) * rho_vol_dt;
                 }
+            });
+        }
+        // Mass imbalance below 1e-12 kg/(m s) per cell is round-off of fluxes of order rho u dy.
+        let abs_tol = 1e-12 * ((nx * ny) as f64).sqrt();
+        // Inexact by design (gas.solver.pressure_tolerance, 1e-3 by default, or
+        // its iteration cap): what is left is corrected in the next outer
+        // iteration (the step's mass balance is measured by the tests).
+        pressure.solve(cp, pc, nx, ny, sv.pressure_tolerance, abs_tol, sv.pressure_max_iterations as usize);
+        {
+            let (pc, du, dv) = (&*pc, &*du, &*dv);
+            (u.par_chunks_mut(nx)
+                .zip(v.par_chunks_mut(nx))
+                .zip(u_east.par_chunks_mut(nx))
+                .zip(v_north[nx..].par_chunks_mut(nx)))
+            .enumerate()
+            .with_min_len(rows)
+            .for_each(|(j, (((u, v), ue), vn))| {
+                for i in 0..nx {
+                    let p = idx(i, j);
+                    let e = idx(ea(i), j);
+                    u[i] -= du[p] * (pval(pc, ea(i), j as isize) - pval(pc, we(i), j as isize)) / 2.0;
+                    v[i] -= dv[p] * (pval(pc, i, j as isize + 1) - pval(pc, i, j as isize - 1)) / 2.0;
+                    ue[i] -= 0.5 * (du[p] + du[e]) * (pc[e] - pc[p]);
+                    if j + 1 < ny {
+                        let nn = idx(i, j + 1);
+                        vn[i] -= 0.5 * (dv[p] + dv[nn]) * (pc[nn] - pc[p]);
+                    }
+                }
+            });
+            pr.par_iter_mut().zip(pc).for_each(|(p, c)| *p += c);
+        }
+
+        // k and epsilon: upwind convection, production with mu_t.
+        {
+            let grad = |phi: &[f64], i: usize, j: usize| -> (f64, f64) {
+                let ddx = (phi[idx(ea(i), j)] - phi[idx(we(i), j)]) * inv_2dx;
+                let ddy = if ny == 1 {
+                    0.0
+                } else if j == 0 {
+                    (phi[idx(i, 1)] - phi[idx(i, 0)]) * inv_dy
+                } else if j + 1 == ny {
+                    (phi[idx(i, j)] - phi[idx(i, j - 1)]) * inv_dy
+                } else {
+                    (phi[idx(i, j + 1)] - phi[idx(i, j - 1)]) * inv_2dy
+                };
+                (ddx, ddy)
+            };
+            let (uu, vv, kk, mu_t) = (&*u, &*v, &*k, &*mu_t);
+            prod.par_chunks_mut(nx).enumerate().with_min_len(rows).for_each(|(j, prod)| {
+                for i in 0..nx {
+                    let p = idx(i, j);
+                    if j == 0 {
+                        // Wall function: G = tau_w du/dy with du/dy = u_tau / (kappa y_P).
+                        let tau_w = wall_coef(g, kk[p], y_p) * uu[p].abs();
+                        prod[i] = tau_w * C_MU.powf(0.25) * kk[p].max(0.0).sqrt() / (implied_kappa() * y_p);
+                    } else {
+                        let (ux, uy) = grad(uu, i, j);
+                        let (vx, vy) = grad(vv, i, j);
+                        prod[i] = mu_t[p] * (2.0 * ux * ux + 2.0 * vy * vy + (uy + vx).powi(2));
+                    }
+                }
+            });
+        }
+        for (which, sigma) in [(0, SIGMA_K), (1, SIGMA_EPS)] {
+            // Diffusivity of each cell, once (five uses per cell).
+            gam.par_iter_mut().enumerate().with_min_len(rows * nx).for_each(|(q, gm)| {
+                *gm = alpha[q] * (g.mu_pa_s + mu_t[q] / sigma);
+            });
+            {
+                let (gam, fe, fnn, prod, kk, ee, mu_t, k_old, e_old) =
+                    (&*gam, &*fe, &*fnn, &*prod, &*k, &*eps, &*mu_t, &*k_old, &*e_old);
+                ct.rows(nx).enumerate().with_min_len(rows).for_each(|(j, c)| {
+                    for i in 0..nx {
+                        let p = idx(i, j);
+                        let (e, w) = (idx(ea(i), j), idx(we(i), j));
+                        let gam = |q: usize| gam[q];
+                        let (f_e, f_w) = (fe[p], fe[w]);
+                        let (f_n, f_s) = (fnn[(j + 1) * nx + i], fnn[j * nx + i]);
+                        c.ae[i] = 0.5 * (gam(p) + gam(e)) * dy_dx + (-f_e).max(0.0);
+                        c.aw[i] = 0.5 * (gam(p) + gam(w)) * dy_dx + f_w.max(0.0);
+                        c.an[i] = if j + 1 < ny {
+                            0.5 * (gam(p) + gam(idx(i, j + 1))) * dx_dy + (-f_n).max(0.0)
+                        } else {
+                            0.0
+                        };
+                        c.as_[i] = if j > 0 { 0.5 * (gam(p) + gam(idx(i, j - 1))) * dx_dy + f_s.max(0.0) } else { 0.0 };
+                        let transient = alpha[p] * rho_vol_dt;
+                        let sum = c.ae[i] + c.aw[i] + c.an[i] + c.as_[i];
+                        let (kp, ep) = (kk[p].max(1e-12), ee[p].max(1e-12));
+                        let e_k = ep / kp;
+                        if which == 0 {
+                            c.ap[i] = sum + transient + alpha[p] * rho * e_k * vol;
+                            c.b[i] = transient * k_old[p] + alpha[p] * prod[p] * vol;
+                        } else if j == 0 {
+                            // Wall function: epsilon fixed in the first row.
+                            let fixed = C_MU.powf(0.75) * kp.powf(1.5) / (implied_kappa() * y_p);
+                            c.ap[i] = 1e30;
+                            c.b[i] = 1e30 * fixed;
+                        } else {
+                            c.ap[i] = sum + transient + alpha[p] * C2 * rho * e_k * vol;
+                            c.b[i] = transient * e_old[p] + alpha[p] * C1 * e_k * prod[p] * vol;
+                            if j + 1 == ny {
+                                // Top: the log layer's own gradient, d(eps)/dy = -eps / y, leaves
+                                // through the top face (zero gradient would pile epsilon up there).
+                                let y_top = ny as f64 * dy;
+                                c.ap[i] += alpha[p] * (mu_t[p] / SIGMA_EPS) * dx / y_top;
+                            }
+                        }
+                    }
+                });
             }
-            let target = if which == 0 { &mut f.k } else { &mut f.eps };
-            line_sweeps(&c, target, nx, ny, sv.turbulence_sweeps as usize);
+            let target: &mut [f64] = if which == 0 { k } else { eps };
+            relax_u.sweeps(ct, target, nx, ny, sv.turbulence_sweeps as usize);
             target.iter_mut().for_each(|x| *x = x.max(1e-10));
         }
-        for p in 0..n {
-            f.mu_t[p] = rho * C_MU * f.k[p] * f.k[p] / f.eps[p];
-        }
+        mu_t.par_iter_mut().zip(&*k).zip(&*eps).for_each(|((m, k), e)| *m = rho * C_MU * k * k / e);
     }
-    f.alpha_prev.copy_from_slice(&f.alpha);
+    alpha_prev.copy_from_slice(alpha);
 }
 
-/// System (Gas): one SIMPLEC k-epsilon step.
-pub fn simplec_solve(gas: Res<GasParams>, mut field: ResMut<GasField>, mut times: ResMut<PhaseTimes>) {
+/// System (Gas): one SIMPLEC k-epsilon step. Its work arrays live with the
+/// system and are made on the first step.
+pub fn simplec_solve(
+    gas: Res<GasParams>,
+    mut field: ResMut<GasField>,
+    mut work: Local<Option<SimplecWork>>,
+    mut times: ResMut<PhaseTimes>,
+) {
     let t0 = std::time::Instant::now();
-    simplec_step(&gas, &mut field);
+    let f = &mut *field;
+    let w = work.get_or_insert_with(|| SimplecWork::new(f.nx, f.ny));
+    simplec_step(&gas, f, w);
     times.add(Phase::Gas, t0);
 }
 
@@ -812,7 +1111,7 @@ mod tests {
                         rhs[at(k, l)] = (k as f64 * 0.7 + l as f64).sin() + 1.0;
                     }
                 }
-                let f = Lines::new(lanes, len, periodic, a.clone(), b.clone(), c.clone());
+                let mut f = Lines::new(lanes, len, periodic, a.clone(), b.clone(), c.clone());
                 for _ in 0..2 {
                     // Solved twice with one factorisation, as the sweeps do.
                     let mut x = rhs.clone();
