@@ -940,37 +940,10 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField, w: &mut SimplecWork) {
                 }
             });
         }
-        // Mass imbalance below 1e-12 kg/(m s) per cell is round-off of fluxes of order rho u dy.
-        let abs_tol = 1e-12 * ((nx * ny) as f64).sqrt();
-        // Inexact by design (gas.solver.pressure_tolerance, 1e-3 by default, or
-        // its iteration cap): what is left is corrected in the next outer
-        // iteration (the step's mass balance is measured by the tests).
-        pressure.solve(cp, pc, nx, ny, sv.pressure_tolerance, abs_tol, sv.pressure_max_iterations as usize);
-        {
-            let (pc, du, dv) = (&*pc, &*du, &*dv);
-            (u.par_chunks_mut(nx)
-                .zip(v.par_chunks_mut(nx))
-                .zip(u_east.par_chunks_mut(nx))
-                .zip(v_north[nx..].par_chunks_mut(nx)))
-            .enumerate()
-            .with_min_len(rows)
-            .for_each(|(j, (((u, v), ue), vn))| {
-                for i in 0..nx {
-                    let p = idx(i, j);
-                    let e = idx(ea(i), j);
-                    u[i] -= du[p] * (pval(pc, ea(i), j as isize) - pval(pc, we(i), j as isize)) / 2.0;
-                    v[i] -= dv[p] * (pval(pc, i, j as isize + 1) - pval(pc, i, j as isize - 1)) / 2.0;
-                    ue[i] -= 0.5 * (du[p] + du[e]) * (pc[e] - pc[p]);
-                    if j + 1 < ny {
-                        let nn = idx(i, j + 1);
-                        vn[i] -= 0.5 * (dv[p] + dv[nn]) * (pc[nn] - pc[p]);
-                    }
-                }
-            });
-            pr.par_iter_mut().zip(pc).for_each(|(p, c)| *p += c);
-        }
-
-        // k and epsilon: upwind convection, production with mu_t.
+        // Production of turbulence with mu_t, from the momentum predictor's
+        // velocities: k and epsilon are then solved beside the pressure
+        // correction, on the other thread (the outer iterations converge to
+        // the same fixed point; after the correction they would wait for it).
         {
             let grad = |phi: &[f64], i: usize, j: usize| -> (f64, f64) {
                 let ddx = (phi[idx(ea(i), j)] - phi[idx(we(i), j)]) * inv_2dx;
@@ -1001,58 +974,97 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField, w: &mut SimplecWork) {
                 }
             });
         }
-        for (which, sigma) in [(0, SIGMA_K), (1, SIGMA_EPS)] {
-            // Diffusivity of each cell, once (five uses per cell).
-            gam.par_iter_mut().enumerate().with_min_len(rows * nx).for_each(|(q, gm)| {
-                *gm = alpha[q] * (g.mu_pa_s + mu_t[q] / sigma);
-            });
+        // Mass imbalance below 1e-12 kg/(m s) per cell is round-off of fluxes of order rho u dy.
+        let abs_tol = 1e-12 * ((nx * ny) as f64).sqrt();
+        // Inexact by design (gas.solver.pressure_tolerance, 1e-3 by default, or
+        // its iteration cap): what is left is corrected in the next outer
+        // iteration (the step's mass balance is measured by the tests).
+        // The pressure correction and its corrections of p, the cell and the
+        // face velocities, on one thread.
+        let correct = || {
+            pressure.solve(cp, pc, nx, ny, sv.pressure_tolerance, abs_tol, sv.pressure_max_iterations as usize);
             {
-                let (gam, fe, fnn, prod, kk, ee, mu_t, k_old, e_old) =
-                    (&*gam, &*fe, &*fnn, &*prod, &*k, &*eps, &*mu_t, &*k_old, &*e_old);
-                ct.rows(nx).enumerate().with_min_len(rows).for_each(|(j, c)| {
+                let (pc, du, dv) = (&*pc, &*du, &*dv);
+                (u.par_chunks_mut(nx)
+                    .zip(v.par_chunks_mut(nx))
+                    .zip(u_east.par_chunks_mut(nx))
+                    .zip(v_north[nx..].par_chunks_mut(nx)))
+                .enumerate()
+                .with_min_len(rows)
+                .for_each(|(j, (((u, v), ue), vn))| {
                     for i in 0..nx {
                         let p = idx(i, j);
-                        let (e, w) = (idx(ea(i), j), idx(we(i), j));
-                        let gam = |q: usize| gam[q];
-                        let (f_e, f_w) = (fe[p], fe[w]);
-                        let (f_n, f_s) = (fnn[(j + 1) * nx + i], fnn[j * nx + i]);
-                        c.ae[i] = 0.5 * (gam(p) + gam(e)) * dy_dx + (-f_e).max(0.0);
-                        c.aw[i] = 0.5 * (gam(p) + gam(w)) * dy_dx + f_w.max(0.0);
-                        c.an[i] = if j + 1 < ny {
-                            0.5 * (gam(p) + gam(idx(i, j + 1))) * dx_dy + (-f_n).max(0.0)
-                        } else {
-                            0.0
-                        };
-                        c.as_[i] = if j > 0 { 0.5 * (gam(p) + gam(idx(i, j - 1))) * dx_dy + f_s.max(0.0) } else { 0.0 };
-                        let transient = alpha[p] * rho_vol_dt;
-                        let sum = c.ae[i] + c.aw[i] + c.an[i] + c.as_[i];
-                        let (kp, ep) = (kk[p].max(1e-12), ee[p].max(1e-12));
-                        let e_k = ep / kp;
-                        if which == 0 {
-                            c.ap[i] = sum + transient + alpha[p] * rho * e_k * vol;
-                            c.b[i] = transient * k_old[p] + alpha[p] * prod[p] * vol;
-                        } else if j == 0 {
-                            // Wall function: epsilon fixed in the first row.
-                            let fixed = C_MU.powf(0.75) * kp.powf(1.5) / (implied_kappa() * y_p);
-                            c.ap[i] = 1e30;
-                            c.b[i] = 1e30 * fixed;
-                        } else {
-                            c.ap[i] = sum + transient + alpha[p] * C2 * rho * e_k * vol;
-                            c.b[i] = transient * e_old[p] + alpha[p] * C1 * e_k * prod[p] * vol;
-                            if j + 1 == ny {
-                                // Top: the log layer's own gradient, d(eps)/dy = -eps / y, leaves
-                                // through the top face (zero gradient would pile epsilon up there).
-                                let y_top = ny as f64 * dy;
-                                c.ap[i] += alpha[p] * (mu_t[p] / SIGMA_EPS) * dx / y_top;
-                            }
+                        let e = idx(ea(i), j);
+                        u[i] -= du[p] * (pval(pc, ea(i), j as isize) - pval(pc, we(i), j as isize)) / 2.0;
+                        v[i] -= dv[p] * (pval(pc, i, j as isize + 1) - pval(pc, i, j as isize - 1)) / 2.0;
+                        ue[i] -= 0.5 * (du[p] + du[e]) * (pc[e] - pc[p]);
+                        if j + 1 < ny {
+                            let nn = idx(i, j + 1);
+                            vn[i] -= 0.5 * (dv[p] + dv[nn]) * (pc[nn] - pc[p]);
                         }
                     }
                 });
+                pr.par_iter_mut().zip(pc).for_each(|(p, c)| *p += c);
             }
-            let target: &mut [f64] = if which == 0 { k } else { eps };
-            relax_u.sweeps(ct, target, nx, ny, sv.turbulence_sweeps as usize);
-            target.iter_mut().for_each(|x| *x = x.max(1e-10));
-        }
+        };
+        // k and epsilon (upwind convection), on the other.
+        let turbulence = || {
+            for (which, sigma) in [(0, SIGMA_K), (1, SIGMA_EPS)] {
+                // Diffusivity of each cell, once (five uses per cell).
+                gam.par_iter_mut().enumerate().with_min_len(rows * nx).for_each(|(q, gm)| {
+                    *gm = alpha[q] * (g.mu_pa_s + mu_t[q] / sigma);
+                });
+                {
+                    let (gam, fe, fnn, prod, kk, ee, mu_t, k_old, e_old) =
+                        (&*gam, &*fe, &*fnn, &*prod, &*k, &*eps, &*mu_t, &*k_old, &*e_old);
+                    ct.rows(nx).enumerate().with_min_len(rows).for_each(|(j, c)| {
+                        for i in 0..nx {
+                            let p = idx(i, j);
+                            let (e, w) = (idx(ea(i), j), idx(we(i), j));
+                            let gam = |q: usize| gam[q];
+                            let (f_e, f_w) = (fe[p], fe[w]);
+                            let (f_n, f_s) = (fnn[(j + 1) * nx + i], fnn[j * nx + i]);
+                            c.ae[i] = 0.5 * (gam(p) + gam(e)) * dy_dx + (-f_e).max(0.0);
+                            c.aw[i] = 0.5 * (gam(p) + gam(w)) * dy_dx + f_w.max(0.0);
+                            c.an[i] = if j + 1 < ny {
+                                0.5 * (gam(p) + gam(idx(i, j + 1))) * dx_dy + (-f_n).max(0.0)
+                            } else {
+                                0.0
+                            };
+                            c.as_[i] =
+                                if j > 0 { 0.5 * (gam(p) + gam(idx(i, j - 1))) * dx_dy + f_s.max(0.0) } else { 0.0 };
+                            let transient = alpha[p] * rho_vol_dt;
+                            let sum = c.ae[i] + c.aw[i] + c.an[i] + c.as_[i];
+                            let (kp, ep) = (kk[p].max(1e-12), ee[p].max(1e-12));
+                            let e_k = ep / kp;
+                            if which == 0 {
+                                c.ap[i] = sum + transient + alpha[p] * rho * e_k * vol;
+                                c.b[i] = transient * k_old[p] + alpha[p] * prod[p] * vol;
+                            } else if j == 0 {
+                                // Wall function: epsilon fixed in the first row.
+                                let fixed = C_MU.powf(0.75) * kp.powf(1.5) / (implied_kappa() * y_p);
+                                c.ap[i] = 1e30;
+                                c.b[i] = 1e30 * fixed;
+                            } else {
+                                c.ap[i] = sum + transient + alpha[p] * C2 * rho * e_k * vol;
+                                c.b[i] = transient * e_old[p] + alpha[p] * C1 * e_k * prod[p] * vol;
+                                if j + 1 == ny {
+                                    // Top: the log layer's own gradient, d(eps)/dy = -eps / y, leaves
+                                    // through the top face (zero gradient would pile epsilon up there).
+                                    let y_top = ny as f64 * dy;
+                                    c.ap[i] += alpha[p] * (mu_t[p] / SIGMA_EPS) * dx / y_top;
+                                }
+                            }
+                        }
+                    });
+                }
+                let target: &mut [f64] = if which == 0 { k } else { eps };
+                relax_u.sweeps(ct, target, nx, ny, sv.turbulence_sweeps as usize);
+                target.iter_mut().for_each(|x| *x = x.max(1e-10));
+            }
+        };
+        rayon::join(correct, turbulence);
+
         mu_t.par_iter_mut().zip(&*k).zip(&*eps).for_each(|((m, k), e)| *m = rho * C_MU * k * k / e);
     }
     alpha_prev.copy_from_slice(alpha);
