@@ -248,18 +248,17 @@ impl Lines {
 }
 
 /// Grid lines solved side by side ([`Lines`]): unknown `k` of lane `l` is the
-/// grid cell `cells[k * lanes + l]`. A set made for relaxation also keeps, per
-/// unknown, its equation's right-hand side and its two couplings across the
-/// lines ([`Across`]), gathered once per equation so that a sweep's inner loop
-/// has no branches; the pressure preconditioner drops those couplings and
-/// does not gather them. The cells and neighbours are fixed; the coefficients
-/// are gathered anew for each equation ([`LineSet::fill`]).
+/// grid cell `cells[k * lanes + l]`. The set also keeps, per unknown, its
+/// equation's right-hand side and its two couplings across the lines
+/// ([`Across`]), gathered once per equation so that a sweep's inner loop has
+/// no branches. The cells and neighbours are fixed; the coefficients are
+/// gathered anew for each equation ([`LineSet::fill`]).
 struct LineSet {
     lines: Lines,
     /// Lines along x (rows, periodic) rather than along y (columns, closed).
     rows: bool,
     cells: Vec<u32>,
-    across: Option<Across>,
+    across: Across,
     /// Right-hand sides, then solutions, of one solve.
     t: Vec<f64>,
 }
@@ -276,8 +275,8 @@ struct Across {
 
 impl LineSet {
     /// The rows (`rows`, lines along x) or columns listed in `lanes_at`, with
-    /// room for their couplings across if `couplings` (for [`LineSet::relax`]).
-    fn new(nx: usize, ny: usize, lanes_at: &[usize], rows: bool, couplings: bool) -> LineSet {
+    /// room for their couplings across.
+    fn new(nx: usize, ny: usize, lanes_at: &[usize], rows: bool) -> LineSet {
         let (lanes, len) = (lanes_at.len(), if rows { nx } else { ny });
         let m = lanes * len;
         let mut cells = vec![0u32; m];
@@ -299,7 +298,7 @@ impl LineSet {
                 }
             }
         }
-        let across = couplings.then(|| Across { b: vec![0.0; m], c1: vec![0.0; m], n1, c2: vec![0.0; m], n2 });
+        let across = Across { b: vec![0.0; m], c1: vec![0.0; m], n1, c2: vec![0.0; m], n2 };
         LineSet { lines: Lines::with_size(lanes, len, rows), rows, cells, across, t: vec![0.0; m] }
     }
 
@@ -316,7 +315,8 @@ impl LineSet {
             let p = p as usize;
             (la[q], lb[q], lc[q]) = (-minus[p], c.ap[p], -plus[p]);
         }
-        if let Some(a) = self.across.as_mut() {
+        {
+            let a = &mut self.across;
             let (b, c1, c2, n1, n2) = (&mut a.b[..], &mut a.c1[..], &mut a.c2[..], &a.n1[..], &a.n2[..]);
             for (q, &p) in cells.iter().enumerate() {
                 b[q] = c.b[p as usize];
@@ -339,22 +339,13 @@ impl LineSet {
     /// These lines' equations with the couplings across them taken from `x`,
     /// solved; the solution stays in `self.t` for [`LineSet::scatter`].
     fn relax(&mut self, x: &[f64]) {
-        let a = self.across.as_ref().expect("a set made for relaxation");
+        let a = &self.across;
         let t = &mut self.t[..];
         let (b, c1, c2, n1, n2) = (&a.b[..], &a.c1[..], &a.c2[..], &a.n1[..], &a.n2[..]);
         for q in 0..t.len() {
             t[q] = b[q] + c1[q] * x[n1[q] as usize] + c2[q] * x[n2[q] as usize];
         }
         self.lines.solve(t);
-    }
-
-    /// `M^-1 r` on these lines alone (the couplings across them dropped), into
-    /// `self.t` for [`LineSet::scatter`].
-    fn precondition(&mut self, r: &[f64]) {
-        for (v, &p) in self.t.iter_mut().zip(&self.cells) {
-            *v = r[p as usize];
-        }
-        self.lines.solve(&mut self.t);
     }
 
     /// Writes the last solve's values into their cells of `x`.
@@ -448,7 +439,7 @@ impl Relaxation {
         let colours = [(pick(ny, 0), true), (pick(ny, 1), true), (pick(nx, 0), false), (pick(nx, 1), false)]
             .iter()
             .filter(|(at, _)| !at.is_empty()) // e.g. the odd rows of a one-row grid
-            .map(|(at, rows)| LineSet::new(nx, ny, at, *rows, true))
+            .map(|(at, rows)| LineSet::new(nx, ny, at, *rows))
             .collect();
         Relaxation { colours, sums: RowSums::default(), q: vec![0.0; nx * ny], corr: Vec::new() }
     }
@@ -515,10 +506,18 @@ fn apply_operator(c: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) {
 /// (cyclic tridiagonal): the grid's cells are wider in y than in x (3.5 mm by
 /// 2 mm in the paper), so the x couplings are the strong ones, and a row solve
 /// takes them out; it costs about one operator apply and needs about half the
-/// iterations of a diagonal preconditioner to the same residual. The rows
-/// and the vectors are kept from gas step to gas step.
+/// iterations of a diagonal preconditioner to the same residual.
+///
+/// The iteration works in the rows' line layout (`i * ny + j`, the
+/// position-major order of [`Lines`] with one lane per row), so that the row
+/// solve needs no gather or scatter: the coefficients are transposed once per
+/// solve, the solution back once at the end. The arrays are kept from gas
+/// step to gas step.
 struct PressureSolver {
-    rows: LineSet,
+    rows: Lines,
+    /// The coefficients in the line layout.
+    t: Coefs,
+    x: Vec<f64>,
     r: Vec<f64>,
     z: Vec<f64>,
     p: Vec<f64>,
@@ -527,10 +526,11 @@ struct PressureSolver {
 
 impl PressureSolver {
     fn new(nx: usize, ny: usize) -> PressureSolver {
-        let all: Vec<usize> = (0..ny).collect();
         let n = nx * ny;
         PressureSolver {
-            rows: LineSet::new(nx, ny, &all, true, false),
+            rows: Lines::with_size(ny, nx, true),
+            t: Coefs::new(n),
+            x: vec![0.0; n],
             r: vec![0.0; n],
             z: vec![0.0; n],
             p: vec![0.0; n],
@@ -538,13 +538,13 @@ impl PressureSolver {
         }
     }
 
-    /// Solves `c` into `x` to `tol` of the first residual (or `abs_tol`), at
-    /// most `max_iter` iterations; returns the iterations taken.
+    /// Solves `c` into `x` (grid order) to `tol` of the first residual (or
+    /// `abs_tol`), at most `max_iter` iterations; returns the iterations taken.
     #[allow(clippy::too_many_arguments)]
     fn solve(
         &mut self,
         c: &Coefs,
-        x: &mut [f64],
+        out: &mut [f64],
         nx: usize,
         ny: usize,
         tol: f64,
@@ -552,38 +552,50 @@ impl PressureSolver {
         max_iter: usize,
     ) -> usize {
         let n = nx * ny;
-        let PressureSolver { rows, r, z, p, q } = self;
+        let PressureSolver { rows, t, x, r, z, p, q } = self;
         // As slices: indexed through the `Vec`s, the loops below reloaded
         // their pointers every element and did not vectorise.
-        let (r, z, p, q) = (&mut r[..], &mut z[..], &mut p[..], &mut q[..]);
-        let mean = sum(&c.b) / n as f64;
-        r.iter_mut().zip(&c.b).for_each(|(r, b)| *r = b - mean);
+        let (x, r, z, p, q) = (&mut x[..], &mut r[..], &mut z[..], &mut p[..], &mut q[..]);
+        let transpose = |from: &[f64], to: &mut [f64]| {
+            for (i, col) in to.chunks_exact_mut(ny).enumerate() {
+                for (j, v) in col.iter_mut().enumerate() {
+                    *v = from[j * nx + i];
+                }
+            }
+        };
+        transpose(&c.b, r);
+        let mean = sum(r) / n as f64;
+        r.iter_mut().for_each(|r| *r -= mean);
         x.iter_mut().for_each(|v| *v = 0.0);
         let norm0 = dot(r, r).sqrt();
         if norm0 <= abs_tol {
+            out.iter_mut().for_each(|v| *v = 0.0);
             return 0; // continuity already holds to round-off
         }
-        rows.fill(c);
-        let precondition = |rows: &mut LineSet, r: &[f64], z: &mut [f64]| {
-            rows.precondition(r);
-            rows.scatter(z);
+        for (from, to) in
+            [(&c.ap, &mut t.ap), (&c.ae, &mut t.ae), (&c.aw, &mut t.aw), (&c.an, &mut t.an), (&c.as_, &mut t.as_)]
+        {
+            transpose(from, to);
+        }
+        // The rows' lines: unknown i of lane j is cell (i, j).
+        for q in 0..n {
+            (rows.a[q], rows.b[q], rows.c[q]) = (-t.aw[q], t.ap[q], -t.ae[q]);
+        }
+        rows.factorise();
+        let precondition = |rows: &mut Lines, r: &[f64], z: &mut [f64]| {
+            z.copy_from_slice(r);
+            rows.solve(z);
         };
         precondition(rows, r, z);
         p.copy_from_slice(z);
         let mut rz = dot(r, z);
         let mut it = 0;
         while it < max_iter {
-            apply_operator(c, p, q, nx, ny);
-            let pq = dot(p, q);
+            let pq = apply_in_line_layout(t, p, q, nx, ny);
             if pq <= 0.0 {
                 break;
             }
-            let a = rz / pq;
-            for (((x, r), p), q) in x.iter_mut().zip(r.iter_mut()).zip(&*p).zip(&*q) {
-                *x += a * p;
-                *r -= a * q;
-            }
-            let rr = dot(r, r);
+            let rr = step_and_norm(rz / pq, x, r, p, q);
             it += 1;
             if rr.sqrt() < (tol * norm0).max(abs_tol) {
                 break;
@@ -597,9 +609,65 @@ impl PressureSolver {
             }
         }
         let m = sum(x) / n as f64;
-        x.iter_mut().for_each(|v| *v -= m);
+        for (i, col) in x.chunks_exact(ny).enumerate() {
+            for (j, v) in col.iter().enumerate() {
+                out[j * nx + i] = v - m;
+            }
+        }
         it
     }
+}
+
+/// `x += a p`, `r -= a q`, and returns `r . r`: one pass instead of two (the
+/// CG is bound by moving its vectors through the cache).
+fn step_and_norm(a: f64, x: &mut [f64], r: &mut [f64], p: &[f64], q: &[f64]) -> f64 {
+    let mut acc = [0.0; 8];
+    let (mut xc, mut rc, mut pc, mut qc) =
+        (x.chunks_exact_mut(8), r.chunks_exact_mut(8), p.chunks_exact(8), q.chunks_exact(8));
+    for (((x, r), p), q) in (&mut xc).zip(&mut rc).zip(&mut pc).zip(&mut qc) {
+        for k in 0..8 {
+            x[k] += a * p[k];
+            r[k] -= a * q[k];
+            acc[k] += r[k] * r[k];
+        }
+    }
+    let mut tail = 0.0;
+    for (((x, r), p), q) in
+        xc.into_remainder().iter_mut().zip(rc.into_remainder()).zip(pc.remainder()).zip(qc.remainder())
+    {
+        *x += a * p;
+        *r -= a * q;
+        tail += *r * *r;
+    }
+    ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7])) + tail
+}
+
+/// `out = A v` for the five-point operator with coefficients `t`, vectors
+/// and coefficients in the rows' line layout (`i * ny + j`: a column of the
+/// grid is contiguous, its east and west neighbours are `ny` away, periodic);
+/// returns `v . out` (the CG's next dot, while `out` is in cache).
+fn apply_in_line_layout(t: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) -> f64 {
+    let mut vav = 0.0;
+    for i in 0..nx {
+        let col = i * ny..(i + 1) * ny;
+        let (e, w) = (((i + 1) % nx) * ny, ((i + nx - 1) % nx) * ny);
+        let (o, vc) = (&mut out[col.clone()], &v[col.clone()]);
+        let (ve, vw) = (&v[e..e + ny], &v[w..w + ny]);
+        let (ap, ae, aw, an, as_) =
+            (&t.ap[col.clone()], &t.ae[col.clone()], &t.aw[col.clone()], &t.an[col.clone()], &t.as_[col.clone()]);
+        for j in 0..ny {
+            o[j] = ap[j] * vc[j] - ae[j] * ve[j] - aw[j] * vw[j];
+        }
+        // North neighbours (none in the top row), south (none in the bottom).
+        for j in 0..ny - 1 {
+            o[j] -= an[j] * vc[j + 1];
+        }
+        for j in 1..ny {
+            o[j] -= as_[j] * vc[j - 1];
+        }
+        vav += dot(vc, o);
+    }
+    vav
 }
 
 #[cfg(test)]
