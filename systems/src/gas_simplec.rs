@@ -13,7 +13,8 @@
 //! 4. standard k-epsilon (c1 = 1.44, c2 = 1.92, c_mu = 0.09, sigma_k = 1.0,
 //!    sigma_eps = 1.3), production with the turbulent viscosity
 //!    (physics-notes item 3), Launder-Spalding rough-wall functions in the
-//!    first row of cells.
+//!    first row of cells. Its production comes from step 1's velocities, so
+//!    that it is solved beside step 3 (on a second thread) rather than after.
 //!
 //! Equations per unit depth; every term carries the gas fraction alpha of
 //! Eqs. (1)-(2), (11)-(12).
