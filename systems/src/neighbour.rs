@@ -66,6 +66,40 @@ fn permute<T: Copy>(v: &mut Vec<T>, perm: &[u32]) {
     *v = out;
 }
 
+/// The permutation (new index -> old index) that sorts `keys`, stable: a
+/// least-significant-digit radix sort, 11 bits a pass (two passes for up to
+/// 4 million cells). It gives the order of sorting (key, index) pairs, which
+/// it replaced: a comparison sort of the packed pairs was the largest serial
+/// part of a build (137 us of ~730 for the agitated bed's 8030 grains).
+fn radix_sort_by_key(keys: &[u32]) -> Vec<u32> {
+    const BITS: u32 = 11;
+    let n = keys.len();
+    let top = keys.iter().copied().max().unwrap_or(0);
+    let bits = u32::BITS - top.leading_zeros();
+    let mut perm: Vec<u32> = (0..n as u32).collect();
+    let mut next = vec![0u32; n];
+    let mut shift = 0;
+    while shift < bits {
+        let digit = |k: u32| ((keys[k as usize] >> shift) & ((1 << BITS) - 1)) as usize;
+        let mut start = [0u32; 1 << BITS];
+        for &k in &perm {
+            start[digit(k)] += 1;
+        }
+        let mut sum = 0;
+        for s in start.iter_mut() {
+            (*s, sum) = (sum, sum + *s);
+        }
+        for &k in &perm {
+            let d = digit(k);
+            next[start[d] as usize] = k;
+            start[d] += 1;
+        }
+        std::mem::swap(&mut perm, &mut next);
+        shift += BITS;
+    }
+    perm
+}
+
 /// Sorts the grains by cell and rebuilds the half pair list, carrying the
 /// tangential history of pairs that survive. Deterministic: the sort is stable
 /// and pairs are generated in a fixed order.
@@ -93,13 +127,9 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
         })
         .collect();
     let key_of = |(cx, cy): (u32, u32)| cy as u64 * grid.nx as u64 + cx as u64;
-    // Stable by construction: the grain's index is the low half of what is
-    // sorted, so ties keep their order. (The parallel merge sort of indices by
-    // key this replaces was slower on two threads than on one.)
     let perm: Vec<u32> = if ((grid.nx * grid.ny) as u64) < 1 << 32 {
-        let mut sorted: Vec<u64> = old_cells.iter().enumerate().map(|(k, &c)| key_of(c) << 32 | k as u64).collect();
-        sorted.sort_unstable();
-        sorted.iter().map(|&s| s as u32).collect()
+        let keys: Vec<u32> = old_cells.iter().map(|&c| key_of(c) as u32).collect();
+        radix_sort_by_key(&keys)
     } else {
         // More cells than a u32 counts (a domain of kilometres): the plain stable sort.
         let mut perm: Vec<u32> = (0..n as u32).collect();
@@ -402,6 +432,23 @@ pub fn rebuild_neighbours(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn radix_sort_gives_the_stable_order_of_the_keys() {
+        // Many ties (the grains of one cell), keys needing one, two and three
+        // passes, and an empty list.
+        let mut x = 12345u64;
+        let mut next = |m: u64| {
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((x >> 33) % m) as u32
+        };
+        for (n, range) in [(0usize, 1u64), (1, 1), (500, 7), (3000, 2000), (3000, 1 << 21), (2000, 1 << 30)] {
+            let keys: Vec<u32> = (0..n).map(|_| next(range)).collect();
+            let mut want: Vec<u32> = (0..n as u32).collect();
+            want.sort_by_key(|&k| keys[k as usize]); // stable
+            assert_eq!(radix_sort_by_key(&keys), want, "{n} keys below {range}");
+        }
+    }
 
     fn params() -> DemParams {
         DemParams { eta_n_s_m: 0.0, eta_t_n_s_m: 0.0, skin_m: 1e-4, ..DemParams::paper(0.01, 0.01) }
