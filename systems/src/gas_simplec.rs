@@ -470,10 +470,12 @@ fn line_sweeps(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
 
 /// `out = A v` for the five-point operator `a_P v_P - sum a_nb v_nb`, periodic
 /// in x. Row by row in slices (the first and last cell of each row apart, for
-/// the wrap), so that every inner loop vectorises. Serial: split over two
-/// threads it made the pressure solve slower (0.53 -> 0.64 s per 300 gas
-/// steps; a few microseconds of work per call, and the vectors then move
-/// between the cores' caches).
+/// the wrap), so that every inner loop vectorises. Used by the block
+/// correction of the relaxations (the pressure CG has its own, in its line
+/// layout). Serial: split over two threads, the same operator made the
+/// pressure solve slower (0.53 -> 0.64 s per 300 gas steps; a few
+/// microseconds of work per call, and the vectors then move between the
+/// cores' caches).
 fn apply_operator(c: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) {
     out.chunks_mut(nx).enumerate().for_each(|(j, o)| {
         let row = j * nx..(j + 1) * nx;
@@ -704,9 +706,9 @@ fn wall_coef(g: &GasParams, k: f64, y_p: f64) -> f64 {
 }
 
 /// What a SIMPLEC step needs besides the field, kept from gas step to gas step
-/// (allocating and zeroing it per outer iteration, and gathering the line
-/// sets' cells, was a fifth of the gas); made for one grid and the pool the
-/// step first runs in.
+/// for one grid: allocating and zeroing it every outer iteration, and
+/// gathering the line sets' cells, cost about an eighth of the gas on one
+/// thread (1.80 -> 1.57 s per 300 coupled gas steps without it).
 pub struct SimplecWork {
     nx: usize,
     ny: usize,
