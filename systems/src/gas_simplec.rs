@@ -394,6 +394,13 @@ fn sum_pairs(a: &[f64], b: &[f64], f: impl Fn(f64, f64) -> f64) -> f64 {
             acc[k] += f(aa[k], bb[k]);
         }
     }
+    sum_of_partials(&acc, tail)
+}
+
+/// The eight partial sums of [`sum_pairs`] and [`step_and_norm`] and their
+/// tail, added in one fixed order.
+#[inline]
+fn sum_of_partials(acc: &[f64; 8], tail: f64) -> f64 {
     ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7])) + tail
 }
 
@@ -642,7 +649,7 @@ fn step_and_norm(a: f64, x: &mut [f64], r: &mut [f64], p: &[f64], q: &[f64]) -> 
         *r -= a * q;
         tail += *r * *r;
     }
-    ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7])) + tail
+    sum_of_partials(&acc, tail)
 }
 
 /// `out = A v` for the five-point operator with coefficients `t`, vectors
