@@ -732,6 +732,11 @@ pub struct SimplecWork {
     fnn: Vec<f64>,
     de: Vec<f64>,
     dn: Vec<f64>,
+    /// Central pressure differences of each cell, `(p_E - p_W) / 2` and
+    /// `(p_N - p_S) / 2` (zero gradient at bottom and top) [Pa]: the momentum
+    /// sources and the Rhie-Chow faces both use them.
+    gpx: Vec<f64>,
+    gpy: Vec<f64>,
     eu: Vec<f64>,
     ev: Vec<f64>,
     du: Vec<f64>,
@@ -769,6 +774,8 @@ impl SimplecWork {
             fnn: vec![0.0; n + nx],
             de: z(),
             dn: z(),
+            gpx: z(),
+            gpy: z(),
             eu: z(),
             ev: z(),
             du: z(),
@@ -812,6 +819,8 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField, w: &mut SimplecWork) {
         fnn,
         de,
         dn,
+        gpx,
+        gpy,
         eu,
         ev,
         du,
@@ -888,11 +897,22 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField, w: &mut SimplecWork) {
                 }
             });
         }
+        {
+            let pp = &*pr;
+            (gpx.par_chunks_mut(nx).zip(gpy.par_chunks_mut(nx))).enumerate().with_min_len(rows).for_each(
+                |(j, (gx, gy))| {
+                    for i in 0..nx {
+                        gx[i] = (pval(pp, ea(i), j as isize) - pval(pp, we(i), j as isize)) / 2.0;
+                        gy[i] = (pval(pp, i, j as isize + 1) - pval(pp, i, j as isize - 1)) / 2.0;
+                    }
+                },
+            );
+        }
         // Momentum coefficients, shared by u and v apart from the boundaries,
         // and the right-hand sides.
         {
             let (fe, fnn, de, dn, mu_eff) = (&*fe, &*fnn, &*de, &*dn, &*mu_eff);
-            let (uu, vv, pp) = (&*u, &*v, &*pr);
+            let (uu, vv) = (&*u, &*v);
             let (u_old, v_old) = (&*u_old, &*v_old);
             let (drag_coef, drag_coef_up, magnus_reaction, kk) = (&*drag_coef, &*drag_coef_up, &*magnus_reaction, &*k);
             cu.rows(nx).zip(cv.rows(nx)).enumerate().with_min_len(rows).for_each(|(j, (ru, rv))| {
@@ -932,8 +952,7 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField, w: &mut SimplecWork) {
                         };
                         -(f_e * east - f_w * west + f_n * north - f_s * south)
                     };
-                    let dpdx = (pval(pp, ea(i), j as isize) - pval(pp, we(i), j as isize)) / 2.0;
-                    let dpdy = (pval(pp, i, j as isize + 1) - pval(pp, i, j as isize - 1)) / 2.0;
+                    let (dpdx, dpdy) = (gpx[p], gpy[p]);
                     let mut bu = transient * u_old[p] + dc(uu) - alpha[p] * dpdx * dy
                         + (drag_coef_up[p].x + magnus_reaction[p].x) * vol;
                     let bv = transient * v_old[p] + dc(vv) - alpha[p] * dpdy * dx
@@ -972,13 +991,11 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField, w: &mut SimplecWork) {
                     for i in 0..nx {
                         let p = idx(i, j);
                         let e = idx(ea(i), j);
-                        let gp = (pval(pp, ea(i), j as isize) - pval(pp, we(i), j as isize)) / 2.0;
-                        let ge = (pval(pp, ea(ea(i)), j as isize) - pp[p]) / 2.0;
+                        let (gp, ge) = (gpx[p], gpx[e]);
                         ue[i] = 0.5 * (uu[p] + uu[e]) + 0.5 * (eu[p] + eu[e]) * (0.5 * (gp + ge) - (pp[e] - pp[p]));
                         if j + 1 < ny {
                             let nn = idx(i, j + 1);
-                            let gp = (pval(pp, i, j as isize + 1) - pval(pp, i, j as isize - 1)) / 2.0;
-                            let gn = (pval(pp, i, j as isize + 2) - pp[p]) / 2.0;
+                            let (gp, gn) = (gpy[p], gpy[nn]);
                             vn[i] =
                                 0.5 * (vv[p] + vv[nn]) + 0.5 * (ev[p] + ev[nn]) * (0.5 * (gp + gn) - (pp[nn] - pp[p]));
                         }
@@ -1058,7 +1075,8 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField, w: &mut SimplecWork) {
         // its iteration cap): what is left is corrected in the next outer
         // iteration (the step's mass balance is measured by the tests).
         // The pressure correction and its corrections of p, the cell and the
-        // face velocities, on one thread.
+        // face velocities; run beside `turbulence` (rayon::join), their row
+        // loops taking whichever thread is free.
         let correct = || {
             pressure.solve(cp, pc, nx, ny, sv.pressure_tolerance, abs_tol, sv.pressure_max_iterations as usize);
             {
@@ -1085,7 +1103,7 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField, w: &mut SimplecWork) {
                 pr.par_iter_mut().zip(pc).for_each(|(p, c)| *p += c);
             }
         };
-        // k and epsilon (upwind convection), on the other.
+        // k and epsilon (upwind convection).
         let turbulence = || {
             for (which, sigma) in [(0, SIGMA_K), (1, SIGMA_EPS)] {
                 // Diffusivity of each cell, once (five uses per cell).
