@@ -133,7 +133,8 @@ pub struct PairList {
     pub j: Vec<u32>,
     /// Tangential spring displacement along `t = (-n_y, n_x)`, `n` from i to j [m].
     pub shear: Vec<f64>,
-    /// The pair's force at the last step (zero when apart).
+    /// The pair's force at the last step (zero when apart); after a rebuild,
+    /// unspecified until the pairs are next evaluated.
     pub force: Vec<PairForce>,
     /// CSR by first grain: the pairs of grain k as first grain are `first[k]..first[k+1]`.
     pub first: Vec<u32>,

@@ -100,6 +100,75 @@ fn radix_sort_by_key(keys: &[u32]) -> Vec<u32> {
     perm
 }
 
+/// The grains' cells in sorted order and the tables the pair search looks
+/// cells up in (only occupied cells are stored, so a tall, mostly empty
+/// domain costs nothing).
+struct CellTables {
+    /// (column, row) of each grain, sorted.
+    cells: Vec<(u32, u32)>,
+    /// Each grain's reach [m] (module docs) and whether it is above the slow one.
+    reach: Vec<f64>,
+    fast: Vec<bool>,
+    /// Occupied cells: their keys and where their grains start (one more: n).
+    occ_key: Vec<u64>,
+    occ_start: Vec<u32>,
+    /// Where each row's occupied cells sit in `occ_key`.
+    row_occ: Vec<(u32, u32)>,
+    /// Per row, where its column -> occupied-cell table starts in `dense` (u32::MAX: none).
+    dense_base: Vec<u32>,
+    dense: Vec<u32>,
+    /// Occupied-cell index of each grain's cell.
+    occ_of: Vec<u32>,
+}
+
+impl CellTables {
+    fn new(grid: &CellGrid, cells: Vec<(u32, u32)>, reach: Vec<f64>, fast: Vec<bool>) -> CellTables {
+        let n = cells.len();
+        let keys: Vec<u64> = cells.iter().map(|&(cx, cy)| cy as u64 * grid.nx as u64 + cx as u64).collect();
+        let mut occ_key: Vec<u64> = Vec::new();
+        let mut occ_start: Vec<u32> = Vec::new();
+        let mut row_occ = vec![(0u32, 0u32); grid.ny];
+        for (k, &key) in keys.iter().enumerate() {
+            if occ_key.last() != Some(&key) {
+                let r = &mut row_occ[cells[k].1 as usize];
+                let o = occ_key.len() as u32;
+                if r.1 == r.0 {
+                    r.0 = o;
+                }
+                r.1 = o + 1;
+                occ_key.push(key);
+                occ_start.push(k as u32);
+            }
+        }
+        occ_start.push(n as u32);
+        // Rows with at least a quarter of their cells occupied (the bed, where
+        // about one cell in three is empty) get a table column -> occupied-cell
+        // index; a binary search there (a handful of mispredicted branches per
+        // lookup, four lookups per grain) was a quarter of the build on the
+        // agitated bed. Sparser rows (the air) keep the binary search.
+        let mut dense_base = vec![u32::MAX; grid.ny];
+        let mut dense: Vec<u32> = Vec::new();
+        for (cy, &(lo, hi)) in row_occ.iter().enumerate() {
+            if 4 * (hi - lo) as usize >= grid.nx {
+                dense_base[cy] = dense.len() as u32;
+                let row0 = (cy * grid.nx) as u64;
+                let mut o = lo;
+                for x in 0..=grid.nx as u64 {
+                    while o < hi && occ_key[o as usize] < row0 + x {
+                        o += 1;
+                    }
+                    dense.push(o);
+                }
+            }
+        }
+        let mut occ_of = vec![0u32; n];
+        for a in 1..n {
+            occ_of[a] = occ_of[a - 1] + (keys[a] != keys[a - 1]) as u32;
+        }
+        CellTables { cells, reach, fast, occ_key, occ_start, row_occ, dense_base, dense, occ_of }
+    }
+}
+
 /// Sorts the grains by cell and rebuilds the half pair list, carrying the
 /// tangential history of pairs that survive. Deterministic: the sort is stable
 /// and pairs are generated in a fixed order.
@@ -111,7 +180,7 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     let s0 = 0.5 * p.skin_m;
     let s_cap = 4.0 * r_max;
     let reach_of = |v: DVec2| (v.length() * p.dt_s * p.adaptive_skin_steps).clamp(s0, s_cap.max(s0));
-    let mut reach: Vec<f64> = store.vel.iter().map(|&v| reach_of(v)).collect();
+    let reach: Vec<f64> = store.vel.iter().map(|&v| reach_of(v)).collect();
 
     // Sort by cell, stable (grains keep their order within a cell, and a bed
     // that barely moved is nearly sorted already, which the sort exploits).
@@ -136,63 +205,6 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
         perm.sort_by_key(|&k| key_of(old_cells[k as usize]));
         perm
     };
-    let cells: Vec<(u32, u32)> = perm.iter().map(|&o| old_cells[o as usize]).collect();
-    let keys: Vec<u64> = cells.iter().map(|&c| key_of(c)).collect();
-    // Occupied cells: their keys and where their grains start.
-    let mut occ_key: Vec<u64> = Vec::new();
-    let mut occ_start: Vec<u32> = Vec::new();
-    // Where each row's occupied cells sit in `occ_key`.
-    let mut row_occ = vec![(0u32, 0u32); grid.ny];
-    for (k, &key) in keys.iter().enumerate() {
-        if occ_key.last() != Some(&key) {
-            let r = &mut row_occ[cells[k].1 as usize];
-            let o = occ_key.len() as u32;
-            if r.1 == r.0 {
-                r.0 = o;
-            }
-            r.1 = o + 1;
-            occ_key.push(key);
-            occ_start.push(k as u32);
-        }
-    }
-    occ_start.push(n as u32);
-    // Occupied-cell index of the first cell of row `cy` at column >= x (or the
-    // row's end). Rows with at least a quarter of their cells occupied (the
-    // bed, where about one cell in three is empty) get a table column ->
-    // occupied-cell index; a binary search there (a handful of mispredicted
-    // branches per lookup, four lookups per grain) was a quarter of the build
-    // on the agitated bed. Sparser rows (the air) keep the binary search.
-    let mut dense_base = vec![u32::MAX; grid.ny];
-    let mut dense: Vec<u32> = Vec::new();
-    for (cy, &(lo, hi)) in row_occ.iter().enumerate() {
-        if 4 * (hi - lo) as usize >= grid.nx {
-            dense_base[cy] = dense.len() as u32;
-            let row0 = (cy * grid.nx) as u64;
-            let mut o = lo;
-            for x in 0..=grid.nx as u64 {
-                while o < hi && occ_key[o as usize] < row0 + x {
-                    o += 1;
-                }
-                dense.push(o);
-            }
-        }
-    }
-    let occ_at = |cy: usize, x: usize| -> usize {
-        let base = dense_base[cy];
-        if base != u32::MAX {
-            dense[base as usize + x] as usize
-        } else {
-            let (lo, hi) = (row_occ[cy].0 as usize, row_occ[cy].1 as usize);
-            let key = (cy * grid.nx + x) as u64;
-            lo + occ_key[lo..hi].partition_point(|&k| k < key)
-        }
-    };
-    // Grains of the cell in row `cy`, column `cx` (empty if it has none).
-    let range_of = |cy: usize, cx: usize| -> (usize, usize) {
-        let key = (cy * grid.nx + cx) as u64;
-        let o = occ_at(cy, cx);
-        if o < occ_key.len() && occ_key[o] == key { (occ_start[o] as usize, occ_start[o + 1] as usize) } else { (0, 0) }
-    };
     let GrainStore {
         entity,
         id,
@@ -212,13 +224,19 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
         fluid_torque,
         inv_reach2,
     } = store;
-    // The arrays in two groups, one per side of a single join: a parallel
-    // region per array was 16 fork-joins per build, and between them the
-    // idle worker went to sleep and had to be woken (10% of the agitated
-    // bed's time in the scheduler).
-    rayon::join(
+    // The cell tables (serial scans) on one side of a join, the permutation of
+    // the arrays on the other: about the same work each, and before, the tables
+    // and the reach ran alone after the permutes (a fifth of a build on one core).
+    let (tables, ()) = rayon::join(
         || {
-            permute(&mut reach, &perm);
+            let cells: Vec<(u32, u32)> = perm.iter().map(|&o| old_cells[o as usize]).collect();
+            let reach: Vec<f64> = perm.iter().map(|&o| reach[o as usize]).collect();
+            // What the drift checks each step against: (displacement / reach)^2 > 1.
+            *inv_reach2 = reach.iter().map(|s| 1.0 / (s * s)).collect();
+            let fast: Vec<bool> = reach.iter().map(|&s| s > s0).collect();
+            CellTables::new(&grid, cells, reach, fast)
+        },
+        || {
             permute(entity, &perm);
             permute(id, &perm);
             permute(pos, &perm);
@@ -226,8 +244,6 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
             permute(omega, &perm);
             permute(radius, &perm);
             permute(inv_mass, &perm);
-        },
-        || {
             permute(inv_inertia, &perm);
             permute(mass, &perm);
             permute(force, &perm);
@@ -236,12 +252,29 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
             permute(contacts, &perm);
             permute(fluid_force, &perm);
             permute(fluid_torque, &perm);
+            pos_at_build.clone_from(pos);
         },
     );
-    // What the drift checks each step against: (displacement / reach)^2 > 1.
-    *inv_reach2 = reach.iter().map(|s| 1.0 / (s * s)).collect();
-    pos_at_build.clone_from(pos);
-    let fast: Vec<bool> = reach.iter().map(|&s| s > s0).collect();
+    let CellTables { cells, reach, fast, occ_key, occ_start, row_occ, dense_base, dense, occ_of } = tables;
+    let (pos, radius) = (&*pos, &*radius);
+    // Occupied-cell index of the first cell of row `cy` at column >= x (or the
+    // row's end): the dense rows' table, or a binary search in a sparse row.
+    let occ_at = |cy: usize, x: usize| -> usize {
+        let base = dense_base[cy];
+        if base != u32::MAX {
+            dense[base as usize + x] as usize
+        } else {
+            let (lo, hi) = (row_occ[cy].0 as usize, row_occ[cy].1 as usize);
+            let key = (cy * grid.nx + x) as u64;
+            lo + occ_key[lo..hi].partition_point(|&k| k < key)
+        }
+    };
+    // Grains of the cell in row `cy`, column `cx` (empty if it has none).
+    let range_of = |cy: usize, cx: usize| -> (usize, usize) {
+        let key = (cy * grid.nx + cx) as u64;
+        let o = occ_at(cy, cx);
+        if o < occ_key.len() && occ_key[o] == key { (occ_start[o] as usize, occ_start[o + 1] as usize) } else { (0, 0) }
+    };
     // Grains of the occupied cells of row `cy` with columns in `x0..=x1` (no wrap).
     let row_span = |cy: usize, x0: usize, x1: usize| -> (usize, usize) {
         let (lo, hi) = (occ_at(cy, x0), if x1 + 1 < grid.nx { occ_at(cy, x1 + 1) } else { row_occ[cy].1 as usize });
@@ -256,11 +289,6 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     let mut new = PairList { builds: old.builds + 1, ..Default::default() };
     new.first.reserve(n + 1);
     new.first.push(0);
-    // Occupied-cell index of each grain's cell.
-    let mut occ_of = vec![0u32; n];
-    for a in 1..n {
-        occ_of[a] = occ_of[a - 1] + (keys[a] != keys[a - 1]) as u32;
-    }
     // The pairs (a, b) listed for grain a, in a fixed order.
     let pairs_of = |a: usize, js: &mut Vec<u32>| {
         let (cx, cy) = (cells[a].0 as usize, cells[a].1 as usize);
@@ -407,7 +435,10 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
         },
     );
     (new.shear, new.second, new.second_pairs) = (shear, second, second_pairs);
-    new.force = vec![PairForce::default(); np];
+    // The old list's force array, resized: the pair kernel writes every entry
+    // before anything reads one, and a fresh zeroed array was 6% of a build.
+    new.force = old.force;
+    new.force.resize(np, PairForce::default());
     *pairs = new;
 }
 
