@@ -250,12 +250,12 @@ fn only_the_chosen_gas_model_is_scheduled() {
     assert!(log.iter().any(|n| n.contains("log_profile_forces")), "{log:?}");
     assert!(!log.iter().any(|n| n.contains("couple") || n.contains("column")), "{log:?}");
     let col = names(GasModel::Column, false);
-    for want in ["couple_prepare", "column_solve", "couple_finish", "apply_fluid_forces"] {
+    for want in ["couple_prepare", "column_solve", "couple_finish"] {
         assert!(col.iter().any(|n| n.contains(want)), "{want} missing from {col:?}");
     }
     assert!(!col.iter().any(|n| n.contains("log_profile") || n.contains("simplec")), "{col:?}");
     let sk = names(GasModel::SimplecKEpsilon, true);
-    for want in ["couple_prepare", "simplec_solve", "couple_finish", "apply_fluid_forces"] {
+    for want in ["couple_prepare", "simplec_solve", "couple_finish"] {
         assert!(sk.iter().any(|n| n.contains(want)), "{want} missing from {sk:?}");
     }
     assert!(!sk.iter().any(|n| n.contains("column")), "{sk:?}");

@@ -102,7 +102,7 @@ fn the_column_gas_without_magnus_schedules_its_solve_and_coupling_and_computes_n
     let list = names(&mut sim);
     assert_eq!(
         list,
-        expected(&["couple_prepare", "column_solve", "couple_finish"], &[("wall_contacts", "apply_fluid_forces")]),
+        expected(&["couple_prepare", "column_solve", "couple_finish"], &[]),
         "column gas"
     );
     assert_absent(&list, &["magnus", "simplec", "log_profile", "rough"], "column gas");
@@ -119,7 +119,7 @@ fn the_column_gas_without_magnus_schedules_its_solve_and_coupling_and_computes_n
         names(&mut on),
         expected(
             &["couple_prepare", "magnus_prepare", "column_solve", "couple_finish"],
-            &[("wall_contacts", "apply_fluid_forces")]
+            &[]
         ),
         "column gas with Magnus"
     );
@@ -134,7 +134,7 @@ fn the_log_profile_schedules_only_its_per_grain_forces() {
     let mut sim = Simulation::new(&l, &grains, 1).unwrap();
     let list = names(&mut sim);
     assert_eq!(list, expected(&[], &[("wall_contacts", "log_profile_forces")]), "log profile");
-    assert_absent(&list, &["couple", "solve", "apply_fluid_forces", "rough"], "log profile");
+    assert_absent(&list, &["couple", "solve", "rough"], "log profile");
     assert!(sim.world.get_resource::<GasField>().is_none(), "a prescribed wind has no grid");
 }
 
@@ -151,7 +151,7 @@ fn the_papers_case3_schedules_simplec_and_coupling_with_magnus_and_no_rough_wall
         list,
         expected(
             &["couple_prepare", "magnus_prepare", "simplec_solve", "couple_finish"],
-            &[("wall_contacts", "apply_fluid_forces")]
+            &[]
         ),
         "case 3"
     );
@@ -170,7 +170,7 @@ fn the_rough_wall_system_is_scheduled_only_for_a_rough_wall_and_holds_the_grains
         list,
         expected(
             &["couple_prepare", "simplec_solve", "couple_finish"],
-            &[("wall_contacts", "hold_on_rough_wall"), ("wall_contacts", "apply_fluid_forces")]
+            &[("wall_contacts", "hold_on_rough_wall")]
         ),
         "case 2"
     );

@@ -9,7 +9,8 @@
 //! the current slip; the gas is advanced with that drag treated implicitly
 //! (stable inside the packed bed, where `beta dt / (alpha rho dV)` is huge);
 //! each grain then receives `beta (u_f^{n+1} - u_p)` from its cell, frozen for
-//! the gas step's particle substeps. The gas loses exactly what the grains
+//! the gas step's particle substeps (added in the second half kick,
+//! `integrate::kick_kernel`). The gas loses exactly what the grains
 //! gain, to round-off ([`CouplingLedger`]).
 
 use std::f64::consts::PI;
@@ -268,26 +269,6 @@ pub fn fluid_torque_finish(
             ftq[k] = fluid_torque(d, gas.mu_pa_s, curl[lin.cell[k] as usize], omega[k]);
         }
     }
-    times.add(Phase::Coupling, t0);
-}
-
-/// System (FluidForces, gridded gas): adds the frozen fluid force and torque
-/// and books the impulse the grains received.
-pub fn apply_fluid_forces(
-    mut store: ResMut<GrainStore>,
-    params: Res<DemParams>,
-    mut ledger: ResMut<CouplingLedger>,
-    mut times: ResMut<PhaseTimes>,
-) {
-    let t0 = std::time::Instant::now();
-    let GrainStore { force, torque, fluid_force, fluid_torque, .. } = &mut *store;
-    let mut gain = DVec2::ZERO;
-    for k in 0..fluid_force.len() {
-        force[k] += fluid_force[k];
-        torque[k] += fluid_torque[k];
-        gain += fluid_force[k];
-    }
-    ledger.grain_gain_n_s += gain * params.dt_s;
     times.add(Phase::Coupling, t0);
 }
 

@@ -60,8 +60,22 @@ pub fn kick_drift_kernel(store: &mut GrainStore, p: &DemParams) -> f64 {
         .reduce(|| 0.0, f64::max)
 }
 
-/// Second half kick with the forces of the new positions. Returns true when
-/// some grain's new velocity or spin is not finite (see `check`).
+/// What the second half kick found besides the new velocities.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct KickOutcome {
+    /// Some grain's new velocity or spin is not finite (see `check`).
+    pub non_finite: bool,
+    /// Sum of the frozen fluid forces added in this kick [N] (zero without a gridded gas).
+    pub fluid_force_n: DVec2,
+}
+
+/// Second half kick with the forces of the new positions. With a gridded gas
+/// (`fluid_force` and `fluid_torque` filled for the gas step), its frozen
+/// force and torque are added here first and kept in `force` and `torque`
+/// for the next step's first half kick (they were a serial pass of their own
+/// over every grain each particle step). The fluid forces are summed per chunk of
+/// [`GRAIN_CHUNK`] grains and the chunks in order, the same sum for any
+/// thread count.
 ///
 /// This is the one place the state is checked during the steps: every force
 /// (contacts, wall, fluid) reaches the state through a half kick, and the
@@ -70,19 +84,59 @@ pub fn kick_drift_kernel(store: &mut GrainStore, p: &DemParams) -> f64 {
 /// a step shows here, in that step. The check is a probe, `sum (u + v +
 /// omega) * 0`: 0 while every value is finite, NaN from the first NaN or
 /// infinity on; two adds and a multiply-add per grain, on values in registers.
-pub fn kick_kernel(store: &mut GrainStore, p: &DemParams) -> bool {
+pub fn kick_kernel(store: &mut GrainStore, p: &DemParams) -> KickOutcome {
     let half = 0.5 * p.dt_s;
     let g = p.gravity_m_s2;
-    let GrainStore { vel, omega, inv_mass, inv_inertia, force, torque, .. } = store;
-    vel.par_chunks_mut(GRAIN_CHUNK)
+    let GrainStore { vel, omega, inv_mass, inv_inertia, force, torque, fluid_force, fluid_torque, .. } = store;
+    let n = vel.len();
+    let with_fluid = !fluid_force.is_empty();
+    assert!(!with_fluid || (fluid_force.len() == n && fluid_torque.len() == n));
+    if !with_fluid {
+        // No fluid forces: the kick as it was before they moved here (force and
+        // torque only read; one pass for both cases ran the agitated bed at
+        // 4.3e7 instead of 4.5e7 on two threads, medians of five).
+        let non_finite = vel
+            .par_chunks_mut(GRAIN_CHUNK)
+            .zip(omega.par_chunks_mut(GRAIN_CHUNK))
+            .enumerate()
+            .map(|(c, (vel, omega))| {
+                let base = c * GRAIN_CHUNK;
+                let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
+                let (force, torque) = (&force[base..], &torque[base..]);
+                let mut probe = 0.0f64;
+                for l in 0..vel.len() {
+                    let im = inv_mass[l];
+                    let live = im != 0.0; // fixed grains do not move
+                    let v = vel[l] + (force[l] * im + g) * half;
+                    let spin = omega[l] + torque[l] * inv_inertia[l] * half;
+                    probe += (v.x + v.y + spin) * 0.0;
+                    vel[l] = if live { v } else { vel[l] };
+                    omega[l] = if live { spin } else { omega[l] };
+                }
+                probe.is_nan()
+            })
+            .reduce(|| false, |a, b| a | b);
+        return KickOutcome { non_finite, fluid_force_n: DVec2::ZERO };
+    }
+    let chunks: Vec<(bool, DVec2)> = vel
+        .par_chunks_mut(GRAIN_CHUNK)
         .zip(omega.par_chunks_mut(GRAIN_CHUNK))
+        .zip(force.par_chunks_mut(GRAIN_CHUNK))
+        .zip(torque.par_chunks_mut(GRAIN_CHUNK))
         .enumerate()
-        .map(|(c, (vel, omega))| {
+        .map(|(c, (((vel, omega), force), torque))| {
             let base = c * GRAIN_CHUNK;
             let mut probe = 0.0f64;
-            let (force, torque, inv_inertia) = (&force[base..], &torque[base..], &inv_inertia[base..]);
+            let mut gain = DVec2::ZERO;
+            let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
+            let (ff, ft) = (&fluid_force[base..], &fluid_torque[base..]);
             for l in 0..vel.len() {
-                let im = inv_mass[base + l];
+                force[l] += ff[l];
+                torque[l] += ft[l];
+                gain += ff[l];
+            }
+            for l in 0..vel.len() {
+                let im = inv_mass[l];
                 let live = im != 0.0; // fixed grains do not move
                 let v = vel[l] + (force[l] * im + g) * half;
                 let spin = omega[l] + torque[l] * inv_inertia[l] * half;
@@ -90,9 +144,13 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams) -> bool {
                 vel[l] = if live { v } else { vel[l] };
                 omega[l] = if live { spin } else { omega[l] };
             }
-            probe.is_nan()
+            (probe.is_nan(), gain)
         })
-        .reduce(|| false, |a, b| a | b)
+        .collect();
+    chunks.iter().fold(KickOutcome::default(), |o, &(bad, gain)| KickOutcome {
+        non_finite: o.non_finite | bad,
+        fluid_force_n: o.fluid_force_n + gain,
+    })
 }
 
 /// System: first half kick and drift; records the displacement for the neighbour check.
@@ -108,7 +166,8 @@ pub fn kick_drift(
     times.add(Phase::Integrate, t0);
 }
 
-/// System: second half kick, then the clock advances by one particle step;
+/// System: second half kick (with a gridded gas's frozen fluid forces),
+/// then the clock advances by one particle step;
 /// a non-finite velocity or spin is recorded in [`Health`], with the grain it
 /// most likely started from ([`check::origin`]).
 pub fn kick(
@@ -116,10 +175,15 @@ pub fn kick(
     params: Res<DemParams>,
     mut clock: ResMut<Clock>,
     mut health: ResMut<Health>,
+    ledger: Option<ResMut<CouplingLedger>>,
     mut times: ResMut<PhaseTimes>,
 ) {
     let t0 = std::time::Instant::now();
-    let non_finite = kick_kernel(&mut store, &params);
+    let KickOutcome { non_finite, fluid_force_n } = kick_kernel(&mut store, &params);
+    // The impulse the grains received from the gas (only a gridded gas keeps a ledger).
+    if let Some(mut ledger) = ledger {
+        ledger.grain_gain_n_s += fluid_force_n * params.dt_s;
+    }
     clock.step += 1;
     // Multiply rather than accumulate, so that time carries no round-off drift.
     clock.time_s = clock.step as f64 * params.dt_s;

@@ -35,9 +35,10 @@ pub enum SubstepSet {
     Contacts,
     /// Bottom-wall contacts, then (rough wall only) holding the grains that touch it.
     Walls,
-    /// Drag, Magnus and fluid torque (gas models add systems here).
+    /// Drag, Magnus and fluid torque computed per particle step (the log
+    /// profile's system; a gridded gas's frozen forces are added in `Kick`).
     FluidForces,
-    /// Second half kick and clock.
+    /// Second half kick (with a gridded gas's frozen fluid forces) and clock.
     Kick,
 }
 
@@ -162,15 +163,15 @@ pub fn add_wall_kind(schedule: &mut Schedule, wall: BottomWall) {
     }
 }
 
-/// Adds the fluid forces of a gas model to the particle step (nothing for `None`).
+/// Adds the fluid forces of a gas model to the particle step: the log
+/// profile's per-grain forces; nothing for `None`, and nothing for a gridded
+/// gas, whose forces are frozen for the gas step (`couple_finish`) and added by
+/// the second half kick.
 pub fn add_fluid_forces(substep: &mut Schedule, model: GasModel) {
     match model {
-        GasModel::None => {}
+        GasModel::None | GasModel::Column | GasModel::SimplecKEpsilon => {}
         GasModel::LogProfile => {
             substep.add_systems(fluid::log_profile_forces.in_set(SubstepSet::FluidForces));
-        }
-        GasModel::Column | GasModel::SimplecKEpsilon => {
-            substep.add_systems(fluid::apply_fluid_forces.in_set(SubstepSet::FluidForces));
         }
     }
 }
