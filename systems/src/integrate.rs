@@ -69,6 +69,34 @@ pub struct KickOutcome {
     pub fluid_force_n: DVec2,
 }
 
+/// The half kick `v += (F/m + g) dt/2`, `omega += T/I dt/2` of one chunk of
+/// grains (all slices start at the chunk's first grain); fixed grains do not
+/// move. Returns true when a new velocity or spin is not finite.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn kick_chunk(
+    vel: &mut [DVec2],
+    omega: &mut [f64],
+    force: &[DVec2],
+    torque: &[f64],
+    inv_mass: &[f64],
+    inv_inertia: &[f64],
+    g: DVec2,
+    half: f64,
+) -> bool {
+    let mut probe = 0.0f64;
+    for l in 0..vel.len() {
+        let im = inv_mass[l];
+        let live = im != 0.0;
+        let v = vel[l] + (force[l] * im + g) * half;
+        let spin = omega[l] + torque[l] * inv_inertia[l] * half;
+        probe += (v.x + v.y + spin) * 0.0;
+        vel[l] = if live { v } else { vel[l] };
+        omega[l] = if live { spin } else { omega[l] };
+    }
+    probe.is_nan()
+}
+
 /// Second half kick with the forces of the new positions. With a gridded gas
 /// (`fluid_force` and `fluid_torque` filled for the gas step), its frozen
 /// force and torque are added here first and kept in `force` and `torque`
@@ -102,18 +130,7 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams) -> KickOutcome {
             .map(|(c, (vel, omega))| {
                 let base = c * GRAIN_CHUNK;
                 let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
-                let (force, torque) = (&force[base..], &torque[base..]);
-                let mut probe = 0.0f64;
-                for l in 0..vel.len() {
-                    let im = inv_mass[l];
-                    let live = im != 0.0; // fixed grains do not move
-                    let v = vel[l] + (force[l] * im + g) * half;
-                    let spin = omega[l] + torque[l] * inv_inertia[l] * half;
-                    probe += (v.x + v.y + spin) * 0.0;
-                    vel[l] = if live { v } else { vel[l] };
-                    omega[l] = if live { spin } else { omega[l] };
-                }
-                probe.is_nan()
+                kick_chunk(vel, omega, &force[base..], &torque[base..], inv_mass, inv_inertia, g, half)
             })
             .reduce(|| false, |a, b| a | b);
         return KickOutcome { non_finite, fluid_force_n: DVec2::ZERO };
@@ -126,7 +143,6 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams) -> KickOutcome {
         .enumerate()
         .map(|(c, (((vel, omega), force), torque))| {
             let base = c * GRAIN_CHUNK;
-            let mut probe = 0.0f64;
             let mut gain = DVec2::ZERO;
             let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
             let (ff, ft) = (&fluid_force[base..], &fluid_torque[base..]);
@@ -135,16 +151,7 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams) -> KickOutcome {
                 torque[l] += ft[l];
                 gain += ff[l];
             }
-            for l in 0..vel.len() {
-                let im = inv_mass[l];
-                let live = im != 0.0; // fixed grains do not move
-                let v = vel[l] + (force[l] * im + g) * half;
-                let spin = omega[l] + torque[l] * inv_inertia[l] * half;
-                probe += (v.x + v.y + spin) * 0.0;
-                vel[l] = if live { v } else { vel[l] };
-                omega[l] = if live { spin } else { omega[l] };
-            }
-            (probe.is_nan(), gain)
+            (kick_chunk(vel, omega, force, torque, inv_mass, inv_inertia, g, half), gain)
         })
         .collect();
     chunks.iter().fold(KickOutcome::default(), |o, &(bad, gain)| KickOutcome {
