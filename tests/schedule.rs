@@ -100,11 +100,7 @@ fn the_column_gas_without_magnus_schedules_its_solve_and_coupling_and_computes_n
     let (l, grains) = small_scene(GasModel::Column, false);
     let mut sim = Simulation::new(&l, &grains, 1).unwrap();
     let list = names(&mut sim);
-    assert_eq!(
-        list,
-        expected(&["couple_prepare", "column_solve", "couple_finish"], &[]),
-        "column gas"
-    );
+    assert_eq!(list, expected(&["couple_prepare", "column_solve", "couple_finish"], &[]), "column gas");
     assert_absent(&list, &["magnus", "simplec", "log_profile", "rough"], "column gas");
     // One gas step: the spinning grains in the wind get drag and no Magnus force.
     sim.step();
@@ -117,10 +113,7 @@ fn the_column_gas_without_magnus_schedules_its_solve_and_coupling_and_computes_n
     let mut on = Simulation::new(&l, &grains, 1).unwrap();
     assert_eq!(
         names(&mut on),
-        expected(
-            &["couple_prepare", "magnus_prepare", "column_solve", "couple_finish"],
-            &[]
-        ),
+        expected(&["couple_prepare", "magnus_prepare", "column_solve", "couple_finish"], &[]),
         "column gas with Magnus"
     );
     on.step();
@@ -147,14 +140,7 @@ fn the_papers_case3_schedules_simplec_and_coupling_with_magnus_and_no_rough_wall
     let mut sim = build(&scene);
     assert_eq!(sim.n_grains, 8030);
     let list = names(&mut sim);
-    assert_eq!(
-        list,
-        expected(
-            &["couple_prepare", "magnus_prepare", "simplec_solve", "couple_finish"],
-            &[]
-        ),
-        "case 3"
-    );
+    assert_eq!(list, expected(&["couple_prepare", "magnus_prepare", "simplec_solve", "couple_finish"], &[]), "case 3");
     assert_absent(&list, &["column", "log_profile", "rough", "torque"], "case 3");
     // The fluid torque (off in all three cases) is scheduled when switched on.
     let torque = load_file(&resolve_path("case3"), &["physics.fluid_torque=true".into()]).unwrap();
@@ -168,10 +154,7 @@ fn the_rough_wall_system_is_scheduled_only_for_a_rough_wall_and_holds_the_grains
     let list = names(&mut build(&case2));
     assert_eq!(
         list,
-        expected(
-            &["couple_prepare", "simplec_solve", "couple_finish"],
-            &[("wall_contacts", "hold_on_rough_wall")]
-        ),
+        expected(&["couple_prepare", "simplec_solve", "couple_finish"], &[("wall_contacts", "hold_on_rough_wall")]),
         "case 2"
     );
     let case1 = load_file(&resolve_path("case1"), &[]).unwrap();
