@@ -225,8 +225,8 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
         inv_reach2,
     } = store;
     // The cell tables (serial scans) on one side of a join, the permutation of
-    // the arrays on the other: about the same work each, and before, the tables
-    // and the reach ran alone after the permutes (a fifth of a build on one core).
+    // the arrays on the other: about the same work each (before, the tables and
+    // the reach ran alone after the permutes, ~15% of a build by the timers).
     let (tables, ()) = rayon::join(
         || {
             let cells: Vec<(u32, u32)> = perm.iter().map(|&o| old_cells[o as usize]).collect();
