@@ -47,6 +47,12 @@ impl CellGrid {
         CellGrid { nx, ny, cell_w: width_m / nx as f64, cell_h: height_m / ny as f64 }
     }
 
+    /// Sort key of cell (column `cx`, row `cy`): row-major, `cy nx + cx`.
+    #[inline]
+    pub fn key(&self, (cx, cy): (u32, u32)) -> u64 {
+        cy as u64 * self.nx as u64 + cx as u64
+    }
+
     /// Cell of a position (y clamped into the grid).
     #[inline]
     pub fn cell_of(&self, p: DVec2) -> (usize, usize) {
@@ -124,7 +130,7 @@ struct CellTables {
 impl CellTables {
     fn new(grid: &CellGrid, cells: Vec<(u32, u32)>, reach: Vec<f64>, fast: Vec<bool>) -> CellTables {
         let n = cells.len();
-        let keys: Vec<u64> = cells.iter().map(|&(cx, cy)| cy as u64 * grid.nx as u64 + cx as u64).collect();
+        let keys: Vec<u64> = cells.iter().map(|&c| grid.key(c)).collect();
         let mut occ_key: Vec<u64> = Vec::new();
         let mut occ_start: Vec<u32> = Vec::new();
         let mut row_occ = vec![(0u32, 0u32); grid.ny];
@@ -195,14 +201,13 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
             (cx as u32, cy as u32)
         })
         .collect();
-    let key_of = |(cx, cy): (u32, u32)| cy as u64 * grid.nx as u64 + cx as u64;
     let perm: Vec<u32> = if ((grid.nx * grid.ny) as u64) < 1 << 32 {
-        let keys: Vec<u32> = old_cells.iter().map(|&c| key_of(c) as u32).collect();
+        let keys: Vec<u32> = old_cells.iter().map(|&c| grid.key(c) as u32).collect();
         radix_sort_by_key(&keys)
     } else {
         // More cells than a u32 counts (a domain of kilometres): the plain stable sort.
         let mut perm: Vec<u32> = (0..n as u32).collect();
-        perm.sort_by_key(|&k| key_of(old_cells[k as usize]));
+        perm.sort_by_key(|&k| grid.key(old_cells[k as usize]));
         perm
     };
     let GrainStore {
