@@ -225,3 +225,56 @@ pub fn hold_on_rough_wall(mut store: ResMut<GrainStore>, mut times: ResMut<Phase
     hold_on_rough_wall_kernel(&mut store);
     times.add(Phase::Walls, t0);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Grains at rest without gravity, given frozen fluid forces: one kick
+    /// moves each live grain by exactly `F dt / (2 m)` (the arithmetic is the
+    /// kick's own, so to the last bit), keeps the fluid force in `force` for
+    /// the next first half kick, leaves a fixed grain alone, and returns the
+    /// sum of the fluid forces; more grains than one chunk, so chunks are summed.
+    #[test]
+    fn the_kick_adds_the_frozen_fluid_forces_and_sums_them() {
+        let n = GRAIN_CHUNK + 3;
+        let ff: Vec<DVec2> = (0..n).map(|k| DVec2::new(1e-6 * (k as f64 + 1.0), -2e-7)).collect();
+        let ft: Vec<f64> = (0..n).map(|k| 1e-12 * k as f64).collect();
+        let mut inv_mass = vec![2.0e7; n];
+        inv_mass[5] = 0.0; // fixed
+        let mut s = GrainStore {
+            vel: vec![DVec2::ZERO; n],
+            omega: vec![0.0; n],
+            inv_mass,
+            inv_inertia: vec![3.0e13; n],
+            force: vec![DVec2::ZERO; n],
+            torque: vec![0.0; n],
+            fluid_force: ff.clone(),
+            fluid_torque: ft.clone(),
+            ..Default::default()
+        };
+        let p = DemParams { gravity_m_s2: DVec2::ZERO, ..DemParams::paper(0.01, 0.01) };
+        let out = kick_kernel(&mut s, &p);
+        let half = 0.5 * p.dt_s;
+        assert!(!out.non_finite);
+        for k in 0..n {
+            assert_eq!(s.force[k], ff[k], "grain {k}: the fluid force is kept for the next kick");
+            assert_eq!(s.torque[k], ft[k]);
+            if k == 5 {
+                assert_eq!((s.vel[k], s.omega[k]), (DVec2::ZERO, 0.0), "a fixed grain does not move");
+            } else {
+                assert_eq!(s.vel[k], ff[k] * 2.0e7 * half, "grain {k}");
+                assert_eq!(s.omega[k], ft[k] * 3.0e13 * half, "grain {k}");
+            }
+        }
+        // Summed per chunk, then the chunks: the serial sum differs by round-off only.
+        let want: DVec2 = ff.iter().copied().sum();
+        assert!((out.fluid_force_n - want).length() < 1e-12 * want.length(), "{:?} vs {want:?}", out.fluid_force_n);
+        // Without a gridded gas nothing is added and the sum is zero.
+        let mut dry = GrainStore { fluid_force: Vec::new(), fluid_torque: Vec::new(), ..s.clone() };
+        dry.force.iter_mut().for_each(|f| *f = DVec2::ZERO);
+        let v0 = dry.vel.clone();
+        assert_eq!(kick_kernel(&mut dry, &p).fluid_force_n, DVec2::ZERO);
+        assert_eq!(dry.vel, v0);
+    }
+}
