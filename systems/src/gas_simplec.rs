@@ -478,9 +478,8 @@ fn line_sweeps(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
 /// `out = A v` for the five-point operator `a_P v_P - sum a_nb v_nb`, periodic
 /// in x. Row by row in slices (the first and last cell of each row apart, for
 /// the wrap), so that every inner loop vectorises. Used by the block
-/// correction of the relaxations (the pressure CG has its own, in its line
-/// layout). Serial: split over two threads, the same operator made the
-/// pressure solve slower (0.53 -> 0.64 s per 300 gas steps; a few
+/// correction of the relaxations and by the pressure CG. Serial: split over
+/// two threads, the same operator made the pressure solve slower (0.53 -> 0.64 s per 300 gas steps; a few
 /// microseconds of work per call, and the vectors then move between the
 /// cores' caches).
 fn apply_operator(c: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) {
@@ -510,23 +509,160 @@ fn apply_operator(c: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) {
     });
 }
 
+/// The pressure CG's preconditioner: the exact inverse of the row-averaged
+/// operator (each row's five coefficients replaced by their means along the
+/// row). Along a periodic row of constant coefficients the Fourier modes
+/// decouple, so the inverse is a transform of each row (FFT), one tridiagonal
+/// system in y per mode, and the transform back. Above the bed the gas
+/// fraction is one and the coefficients are uniform along each row (to 1.5%
+/// in Case 1), so there it is the operator itself; CG mends the bed's rows.
+///
+/// The rows are real: two rows go through one complex transform (row `m` as
+/// the real part, row `m + pairs` as the imaginary part), and only the modes
+/// `0..=nx/2` are solved (the others are their conjugates).
+///
+/// Mode 0 of the pressure operator is singular (a constant on the whole
+/// grid): its top row is pinned to zero, which on the zero-mean residuals of
+/// the CG gives a solution up to a constant.
+struct RowMeanFourier {
+    nx: usize,
+    ny: usize,
+    /// Rows per half: row `m` pairs with row `m + pairs` (none past `ny`).
+    pairs: usize,
+    /// Modes solved: `0..modes`, `modes = nx / 2 + 1`.
+    modes: usize,
+    forward: std::sync::Arc<dyn rustfft::Fft<f64>>,
+    inverse: std::sync::Arc<dyn rustfft::Fft<f64>>,
+    scratch: Vec<Complex<f64>>,
+    /// The paired rows' transforms, `m * nx + k`.
+    packed: Vec<Complex<f64>>,
+    /// Each row's modes `0..modes` as (re, im) reals, `j * 2 modes + 2 k (+1)`:
+    /// the position-major layout of `lines`.
+    half: Vec<f64>,
+    /// The tridiagonal systems in y, one lane per real and imaginary part of
+    /// each mode.
+    lines: Lines,
+    /// `2 cos(2 pi k / nx)` per mode.
+    two_cos: Vec<f64>,
+}
+
+use rustfft::num_complex::Complex;
+
+impl RowMeanFourier {
+    fn new(nx: usize, ny: usize) -> RowMeanFourier {
+        let mut planner = rustfft::FftPlanner::new();
+        let (forward, inverse) = (planner.plan_fft_forward(nx), planner.plan_fft_inverse(nx));
+        let scratch_len = forward.get_inplace_scratch_len().max(inverse.get_inplace_scratch_len());
+        let (pairs, modes) = (ny.div_ceil(2), nx / 2 + 1);
+        let zero = Complex::new(0.0, 0.0);
+        RowMeanFourier {
+            nx,
+            ny,
+            pairs,
+            modes,
+            forward,
+            inverse,
+            scratch: vec![zero; scratch_len],
+            packed: vec![zero; pairs * nx],
+            half: vec![0.0; 2 * modes * ny],
+            lines: Lines::with_size(2 * modes, ny, false),
+            two_cos: (0..modes).map(|k| 2.0 * (std::f64::consts::TAU * k as f64 / nx as f64).cos()).collect(),
+        }
+    }
+
+    /// The row means of `c`, and the modes' systems factorised.
+    fn fill(&mut self, c: &Coefs) {
+        let (nx, ny) = (self.nx, self.ny);
+        let lanes = 2 * self.modes;
+        // The transforms are unnormalised (there and back multiplies by nx):
+        // the systems are scaled by nx instead.
+        let s = nx as f64;
+        let (la, lb, lc) = (&mut self.lines.a[..], &mut self.lines.b[..], &mut self.lines.c[..]);
+        for j in 0..ny {
+            let row = j * nx..(j + 1) * nx;
+            let mean = |v: &[f64]| sum(&v[row.clone()]) / s;
+            let (ap, ex, an, as_) = (mean(&c.ap), 0.5 * (mean(&c.ae) + mean(&c.aw)), mean(&c.an), mean(&c.as_));
+            for l in 0..lanes {
+                let q = j * lanes + l;
+                (la[q], lb[q], lc[q]) = (-as_ * s, (ap - ex * self.two_cos[l / 2]) * s, -an * s);
+            }
+        }
+        let top = (ny - 1) * lanes;
+        for l in 0..2 {
+            (la[top + l], lb[top + l], lc[top + l]) = (0.0, 1.0, 0.0);
+        }
+        self.lines.factorise();
+    }
+
+    /// `z = M^-1 r`, both in grid order.
+    fn apply(&mut self, r: &[f64], z: &mut [f64]) {
+        let (nx, ny, pairs, modes) = (self.nx, self.ny, self.pairs, self.modes);
+        let lanes = 2 * modes;
+        // Row m + pairs, when there is one (an odd ny leaves the last pair's empty).
+        let other = |m: usize| (m + pairs < ny).then_some((m + pairs) * nx);
+        for m in 0..pairs {
+            let (lo, hi) = (m * nx, other(m));
+            for (i, p) in self.packed[m * nx..(m + 1) * nx].iter_mut().enumerate() {
+                *p = Complex::new(r[lo + i], hi.map_or(0.0, |h| r[h + i]));
+            }
+        }
+        self.forward.process_with_scratch(&mut self.packed, &mut self.scratch);
+        // Unpack: X_k = (Z_k + conj Z_-k) / 2 is row m's, Y_k = (Z_k - conj Z_-k) / 2i row m + pairs'.
+        for m in 0..pairs {
+            let zr = &self.packed[m * nx..(m + 1) * nx];
+            let has_hi = m + pairs < ny;
+            for k in 0..modes {
+                let (zk, zc) = (zr[k], zr[if k == 0 { 0 } else { nx - k }].conj());
+                let x = (zk + zc) * 0.5;
+                let q = m * lanes + 2 * k;
+                (self.half[q], self.half[q + 1]) = (x.re, x.im);
+                if has_hi {
+                    let d = (zk - zc) * 0.5;
+                    let q = (m + pairs) * lanes + 2 * k;
+                    (self.half[q], self.half[q + 1]) = (d.im, -d.re);
+                }
+            }
+        }
+        let top = (ny - 1) * lanes;
+        (self.half[top], self.half[top + 1]) = (0.0, 0.0);
+        self.lines.solve(&mut self.half);
+        // Pack back: Z_k = X_k + i Y_k over all modes, X_-k = conj X_k.
+        for m in 0..pairs {
+            let has_hi = m + pairs < ny;
+            let (xs, ys) = (m * lanes, (m + pairs) * lanes);
+            for (k, p) in self.packed[m * nx..(m + 1) * nx].iter_mut().enumerate() {
+                let (kk, sign) = if k < modes { (k, 1.0) } else { (nx - k, -1.0) };
+                let x = Complex::new(self.half[xs + 2 * kk], sign * self.half[xs + 2 * kk + 1]);
+                let y = if has_hi {
+                    Complex::new(self.half[ys + 2 * kk], sign * self.half[ys + 2 * kk + 1])
+                } else {
+                    Complex::new(0.0, 0.0)
+                };
+                *p = Complex::new(x.re - y.im, x.im + y.re);
+            }
+        }
+        self.inverse.process_with_scratch(&mut self.packed, &mut self.scratch);
+        for m in 0..pairs {
+            let (lo, hi) = (m * nx, other(m));
+            for (i, p) in self.packed[m * nx..(m + 1) * nx].iter().enumerate() {
+                z[lo + i] = p.re;
+                if let Some(h) = hi {
+                    z[h + i] = p.im;
+                }
+            }
+        }
+    }
+}
+
 /// Preconditioned conjugate gradients for the pressure correction (symmetric,
 /// singular up to a constant: the right-hand side is projected to zero mean
-/// and so is the result). The preconditioner solves each row of cells exactly
-/// (cyclic tridiagonal): the grid's cells are wider in y than in x (3.5 mm by
-/// 2 mm in the paper), so the x couplings are the strong ones, and a row solve
-/// takes them out; it costs about one operator apply and needs about half the
-/// iterations of a diagonal preconditioner to the same residual.
-///
-/// The iteration works in the rows' line layout (`i * ny + j`, the
-/// position-major order of [`Lines`] with one lane per row), so that the row
-/// solve needs no gather or scatter: the coefficients are transposed once per
-/// solve, the solution back once at the end. The arrays are kept from gas
-/// step to gas step.
+/// and so is the result), preconditioned by [`RowMeanFourier`]. In Case 1's
+/// coupled state it takes 2.5 iterations per solve to the default 1e-3
+/// (a preconditioner that solved each row exactly took 23.6 iterations,
+/// each about 0.4x as costly). The arrays are kept from gas step to
+/// gas step.
 struct PressureSolver {
-    rows: Lines,
-    /// The coefficients in the line layout.
-    t: Coefs,
+    pre: RowMeanFourier,
     x: Vec<f64>,
     r: Vec<f64>,
     z: Vec<f64>,
@@ -538,8 +674,7 @@ impl PressureSolver {
     fn new(nx: usize, ny: usize) -> PressureSolver {
         let n = nx * ny;
         PressureSolver {
-            rows: Lines::with_size(ny, nx, true),
-            t: Coefs::new(n),
+            pre: RowMeanFourier::new(nx, ny),
             x: vec![0.0; n],
             r: vec![0.0; n],
             z: vec![0.0; n],
@@ -548,7 +683,7 @@ impl PressureSolver {
         }
     }
 
-    /// Solves `c` into `x` (grid order) to `tol` of the first residual (or
+    /// Solves `c` into `out` (grid order) to `tol` of the first residual (or
     /// `abs_tol`), at most `max_iter` iterations; returns the iterations taken.
     #[allow(clippy::too_many_arguments)]
     fn solve(
@@ -562,46 +697,25 @@ impl PressureSolver {
         max_iter: usize,
     ) -> usize {
         let n = nx * ny;
-        let PressureSolver { rows, t, x, r, z, p, q } = self;
-        // As slices: indexed through the `Vec`s, the loops below reloaded
-        // their pointers every element and did not vectorise.
+        let PressureSolver { pre, x, r, z, p, q } = self;
         let (x, r, z, p, q) = (&mut x[..], &mut r[..], &mut z[..], &mut p[..], &mut q[..]);
-        let transpose = |from: &[f64], to: &mut [f64]| {
-            for (i, col) in to.chunks_exact_mut(ny).enumerate() {
-                for (j, v) in col.iter_mut().enumerate() {
-                    *v = from[j * nx + i];
-                }
-            }
-        };
-        transpose(&c.b, r);
+        r.copy_from_slice(&c.b);
         let mean = sum(r) / n as f64;
         r.iter_mut().for_each(|r| *r -= mean);
         x.iter_mut().for_each(|v| *v = 0.0);
         let norm0 = dot(r, r).sqrt();
         if norm0 <= abs_tol {
             out.iter_mut().for_each(|v| *v = 0.0);
-            return 0; // continuity already holds to round-off
+            return 0;
         }
-        for (from, to) in
-            [(&c.ap, &mut t.ap), (&c.ae, &mut t.ae), (&c.aw, &mut t.aw), (&c.an, &mut t.an), (&c.as_, &mut t.as_)]
-        {
-            transpose(from, to);
-        }
-        // The rows' lines: unknown i of lane j is cell (i, j).
-        for q in 0..n {
-            (rows.a[q], rows.b[q], rows.c[q]) = (-t.aw[q], t.ap[q], -t.ae[q]);
-        }
-        rows.factorise();
-        let precondition = |rows: &mut Lines, r: &[f64], z: &mut [f64]| {
-            z.copy_from_slice(r);
-            rows.solve(z);
-        };
-        precondition(rows, r, z);
+        pre.fill(c);
+        pre.apply(r, z);
         p.copy_from_slice(z);
         let mut rz = dot(r, z);
         let mut it = 0;
         while it < max_iter {
-            let pq = apply_in_line_layout(t, p, q, nx, ny);
+            apply_operator(c, p, q, nx, ny);
+            let pq = dot(p, q);
             if pq <= 0.0 {
                 break;
             }
@@ -610,7 +724,7 @@ impl PressureSolver {
             if rr.sqrt() < (tol * norm0).max(abs_tol) {
                 break;
             }
-            precondition(rows, r, z);
+            pre.apply(r, z);
             let rz_new = dot(r, z);
             let beta = rz_new / rz;
             rz = rz_new;
@@ -619,10 +733,8 @@ impl PressureSolver {
             }
         }
         let m = sum(x) / n as f64;
-        for (i, col) in x.chunks_exact(ny).enumerate() {
-            for (j, v) in col.iter().enumerate() {
-                out[j * nx + i] = v - m;
-            }
+        for (o, v) in out.iter_mut().zip(&*x) {
+            *o = v - m;
         }
         it
     }
@@ -650,34 +762,6 @@ fn step_and_norm(a: f64, x: &mut [f64], r: &mut [f64], p: &[f64], q: &[f64]) -> 
         tail += *r * *r;
     }
     sum_of_partials(&acc, tail)
-}
-
-/// `out = A v` for the five-point operator with coefficients `t`, vectors
-/// and coefficients in the rows' line layout (`i * ny + j`: a column of the
-/// grid is contiguous, its east and west neighbours are `ny` away, periodic);
-/// returns `v . out` (the CG's next dot, while `out` is in cache).
-fn apply_in_line_layout(t: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) -> f64 {
-    let mut vav = 0.0;
-    for i in 0..nx {
-        let col = i * ny..(i + 1) * ny;
-        let (e, w) = (((i + 1) % nx) * ny, ((i + nx - 1) % nx) * ny);
-        let (o, vc) = (&mut out[col.clone()], &v[col.clone()]);
-        let (ve, vw) = (&v[e..e + ny], &v[w..w + ny]);
-        let (ap, ae, aw, an, as_) =
-            (&t.ap[col.clone()], &t.ae[col.clone()], &t.aw[col.clone()], &t.an[col.clone()], &t.as_[col.clone()]);
-        for j in 0..ny {
-            o[j] = ap[j] * vc[j] - ae[j] * ve[j] - aw[j] * vw[j];
-        }
-        // North neighbours (none in the top row), south (none in the bottom).
-        for j in 0..ny - 1 {
-            o[j] -= an[j] * vc[j + 1];
-        }
-        for j in 1..ny {
-            o[j] -= as_[j] * vc[j - 1];
-        }
-        vav += dot(vc, o);
-    }
-    vav
 }
 
 #[cfg(test)]
@@ -1246,9 +1330,43 @@ mod tests {
         }
     }
 
+    /// The preconditioner is the exact inverse of an operator whose
+    /// coefficients are uniform along each row (varying from row to row, x
+    /// couplings stronger than y): on `r = A x` it returns `x` up to a
+    /// constant, for even and odd row lengths and row counts (an odd count
+    /// leaves a row unpaired), one-cell rows and a single row.
+    #[test]
+    fn row_mean_fourier_inverts_an_operator_uniform_along_rows() {
+        for (nx, ny) in [(75, 100), (8, 7), (9, 6), (1, 4), (6, 1), (2, 3)] {
+            let n = nx * ny;
+            let mut c = Coefs::new(n);
+            let (ex, ny_coef) = (|j: usize| 3.0 + 0.5 * (j as f64 * 0.7).sin(), |j: usize| 1.0 + 0.1 * j as f64);
+            for j in 0..ny {
+                for i in 0..nx {
+                    let p = j * nx + i;
+                    (c.ae[p], c.aw[p]) = (ex(j), ex(j));
+                    c.an[p] = if j + 1 < ny { ny_coef(j) } else { 0.0 };
+                    c.as_[p] = if j > 0 { ny_coef(j - 1) } else { 0.0 };
+                    c.ap[p] = c.ae[p] + c.aw[p] + c.an[p] + c.as_[p];
+                }
+            }
+            let x: Vec<f64> = (0..n).map(|p| ((p * 37 % 101) as f64 * 0.13).sin()).collect();
+            let mut r = vec![0.0; n];
+            apply_operator(&c, &x, &mut r, nx, ny);
+            let mut pre = RowMeanFourier::new(nx, ny);
+            pre.fill(&c);
+            let mut z = vec![0.0; n];
+            pre.apply(&r, &mut z);
+            let (mx, mz) = (x.iter().sum::<f64>() / n as f64, z.iter().sum::<f64>() / n as f64);
+            let err = x.iter().zip(&z).map(|(x, z)| ((x - mx) - (z - mz)).abs()).fold(0.0, f64::max);
+            assert!(err < 1e-10, "{nx} x {ny}: largest error {err:e}");
+        }
+    }
+
     /// A pressure-correction-like system (periodic x, closed top and bottom,
-    /// x couplings 3x the y ones, coefficients varying as over a bed): the
-    /// preconditioned CG must reach the requested residual, and leave the
+    /// x couplings 3x the y ones, coefficients varying along the rows by up
+    /// to 1.8x everywhere, far more than over a bed): the preconditioned CG
+    /// must reach the requested residual in few iterations, and leave the
     /// null space (a constant) out of the answer.
     #[test]
     fn pressure_cg_reaches_its_tolerance_on_a_variable_periodic_poisson_problem() {
@@ -1289,7 +1407,10 @@ mod tests {
         }
         let res = res.sqrt();
         assert!(res < 1e-8 * norm0 * 1.0001, "residual {res:e} of {norm0:e} after {its} iterations");
-        assert!(its < 200, "{its} iterations");
+        // 9 with the row-mean Fourier preconditioner (71 with exact row solves):
+        // many more means it no longer takes the x couplings and the rows' y
+        // structure out.
+        assert!(its <= 15, "{its} iterations");
         assert!(x.iter().sum::<f64>().abs() < 1e-9 * n as f64, "the result keeps a constant");
     }
 
