@@ -429,13 +429,18 @@ fn block_correction(c: &Coefs, sums: &RowSums, x: &[f64], q: &mut [f64], r: &mut
 /// neighbours of the last iterate, then the odd rows with the even ones just
 /// found, then the even and the odd columns (y lines) the same way. The lines
 /// of one colour do not couple, so they are solved side by side ([`Lines`],
-/// vectorised; 1.5-2.5x cheaper per sweep than one line at a time). At the paper's gas step (transient diagonal dominant) two
-/// sweeps converge as far as the sequential line Gauss-Seidel they replace;
+/// vectorised; 1.5-2.5x cheaper per sweep than one line at a time). At the
+/// paper's gas step (transient diagonal dominant) two sweeps converge as far as the sequential line Gauss-Seidel they replace;
 /// at much longer gas steps they converge more slowly per sweep (numbers in
 /// the test below). The line sets are kept from equation to equation.
+///
+/// Each colour's lines are held in a few sets, one per thread (at least 8
+/// lines each), relaxed in parallel: the k-epsilon sweeps run beside the
+/// pressure solve, and once that is done its thread takes half of them.
+/// Every line is solved the same way whatever the split.
 struct Relaxation {
-    /// Even rows, odd rows, even columns, odd columns.
-    colours: Vec<LineSet>,
+    /// Even rows, odd rows, even columns, odd columns, each in sets.
+    colours: Vec<Vec<LineSet>>,
     sums: RowSums,
     q: Vec<f64>,
     corr: Vec<f64>,
@@ -444,10 +449,13 @@ struct Relaxation {
 impl Relaxation {
     fn new(nx: usize, ny: usize) -> Relaxation {
         let pick = |n: usize, q: usize| (0..n).filter(|k| k % 2 == q).collect::<Vec<_>>();
+        let parts = rayon::current_num_threads().clamp(1, 8);
         let colours = [(pick(ny, 0), true), (pick(ny, 1), true), (pick(nx, 0), false), (pick(nx, 1), false)]
             .iter()
             .filter(|(at, _)| !at.is_empty()) // e.g. the odd rows of a one-row grid
-            .map(|(at, rows)| LineSet::new(nx, ny, at, *rows))
+            .map(|(at, rows)| {
+                at.chunks(at.len().div_ceil(parts).max(8)).map(|l| LineSet::new(nx, ny, l, *rows)).collect()
+            })
             .collect();
         Relaxation { colours, sums: RowSums::default(), q: vec![0.0; nx * ny], corr: Vec::new() }
     }
@@ -455,16 +463,17 @@ impl Relaxation {
     /// `sweeps` sweeps of the equation `c` from the iterate in `x`.
     fn sweeps(&mut self, c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
         // The lines' matrices do not change between sweeps: factorise each once.
-        self.colours.par_iter_mut().for_each(|s| s.fill(c));
+        self.colours.par_iter_mut().flat_map(|sets| sets.par_iter_mut()).for_each(|s| s.fill(c));
         self.sums.fill(c, nx, ny);
         for _ in 0..sweeps {
             block_correction(c, &self.sums, x, &mut self.q, &mut self.corr, nx, ny);
             for (row, d) in x.chunks_exact_mut(nx).zip(&self.corr) {
                 row.iter_mut().for_each(|v| *v += d);
             }
-            for set in &mut self.colours {
-                set.relax(x);
-                set.scatter(x);
+            for sets in &mut self.colours {
+                let from = &*x;
+                sets.par_iter_mut().for_each(|s| s.relax(from));
+                sets.iter().for_each(|s| s.scatter(x));
             }
         }
     }
