@@ -21,6 +21,7 @@
 
 use bevy_ecs::prelude::*;
 use rayon::prelude::*;
+use rustfft::num_complex::Complex;
 use saltecs_components::*;
 
 pub const C_MU: f64 = 0.09;
@@ -430,9 +431,9 @@ fn block_correction(c: &Coefs, sums: &RowSums, x: &[f64], q: &mut [f64], r: &mut
 /// found, then the even and the odd columns (y lines) the same way. The lines
 /// of one colour do not couple, so they are solved side by side ([`Lines`],
 /// vectorised; 1.5-2.5x cheaper per sweep than one line at a time). At the
-/// paper's gas step (transient diagonal dominant) two sweeps converge as far as the sequential line Gauss-Seidel they replace;
-/// at much longer gas steps they converge more slowly per sweep (numbers in
-/// the test below). The line sets are kept from equation to equation.
+/// paper's gas step (transient diagonal dominant) two sweeps converge as far
+/// as the sequential line Gauss-Seidel they replace; at much longer gas steps
+/// they converge more slowly per sweep (numbers in the test below). The line sets are kept from equation to equation.
 ///
 /// Each colour's lines are held in a few sets, one per thread (at least 8
 /// lines each), relaxed in parallel: the k-epsilon sweeps run beside the
@@ -488,9 +489,9 @@ fn line_sweeps(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
 /// in x. Row by row in slices (the first and last cell of each row apart, for
 /// the wrap), so that every inner loop vectorises. Used by the block
 /// correction of the relaxations and by the pressure CG. Serial: split over
-/// two threads, the same operator made the pressure solve slower (0.53 -> 0.64 s per 300 gas steps; a few
-/// microseconds of work per call, and the vectors then move between the
-/// cores' caches).
+/// two threads, the same operator made the pressure solve slower (0.53 ->
+/// 0.64 s per 300 gas steps; a few microseconds of work per call, and the
+/// vectors then move between the cores' caches).
 fn apply_operator(c: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) {
     out.chunks_mut(nx).enumerate().for_each(|(j, o)| {
         let row = j * nx..(j + 1) * nx;
@@ -554,8 +555,6 @@ struct RowMeanFourier {
     /// `2 cos(2 pi k / nx)` per mode.
     two_cos: Vec<f64>,
 }
-
-use rustfft::num_complex::Complex;
 
 impl RowMeanFourier {
     fn new(nx: usize, ny: usize) -> RowMeanFourier {
