@@ -1367,6 +1367,10 @@ mod tests {
             pre.apply(&r, &mut z);
             let (mx, mz) = (x.iter().sum::<f64>() / n as f64, z.iter().sum::<f64>() / n as f64);
             let err = x.iter().zip(&z).map(|(x, z)| ((x - mx) - (z - mz)).abs()).fold(0.0, f64::max);
+            // Exact up to round-off: |x| <= 1 and the errors are 1e-14 on
+            // 75 x 100, 1e-16 on the small grids (the pinned mode 0 has a
+            // condition number ~ny^2, so the bound leaves room for larger
+            // grids); a wrong transform, scaling or pairing gives O(1).
             assert!(err < 1e-10, "{nx} x {ny}: largest error {err:e}");
         }
     }
