@@ -618,7 +618,7 @@ impl RowMeanFourier {
         // Unpack: X_k = (Z_k + conj Z_-k) / 2 is row m's, Y_k = (Z_k - conj Z_-k) / 2i row m + pairs'.
         for m in 0..pairs {
             let zr = &self.packed[m * nx..(m + 1) * nx];
-            let has_hi = m + pairs < ny;
+            let has_hi = other(m).is_some();
             for k in 0..modes {
                 let (zk, zc) = (zr[k], zr[if k == 0 { 0 } else { nx - k }].conj());
                 let x = (zk + zc) * 0.5;
@@ -636,7 +636,7 @@ impl RowMeanFourier {
         self.lines.solve(&mut self.half);
         // Pack back: Z_k = X_k + i Y_k over all modes, X_-k = conj X_k.
         for m in 0..pairs {
-            let has_hi = m + pairs < ny;
+            let has_hi = other(m).is_some();
             let (xs, ys) = (m * lanes, (m + pairs) * lanes);
             for (k, p) in self.packed[m * nx..(m + 1) * nx].iter_mut().enumerate() {
                 let (kk, sign) = if k < modes { (k, 1.0) } else { (nx - k, -1.0) };
