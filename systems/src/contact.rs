@@ -9,6 +9,8 @@
 //! `v_t = (v_i - v_j).t + omega_i r_i + omega_j r_j`. The tangential force on i
 //! along t is `ft`; the torque it puts on both grains is `r ft` (the same sign).
 
+use std::mem::MaybeUninit;
+
 use bevy_ecs::prelude::*;
 use glam::DVec2;
 use rayon::prelude::*;
@@ -82,17 +84,21 @@ pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (
         .zip(shear.par_chunks_mut(PAIR_CHUNK))
         .enumerate()
         .map(|(c, (force, shear))| {
-            let base = c * PAIR_CHUNK;
-            let (ii, jj) = (&i[base..base + force.len()], &j[base..base + force.len()]);
+            let (base, np) = (c * PAIR_CHUNK, force.len());
+            let (ii, jj, shear) = (&i[base..base + np], &j[base..base + np], &mut shear[..np]);
             // Two passes: first which pairs touch (compacted without a branch:
             // whether a listed pair touches is close to random in a bed, and a
             // mispredicted branch per pair cost more than the law), then the law
             // on the touching ones only.
-            let mut touching = [0u16; PAIR_CHUNK];
-            let mut sep = [DVec2::ZERO; PAIR_CHUNK];
-            let mut history = [0.0f64; PAIR_CHUNK];
+            // Scratch left uninitialised: slot m is written before m counts
+            // it, so only written slots are read. Zeroing the three arrays
+            // (13 KB per chunk) was a sixth of the kernel's instructions
+            // (callgrind, settled bed).
+            let mut touching = [MaybeUninit::<u16>::uninit(); PAIR_CHUNK];
+            let mut sep = [MaybeUninit::<DVec2>::uninit(); PAIR_CHUNK];
+            let mut history = [MaybeUninit::<f64>::uninit(); PAIR_CHUNK];
             let mut m = 0usize;
-            for l in 0..force.len() {
+            for l in 0..np {
                 let (a, b) = (ii[l] as usize, jj[l] as usize);
                 // SAFETY: a, b < n, asserted above for the whole list.
                 let (pa, pb, ra, rb) = unsafe {
@@ -103,9 +109,9 @@ pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (
                 let rs = ra + rb;
                 // SAFETY: m <= l < PAIR_CHUNK.
                 unsafe {
-                    *touching.get_unchecked_mut(m) = l as u16;
-                    *sep.get_unchecked_mut(m) = d;
-                    *history.get_unchecked_mut(m) = shear[l];
+                    touching.get_unchecked_mut(m).write(l as u16);
+                    sep.get_unchecked_mut(m).write(d);
+                    history.get_unchecked_mut(m).write(shear[l]);
                 }
                 m += (d.length_squared() < rs * rs) as usize;
                 force[l] = PairForce::default();
@@ -113,9 +119,16 @@ pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (
             }
             let mut max_ov = 0.0f64;
             for q in 0..m {
-                let l = touching[q] as usize;
-                let (a, b) = (ii[l] as usize, jj[l] as usize);
-                let d = sep[q];
+                // SAFETY: slots below m were written in the first pass, each
+                // with a pair index l < np (so the pair's slots need no check).
+                let (l, d, h) = unsafe {
+                    (
+                        touching.get_unchecked(q).assume_init() as usize,
+                        sep.get_unchecked(q).assume_init(),
+                        history.get_unchecked(q).assume_init(),
+                    )
+                };
+                let (a, b) = unsafe { (*ii.get_unchecked(l) as usize, *jj.get_unchecked(l) as usize) };
                 // SAFETY: as above.
                 let (ra, rb, va, vb, wa, wb) = unsafe {
                     (
@@ -134,9 +147,12 @@ pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (
                 let dv = va - vb;
                 let vn = dv.dot(n);
                 let vt = dv.dot(t) + wa * ra + wb * rb;
-                let c = contact_law(p, delta, vn, vt, history[q]);
-                force[l] = PairForce { f: -c.fn_n * n + c.ft_n * t, ft: c.ft_n };
-                shear[l] = c.shear_m;
+                let c = contact_law(p, delta, vn, vt, h);
+                // SAFETY: l < np, as above.
+                unsafe {
+                    *force.get_unchecked_mut(l) = PairForce { f: -c.fn_n * n + c.ft_n * t, ft: c.ft_n };
+                    *shear.get_unchecked_mut(l) = c.shear_m;
+                }
                 max_ov = max_ov.max(delta);
             }
             (m as u64, max_ov)
@@ -151,24 +167,40 @@ pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
     let PairList { force: pf, first, second, second_pairs, .. } = pairs;
     let GrainStore { force, torque, radius, .. } = store;
     assert!(first.len() == force.len() + 1 && second.len() == force.len() + 1);
+    // The CSR tables as the build makes them (checked in debug builds, so the
+    // loop can take its ranges unchecked): nondecreasing offsets that end at
+    // the lengths of what they index, and pair indices inside the list.
+    debug_assert!(first.windows(2).all(|w| w[0] <= w[1]) && first.last().map(|&e| e as usize) == Some(pf.len()));
+    debug_assert!(
+        second.windows(2).all(|w| w[0] <= w[1]) && second.last().map(|&e| e as usize) == Some(second_pairs.len())
+    );
+    debug_assert!(second_pairs.iter().all(|&q| (q as usize) < pf.len()));
     force.par_chunks_mut(GRAIN_CHUNK).zip(torque.par_chunks_mut(GRAIN_CHUNK)).enumerate().for_each(
         |(c, (force, torque))| {
-            let base = c * GRAIN_CHUNK;
-            for l in 0..force.len() {
-                let k = base + l;
+            let (base, n) = (c * GRAIN_CHUNK, force.len());
+            let (torque, radius) = (&mut torque[..n], &radius[base..base + n]);
+            let (first, second) = (&first[base..base + n + 1], &second[base..base + n + 1]);
+            for l in 0..n {
                 let (mut f, mut tq) = (DVec2::ZERO, 0.0);
-                for p in &pf[first[k] as usize..first[k + 1] as usize] {
+                // SAFETY: the offsets are nondecreasing and end at the lengths (above).
+                let (mine, theirs) = unsafe {
+                    (
+                        pf.get_unchecked(first[l] as usize..first[l + 1] as usize),
+                        second_pairs.get_unchecked(second[l] as usize..second[l + 1] as usize),
+                    )
+                };
+                for p in mine {
                     f += p.f;
                     tq += p.ft;
                 }
-                for &q in &second_pairs[second[k] as usize..second[k + 1] as usize] {
-                    // SAFETY: second_pairs holds pair indices of this list (built with it).
+                for &q in theirs {
+                    // SAFETY: second_pairs holds pair indices of this list (above).
                     let p = unsafe { pf.get_unchecked(q as usize) };
                     f -= p.f;
                     tq += p.ft;
                 }
                 force[l] = f;
-                torque[l] = tq * radius[k];
+                torque[l] = tq * radius[l];
             }
         },
     );
@@ -187,10 +219,13 @@ pub fn wall_kernel(store: &mut GrainStore, p: &DemParams) -> (u64, f64) {
         .zip(wall_shear.par_chunks_mut(GRAIN_CHUNK))
         .enumerate()
         .map(|(c, ((force, torque), wall_shear))| {
-            let base = c * GRAIN_CHUNK;
-            let (pos, vel, omega, radius) = (&pos[base..], &vel[base..], &omega[base..], &radius[base..]);
+            let (base, n) = (c * GRAIN_CHUNK, force.len());
+            // Slices of one length: no bounds checks in the loop.
+            let (torque, wall_shear) = (&mut torque[..n], &mut wall_shear[..n]);
+            let (pos, vel) = (&pos[base..base + n], &vel[base..base + n]);
+            let (omega, radius) = (&omega[base..base + n], &radius[base..base + n]);
             let (mut count, mut max_ov) = (0u64, 0.0f64);
-            for k in 0..force.len() {
+            for k in 0..n {
                 let delta = radius[k] - pos[k].y;
                 if delta <= 0.0 {
                     wall_shear[k] = 0.0;
