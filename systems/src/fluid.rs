@@ -17,7 +17,10 @@ use std::f64::consts::PI;
 
 use bevy_ecs::prelude::*;
 use glam::DVec2;
+use rayon::prelude::*;
 use saltecs_components::*;
+
+use crate::integrate::GRAIN_CHUNK;
 
 /// Di Felice exponent `chi = 3.7 - 0.65 exp(-(1.5 - log10 Re)^2 / 2)` (physics-notes item 4).
 #[inline]
@@ -128,17 +131,31 @@ pub fn couple_prepare(
     f.drag_coef_up.iter_mut().for_each(|x| *x = DVec2::ZERO);
     f.magnus_reaction.iter_mut().for_each(|x| *x = DVec2::ZERO);
     lin.magnus.iter_mut().for_each(|x| *x = DVec2::ZERO);
+    // Each grain's beta in parallel (its log10, exp and powf were most of this
+    // system's time, serial); the sums per cell stay serial, in grain order,
+    // so they are the same numbers for any thread count.
+    let DragLinearisation { cell, beta, .. } = &mut *lin;
+    let (u, v, alpha) = (&f.u, &f.v, &f.alpha);
+    let GrainStore { vel, inv_mass, .. } = &*store;
+    beta.par_chunks_mut(GRAIN_CHUNK).enumerate().for_each(|(ch, beta)| {
+        let base = ch * GRAIN_CHUNK;
+        for (l, b) in beta.iter_mut().enumerate() {
+            let (k, c) = (base + l, cell[base + l] as usize);
+            *b = if inv_mass[k] == 0.0 {
+                0.0
+            } else {
+                let slip = DVec2::new(u[c], v[c]) - vel[k];
+                drag_beta(d, gas.rho_kg_m3, gas.mu_pa_s, alpha[c], slip.length())
+            };
+        }
+    });
     for k in 0..n {
-        let c = lin.cell[k] as usize;
-        if store.inv_mass[k] == 0.0 {
-            lin.beta[k] = 0.0;
+        if inv_mass[k] == 0.0 {
             continue;
         }
-        let slip = DVec2::new(f.u[c], f.v[c]) - store.vel[k];
-        let beta = drag_beta(d, gas.rho_kg_m3, gas.mu_pa_s, f.alpha[c], slip.length());
-        lin.beta[k] = beta;
-        f.drag_coef[c] += beta / dv;
-        f.drag_coef_up[c] += beta * store.vel[k] / dv;
+        let c = cell[k] as usize;
+        f.drag_coef[c] += beta[k] / dv;
+        f.drag_coef_up[c] += beta[k] * vel[k] / dv;
     }
     times.add(Phase::Coupling, t0);
 }
