@@ -343,28 +343,35 @@ pub fn kinetic_energy(s: &GrainStore) -> f64 {
 fn with_workers_awake<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
     let others = rayon::current_num_threads().saturating_sub(1);
-    if others == 0 {
+    let Some(me) = rayon::current_thread_index().filter(|_| others > 0) else {
         return f();
-    }
+    };
     let (stop, started) = (AtomicBool::new(false), AtomicUsize::new(0));
     rayon::scope(|s| {
-        for _ in 0..others {
-            s.spawn(|_| {
-                started.fetch_add(1, Ordering::AcqRel);
-                while !stop.load(Ordering::Acquire) {
-                    // Takes and runs one pending job of the pool, if there is one;
-                    // if not, hands the core to any other runnable thread (a no-op
-                    // on an idle core, but on a busy machine a spinner that kept
-                    // its core would slow the thread doing the work).
-                    if rayon::yield_now() != Some(rayon::Yield::Executed) {
-                        std::thread::yield_now();
-                    }
+        // A broadcast, not one spawned job per other worker: rayon wakes every
+        // worker for a broadcast, while a job pushed on this worker's own
+        // queue may wake no one ("the existing thread should eventually pop
+        // the job", rayon-core's `new_internal_jobs`), and this worker never
+        // pops it: a bench run hung so, its other worker asleep. Each worker
+        // runs only its own copy of a broadcast, so none can end up spinning
+        // on this worker (this worker's copy returns at once).
+        s.spawn_broadcast(|_, ctx| {
+            if ctx.index() == me {
+                return;
+            }
+            started.fetch_add(1, Ordering::AcqRel);
+            while !stop.load(Ordering::Acquire) {
+                // Takes and runs one pending job of the pool, if there is one;
+                // if not, hands the core to any other runnable thread (a no-op
+                // on an idle core, but on a busy machine a spinner that kept
+                // its core would slow the thread doing the work).
+                if rayon::yield_now() != Some(rayon::Yield::Executed) {
+                    std::thread::yield_now();
                 }
-            });
-        }
-        // Until every spinner runs on another worker: one still queued here
-        // could otherwise be picked up by this worker while it waits inside a
-        // join, and spin there until a stop this worker would never reach.
+            }
+        });
+        // Until every other worker spins: the parallel phases of `f` then
+        // start with all of them awake.
         while started.load(Ordering::Acquire) < others {
             std::hint::spin_loop();
         }
@@ -404,5 +411,34 @@ mod tests {
         let (sum, panicked) = rx.recv_timeout(std::time::Duration::from_secs(60)).expect("no hang");
         assert_eq!(sum, 99_999 * 100_000 / 2);
         assert!(panicked);
+    }
+
+    /// Entering the pool again and again, as `advance` does every few steps:
+    /// the other workers come to spin every time (the spinners were once jobs
+    /// on the entering worker's own queue, which rayon need not wake anyone
+    /// for; a bench run hung with its other worker asleep). Two and three
+    /// threads, tens of thousands of entries, some after a pause long enough
+    /// for idle workers to fall asleep; run on a thread of its own, so that
+    /// a hang fails.
+    #[test]
+    fn spinning_workers_start_on_every_entry() {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let mut entries = 0u64;
+            for threads in [2, 3] {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                for k in 0..20_000u64 {
+                    let sum: u64 = pool.install(|| with_workers_awake(|| (0..1000u64).into_par_iter().sum()));
+                    assert_eq!(sum, 999 * 1000 / 2);
+                    if k % 1000 == 0 {
+                        std::thread::sleep(std::time::Duration::from_millis(5));
+                    }
+                    entries += 1;
+                }
+            }
+            tx.send(entries).unwrap();
+        });
+        let entries = rx.recv_timeout(std::time::Duration::from_secs(120)).expect("no hang");
+        assert_eq!(entries, 40_000);
     }
 }
