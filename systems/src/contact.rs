@@ -18,8 +18,12 @@ use saltecs_components::*;
 
 use crate::integrate::GRAIN_CHUNK;
 
-/// Pairs per rayon task.
+/// Pairs per pass of the pair kernel (its scratch arrays' length).
 pub const PAIR_CHUNK: usize = 512;
+
+/// Grains per rayon task of the pair kernel: on the peer's beds about 600
+/// listed pairs, a few dozen tasks a step for the threads to balance.
+const KERNEL_GRAINS: usize = 256;
 
 /// Result of one contact evaluation.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -67,140 +71,185 @@ pub fn contact_law(p: &DemParams, delta: f64, vn: f64, vt: f64, shear: f64) -> C
 
 /// Evaluates every pair of the list: force on i, tangential force, overlap and
 /// updated history per pair. Pairs apart get zero force and lose their
-/// history. Each pair writes only its own slots, so the result does not depend
-/// on how rayon splits the work. Returns (contacts, largest overlap [m]).
-pub fn pair_kernel(store: &GrainStore, pairs: &mut PairList, p: &DemParams) -> (u64, f64) {
+/// history. Also starts each grain's force and torque sum: the forces of the
+/// pairs where it is the first grain, added in pair order;
+/// [`sum_pair_forces_kernel`] adds the rest. The work is split by grains (a
+/// task takes a run of grains and their pairs as first grain), so every
+/// write goes to the task's own slots and the result does not depend on how
+/// rayon splits the work. Returns (contacts, largest overlap [m]).
+pub fn pair_kernel(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) -> (u64, f64) {
     let w = p.width_m;
-    let GrainStore { pos, vel, omega, radius, .. } = store;
-    let PairList { i, j, shear, force, .. } = pairs;
+    let GrainStore { pos, vel, omega, radius, force: grain_force, torque: grain_torque, .. } = store;
+    let PairList { i, j, shear, force, first, .. } = pairs;
     let n = pos.len();
     assert!(vel.len() == n && omega.len() == n && radius.len() == n);
+    assert!(grain_force.len() == n && grain_torque.len() == n && first.len() == n + 1);
     assert!(i.len() == force.len() && j.len() == force.len() && shear.len() == force.len());
-    // Every index in the list is below n: the list is built from this store
-    // (checked here once, so the hot loop can skip the bounds checks).
+    assert!(first.last().map(|&e| e as usize) == Some(force.len()));
+    // Every index in the list is below n, and the pairs of `first[k]..first[k+1]`
+    // have k as first grain: the list is built so from this store (checked in
+    // debug builds, so the hot loop can skip the bounds checks).
     debug_assert!(i.iter().chain(j.iter()).all(|&k| (k as usize) < n));
-    force
-        .par_chunks_mut(PAIR_CHUNK)
-        .zip(shear.par_chunks_mut(PAIR_CHUNK))
+    debug_assert!(
+        (0..n).all(|k| first[k] <= first[k + 1] && (first[k]..first[k + 1]).all(|q| i[q as usize] as usize == k))
+    );
+    // The pair arrays cut at the tasks' grain boundaries (a few dozen slices a step).
+    let mut pieces = Vec::with_capacity(n.div_ceil(KERNEL_GRAINS));
+    let (mut rest_f, mut rest_s) = (&mut force[..], &mut shear[..]);
+    for g0 in (0..n).step_by(KERNEL_GRAINS) {
+        let g1 = (g0 + KERNEL_GRAINS).min(n);
+        let len = (first[g1] - first[g0]) as usize;
+        let (f, rf) = std::mem::take(&mut rest_f).split_at_mut(len);
+        let (s, rs) = std::mem::take(&mut rest_s).split_at_mut(len);
+        (rest_f, rest_s) = (rf, rs);
+        pieces.push((f, s));
+    }
+    pieces
+        .into_par_iter()
+        .zip(grain_force.par_chunks_mut(KERNEL_GRAINS))
+        .zip(grain_torque.par_chunks_mut(KERNEL_GRAINS))
         .enumerate()
-        .map(|(c, (force, shear))| {
-            let (base, np) = (c * PAIR_CHUNK, force.len());
-            let (ii, jj, shear) = (&i[base..base + np], &j[base..base + np], &mut shear[..np]);
-            // Two passes: first which pairs touch (compacted without a branch:
-            // whether a listed pair touches is close to random in a bed, and a
-            // mispredicted branch per pair cost more than the law), then the law
-            // on the touching ones only.
-            // Scratch left uninitialised: slot m is written before m counts
-            // it, so only written slots are read. Zeroing the three arrays
-            // (13 KB per chunk) was a sixth of the kernel's instructions
-            // (callgrind, settled bed).
-            let mut touching = [MaybeUninit::<u16>::uninit(); PAIR_CHUNK];
-            let mut sep = [MaybeUninit::<DVec2>::uninit(); PAIR_CHUNK];
-            let mut history = [MaybeUninit::<f64>::uninit(); PAIR_CHUNK];
-            let mut m = 0usize;
-            for l in 0..np {
-                let (a, b) = (ii[l] as usize, jj[l] as usize);
-                // SAFETY: a, b < n, asserted above for the whole list.
-                let (pa, pb, ra, rb) = unsafe {
-                    (*pos.get_unchecked(a), *pos.get_unchecked(b), *radius.get_unchecked(a), *radius.get_unchecked(b))
-                };
-                let mut d = pb - pa;
-                d.x = crate::min_image_x(d.x, w);
-                let rs = ra + rb;
-                // SAFETY: m <= l < PAIR_CHUNK.
-                unsafe {
-                    touching.get_unchecked_mut(m).write(l as u16);
-                    sep.get_unchecked_mut(m).write(d);
-                    history.get_unchecked_mut(m).write(shear[l]);
+        .map(|(c, (((force, shear), gf), gt))| {
+            let g0 = c * KERNEL_GRAINS;
+            gf.fill(DVec2::ZERO);
+            gt.fill(0.0);
+            let gt = &mut gt[..gf.len()];
+            let q0 = first[g0] as usize;
+            let (mut m_all, mut max_ov) = (0u64, 0.0f64);
+            for (s, (force, shear)) in force.chunks_mut(PAIR_CHUNK).zip(shear.chunks_mut(PAIR_CHUNK)).enumerate() {
+                let (base, np) = (q0 + s * PAIR_CHUNK, force.len());
+                let (ii, jj, shear) = (&i[base..base + np], &j[base..base + np], &mut shear[..np]);
+                // Two passes: first which pairs touch (compacted without a branch:
+                // whether a listed pair touches is close to random in a bed, and a
+                // mispredicted branch per pair cost more than the law), then the law
+                // on the touching ones only.
+                // Scratch left uninitialised: slot m is written before m counts
+                // it, so only written slots are read. Zeroing the three arrays
+                // (13 KB per chunk) was a sixth of the kernel's instructions
+                // (callgrind, settled bed).
+                let mut touching = [MaybeUninit::<u16>::uninit(); PAIR_CHUNK];
+                let mut sep = [MaybeUninit::<DVec2>::uninit(); PAIR_CHUNK];
+                let mut history = [MaybeUninit::<f64>::uninit(); PAIR_CHUNK];
+                let mut m = 0usize;
+                for l in 0..np {
+                    let (a, b) = (ii[l] as usize, jj[l] as usize);
+                    // SAFETY: a, b < n, asserted above for the whole list.
+                    let (pa, pb, ra, rb) = unsafe {
+                        (
+                            *pos.get_unchecked(a),
+                            *pos.get_unchecked(b),
+                            *radius.get_unchecked(a),
+                            *radius.get_unchecked(b),
+                        )
+                    };
+                    let mut d = pb - pa;
+                    d.x = crate::min_image_x(d.x, w);
+                    let rs = ra + rb;
+                    // SAFETY: m <= l < PAIR_CHUNK.
+                    unsafe {
+                        touching.get_unchecked_mut(m).write(l as u16);
+                        sep.get_unchecked_mut(m).write(d);
+                        history.get_unchecked_mut(m).write(shear[l]);
+                    }
+                    m += (d.length_squared() < rs * rs) as usize;
+                    force[l] = PairForce::default();
+                    shear[l] = 0.0;
                 }
-                m += (d.length_squared() < rs * rs) as usize;
-                force[l] = PairForce::default();
-                shear[l] = 0.0;
-            }
-            let mut max_ov = 0.0f64;
-            for q in 0..m {
-                // SAFETY: slots below m were written in the first pass, each
-                // with a pair index l < np (so the pair's slots need no check).
-                let (l, d, h) = unsafe {
-                    (
-                        touching.get_unchecked(q).assume_init() as usize,
-                        sep.get_unchecked(q).assume_init(),
-                        history.get_unchecked(q).assume_init(),
-                    )
-                };
-                let (a, b) = unsafe { (*ii.get_unchecked(l) as usize, *jj.get_unchecked(l) as usize) };
-                // SAFETY: as above.
-                let (ra, rb, va, vb, wa, wb) = unsafe {
-                    (
-                        *radius.get_unchecked(a),
-                        *radius.get_unchecked(b),
-                        *vel.get_unchecked(a),
-                        *vel.get_unchecked(b),
-                        *omega.get_unchecked(a),
-                        *omega.get_unchecked(b),
-                    )
-                };
-                let dist = d.length_squared().sqrt();
-                let n = d / dist;
-                let t = DVec2::new(-n.y, n.x);
-                let delta = (ra + rb) - dist;
-                let dv = va - vb;
-                let vn = dv.dot(n);
-                let vt = dv.dot(t) + wa * ra + wb * rb;
-                let c = contact_law(p, delta, vn, vt, h);
-                // SAFETY: l < np, as above.
-                unsafe {
-                    *force.get_unchecked_mut(l) = PairForce { f: -c.fn_n * n + c.ft_n * t, ft: c.ft_n };
-                    *shear.get_unchecked_mut(l) = c.shear_m;
+                for q in 0..m {
+                    // SAFETY: slots below m were written in the first pass, each
+                    // with a pair index l < np (so the pair's slots need no check).
+                    let (l, d, h) = unsafe {
+                        (
+                            touching.get_unchecked(q).assume_init() as usize,
+                            sep.get_unchecked(q).assume_init(),
+                            history.get_unchecked(q).assume_init(),
+                        )
+                    };
+                    let (a, b) = unsafe { (*ii.get_unchecked(l) as usize, *jj.get_unchecked(l) as usize) };
+                    // SAFETY: as above.
+                    let (ra, rb, va, vb, wa, wb) = unsafe {
+                        (
+                            *radius.get_unchecked(a),
+                            *radius.get_unchecked(b),
+                            *vel.get_unchecked(a),
+                            *vel.get_unchecked(b),
+                            *omega.get_unchecked(a),
+                            *omega.get_unchecked(b),
+                        )
+                    };
+                    let dist = d.length_squared().sqrt();
+                    let n = d / dist;
+                    let t = DVec2::new(-n.y, n.x);
+                    let delta = (ra + rb) - dist;
+                    let dv = va - vb;
+                    let vn = dv.dot(n);
+                    let vt = dv.dot(t) + wa * ra + wb * rb;
+                    let c = contact_law(p, delta, vn, vt, h);
+                    let pf = PairForce { f: -c.fn_n * n + c.ft_n * t, ft: c.ft_n };
+                    // SAFETY: l < np, as above; a is a grain of this task (its
+                    // pairs as first grain are the task's), so a - g0 < gf.len().
+                    unsafe {
+                        *force.get_unchecked_mut(l) = pf;
+                        *shear.get_unchecked_mut(l) = c.shear_m;
+                        *gf.get_unchecked_mut(a - g0) += pf.f;
+                        *gt.get_unchecked_mut(a - g0) += pf.ft;
+                    }
+                    max_ov = max_ov.max(delta);
                 }
-                max_ov = max_ov.max(delta);
+                m_all += m as u64;
             }
-            (m as u64, max_ov)
+            (m_all, max_ov)
         })
         .reduce(|| (0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
 }
 
-/// Sums the pair forces onto the grains, each grain over its own pairs in a
-/// fixed order (first the pairs where it is first, then those where it is
-/// second), so the sum is bit-identical for any thread count.
+/// Completes the grains' force and torque sums that [`pair_kernel`] started
+/// (each grain's pairs as first grain, in pair order): subtracts the forces
+/// of its pairs as second grain, in pair order, and turns the summed
+/// tangential forces into the torque `r sum(ft)`. A fixed order per grain, so
+/// the sum is bit-identical for any thread count.
+///
+/// One pass over the chunk's pairs adding into each pair's grain, not a loop
+/// over grains with a loop over each grain's few pairs: those inner loops
+/// ran 0 to 6 times in no pattern, and their mispredicted exits made the sum
+/// (both sides, then) a fifth of a one-thread step on the agitated bed
+/// (perf), more than the contact law.
 pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
-    let PairList { force: pf, first, second, second_pairs, .. } = pairs;
+    let PairList { force: pf, j, second, second_pairs, .. } = pairs;
     let GrainStore { force, torque, radius, .. } = store;
-    assert!(first.len() == force.len() + 1 && second.len() == force.len() + 1);
-    // The CSR tables as the build makes them (checked in debug builds, so the
-    // loop can take its ranges unchecked): nondecreasing offsets that end at
-    // the lengths of what they index, and pair indices inside the list.
-    debug_assert!(first.windows(2).all(|w| w[0] <= w[1]) && first.last().map(|&e| e as usize) == Some(pf.len()));
+    let n = force.len();
+    assert!(second.len() == n + 1 && torque.len() == n && radius.len() == n);
+    assert!(j.len() == pf.len() && second_pairs.len() == pf.len());
+    // The CSR by second grain as the build makes it (checked in debug builds,
+    // so the pass can index unchecked): nondecreasing offsets that end at the
+    // length, pair indices inside the list, and the pairs of each grain's
+    // range having that grain second.
     debug_assert!(
         second.windows(2).all(|w| w[0] <= w[1]) && second.last().map(|&e| e as usize) == Some(second_pairs.len())
     );
     debug_assert!(second_pairs.iter().all(|&q| (q as usize) < pf.len()));
+    debug_assert!(
+        (0..n).all(|k| (second[k]..second[k + 1]).all(|s| j[second_pairs[s as usize] as usize] as usize == k))
+    );
+    // Slices, not the Vecs: the pass's stores could alias a Vec's pointer
+    // field as far as LLVM knows, and it reloaded the pointers every pair.
+    let (pf, j, second_pairs) = (&pf[..], &j[..], &second_pairs[..]);
     force.par_chunks_mut(GRAIN_CHUNK).zip(torque.par_chunks_mut(GRAIN_CHUNK)).enumerate().for_each(
         |(c, (force, torque))| {
             let (base, n) = (c * GRAIN_CHUNK, force.len());
-            let (torque, radius) = (&mut torque[..n], &radius[base..base + n]);
-            let (first, second) = (&first[base..base + n + 1], &second[base..base + n + 1]);
-            for l in 0..n {
-                let (mut f, mut tq) = (DVec2::ZERO, 0.0);
-                // SAFETY: the offsets are nondecreasing and end at the lengths (above).
-                let (mine, theirs) = unsafe {
-                    (
-                        pf.get_unchecked(first[l] as usize..first[l + 1] as usize),
-                        second_pairs.get_unchecked(second[l] as usize..second[l + 1] as usize),
-                    )
-                };
-                for p in mine {
-                    f += p.f;
-                    tq += p.ft;
+            let torque = &mut torque[..n];
+            for &q in &second_pairs[second[base] as usize..second[base + n] as usize] {
+                // SAFETY: q < pf.len(), and j[q] is a grain of this chunk (the
+                // chunk's range of the CSR holds only its grains' pairs), so g < n.
+                unsafe {
+                    let q = q as usize;
+                    let (g, p) = (*j.get_unchecked(q) as usize - base, pf.get_unchecked(q));
+                    *force.get_unchecked_mut(g) -= p.f;
+                    *torque.get_unchecked_mut(g) += p.ft;
                 }
-                for &q in theirs {
-                    // SAFETY: second_pairs holds pair indices of this list (above).
-                    let p = unsafe { pf.get_unchecked(q as usize) };
-                    f -= p.f;
-                    tq += p.ft;
-                }
-                force[l] = f;
-                torque[l] = tq * radius[l];
+            }
+            for (t, r) in torque.iter_mut().zip(&radius[base..base + n]) {
+                *t *= r;
             }
         },
     );
@@ -248,14 +297,14 @@ pub fn wall_kernel(store: &mut GrainStore, p: &DemParams) -> (u64, f64) {
 
 /// System: pair contacts.
 pub fn pair_contacts(
-    store: Res<GrainStore>,
+    mut store: ResMut<GrainStore>,
     mut pairs: ResMut<PairList>,
     params: Res<DemParams>,
     mut stats: ResMut<StepStats>,
     mut times: ResMut<PhaseTimes>,
 ) {
     let t0 = std::time::Instant::now();
-    let (n, ov) = pair_kernel(&store, &mut pairs, &params);
+    let (n, ov) = pair_kernel(&mut store, &mut pairs, &params);
     stats.pair_contacts = n;
     stats.max_overlap_m = ov;
     times.add(Phase::Contacts, t0);
