@@ -387,4 +387,101 @@ mod tests {
         assert_eq!(crate::integrate::hold_on_rough_wall_kernel(&mut s), 1);
         assert!(s.is_fixed(0) && s.vel[0] == DVec2::ZERO);
     }
+
+    /// Every grain's force and torque are the contact law summed over the
+    /// pairs it touches, also for grains whose pairs lie in another task of
+    /// the pair kernel or another chunk of the sum (1200 grains: five kernel
+    /// tasks, three sum chunks), for fast grains (whose pairs the build lists
+    /// from their side) and across the periodic seam. Brute force over all
+    /// pairs, each evaluated with its lower index as first grain; the kernel
+    /// may list a pair the other way round, which changes only the order of
+    /// two additions in `v_t`, hence the round-off tolerance.
+    #[test]
+    fn grain_forces_are_the_law_summed_over_touching_pairs() {
+        let (r, cols, rows) = (1.65e-4, 30usize, 40usize);
+        let w = cols as f64 * 0.98 * 2.0 * r;
+        let p = DemParams { skin_m: 0.2 * 2.0 * r, ..DemParams::paper(w, 0.05) };
+        let mut seed = 12345u64;
+        let mut rnd = move || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        // A triangular lattice 2% tighter than touching, jittered, so most
+        // neighbours overlap by a few micrometres and some do not touch.
+        let (dx, dy) = (w / cols as f64, w / cols as f64 * 0.866);
+        let mut pos = Vec::new();
+        for row in 0..rows {
+            for col in 0..cols {
+                let x = (col as f64 + 0.5 * (row % 2) as f64) * dx + 2e-6 * rnd();
+                pos.push(DVec2::new(x.rem_euclid(w), r + row as f64 * dy + 2e-6 * rnd()));
+            }
+        }
+        let n = pos.len();
+        assert!(dx < 2.0 * r && n > 4 * KERNEL_GRAINS && n > 2 * GRAIN_CHUNK);
+        let vel: Vec<DVec2> = (0..n)
+            .map(|k| {
+                let v = if k % 97 == 0 { 5.0 } else { 0.1 }; // a few fast grains
+                DVec2::new(v * rnd(), v * rnd())
+            })
+            .collect();
+        let omega: Vec<f64> = (0..n).map(|_| 200.0 * rnd()).collect();
+        let mut store = GrainStore {
+            entity: vec![Entity::PLACEHOLDER; n],
+            id: (0..n as u32).collect(),
+            pos: pos.clone(),
+            vel,
+            omega,
+            radius: vec![r; n],
+            inv_mass: vec![1.0; n],
+            inv_inertia: vec![1.0; n],
+            mass: vec![1.0; n],
+            force: vec![DVec2::ZERO; n],
+            torque: vec![0.0; n],
+            wall_shear: vec![0.0; n],
+            contacts: vec![0; n],
+            pos_at_build: pos,
+            ..Default::default()
+        };
+        let mut pairs = PairList::default();
+        crate::neighbour::rebuild(&mut store, &mut pairs, &p);
+        let (contacts, _) = pair_kernel(&mut store, &mut pairs, &p);
+        sum_pair_forces_kernel(&mut store, &pairs);
+
+        // Brute force on the (re-sorted) store: a fresh list has no history.
+        let s = &store;
+        let (mut f, mut tq, mut touching, mut scale) = (vec![DVec2::ZERO; n], vec![0.0; n], 0u64, 0.0f64);
+        for a in 0..n {
+            for b in a + 1..n {
+                let mut d = s.pos[b] - s.pos[a];
+                d.x = crate::min_image_x(d.x, w);
+                let dist = d.length();
+                if dist >= 2.0 * r {
+                    continue;
+                }
+                touching += 1;
+                let (nn, delta, dv) = (d / dist, 2.0 * r - dist, s.vel[a] - s.vel[b]);
+                let t = DVec2::new(-nn.y, nn.x);
+                let c = contact_law(&p, delta, dv.dot(nn), dv.dot(t) + s.omega[a] * r + s.omega[b] * r, 0.0);
+                let fa = -c.fn_n * nn + c.ft_n * t;
+                (f[a], f[b]) = (f[a] + fa, f[b] - fa);
+                (tq[a], tq[b]) = (tq[a] + c.ft_n, tq[b] + c.ft_n);
+                scale = scale.max(fa.length());
+            }
+        }
+        assert!(touching > 2 * n as u64, "the lattice should be mostly in contact: {touching} pairs");
+        assert_eq!(contacts, touching);
+        let tol = 1e-12 * scale;
+        for k in 0..n {
+            assert!((s.force[k] - f[k]).length() <= tol, "grain {k}: force {:?}, brute force {:?}", s.force[k], f[k]);
+            assert!(
+                (s.torque[k] - tq[k] * r).abs() <= tol * r,
+                "grain {k}: torque {}, brute force {}",
+                s.torque[k],
+                tq[k] * r
+            );
+        }
+        // Newton's third law, up to round-off.
+        let total: DVec2 = s.force.iter().copied().sum();
+        assert!(total.length() <= tol * n as f64, "net force {total:?}");
+    }
 }
