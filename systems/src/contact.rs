@@ -425,23 +425,7 @@ mod tests {
             })
             .collect();
         let omega: Vec<f64> = (0..n).map(|_| 200.0 * rnd()).collect();
-        let mut store = GrainStore {
-            entity: vec![Entity::PLACEHOLDER; n],
-            id: (0..n as u32).collect(),
-            pos: pos.clone(),
-            vel,
-            omega,
-            radius: vec![r; n],
-            inv_mass: vec![1.0; n],
-            inv_inertia: vec![1.0; n],
-            mass: vec![1.0; n],
-            force: vec![DVec2::ZERO; n],
-            torque: vec![0.0; n],
-            wall_shear: vec![0.0; n],
-            contacts: vec![0; n],
-            pos_at_build: pos,
-            ..Default::default()
-        };
+        let mut store = GrainStore { vel, omega, ..crate::test_store(&pos, r) };
         let mut pairs = PairList::default();
         crate::neighbour::rebuild(&mut store, &mut pairs, &p);
         let (contacts, _) = pair_kernel(&mut store, &mut pairs, &p);

@@ -53,3 +53,28 @@ mod tests {
         assert_eq!(super::min_image_x(-0.004, w), -0.004);
     }
 }
+
+/// Unit tests' store: free grains of radius `r` [m] at `pos`, at rest, unit
+/// mass and inertia, built at these positions.
+#[cfg(test)]
+pub(crate) fn test_store(pos: &[glam::DVec2], r: f64) -> saltecs_components::GrainStore {
+    use glam::DVec2;
+    let n = pos.len();
+    saltecs_components::GrainStore {
+        entity: vec![bevy_ecs::entity::Entity::PLACEHOLDER; n],
+        id: (0..n as u32).collect(),
+        pos: pos.to_vec(),
+        vel: vec![DVec2::ZERO; n],
+        omega: vec![0.0; n],
+        radius: vec![r; n],
+        inv_mass: vec![1.0; n],
+        inv_inertia: vec![1.0; n],
+        mass: vec![1.0; n],
+        force: vec![DVec2::ZERO; n],
+        torque: vec![0.0; n],
+        wall_shear: vec![0.0; n],
+        contacts: vec![0; n],
+        pos_at_build: pos.to_vec(),
+        ..Default::default()
+    }
+}

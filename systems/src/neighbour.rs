@@ -491,24 +491,7 @@ mod tests {
     }
 
     fn store(pos: &[DVec2]) -> GrainStore {
-        let n = pos.len();
-        GrainStore {
-            entity: vec![Entity::PLACEHOLDER; n],
-            id: (0..n as u32).collect(),
-            pos: pos.to_vec(),
-            vel: vec![DVec2::ZERO; n],
-            omega: vec![0.0; n],
-            radius: vec![1.65e-4; n],
-            inv_mass: vec![1.0; n],
-            inv_inertia: vec![1.0; n],
-            mass: vec![1.0; n],
-            force: vec![DVec2::ZERO; n],
-            torque: vec![0.0; n],
-            wall_shear: vec![0.0; n],
-            contacts: vec![0; n],
-            pos_at_build: pos.to_vec(),
-            ..Default::default()
-        }
+        crate::test_store(pos, 1.65e-4)
     }
 
     fn pairs_by_id(s: &GrainStore, p: &PairList) -> Vec<(u32, u32, f64)> {
