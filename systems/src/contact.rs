@@ -186,14 +186,17 @@ pub fn pair_kernel(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) 
                     let vt = dv.dot(t) + wa * ra + wb * rb;
                     let c = contact_law(p, delta, vn, vt, h);
                     let pf = PairForce { f: -c.fn_n * n + c.ft_n * t, ft: c.ft_n };
-                    // SAFETY: l < np, as above; a is a grain of this task (its
-                    // pairs as first grain are the task's), so a - g0 < gf.len().
+                    // SAFETY: l < np, as above.
                     unsafe {
                         *force.get_unchecked_mut(l) = pf;
                         *shear.get_unchecked_mut(l) = c.shear_m;
-                        *gf.get_unchecked_mut(a - g0) += pf.f;
-                        *gt.get_unchecked_mut(a - g0) += pf.ft;
                     }
+                    // Checked: that a is a grain of this task (`first` agrees
+                    // with `i`) is only asserted in debug builds, and a list that
+                    // broke it must panic here, not write into another task's
+                    // grains. One predictable compare per touching pair.
+                    gf[a.wrapping_sub(g0)] += pf.f;
+                    gt[a.wrapping_sub(g0)] += pf.ft;
                     max_ov = max_ov.max(delta);
                 }
                 m_all += m as u64;
@@ -239,14 +242,13 @@ pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
             let (base, n) = (c * GRAIN_CHUNK, force.len());
             let torque = &mut torque[..n];
             for &q in &second_pairs[second[base] as usize..second[base + n] as usize] {
-                // SAFETY: q < pf.len(), and j[q] is a grain of this chunk (the
-                // chunk's range of the CSR holds only its grains' pairs), so g < n.
-                unsafe {
-                    let q = q as usize;
-                    let (g, p) = (*j.get_unchecked(q) as usize - base, pf.get_unchecked(q));
-                    *force.get_unchecked_mut(g) -= p.f;
-                    *torque.get_unchecked_mut(g) += p.ft;
-                }
+                // SAFETY: q < pf.len() = j.len() (second_pairs holds pair
+                // indices of this list, as above).
+                let (g, p) = unsafe { (*j.get_unchecked(q as usize) as usize, pf.get_unchecked(q as usize)) };
+                // Checked: that j[q] is a grain of this chunk (the CSR agrees
+                // with `j`) is only asserted in debug builds; a predictable compare.
+                force[g.wrapping_sub(base)] -= p.f;
+                torque[g.wrapping_sub(base)] += p.ft;
             }
             for (t, r) in torque.iter_mut().zip(&radius[base..base + n]) {
                 *t *= r;
@@ -362,23 +364,8 @@ mod tests {
     #[test]
     fn wall_contact_pushes_up_and_rough_wall_fixes_the_grain() {
         let p = params();
-        let mut s = GrainStore {
-            entity: vec![Entity::PLACEHOLDER],
-            id: vec![0],
-            pos: vec![DVec2::new(0.005, 1.6e-4)],
-            vel: vec![DVec2::new(0.1, -0.1)],
-            omega: vec![0.0],
-            radius: vec![1.65e-4],
-            inv_mass: vec![1.0],
-            inv_inertia: vec![1.0],
-            mass: vec![1.0],
-            force: vec![DVec2::ZERO],
-            torque: vec![0.0],
-            wall_shear: vec![0.0],
-            contacts: vec![0],
-            pos_at_build: vec![DVec2::ZERO],
-            ..Default::default()
-        };
+        let mut s =
+            GrainStore { vel: vec![DVec2::new(0.1, -0.1)], ..crate::test_store(&[DVec2::new(0.005, 1.6e-4)], 1.65e-4) };
         let (n, ov) = wall_kernel(&mut s, &p);
         assert_eq!(n, 1);
         assert!((ov - 5e-6).abs() < 1e-12);
