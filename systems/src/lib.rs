@@ -42,18 +42,6 @@ pub fn min_image_x(dx: f64, w: f64) -> f64 {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn min_image_takes_the_nearer_copy_across_the_seam() {
-        let w = 0.01;
-        assert_eq!(super::min_image_x(0.009, w), 0.009 - w); // east neighbour seen west
-        assert_eq!(super::min_image_x(-0.009, w), -0.009 + w);
-        assert_eq!(super::min_image_x(0.004, w), 0.004); // within half a width: unchanged
-        assert_eq!(super::min_image_x(-0.004, w), -0.004);
-    }
-}
-
 /// Unit tests' store: free grains of radius `r` [m] at `pos`, at rest, unit
 /// mass and inertia, built at these positions.
 #[cfg(test)]
@@ -76,5 +64,17 @@ pub(crate) fn test_store(pos: &[glam::DVec2], r: f64) -> saltecs_components::Gra
         contacts: vec![0; n],
         pos_at_build: pos.to_vec(),
         ..Default::default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn min_image_takes_the_nearer_copy_across_the_seam() {
+        let w = 0.01;
+        assert_eq!(super::min_image_x(0.009, w), 0.009 - w); // east neighbour seen west
+        assert_eq!(super::min_image_x(-0.009, w), -0.009 + w);
+        assert_eq!(super::min_image_x(0.004, w), 0.004); // within half a width: unchanged
+        assert_eq!(super::min_image_x(-0.004, w), -0.004);
     }
 }
