@@ -136,7 +136,7 @@ pub fn dem(peer: &Path, bed: PeerBed, threads: usize, steps: u64, rebuild: Rebui
         // As LAMMPS's `contact/atom` summed over atoms / atoms: each pair counts for both grains.
         mean_pair_contacts_per_grain: 2.0 * contacts / chunks as f64 / n as f64,
         pair_list_builds: sim.world.resource::<PairList>().builds - builds0,
-        pairs: sim.world.resource::<PairList>().i.len(),
+        pairs: sim.world.resource::<PairList>().len(),
         phase_seconds: Phase::ALL.iter().map(|&p| (p.name(), times.get(p))).filter(|p| p.1 > 0.0).collect(),
         peak_memory_bytes: peak_memory_bytes(),
     })

@@ -397,7 +397,7 @@ fn sixty_pascals_of_log_profile_wind_keep_every_grain_in_the_box() {
 /// tangential, pairs and wall) [J].
 fn total_energy(sim: &Simulation, k: f64, g: f64) -> f64 {
     let st = sim.world.resource::<GrainStore>();
-    let pairs = sim.world.resource::<PairList>();
+    let pairs = sim.world.resource::<PairList>().parts();
     let w = sim.world.resource::<DemParams>().width_m;
     let mut e = sim.kinetic_energy_j();
     for i in 0..st.len() {

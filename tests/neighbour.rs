@@ -12,6 +12,7 @@ use saltecs::init::{Rng, generate_bed};
 fn missing_contacts(store: &GrainStore, pairs: &PairList, width: f64) -> usize {
     let n = store.len();
     let mut listed = std::collections::HashSet::new();
+    let pairs = pairs.parts();
     for q in 0..pairs.i.len() {
         let (a, b) = (pairs.i[q], pairs.j[q]);
         assert!(a != b && listed.insert((a.min(b), a.max(b))), "pair ({a}, {b}) listed twice");

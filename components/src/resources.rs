@@ -125,8 +125,26 @@ impl GrainStore {
 
 /// The half pair list: every pair of grains closer than the sum of radii plus
 /// the skin, once, in CSR form by first grain, with its contact history.
+///
+/// The structure (which grains pair, both CSR tables) is private and can only
+/// be made by [`PairList::from_parts`], which checks it, or by the pair-list
+/// build through [`PairList::from_parts_unchecked`]: the contact kernels index
+/// grains by it without bounds checks, so a list whose indices disagreed with
+/// its tables must not exist. The per-pair state (shear and force) is open to
+/// change through [`PairList::state_mut`].
 #[derive(Resource, Clone, Debug, Default)]
 pub struct PairList {
+    parts: PairParts,
+    /// Number of builds so far.
+    pub builds: u64,
+}
+
+/// The arrays of a [`PairList`], for building one and taking one apart.
+/// With `n` grains (`first.len() == n + 1`) a list is well formed when
+/// [`PairParts::check`] says so; the empty list (every array empty) is the
+/// one made before the first build.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PairParts {
     /// First grain (store index) of each pair.
     pub i: Vec<u32>,
     /// Second grain (store index) of each pair.
@@ -141,8 +159,122 @@ pub struct PairList {
     /// CSR by second grain: `second_pairs[second[k]..second[k+1]]` are the pairs with k second.
     pub second: Vec<u32>,
     pub second_pairs: Vec<u32>,
-    /// Number of builds so far.
-    pub builds: u64,
+}
+
+impl PairParts {
+    /// Whether these arrays form a pair list over `first.len() - 1` grains:
+    /// every per-pair array as long as `i`; `first` and `second` offsets from
+    /// 0, nondecreasing, ending at the number of pairs; the pairs of
+    /// `first[k]..first[k+1]` have k as first grain and a second grain below
+    /// n; `second_pairs` lists every pair once, those of `second[k]..second[k+1]`
+    /// having k as second grain. Err says which condition fails, and where.
+    /// O(pairs + grains).
+    pub fn check(&self) -> Result<(), String> {
+        let np = self.i.len();
+        if self.first.is_empty() {
+            let all_empty = self.j.is_empty() && self.shear.is_empty() && self.force.is_empty();
+            return if np == 0 && all_empty && self.second.is_empty() && self.second_pairs.is_empty() {
+                Ok(())
+            } else {
+                Err("first is empty but the list has pairs or a second-grain table".into())
+            };
+        }
+        let n = self.first.len() - 1;
+        for (name, len) in [("j", self.j.len()), ("shear", self.shear.len()), ("force", self.force.len())] {
+            if len != np {
+                return Err(format!("{name} has {len} entries for {np} pairs (the length of i)"));
+            }
+        }
+        if self.second.len() != n + 1 || self.second_pairs.len() != np {
+            return Err(format!(
+                "second has {} entries and second_pairs {} for {n} grains and {np} pairs (need {} and {np})",
+                self.second.len(),
+                self.second_pairs.len(),
+                n + 1
+            ));
+        }
+        for (name, offsets) in [("first", &self.first), ("second", &self.second)] {
+            if offsets[0] != 0 || offsets[n] as usize != np || offsets.windows(2).any(|w| w[0] > w[1]) {
+                return Err(format!("{name} is not nondecreasing offsets from 0 to {np}"));
+            }
+        }
+        let mut seen = vec![false; np];
+        for k in 0..n {
+            for q in self.first[k] as usize..self.first[k + 1] as usize {
+                if self.i[q] as usize != k || self.j[q] as usize >= n {
+                    return Err(format!(
+                        "pair {q} is ({}, {}): in first grain {k}'s range it must be ({k}, below {n})",
+                        self.i[q], self.j[q]
+                    ));
+                }
+            }
+            for s in self.second[k] as usize..self.second[k + 1] as usize {
+                let q = self.second_pairs[s] as usize;
+                if q >= np || seen[q] || self.j[q] as usize != k {
+                    return Err(format!("second_pairs[{s}] = {q} is not a pair with grain {k} second, listed once"));
+                }
+                seen[q] = true;
+            }
+        }
+        Ok(())
+    }
+}
+
+impl PairList {
+    /// A list from its arrays, checked ([`PairParts::check`]).
+    pub fn from_parts(parts: PairParts, builds: u64) -> Result<PairList, String> {
+        parts.check()?;
+        Ok(PairList { parts, builds })
+    }
+
+    /// A list from its arrays, unchecked in release builds (checked in debug
+    /// builds): the pair-list build, whose every build would otherwise pay
+    /// for passes over all pairs that prove what its construction already does.
+    ///
+    /// # Safety
+    /// `parts` must pass [`PairParts::check`]: the contact kernels read grains
+    /// by the list's indices without bounds checks.
+    pub unsafe fn from_parts_unchecked(parts: PairParts, builds: u64) -> PairList {
+        debug_assert_eq!(parts.check(), Ok(()));
+        PairList { parts, builds }
+    }
+
+    /// The arrays, given up (e.g. to reuse their memory in the next build).
+    pub fn into_parts(self) -> (PairParts, u64) {
+        (self.parts, self.builds)
+    }
+
+    /// The arrays, to read.
+    pub fn parts(&self) -> &PairParts {
+        &self.parts
+    }
+
+    /// Number of listed pairs (touching or not).
+    pub fn len(&self) -> usize {
+        self.parts.i.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.parts.i.is_empty()
+    }
+
+    /// The per-pair state (shear and force) to change in place, beside the
+    /// structure to read: what the kernel that evaluates the pairs needs.
+    pub fn state_mut(&mut self) -> PairStateMut<'_> {
+        let p = &mut self.parts;
+        PairStateMut { i: &p.i, j: &p.j, first: &p.first, shear: &mut p.shear, force: &mut p.force }
+    }
+}
+
+/// A [`PairList`] opened for evaluating its pairs ([`PairList::state_mut`]):
+/// the structure read-only, the per-pair state writable.
+pub struct PairStateMut<'a> {
+    pub i: &'a [u32],
+    pub j: &'a [u32],
+    pub first: &'a [u32],
+    /// Tangential spring displacement [m] of each pair (as [`PairParts::shear`]).
+    pub shear: &'a mut [f64],
+    pub force: &'a mut [PairForce],
 }
 
 /// What a pair contact exerts, kept together because the force sum reads both.
@@ -287,4 +419,50 @@ pub struct BedSurface {
     pub phi_bed: f64,
     /// Simulated time of the measurement [s].
     pub time_s: f64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Three grains, pairs (0, 1), (0, 2), (1, 2), well formed.
+    fn parts() -> PairParts {
+        PairParts {
+            i: vec![0, 0, 1],
+            j: vec![1, 2, 2],
+            shear: vec![0.0; 3],
+            force: vec![PairForce::default(); 3],
+            first: vec![0, 2, 3, 3],
+            second: vec![0, 0, 1, 3],
+            second_pairs: vec![0, 1, 2],
+        }
+    }
+
+    #[test]
+    fn a_well_formed_list_is_taken_and_the_empty_one_too() {
+        let list = PairList::from_parts(parts(), 7).unwrap();
+        assert_eq!((list.len(), list.builds), (3, 7));
+        assert_eq!(list.into_parts().0, parts());
+        assert!(PairList::from_parts(PairParts::default(), 0).unwrap().is_empty());
+    }
+
+    #[test]
+    fn a_list_whose_indices_disagree_with_its_tables_is_refused_with_where() {
+        let bad = |f: fn(&mut PairParts)| {
+            let mut p = parts();
+            f(&mut p);
+            PairList::from_parts(p, 0).unwrap_err()
+        };
+        // A second grain outside the store: the kernels would read past the grains.
+        assert!(bad(|p| p.j[2] = 3).contains("pair 2 is (1, 3)"));
+        // A pair in grain 0's range whose first grain is 1.
+        assert!(bad(|p| p.i[1] = 1).contains("pair 1 is (1, 2)"));
+        assert!(bad(|p| p.first[3] = 4).contains("first is not nondecreasing offsets from 0 to 3"));
+        assert!(bad(|p| p.first[1] = 4).contains("first is not"));
+        assert!(bad(|p| p.second_pairs[1] = 0).contains("second_pairs[1] = 0"));
+        assert!(bad(|p| p.second_pairs[2] = 9).contains("second_pairs[2] = 9"));
+        assert!(bad(|p| p.shear.pop().map(drop).unwrap()).contains("shear has 2 entries for 3 pairs"));
+        assert!(bad(|p| p.second.pop().map(drop).unwrap()).contains("second has 3 entries"));
+        assert!(bad(|p| p.first.clear()).contains("first is empty"));
+    }
 }

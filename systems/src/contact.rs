@@ -80,22 +80,23 @@ pub fn contact_law(p: &DemParams, delta: f64, vn: f64, vt: f64, shear: f64) -> C
 pub fn pair_kernel(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) -> (u64, f64) {
     let w = p.width_m;
     let GrainStore { pos, vel, omega, radius, force: grain_force, torque: grain_torque, .. } = store;
-    let PairList { i, j, shear, force, first, .. } = pairs;
+    let PairStateMut { i, j, first, shear, force } = pairs.state_mut();
     let n = pos.len();
     assert!(vel.len() == n && omega.len() == n && radius.len() == n);
-    assert!(grain_force.len() == n && grain_torque.len() == n && first.len() == n + 1);
-    assert!(i.len() == force.len() && j.len() == force.len() && shear.len() == force.len());
-    assert!(first.last().map(|&e| e as usize) == Some(force.len()));
-    // Every index in the list is below n, and the pairs of `first[k]..first[k+1]`
-    // have k as first grain: the list is built so from this store (checked in
-    // debug builds, so the hot loop can skip the bounds checks).
-    debug_assert!(i.iter().chain(j.iter()).all(|&k| (k as usize) < n));
-    debug_assert!(
-        (0..n).all(|k| first[k] <= first[k + 1] && (first[k]..first[k + 1]).all(|q| i[q as usize] as usize == k))
+    assert!(grain_force.len() == n && grain_torque.len() == n);
+    // A `PairList` is well formed by construction (`PairParts::check`): its
+    // per-pair arrays are as long as `i`, and the pairs of `first[k]..first[k+1]`
+    // have k first and a second grain below `first.len() - 1`. So with this
+    // one check every index in the list is a grain of this store, and the hot
+    // loop can skip the bounds checks.
+    assert!(
+        first.len() == n + 1,
+        "the pair list is over {} grains, the store has {n}: rebuild it",
+        first.len().max(1) - 1
     );
     // The pair arrays cut at the tasks' grain boundaries (a few dozen slices a step).
     let mut pieces = Vec::with_capacity(n.div_ceil(KERNEL_GRAINS));
-    let (mut rest_f, mut rest_s) = (&mut force[..], &mut shear[..]);
+    let (mut rest_f, mut rest_s) = (force, shear);
     for g0 in (0..n).step_by(KERNEL_GRAINS) {
         let g1 = (g0 + KERNEL_GRAINS).min(n);
         let len = (first[g1] - first[g0]) as usize;
@@ -218,21 +219,19 @@ pub fn pair_kernel(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) 
 /// (both sides, then) a fifth of a one-thread step on the agitated bed
 /// (perf), more than the contact law.
 pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
-    let PairList { force: pf, j, second, second_pairs, .. } = pairs;
+    let PairParts { force: pf, j, second, second_pairs, .. } = pairs.parts();
     let GrainStore { force, torque, radius, .. } = store;
     let n = force.len();
-    assert!(second.len() == n + 1 && torque.len() == n && radius.len() == n);
-    assert!(j.len() == pf.len() && second_pairs.len() == pf.len());
-    // The CSR by second grain as the build makes it (checked in debug builds,
-    // so the pass can index unchecked): nondecreasing offsets that end at the
-    // length, pair indices inside the list, and the pairs of each grain's
-    // range having that grain second.
-    debug_assert!(
-        second.windows(2).all(|w| w[0] <= w[1]) && second.last().map(|&e| e as usize) == Some(second_pairs.len())
-    );
-    debug_assert!(second_pairs.iter().all(|&q| (q as usize) < pf.len()));
-    debug_assert!(
-        (0..n).all(|k| (second[k]..second[k + 1]).all(|s| j[second_pairs[s as usize] as usize] as usize == k))
+    assert!(torque.len() == n && radius.len() == n);
+    // The CSR by second grain is well formed by construction
+    // (`PairParts::check`): nondecreasing offsets that end at the number of
+    // pairs, pair indices inside the list, the pairs of each grain's range
+    // having that grain second. So the pass can index unchecked once the
+    // list is known to be over this store's grains.
+    assert!(
+        second.len() == n + 1,
+        "the pair list is over {} grains, the store has {n}: rebuild it",
+        second.len().max(1) - 1
     );
     // Slices, not the Vecs: the pass's stores could alias a Vec's pointer
     // field as far as LLVM knows, and it reloaded the pointers every pair.

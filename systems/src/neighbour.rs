@@ -290,8 +290,8 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     };
 
     // Pairs: own cell (later grains only) and the forward half of the 8 neighbours.
-    let old = std::mem::take(pairs);
-    let mut new = PairList { builds: old.builds + 1, ..Default::default() };
+    let (old, builds) = std::mem::take(pairs).into_parts();
+    let mut new = PairParts::default();
     new.first.reserve(n + 1);
     new.first.push(0);
     // The pairs (a, b) listed for grain a, in a fixed order.
@@ -444,7 +444,11 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     // before anything reads one, and a fresh zeroed array was 6% of a build.
     new.force = old.force;
     new.force.resize(np, PairForce::default());
-    *pairs = new;
+    // SAFETY: the list is well formed by construction: `first` counts each
+    // grain's pairs in grain order, with that grain as `i` and a store index
+    // as `j`; `second` and `second_pairs` count and list every pair once by
+    // its `j`; every per-pair array has `np` entries (checked in debug builds).
+    *pairs = unsafe { PairList::from_parts_unchecked(new, builds + 1) };
 }
 
 /// System: rebuilds the pair list when any grain has moved more than its reach
@@ -495,6 +499,7 @@ mod tests {
     }
 
     fn pairs_by_id(s: &GrainStore, p: &PairList) -> Vec<(u32, u32, f64)> {
+        let p = p.parts();
         let mut v: Vec<_> = (0..p.i.len())
             .map(|q| {
                 let (a, b) = (s.id[p.i[q] as usize], s.id[p.j[q] as usize]);
@@ -539,8 +544,8 @@ mod tests {
         let mut s = store(&pos);
         let mut p = PairList::default();
         rebuild(&mut s, &mut p, &params());
-        assert_eq!(p.i.len(), 1);
-        p.shear[0] = 1.25e-7;
+        assert_eq!(p.len(), 1);
+        p.state_mut().shear[0] = 1.25e-7;
         // Move the pair into other cells (reversing their order) and rebuild.
         for k in 0..3 {
             if s.id[k] == 0 {

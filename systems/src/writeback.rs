@@ -13,8 +13,9 @@ pub fn sample_due(clock: Res<Clock>, sample: Res<SampleClock>, params: Res<DemPa
 pub fn count_contacts(store: &mut GrainStore, pairs: &PairList, width_m: f64) {
     let GrainStore { pos, radius, contacts, .. } = store;
     contacts.iter_mut().zip(pos.iter().zip(radius.iter())).for_each(|(c, (p, r))| *c = (p.y < *r) as u16);
-    for q in 0..pairs.i.len() {
-        let (a, b) = (pairs.i[q] as usize, pairs.j[q] as usize);
+    let PairParts { i, j, .. } = pairs.parts();
+    for (&a, &b) in i.iter().zip(j) {
+        let (a, b) = (a as usize, b as usize);
         let mut d = pos[b] - pos[a];
         d.x -= width_m * (d.x / width_m).round();
         let rs = radius[a] + radius[b];
