@@ -2,12 +2,9 @@
 # Runs saltecs's DEM benchmark and the LAMMPS peer on the same beds, alternating,
 # N times each (default 3), and prints every figure and the medians.
 #   bench/compare_lammps.sh [N]       (needs ../shared/peer/lammps.sh setup once)
-set -euo pipefail
-cd "$(dirname "$0")/.."
+source "$(dirname "$0")/common.sh"
 n=${1:-3}
 peer=../shared/peer
-cargo build --release --quiet
-median() { sort -g | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
 for bed in settled agitated; do
   s1=(); s2=(); l1=()
   for ((k = 0; k < n; k++)); do

@@ -6,12 +6,9 @@
 # With several rounds the three sizes run in turn, round after round, and the
 # medians are compared: this VM's speed drifts by up to 1.5x within minutes,
 # so one run of each size (the default, one round) can differ by the drift.
-set -euo pipefail
-cd "$(dirname "$0")/.."
+source "$(dirname "$0")/common.sh"
 threads=${1:-1}
 rounds=${2:-1}
-cargo build --release --quiet
-median() { sort -g | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
 declare -A rates
 for ((k = 0; k < rounds; k++)); do
   for scale in 1 12.5 125; do

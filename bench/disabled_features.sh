@@ -8,15 +8,12 @@
 #   bench/disabled_features.sh [DURATION_S] [REPEATS]    (default 0.05 s, 1)
 # Takes about 30 s at the defaults on one core (2 min for 3 repeats). Wall times include the
 # output (probes and Parquet), as a real run does; the median of REPEATS is shown.
-set -euo pipefail
-cd "$(dirname "$0")/.."
+source "$(dirname "$0")/common.sh"
 duration=${1:-0.05}
 repeats=${2:-1}
-cargo build --release --quiet
 bin=./target/release/saltecs
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
-median() { sort -g | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
 
 # wall_of NAME --set ... : median wall time [s] of the scene with those overrides.
 wall_of() {

@@ -6,15 +6,12 @@
 # of any threading on this machine (shared core resources or memory), and the
 # two-thread figure should be read against that ceiling.
 #   bench/parallel_capacity.sh [N] [BED]     (N rounds, default 3; bed settled|agitated)
-set -euo pipefail
-cd "$(dirname "$0")/.."
+source "$(dirname "$0")/common.sh"
 n=${1:-3}
 bed=${2:-settled}
 steps=10000
-cargo build --release --quiet
 bin=./target/release/saltecs
 rate() { sed -n 's/^particle_steps_per_s=//p'; }
-median() { sort -g | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
 solo=(); pair=(); two=()
 for ((k = 0; k < n; k++)); do
   solo+=("$($bin bench dem --bed "$bed" --steps $steps --threads 1 | rate)")
