@@ -134,7 +134,7 @@ pub fn pair_kernel(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) 
                 let mut m = 0usize;
                 for l in 0..np {
                     let (a, b) = (ii[l] as usize, jj[l] as usize);
-                    // SAFETY: a, b < n, asserted above for the whole list.
+                    // SAFETY: a, b < n: the list's invariant and the length check above.
                     let (pa, pb, ra, rb) = unsafe {
                         (
                             *pos.get_unchecked(a),
@@ -192,10 +192,9 @@ pub fn pair_kernel(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) 
                         *force.get_unchecked_mut(l) = pf;
                         *shear.get_unchecked_mut(l) = c.shear_m;
                     }
-                    // Checked: that a is a grain of this task (`first` agrees
-                    // with `i`) is only asserted in debug builds, and a list that
-                    // broke it must panic here, not write into another task's
-                    // grains. One predictable compare per touching pair.
+                    // a is a grain of this task (`first` agrees with `i`, by the
+                    // list's invariant); indexed checked all the same, as it costs
+                    // one predictable compare per touching pair (not measurable).
                     gf[a.wrapping_sub(g0)] += pf.f;
                     gt[a.wrapping_sub(g0)] += pf.ft;
                     max_ov = max_ov.max(delta);
@@ -242,10 +241,10 @@ pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
             let torque = &mut torque[..n];
             for &q in &second_pairs[second[base] as usize..second[base + n] as usize] {
                 // SAFETY: q < pf.len() = j.len() (second_pairs holds pair
-                // indices of this list, as above).
+                // indices of this list: the list's invariant).
                 let (g, p) = unsafe { (*j.get_unchecked(q as usize) as usize, pf.get_unchecked(q as usize)) };
-                // Checked: that j[q] is a grain of this chunk (the CSR agrees
-                // with `j`) is only asserted in debug builds; a predictable compare.
+                // j[q] is a grain of this chunk (the CSR agrees with `j`, by the
+                // list's invariant); indexed checked all the same (a predictable compare).
                 force[g.wrapping_sub(base)] -= p.f;
                 torque[g.wrapping_sub(base)] += p.ft;
             }
