@@ -17,7 +17,8 @@ pub fn count_contacts(store: &mut GrainStore, pairs: &PairList, width_m: f64) {
     for (&a, &b) in i.iter().zip(j) {
         let (a, b) = (a as usize, b as usize);
         let mut d = pos[b] - pos[a];
-        d.x -= width_m * (d.x / width_m).round();
+        // The kernels' minimum image, so that a probe counts what they see.
+        d.x = crate::min_image_x(d.x, width_m);
         let rs = radius[a] + radius[b];
         if d.length_squared() < rs * rs {
             contacts[a] += 1;
