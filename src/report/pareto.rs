@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 
 use super::plot::ensure_font;
-use crate::sweep::{SweepSummary, VariantResult, markdown, read_summary};
+use crate::sweep::{Axis, SweepSummary, VariantResult, markdown, read_summary};
 
 const FAMILY: &str = "sans-serif";
 
@@ -87,18 +87,47 @@ pub fn sweep_report(dir: &Path) -> Result<SweepReport, String> {
     Ok(SweepReport { variants: s.results.len(), report_dir, plots })
 }
 
-/// The label on a chart: the first field of each `--vary` (zipped fields follow it).
+/// The label on a chart: for each `--vary`, the fields [`shown_fields`] picks,
+/// with their last path segment as the name.
 fn short_label(s: &SweepSummary, r: &VariantResult) -> String {
-    let firsts: Vec<&str> = s.axes.iter().filter_map(|a| a.fields.first().map(String::as_str)).collect();
-    let parts: Vec<String> = r
-        .variant
-        .sets
-        .iter()
-        .filter_map(|set| set.split_once('='))
-        .filter(|(f, _)| firsts.contains(f))
-        .map(|(f, v)| format!("{}={v}", f.rsplit('.').next().unwrap_or(f)))
-        .collect();
+    let value =
+        |f: &str| r.variant.sets.iter().filter_map(|set| set.split_once('=')).find(|(g, _)| *g == f).map(|(_, v)| v);
+    let mut parts = Vec::new();
+    for a in &s.axes {
+        let at = a.points.iter().position(|p| a.fields.iter().zip(p).all(|(f, v)| value(f) == Some(v.as_str())));
+        let Some(k) = at else { continue };
+        for f in shown_fields(a, k) {
+            let name = &a.fields[f];
+            parts.push(format!("{}={}", name.rsplit('.').next().unwrap_or(name), a.points[k][f]));
+        }
+    }
     if parts.is_empty() { r.variant.label.clone() } else { parts.join(", ") }
+}
+
+/// Which fields of an axis label its point `k`: the first alone where its
+/// values tell the points apart (zipped fields follow it, as the substeps
+/// follow the particle step); otherwise the fields where point `k` differs
+/// from the axis's most common value of that field (the first field where it
+/// differs in none), so that one-knob-at-a-time sweeps get distinct labels.
+fn shown_fields(a: &Axis, k: usize) -> Vec<usize> {
+    let column = |f: usize| a.points.iter().map(move |p| p[f].as_str());
+    let firsts: Vec<&str> = column(0).collect();
+    let distinct = firsts.iter().enumerate().all(|(i, v)| !firsts[..i].contains(v));
+    if distinct {
+        return vec![0];
+    }
+    let mode = |f: usize| {
+        let vals: Vec<&str> = column(f).collect();
+        // Ties go to the value seen first.
+        vals.iter()
+            .copied()
+            .max_by_key(|v| {
+                (vals.iter().filter(|w| *w == v).count(), std::cmp::Reverse(vals.iter().position(|w| w == v)))
+            })
+            .unwrap_or("")
+    };
+    let differs: Vec<usize> = (0..a.fields.len()).filter(|&f| a.points[k][f] != mode(f)).collect();
+    if differs.is_empty() { vec![0] } else { differs }
 }
 
 fn draw(path: &Path, s: &SweepSummary, m: &Measure, text: bool) -> Result<(), String> {
@@ -159,8 +188,14 @@ fn draw(path: &Path, s: &SweepSummary, m: &Measure, text: bool) -> Result<(), St
             chart.draw_series(std::iter::once(Circle::new((*x, *y), 5, blue.filled()))).map_err(|e| err(&e))?;
         }
         if text {
+            // A label that would run past the right edge (the costliest
+            // variants, with long labels) ends at its point instead; about 6 px
+            // per character at this size, over the ~800 px of the plot.
+            let width = label.chars().count() as f64 * 6.2 / 800.0 * (x1 - x0);
+            let right = *x + x1 * 0.01;
+            let lx = if right + width > x1 { (*x - x1 * 0.01 - width).max(x0) } else { right };
             chart
-                .draw_series(std::iter::once(Text::new(label.clone(), (*x + x1 * 0.01, *y + y1 * 0.02), (FAMILY, 13))))
+                .draw_series(std::iter::once(Text::new(label.clone(), (lx, *y + y1 * 0.02), (FAMILY, 13))))
                 .map_err(|e| err(&e))?;
         }
     }
@@ -169,7 +204,45 @@ fn draw(path: &Path, s: &SweepSummary, m: &Measure, text: bool) -> Result<(), St
 
 #[cfg(test)]
 mod tests {
-    use super::pareto_front;
+    use super::{pareto_front, shown_fields};
+    use crate::sweep::Axis;
+
+    fn axis(fields: &[&str], points: &[&[&str]]) -> Axis {
+        Axis {
+            fields: fields.iter().map(|f| f.to_string()).collect(),
+            points: points.iter().map(|p| p.iter().map(|v| v.to_string()).collect()).collect(),
+        }
+    }
+
+    #[test]
+    fn a_zipped_axis_is_labelled_by_its_first_field_when_that_tells_its_points_apart() {
+        let a = axis(&["time.particle_step_s", "time.substeps_per_gas_step"], &[&["1e-6", "20"], &["2e-6", "10"]]);
+        assert_eq!((shown_fields(&a, 0), shown_fields(&a, 1)), (vec![0], vec![0]));
+    }
+
+    #[test]
+    fn a_one_knob_at_a_time_axis_is_labelled_by_what_each_point_changes() {
+        // The switches sweep: Magnus on, or the rough wall, from the smooth, no-Magnus default.
+        let a =
+            axis(&["physics.magnus", "bottom_wall"], &[&["false", "Smooth"], &["true", "Smooth"], &["false", "Rough"]]);
+        let labels: Vec<Vec<usize>> = (0..3).map(|k| shown_fields(&a, k)).collect();
+        assert_eq!(labels, vec![vec![0], vec![0], vec![1]]);
+        // Three knobs, each moved alone, then all together: every point's label differs.
+        let b = axis(
+            &["outer", "sweeps", "tol"],
+            &[&["2", "2", "1e-3"], &["1", "2", "1e-3"], &["2", "1", "1e-3"], &["2", "2", "1e-5"], &["4", "4", "1e-5"]],
+        );
+        let shown: Vec<Vec<(usize, &str)>> =
+            (0..5).map(|k| shown_fields(&b, k).into_iter().map(|f| (f, b.points[k][f].as_str())).collect()).collect();
+        assert_eq!(shown[0], vec![(0, "2")]);
+        assert_eq!(shown[2], vec![(1, "1")]);
+        assert_eq!(shown[4], vec![(0, "4"), (1, "4"), (2, "1e-5")]);
+        for i in 0..5 {
+            for j in 0..i {
+                assert_ne!(shown[i], shown[j], "points {i} and {j} get one label");
+            }
+        }
+    }
 
     #[test]
     fn the_front_keeps_only_undominated_points() {
