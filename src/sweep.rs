@@ -102,6 +102,29 @@ pub struct Variant {
     pub folder: String,
 }
 
+/// A field's name in labels: its last path segment (`gas.nx` -> `nx`).
+pub fn short_name(field: &str) -> &str {
+    field.rsplit('.').next().unwrap_or(field)
+}
+
+/// Which point of each axis variant `index` of [`variants`] takes (the
+/// product, first axis slowest).
+pub fn axis_points(axes: &[Axis], index: usize) -> Vec<usize> {
+    let mut rest = index;
+    let mut at: Vec<usize> = axes
+        .iter()
+        .rev()
+        .map(|a| {
+            let n = a.points.len().max(1);
+            let k = rest % n;
+            rest /= n;
+            k
+        })
+        .collect();
+    at.reverse();
+    at
+}
+
 /// The product of the axes, the first axis varying slowest.
 pub fn variants(axes: &[Axis]) -> Vec<Variant> {
     let mut combos: Vec<Vec<(String, String)>> = vec![Vec::new()];
@@ -120,11 +143,10 @@ pub fn variants(axes: &[Axis]) -> Vec<Variant> {
         .into_iter()
         .enumerate()
         .map(|(index, c)| {
-            let short = |f: &str| f.rsplit('.').next().unwrap_or(f).to_string();
-            let label = c.iter().map(|(f, v)| format!("{}={v}", short(f))).collect::<Vec<_>>().join(", ");
+            let label = c.iter().map(|(f, v)| format!("{}={v}", short_name(f))).collect::<Vec<_>>().join(", ");
             let slug: String = c
                 .iter()
-                .map(|(f, v)| format!("{}={v}", short(f)))
+                .map(|(f, v)| format!("{}={v}", short_name(f)))
                 .collect::<Vec<_>>()
                 .join("_")
                 .chars()
@@ -697,5 +719,15 @@ mod tests {
         assert_eq!(v[4].sets, vec!["x.a=2", "y.b=q"]);
         assert_eq!(v[4].label, "a=2, b=q");
         assert_eq!(v[4].folder, "v04_a=2_b=q");
+        // Each variant's index gives back the axis points its sets came from.
+        for var in &v {
+            let at = axis_points(&axes, var.index);
+            let sets: Vec<String> = axes
+                .iter()
+                .zip(&at)
+                .flat_map(|(a, &k)| a.fields.iter().zip(&a.points[k]).map(|(f, x)| format!("{f}={x}")))
+                .collect();
+            assert_eq!(sets, var.sets, "variant {}", var.index);
+        }
     }
 }

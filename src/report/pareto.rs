@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use plotters::prelude::*;
 
 use super::plot::ensure_font;
-use crate::sweep::{Axis, SweepSummary, VariantResult, markdown, read_summary};
+use crate::sweep::{Axis, SweepSummary, VariantResult, axis_points, markdown, read_summary, short_name};
 
 const FAMILY: &str = "sans-serif";
 
@@ -87,20 +87,18 @@ pub fn sweep_report(dir: &Path) -> Result<SweepReport, String> {
     Ok(SweepReport { variants: s.results.len(), report_dir, plots })
 }
 
-/// The label on a chart: for each `--vary`, the fields [`shown_fields`] picks,
-/// with their last path segment as the name.
+/// The label on a chart: for each `--vary`, the fields [`shown_fields`] picks
+/// at this variant's point of it.
 fn short_label(s: &SweepSummary, r: &VariantResult) -> String {
-    let value =
-        |f: &str| r.variant.sets.iter().filter_map(|set| set.split_once('=')).find(|(g, _)| *g == f).map(|(_, v)| v);
-    let mut parts = Vec::new();
-    for a in &s.axes {
-        let at = a.points.iter().position(|p| a.fields.iter().zip(p).all(|(f, v)| value(f) == Some(v.as_str())));
-        let Some(k) = at else { continue };
-        for f in shown_fields(a, k) {
-            let name = &a.fields[f];
-            parts.push(format!("{}={}", name.rsplit('.').next().unwrap_or(name), a.points[k][f]));
-        }
-    }
+    let at = axis_points(&s.axes, r.variant.index);
+    let parts: Vec<String> = s
+        .axes
+        .iter()
+        .zip(at)
+        .flat_map(|(a, k)| {
+            shown_fields(a, k).into_iter().map(move |f| format!("{}={}", short_name(&a.fields[f]), a.points[k][f]))
+        })
+        .collect();
     if parts.is_empty() { r.variant.label.clone() } else { parts.join(", ") }
 }
 
