@@ -51,6 +51,25 @@ pub fn initial_state(s: &Scenario, base_dir: &Path) -> Result<Vec<GrainState>, S
                     bed.len()
                 ));
             }
+            // A bed written for another box would be wrapped into this one
+            // silently, grains piled on grains: refused, naming the first.
+            let (w, h) = (s.domain.width_m, s.domain.height_m);
+            if let Some((row, g)) = bed.iter().enumerate().find(|(_, g)| {
+                let r = 0.5 * g.diameter_m;
+                !(g.pos.x >= 0.0 && g.pos.x <= w && g.pos.y + r <= h)
+            }) {
+                return Err(format!(
+                    "the bed CSV `{}` (grains.bed_csv), data row {}: grain {} at ({}, {}) m of diameter {} m \
+                     lies outside the domain, x in [0, {w}] m (domain.width_m) and y + d/2 <= {h} m \
+                     (domain.height_m); was the bed written for another box?",
+                    path.display(),
+                    row + 1,
+                    g.id,
+                    g.pos.x,
+                    g.pos.y,
+                    g.diameter_m
+                ));
+            }
             bed
         }
         None => generate_bed(s, &mut rng),
@@ -91,7 +110,7 @@ pub fn check_overlaps(s: &Scenario, grains: &[GrainState]) -> Result<(), String>
         None => "the initial state".to_string(),
     };
     let k = s.contact.stiffness_n_m;
-    let mass = |d: f64| s.grains.density_kg_m3 * std::f64::consts::PI * d.powi(3) / 6.0;
+    let mass = |d: f64| saltecs_components::GrainProps::sphere_mass_kg(s.grains.density_kg_m3, d);
     if let Some((a, b, frac)) = worst {
         let (ga, gb) = (&grains[a], &grains[b]);
         let d = ga.diameter_m.min(gb.diameter_m);

@@ -274,7 +274,13 @@ fn print_check(scene: &LoadedScenario) {
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::Check { scene } => {
-            print_check(&load(&scene, &[])?);
+            let scene = load(&scene, &[])?;
+            // The initial state too (bed CSV, overlaps): `check` passes
+            // exactly what `scenario` would start.
+            let grains = saltecs::init::initial_state(&scene.scenario, &scene.base_dir)?;
+            print_check(&scene);
+            let source = scene.scenario.grains.bed_csv.as_deref().unwrap_or("generated lattice");
+            println!("initial state                      {} grains ({source})", grains.len());
         }
         Command::Scenario { scene, out, force, threads, duration, quiet } => {
             let extra: Vec<String> = duration.map(|d| format!("time.duration_s={d}")).into_iter().collect();

@@ -651,7 +651,7 @@ impl TransportWatch {
 impl TimeSeries {
     pub fn new(s: &Scenario) -> TimeSeries {
         let d = s.grains.diameter_m;
-        let m = s.grains.density_kg_m3 * std::f64::consts::PI * d * d * d / 6.0;
+        let m = saltecs_components::GrainProps::sphere_mass_kg(s.grains.density_kg_m3, d);
         let w = s.domain.width_m;
         let st = &s.output.steady_state;
         TimeSeries {

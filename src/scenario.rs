@@ -5,6 +5,7 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use ron::extensions::Extensions;
+use saltecs_components::GrainProps;
 use saltecs_components::scenario::*;
 use serde_json::Value;
 
@@ -95,10 +96,11 @@ pub fn from_scenario(
     base_dir: PathBuf,
     sets: &[String],
 ) -> Result<LoadedScenario, ScenarioError> {
+    let base = scenario.clone();
     if !sets.is_empty() {
         scenario = apply_overrides(&scenario, sets)?;
     }
-    let derived = validate(&scenario)?;
+    let derived = validate(&scenario).map_err(|e| blame_override(&base, sets, e))?;
     // The effective scene names the closure it ran with, so that its
     // `scenario.ron` reruns the same physics whatever a later default is.
     if matches!(scenario.physics.gas, GasModel::Column | GasModel::SimplecKEpsilon)
@@ -108,6 +110,32 @@ pub fn from_scenario(
     }
     let text = to_ron(&scenario);
     Ok(LoadedScenario { scenario, base_dir, text, derived })
+}
+
+/// A scene that passes on its own but not with its overrides: the first
+/// `--set` that makes it fail is named when it set another field than the
+/// one refused (a density that lowers the damping's limit, say), so that
+/// the user sees the value they changed, not only the one it moved.
+fn blame_override(base: &Scenario, sets: &[String], e: ScenarioError) -> ScenarioError {
+    let ScenarioError::Invalid { field, .. } = &e else { return e };
+    if sets.is_empty() || validate(base).is_err() {
+        return e;
+    }
+    for n in 1..=sets.len() {
+        let fails = apply_overrides(base, &sets[..n]).map(|s| validate(&s).is_err()).unwrap_or(false);
+        if fails {
+            let set = &sets[n - 1];
+            let set_field = set.split_once('=').map(|(f, _)| f.trim()).unwrap_or(set);
+            if set_field == *field {
+                return e;
+            }
+            return ScenarioError::Override {
+                set: set.clone(),
+                message: format!("the scene passes without this override, which moves another field's limit: {e}"),
+            };
+        }
+    }
+    e
 }
 
 /// The scene as pretty RON.
@@ -141,9 +169,11 @@ pub fn apply_overrides(s: &Scenario, sets: &[String]) -> Result<Scenario, Scenar
             node = map.get_mut(*key).unwrap();
         }
         *node = parse_value(raw.trim());
+        // Deserialised after each override, so that a type error names the
+        // one `--set` at fault rather than every one of the command.
+        serde_json::from_value::<Scenario>(tree.clone()).map_err(|e| err(e.to_string()))?;
     }
-    serde_json::from_value::<Scenario>(tree)
-        .map_err(|e| ScenarioError::Override { set: sets.join(" "), message: e.to_string() })
+    Ok(serde_json::from_value::<Scenario>(tree).expect("checked after the last override"))
 }
 
 /// An override's value: `none` or `null` clears an optional field; JSON
@@ -221,7 +251,14 @@ fn invalid(field: &'static str, value: impl fmt::Display, limit: impl Into<Strin
 }
 
 fn check(ok: bool, field: &'static str, value: f64, limit: &str) -> Result<(), ScenarioError> {
-    if ok && value.is_finite() { Ok(()) } else { Err(invalid(field, value, limit)) }
+    if ok && value.is_finite() { Ok(()) } else { Err(invalid(field, shown(value), limit)) }
+}
+
+/// A number as the user would write it: plain at everyday magnitudes, with
+/// an exponent beyond them (`1e300`, not three hundred digits).
+fn shown(x: f64) -> String {
+    let a = x.abs();
+    if x == 0.0 || !x.is_finite() || (1e-6..1e9).contains(&a) { format!("{x}") } else { format!("{x:e}") }
 }
 
 fn validate_measurements(s: &Scenario) -> Result<(), ScenarioError> {
@@ -235,17 +272,24 @@ fn validate_measurements(s: &Scenario) -> Result<(), ScenarioError> {
             &format!("each must be in (0, {h}) m (the domain height)"),
         )?;
     }
+    // Bands and windows thinner than a tenth of a grain, or shorter than
+    // what they are made of (a particle step, a sample), catch nothing.
+    let tenth_d = 0.1 * s.grains.diameter_m;
+    let dt = s.time.particle_step_s;
     check(
-        o.probe_band_m > 0.0 && o.probe_band_m <= 0.1 * h,
+        o.probe_band_m >= tenth_d && o.probe_band_m <= 0.1 * h,
         "output.probe_band_m",
         o.probe_band_m,
-        &format!("must be in (0, {}] m (a tenth of the domain height)", 0.1 * h),
+        &format!(
+            "must be in [{tenth_d:e}, {}] m (a tenth of a grain diameter to a tenth of the domain height)",
+            0.1 * h
+        ),
     )?;
     check(
-        o.impact_band_m > 0.0 && o.impact_band_m < h,
+        o.impact_band_m >= tenth_d && o.impact_band_m < h,
         "output.impact_band_m",
         o.impact_band_m,
-        &format!("must be in (0, {h}) m"),
+        &format!("must be in [{tenth_d:e}, {h}) m (a tenth of a grain diameter to the domain height)"),
     )?;
     check(
         o.profile_bin_m >= 0.1 * s.grains.diameter_m && o.profile_bin_m <= h,
@@ -257,10 +301,25 @@ fn validate_measurements(s: &Scenario) -> Result<(), ScenarioError> {
         ),
     )?;
     // Windows shorter than the sampling interval hold one sample each: allowed.
-    check(o.profile_window_s > 0.0, "output.profile_window_s", o.profile_window_s, "must be > 0 s")?;
-    check(o.flush_interval_s > 0.0, "output.flush_interval_s", o.flush_interval_s, "must be > 0 s (wall clock)")?;
+    check(
+        o.profile_window_s >= dt,
+        "output.profile_window_s",
+        o.profile_window_s,
+        &format!("must be at least one particle step ({dt:e} s)"),
+    )?;
+    check(
+        o.flush_interval_s >= 0.01,
+        "output.flush_interval_s",
+        o.flush_interval_s,
+        "must be at least 0.01 s (wall clock; each flush writes a Parquet part per table)",
+    )?;
     let st = &o.steady_state;
-    check(st.window_s > 0.0, "output.steady_state.window_s", st.window_s, "must be > 0 s")?;
+    check(
+        st.window_s >= dt,
+        "output.steady_state.window_s",
+        st.window_s,
+        &format!("must be at least one particle step ({dt:e} s)"),
+    )?;
     check(
         st.tolerance > 0.0 && st.tolerance < 1.0,
         "output.steady_state.tolerance",
@@ -355,7 +414,9 @@ fn validate_gas(s: &Scenario) -> Result<(), ScenarioError> {
     Ok(())
 }
 
-/// Checks every field against its allowed range and computes the derived numbers.
+/// Checks every field against its allowed range and computes the derived
+/// numbers. Each group of fields has its own check, in the order a scene
+/// reads: domain and grains, contact, time, physics and gas, output.
 pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
     if s.version != SCENARIO_VERSION {
         return Err(invalid("version", s.version, format!("this saltecs reads version {SCENARIO_VERSION}")));
@@ -363,16 +424,57 @@ pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
     if s.name.is_empty() || s.name.contains(['/', '\\']) {
         return Err(invalid("name", format!("{:?}", s.name), "must be a non-empty name without `/`"));
     }
+    validate_domain_and_grains(s)?;
+    let contact = validate_contact(s)?;
+    validate_time(s, &contact)?;
+    validate_physics(s)?;
+    validate_output(s)?;
+    validate_measurements(s)?;
+    let (mass, k, eta) = (contact.mass_kg, s.contact.stiffness_n_m, contact.eta_n_s_m);
+    Ok(Derived {
+        mass_kg: mass,
+        inertia_kg_m2: GrainProps::sphere_inertia_kg_m2(mass, s.grains.diameter_m),
+        eta_n_s_m: eta,
+        eta_t_n_s_m: contact.eta_t_n_s_m,
+        restitution_wall: restitution(eta, mass, k),
+        restitution_pair: restitution(eta, 0.5 * mass, k),
+        contact_time_wall_s: std::f64::consts::PI * (mass / k).sqrt(),
+        contact_time_pair_s: std::f64::consts::PI * (0.5 * mass / k).sqrt(),
+        tsuji_limit_s: contact.tsuji_limit_s,
+    })
+}
+
+/// Smallest grain [m]: finer dust is cohesive, which no contact law here models.
+const MIN_DIAMETER_M: f64 = 1e-6;
+/// Lightest grain material [kg/m^3] (expanded polystyrene beads, the
+/// lightest grains used in wind tunnels, are 10-30).
+const MIN_GRAIN_DENSITY_KG_M3: f64 = 10.0;
+
+fn validate_domain_and_grains(s: &Scenario) -> Result<(), ScenarioError> {
     let d = &s.domain;
     check(d.width_m > 0.0 && d.width_m <= 100.0, "domain.width_m", d.width_m, "must be in (0, 100] m")?;
     check(d.height_m > 0.0 && d.height_m <= 100.0, "domain.height_m", d.height_m, "must be in (0, 100] m")?;
     let g = &s.grains;
     check(g.diameter_m > 0.0 && g.diameter_m <= 0.01, "grains.diameter_m", g.diameter_m, "must be in (0, 0.01] m")?;
     check(
+        g.diameter_m >= MIN_DIAMETER_M,
+        "grains.diameter_m",
+        g.diameter_m,
+        &format!("must be at least {MIN_DIAMETER_M:e} m (finer dust is cohesive, which no contact law here models)"),
+    )?;
+    check(
         g.density_kg_m3 > 0.0 && g.density_kg_m3 <= 25_000.0,
         "grains.density_kg_m3",
         g.density_kg_m3,
         "must be in (0, 25000] kg/m^3",
+    )?;
+    check(
+        g.density_kg_m3 >= MIN_GRAIN_DENSITY_KG_M3,
+        "grains.density_kg_m3",
+        g.density_kg_m3,
+        &format!(
+            "must be at least {MIN_GRAIN_DENSITY_KG_M3} kg/m^3 (expanded polystyrene, the lightest grains in use)"
+        ),
     )?;
     let nb = &s.neighbour;
     check(
@@ -422,14 +524,19 @@ pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
         g.launch_velocity_m_s.0,
         "|u| < 1000 m/s",
     )?;
-    check(
-        g.launch_velocity_m_s.1.abs() < 1e3,
-        "grains.launch_velocity_m_s",
-        g.launch_velocity_m_s.1,
-        "|v| < 1000 m/s",
-    )?;
+    check(g.launch_velocity_m_s.1.abs() < 1e3, "grains.launch_velocity_m_s", g.launch_velocity_m_s.1, "|v| < 1000 m/s")
+}
 
-    let c = &s.contact;
+/// What the contact law's checks find, for the checks and numbers after them.
+struct ContactNumbers {
+    mass_kg: f64,
+    eta_n_s_m: f64,
+    eta_t_n_s_m: f64,
+    tsuji_limit_s: f64,
+}
+
+fn validate_contact(s: &Scenario) -> Result<ContactNumbers, ScenarioError> {
+    let (g, c) = (&s.grains, &s.contact);
     check(
         c.stiffness_n_m > 0.0 && c.stiffness_n_m <= 1e9,
         "contact.stiffness_n_m",
@@ -442,18 +549,27 @@ pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
         c.friction_coefficient,
         "must be in [0, 10]",
     )?;
-    let mass = g.density_kg_m3 * std::f64::consts::PI * g.diameter_m.powi(3) / 6.0;
+    let mass = GrainProps::sphere_mass_kg(g.density_kg_m3, g.diameter_m);
     let k = c.stiffness_n_m;
     // Above critical damping 2 sqrt(m_eff k) a contact no longer rebounds and
     // Eq. (18) has no meaning; the pair contact (m/2) is the first to get there.
     let critical = 2.0 * (0.5 * mass * k).sqrt();
+    // The limit follows from three other fields: named, so that a user who
+    // changed one of them sees why a damping they did not touch is refused.
+    let critical_from = format!(
+        "critical damping of a pair contact, 2 sqrt(k m_p / 2) from contact.stiffness_n_m = {}, \
+         grains.density_kg_m3 = {} and grains.diameter_m = {}",
+        shown(k),
+        shown(g.density_kg_m3),
+        shown(g.diameter_m)
+    );
     let eta = match (c.damping_n_s_m, c.restitution) {
         (Some(eta), None) => {
             check(
                 eta >= 0.0 && eta < critical,
                 "contact.damping_n_s_m",
                 eta,
-                &format!("must be in [0, {critical:.4e}) N s/m (critical damping of a pair contact)"),
+                &format!("must be in [0, {critical:.4e}) N s/m ({critical_from})"),
             )?;
             eta
         }
@@ -464,9 +580,7 @@ pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
                 eta < critical,
                 "contact.restitution",
                 e,
-                &format!(
-                    "gives eta = {eta:.4e} N s/m, at or above critical damping {critical:.4e} N s/m for a pair contact"
-                ),
+                &format!("gives eta = {eta:.4e} N s/m, at or above {critical:.4e} N s/m ({critical_from})"),
             )?;
             eta
         }
@@ -493,11 +607,26 @@ pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
         eta_t >= 0.0 && eta_t < critical,
         "contact.tangential_damping_n_s_m",
         eta_t,
-        &format!("must be in [0, {critical:.4e}) N s/m"),
+        &format!("must be in [0, {critical:.4e}) N s/m ({critical_from})"),
     )?;
-    let tsuji = std::f64::consts::PI / 5.0 * (mass / k).sqrt();
+    let tsuji_limit_s = std::f64::consts::PI / 5.0 * (mass / k).sqrt();
+    Ok(ContactNumbers { mass_kg: mass, eta_n_s_m: eta, eta_t_n_s_m: eta_t, tsuji_limit_s })
+}
+
+/// Shortest particle step accepted [s]: below it a second of simulated time
+/// is more than 1e10 steps, a run that never ends (a typo, not a choice).
+const MIN_PARTICLE_STEP_S: f64 = 1e-10;
+
+fn validate_time(s: &Scenario, c: &ContactNumbers) -> Result<(), ScenarioError> {
     let t = &s.time;
+    let tsuji = c.tsuji_limit_s;
     check(t.particle_step_s > 0.0, "time.particle_step_s", t.particle_step_s, "must be > 0 s")?;
+    check(
+        t.particle_step_s >= MIN_PARTICLE_STEP_S,
+        "time.particle_step_s",
+        t.particle_step_s,
+        &format!("must be at least {MIN_PARTICLE_STEP_S:e} s (1e10 steps per simulated second)"),
+    )?;
     if t.particle_step_s > tsuji && !t.allow_above_tsuji_limit {
         return Err(invalid(
             "time.particle_step_s",
@@ -512,6 +641,15 @@ pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
         return Err(invalid("time.substeps_per_gas_step", t.substeps_per_gas_step, "must be in [1, 10000]"));
     }
     check(t.duration_s > 0.0 && t.duration_s <= 1e5, "time.duration_s", t.duration_s, "must be in (0, 1e5] s")?;
+    check(
+        t.duration_s >= t.particle_step_s,
+        "time.duration_s",
+        t.duration_s,
+        &format!("must be at least one particle step ({:e} s)", t.particle_step_s),
+    )
+}
+
+fn validate_physics(s: &Scenario) -> Result<(), ScenarioError> {
     let p = &s.physics;
     check(
         p.gravity_m_s2 >= 0.0 && p.gravity_m_s2 <= 1000.0,
@@ -528,7 +666,11 @@ pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
     if p.gas != GasModel::None {
         validate_gas(s)?;
     }
-    let o = &s.output;
+    Ok(())
+}
+
+fn validate_output(s: &Scenario) -> Result<(), ScenarioError> {
+    let (o, t) = (&s.output, &s.time);
     if o.folder.is_empty() {
         return Err(invalid("output.folder", "\"\"", "must name a folder"));
     }
@@ -537,17 +679,5 @@ pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
         "output.sample_interval_s",
         o.sample_interval_s,
         &format!("must be at least one particle step ({:e} s)", t.particle_step_s),
-    )?;
-    validate_measurements(s)?;
-    Ok(Derived {
-        mass_kg: mass,
-        inertia_kg_m2: mass * g.diameter_m * g.diameter_m / 10.0,
-        eta_n_s_m: eta,
-        eta_t_n_s_m: eta_t,
-        restitution_wall: restitution(eta, mass, k),
-        restitution_pair: restitution(eta, 0.5 * mass, k),
-        contact_time_wall_s: std::f64::consts::PI * (mass / k).sqrt(),
-        contact_time_pair_s: std::f64::consts::PI * (0.5 * mass / k).sqrt(),
-        tsuji_limit_s: tsuji,
-    })
+    )
 }

@@ -58,15 +58,15 @@ impl Simulation {
         let mut store = GrainStore::default();
         let density = s.grains.density_kg_m3;
         for g in grains {
-            let m = density * std::f64::consts::PI * g.diameter_m.powi(3) / 6.0;
-            let inertia = m * g.diameter_m * g.diameter_m / 10.0;
+            let props = GrainProps::sphere(density, g.diameter_m);
+            let (m, inertia) = (props.mass_kg, props.inertia_kg_m2);
             let mut e = world.spawn((
                 GrainId(g.id),
                 Position(g.pos),
                 Velocity(g.vel),
                 Spin(g.omega),
                 Contact::default(),
-                GrainProps { diameter_m: g.diameter_m, mass_kg: m, inertia_kg_m2: inertia },
+                props,
             ));
             if g.fixed {
                 e.insert(Fixed);

@@ -66,3 +66,49 @@ fn overrides_are_validated_like_the_file() {
     let r = load(&["contact.restitution=none", "contact.damping_n_s_m=0.002"]).unwrap();
     assert!((r.derived.restitution_wall - 0.6937).abs() < 1e-4);
 }
+
+/// Each refusal names the field the user touched, with its value as they
+/// would write it, and bands and windows have physical lower bounds.
+#[test]
+fn refusals_name_the_culprit() {
+    let path = saltecs::scenario::resolve_path("quick");
+    let load = |sets: &[&str]| {
+        let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+        saltecs::scenario::load(&path, &sets).map(|_| ()).map_err(|e| e.to_string())
+    };
+    // A density outside any material's range is refused as such, not as
+    // the damping whose limit it would move.
+    let e = load(&["grains.density_kg_m3=1e-300"]).unwrap_err();
+    assert!(e.contains("`grains.density_kg_m3` = 1e-300") && e.contains("at least 10 kg/m^3"), "{e}");
+    // A light material that makes the scene's damping supercritical: the
+    // override that moved the limit is named first, then the field refused
+    // and the fields its limit comes from.
+    let e = load(&["grains.seed=3", "grains.density_kg_m3=10"]).unwrap_err();
+    assert!(e.starts_with("--set grains.density_kg_m3=10:"), "{e}");
+    assert!(e.contains("`contact.damping_n_s_m` = 0.002") && e.contains("grains.density_kg_m3 = 10"), "{e}");
+    // Setting the refused field itself is blamed plainly.
+    let e = load(&["contact.damping_n_s_m=1"]).unwrap_err();
+    assert!(e.starts_with("scenario field `contact.damping_n_s_m` = 1 is not allowed"), "{e}");
+    // A type error names its own override only.
+    let e = load(&["grains.seed=3", "grains.bed_count=many", "time.duration_s=0.2"]).unwrap_err();
+    assert!(e.starts_with("--set grains.bed_count=many:") && !e.contains("seed") && !e.contains("duration"), "{e}");
+    // Extreme values are shown with an exponent.
+    let e = load(&["time.duration_s=1e300"]).unwrap_err();
+    assert!(e.contains("`time.duration_s` = 1e300 ") && e.len() < 200, "{e}");
+    for (set, field) in [
+        ("output.profile_window_s=1e-300", "output.profile_window_s"),
+        ("output.steady_state.window_s=1e-300", "output.steady_state.window_s"),
+        ("output.flush_interval_s=1e-300", "output.flush_interval_s"),
+        ("output.probe_band_m=1e-300", "output.probe_band_m"),
+        ("output.impact_band_m=1e-300", "output.impact_band_m"),
+        ("time.particle_step_s=1e-300", "time.particle_step_s"),
+        ("grains.diameter_m=1e-300", "grains.diameter_m"),
+    ] {
+        let e = load(&[set]).unwrap_err();
+        assert!(e.contains(&format!("`{field}` = 1e-300 is not allowed: must be")), "{set}: {e}");
+    }
+    // The lower bounds leave room for what users run: the quick scene with
+    // a band of half a diameter and windows of one sample.
+    load(&["output.probe_band_m=1.65e-4", "output.steady_state.window_s=1e-3", "output.profile_window_s=2e-6"])
+        .unwrap();
+}

@@ -600,6 +600,34 @@ fn heavily_overlapping_initial_grains_are_refused_with_their_count_and_the_worst
     std::fs::write(dir.join("bed.csv"), text).unwrap();
     let e = saltecs::init::initial_state(&scene.scenario, &scene.base_dir).unwrap_err();
     assert!(e.contains("bed.csv:2: not a finite number"), "{e}");
+    // A grain beyond the box's width (a bed written for a wider box) is
+    // refused, not wrapped onto the grains already there; `saltecs check`
+    // refuses it as `scenario` does.
+    let mut rows = lattice(20);
+    rows[7].1 += 0.01;
+    bed_csv(&dir, &rows);
+    let scene = csv_scene(&dir, 20);
+    let e = saltecs::init::initial_state(&scene.scenario, &scene.base_dir).unwrap_err();
+    assert!(
+        e.contains("data row 8: grain 7") && e.contains("outside the domain") && e.contains("domain.width_m"),
+        "{e}"
+    );
+    std::fs::write(dir.join("scene.ron"), saltecs::scenario::to_ron(&scene.scenario)).unwrap();
+    let check = std::process::Command::new(env!("CARGO_BIN_EXE_saltecs"))
+        .arg("check")
+        .arg(dir.join("scene.ron"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&check.stderr);
+    assert!(!check.status.success() && stderr.contains("data row 8: grain 7"), "check passed a bad bed: {stderr}");
+    bed_csv(&dir, &lattice(20));
+    let check = std::process::Command::new(env!("CARGO_BIN_EXE_saltecs"))
+        .arg("check")
+        .arg(dir.join("scene.ron"))
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&check.stdout);
+    assert!(check.status.success() && stdout.contains("initial state") && stdout.contains("20 grains"), "{stdout}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -47,6 +47,25 @@ pub struct GrainProps {
     pub inertia_kg_m2: f64,
 }
 
+impl GrainProps {
+    /// A solid sphere of diameter `diameter_m` [m] and density `density_kg_m3` [kg/m^3].
+    pub fn sphere(density_kg_m3: f64, diameter_m: f64) -> GrainProps {
+        let mass_kg = GrainProps::sphere_mass_kg(density_kg_m3, diameter_m);
+        GrainProps { diameter_m, mass_kg, inertia_kg_m2: GrainProps::sphere_inertia_kg_m2(mass_kg, diameter_m) }
+    }
+
+    /// Mass of a sphere `rho pi d^3 / 6` [kg]: the one definition every
+    /// part of saltecs uses (the expression's order fixes its last bit).
+    pub fn sphere_mass_kg(density_kg_m3: f64, diameter_m: f64) -> f64 {
+        density_kg_m3 * std::f64::consts::PI * diameter_m.powi(3) / 6.0
+    }
+
+    /// Moment of inertia of a solid sphere of mass `mass_kg` [kg], `m d^2 / 10` [kg m^2].
+    pub fn sphere_inertia_kg_m2(mass_kg: f64, diameter_m: f64) -> f64 {
+        mass_kg * diameter_m * diameter_m / 10.0
+    }
+}
+
 /// Marker: the grain is held fixed (a rough-wall grain, Case 2 of the paper).
 #[derive(Component, Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Fixed;
