@@ -217,11 +217,12 @@ fn load(args: &SceneArgs, extra: &[String]) -> Result<LoadedScenario, String> {
     }
     sets.extend_from_slice(extra);
     let scene = scenario::load(&path, &sets).map_err(|e| e.to_string())?;
-    if scene.scenario.time.allow_above_tsuji_limit && scene.scenario.time.particle_step_s > scene.derived.tsuji_limit_s
-    {
+    if scene.scenario.time.allow_above_tsuji_limit && scene.scenario.time.particle_step_s > scene.derived.step_limit_s {
         eprintln!(
-            "warning: time.particle_step_s = {:e} s exceeds the Eq. (19) limit {:.4e} s; contacts are under-resolved",
-            scene.scenario.time.particle_step_s, scene.derived.tsuji_limit_s
+            "warning: time.particle_step_s = {:e} s exceeds the {} {:.4e} s; contacts are under-resolved",
+            scene.scenario.time.particle_step_s,
+            scene.derived.step_limit_name(),
+            scene.derived.step_limit_s
         );
     }
     Ok(scene)
@@ -234,8 +235,24 @@ fn print_check(scene: &LoadedScenario) {
     println!("scene `{}` is valid", s.name);
     println!("grain mass m_p                     {:.4e} kg", d.mass_kg);
     println!("moment of inertia I_p              {:.4e} kg m^2", d.inertia_kg_m2);
-    println!("normal damping eta                 {:.4e} N s/m", d.eta_n_s_m);
-    println!("tangential damping                 {:.4e} N s/m", d.eta_t_n_s_m);
+    match d.law {
+        saltecs::components::ContactLaw::Linear => {
+            println!("contact law                        linear spring-dashpot, k = {} N/m", s.contact.stiffness_n_m);
+            println!("normal damping eta                 {:.4e} N s/m", d.eta_n_s_m);
+            println!("tangential damping                 {:.4e} N s/m", d.eta_t_n_s_m);
+        }
+        saltecs::components::ContactLaw::HertzMindlin(h) => {
+            println!(
+                "contact law                        Hertz-Mindlin, (4/3) E* = {:.4e} Pa, 8 G* = {:.4e} Pa",
+                h.normal_pa, h.tangential_pa
+            );
+            println!("Tsuji's damping alpha              {:.4}", h.alpha);
+            println!(
+                "contact durations below            at {} m/s (contact.reference_impact_speed_m_s)",
+                s.contact.reference_impact_speed_m_s.unwrap_or(10.0)
+            );
+        }
+    }
     println!("restitution particle-wall (m_p)    {:.4}", d.restitution_wall);
     println!("restitution particle-pair (m_p/2)  {:.4}", d.restitution_pair);
     println!(
@@ -248,7 +265,11 @@ fn print_check(scene: &LoadedScenario) {
         d.contact_time_pair_s,
         d.steps_per_pair_contact(dt)
     );
-    println!("Eq. (19) limit (pi/5) sqrt(m_p/k)  {:.4e} s (particle step {:e} s)", d.tsuji_limit_s, dt);
+    if d.law == saltecs::components::ContactLaw::Linear {
+        println!("Eq. (19) limit (pi/5) sqrt(m_p/k)  {:.4e} s (particle step {:e} s)", d.tsuji_limit_s, dt);
+    } else {
+        println!("step limit (wall contact / 5)      {:.4e} s (particle step {:e} s)", d.step_limit_s, dt);
+    }
     println!(
         "gas step                           {:.4e} s ({} particle steps)",
         dt * s.time.substeps_per_gas_step as f64,

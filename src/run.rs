@@ -114,9 +114,10 @@ pub fn run_scene_with(
         format!(
             "{f}. The run stopped there; what was sampled before it is kept in {} (run.json records this \
              error). A state turns non-finite when the forces outgrow the step: lower time.particle_step_s \
-             (Eq. (19) limit {:.4e} s) or the forcing, or check the initial state",
+             ({} {:.4e} s) or the forcing, or check the initial state",
             out.display(),
-            scene.derived.tsuji_limit_s
+            scene.derived.step_limit_name(),
+            scene.derived.step_limit_s
         )
     });
 

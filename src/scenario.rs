@@ -5,8 +5,9 @@ use std::fmt;
 use std::path::{Path, PathBuf};
 
 use ron::extensions::Extensions;
-use saltecs_components::GrainProps;
 use saltecs_components::scenario::*;
+use saltecs_components::{ContactLaw, GrainProps, HertzMindlin};
+use saltecs_systems as sys;
 use serde_json::Value;
 
 /// Why a scene cannot run.
@@ -206,15 +207,29 @@ pub struct Derived {
     pub restitution_wall: f64,
     /// Restitution of a particle-particle contact (m_eff = m_p / 2).
     pub restitution_pair: f64,
-    /// Undamped contact duration `pi sqrt(m_eff/k)`, particle-wall [s].
+    /// Undamped contact duration, particle-wall [s]: `pi sqrt(m_eff/k)`
+    /// (linear), or Hertz's at the reference impact speed.
     pub contact_time_wall_s: f64,
     /// Same, particle-particle [s].
     pub contact_time_pair_s: f64,
-    /// Eq. (19) limit `(pi/5) sqrt(m_p/k)` [s].
+    /// Eq. (19) limit `(pi/5) sqrt(m_p/k)` [s] of the linear law.
     pub tsuji_limit_s: f64,
+    /// The particle step's limit under the scene's law [s]: Eq. (19) for the
+    /// linear law; for Hertz-Mindlin the same fraction (1/5) of a wall
+    /// contact's duration at `contact.reference_impact_speed_m_s`.
+    pub step_limit_s: f64,
+    /// The law the kernels run, with its constants.
+    pub law: ContactLaw,
 }
 
 impl Derived {
+    /// What the step limit is, for messages.
+    pub fn step_limit_name(&self) -> &'static str {
+        match self.law {
+            ContactLaw::Linear => "Eq. (19) limit",
+            ContactLaw::HertzMindlin(_) => "Hertz-Mindlin step limit",
+        }
+    }
     /// Particle steps per pair contact.
     pub fn steps_per_pair_contact(&self, dt: f64) -> f64 {
         self.contact_time_pair_s / dt
@@ -425,23 +440,15 @@ pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
         return Err(invalid("name", format!("{:?}", s.name), "must be a non-empty name without `/`"));
     }
     validate_domain_and_grains(s)?;
-    let contact = validate_contact(s)?;
+    let contact = match s.contact.law {
+        ContactLawKind::Linear => validate_linear_contact(s)?,
+        ContactLawKind::HertzMindlin => validate_hertz_contact(s)?,
+    };
     validate_time(s, &contact)?;
     validate_physics(s)?;
     validate_output(s)?;
     validate_measurements(s)?;
-    let (mass, k, eta) = (contact.mass_kg, s.contact.stiffness_n_m, contact.eta_n_s_m);
-    Ok(Derived {
-        mass_kg: mass,
-        inertia_kg_m2: GrainProps::sphere_inertia_kg_m2(mass, s.grains.diameter_m),
-        eta_n_s_m: eta,
-        eta_t_n_s_m: contact.eta_t_n_s_m,
-        restitution_wall: restitution(eta, mass, k),
-        restitution_pair: restitution(eta, 0.5 * mass, k),
-        contact_time_wall_s: std::f64::consts::PI * (mass / k).sqrt(),
-        contact_time_pair_s: std::f64::consts::PI * (0.5 * mass / k).sqrt(),
-        tsuji_limit_s: contact.tsuji_limit_s,
-    })
+    Ok(contact)
 }
 
 /// Smallest grain [m]: finer dust is cohesive, which no contact law here models.
@@ -527,16 +534,23 @@ fn validate_domain_and_grains(s: &Scenario) -> Result<(), ScenarioError> {
     check(g.launch_velocity_m_s.1.abs() < 1e3, "grains.launch_velocity_m_s", g.launch_velocity_m_s.1, "|v| < 1000 m/s")
 }
 
-/// What the contact law's checks find, for the checks and numbers after them.
-struct ContactNumbers {
-    mass_kg: f64,
-    eta_n_s_m: f64,
-    eta_t_n_s_m: f64,
-    tsuji_limit_s: f64,
+/// Fields of the other law, refused so that a scene says only what it runs.
+fn refuse_unused(field: &'static str, given: Option<f64>, law: &str) -> Result<(), ScenarioError> {
+    match given {
+        Some(v) => Err(invalid(
+            field,
+            shown(v),
+            format!("the {law} contact law (contact.law) does not read it; clear it (`--set {field}=none`)"),
+        )),
+        None => Ok(()),
+    }
 }
 
-fn validate_contact(s: &Scenario) -> Result<ContactNumbers, ScenarioError> {
+fn validate_linear_contact(s: &Scenario) -> Result<Derived, ScenarioError> {
     let (g, c) = (&s.grains, &s.contact);
+    refuse_unused("contact.youngs_modulus_pa", c.youngs_modulus_pa, "linear")?;
+    refuse_unused("contact.poisson_ratio", c.poisson_ratio, "linear")?;
+    refuse_unused("contact.reference_impact_speed_m_s", c.reference_impact_speed_m_s, "linear")?;
     check(
         c.stiffness_n_m > 0.0 && c.stiffness_n_m <= 1e9,
         "contact.stiffness_n_m",
@@ -609,17 +623,80 @@ fn validate_contact(s: &Scenario) -> Result<ContactNumbers, ScenarioError> {
         eta_t,
         &format!("must be in [0, {critical:.4e}) N s/m ({critical_from})"),
     )?;
-    let tsuji_limit_s = std::f64::consts::PI / 5.0 * (mass / k).sqrt();
-    Ok(ContactNumbers { mass_kg: mass, eta_n_s_m: eta, eta_t_n_s_m: eta_t, tsuji_limit_s })
+    let tsuji = std::f64::consts::PI / 5.0 * (mass / k).sqrt();
+    Ok(Derived {
+        mass_kg: mass,
+        inertia_kg_m2: GrainProps::sphere_inertia_kg_m2(mass, g.diameter_m),
+        eta_n_s_m: eta,
+        eta_t_n_s_m: eta_t,
+        restitution_wall: restitution(eta, mass, k),
+        restitution_pair: restitution(eta, 0.5 * mass, k),
+        contact_time_wall_s: std::f64::consts::PI * (mass / k).sqrt(),
+        contact_time_pair_s: std::f64::consts::PI * (0.5 * mass / k).sqrt(),
+        tsuji_limit_s: tsuji,
+        step_limit_s: tsuji,
+        law: ContactLaw::Linear,
+    })
+}
+
+/// Hertz-Mindlin: the material, a target restitution (Tsuji's alpha from
+/// it), friction; its step limit from the contact at the reference speed.
+fn validate_hertz_contact(s: &Scenario) -> Result<Derived, ScenarioError> {
+    let (g, c) = (&s.grains, &s.contact);
+    let law = "Hertz-Mindlin";
+    refuse_unused("contact.damping_n_s_m", c.damping_n_s_m, law)?;
+    refuse_unused("contact.tangential_damping_n_s_m", c.tangential_damping_n_s_m, law)?;
+    let need = |field: &'static str, v: Option<f64>| {
+        v.ok_or_else(|| invalid(field, "missing", "the Hertz-Mindlin law (contact.law) needs it"))
+    };
+    let young = need("contact.youngs_modulus_pa", c.youngs_modulus_pa)?;
+    let nu = need("contact.poisson_ratio", c.poisson_ratio)?;
+    let e = need("contact.restitution", c.restitution)?;
+    check(young >= 1e4 && young <= 1e12, "contact.youngs_modulus_pa", young, "must be in [1e4, 1e12] Pa")?;
+    check(nu > -1.0 && nu < 0.5, "contact.poisson_ratio", nu, "must be in (-1, 0.5)")?;
+    check(
+        c.friction_coefficient >= 0.0 && c.friction_coefficient <= 10.0,
+        "contact.friction_coefficient",
+        c.friction_coefficient,
+        "must be in [0, 10]",
+    )?;
+    check(e > 0.0 && e <= 1.0, "contact.restitution", e, "must be in (0, 1]")?;
+    let alpha = sys::contact::tsuji_alpha(e).ok_or_else(|| {
+        invalid("contact.restitution", e, "is below what Tsuji's dashpot reaches (alpha <= 10): the grains would stick")
+    })?;
+    let v_ref = c.reference_impact_speed_m_s.unwrap_or(10.0);
+    check(v_ref >= 1e-3 && v_ref <= 1e3, "contact.reference_impact_speed_m_s", v_ref, "must be in [1e-3, 1e3] m/s")?;
+    let h = HertzMindlin {
+        normal_pa: 4.0 / 3.0 * young / (2.0 * (1.0 - nu * nu)),
+        tangential_pa: 8.0 * young / (4.0 * (2.0 - nu) * (1.0 + nu)),
+        alpha,
+    };
+    let mass = GrainProps::sphere_mass_kg(g.density_kg_m3, g.diameter_m);
+    let r = 0.5 * g.diameter_m;
+    let wall = sys::contact::hertz_contact_time_s(h.normal_pa, r, mass, v_ref);
+    let pair = sys::contact::hertz_contact_time_s(h.normal_pa, 0.5 * r, 0.5 * mass, v_ref);
+    Ok(Derived {
+        mass_kg: mass,
+        inertia_kg_m2: GrainProps::sphere_inertia_kg_m2(mass, g.diameter_m),
+        eta_n_s_m: 0.0,
+        eta_t_n_s_m: 0.0,
+        restitution_wall: e,
+        restitution_pair: e,
+        contact_time_wall_s: wall,
+        contact_time_pair_s: pair,
+        tsuji_limit_s: f64::NAN,
+        step_limit_s: wall / 5.0,
+        law: ContactLaw::HertzMindlin(h),
+    })
 }
 
 /// Shortest particle step accepted [s]: below it a second of simulated time
 /// is more than 1e10 steps, a run that never ends (a typo, not a choice).
 const MIN_PARTICLE_STEP_S: f64 = 1e-10;
 
-fn validate_time(s: &Scenario, c: &ContactNumbers) -> Result<(), ScenarioError> {
+fn validate_time(s: &Scenario, c: &Derived) -> Result<(), ScenarioError> {
     let t = &s.time;
-    let tsuji = c.tsuji_limit_s;
+    let limit = c.step_limit_s;
     check(t.particle_step_s > 0.0, "time.particle_step_s", t.particle_step_s, "must be > 0 s")?;
     check(
         t.particle_step_s >= MIN_PARTICLE_STEP_S,
@@ -627,12 +704,19 @@ fn validate_time(s: &Scenario, c: &ContactNumbers) -> Result<(), ScenarioError> 
         t.particle_step_s,
         &format!("must be at least {MIN_PARTICLE_STEP_S:e} s (1e10 steps per simulated second)"),
     )?;
-    if t.particle_step_s > tsuji && !t.allow_above_tsuji_limit {
+    if t.particle_step_s > limit && !t.allow_above_tsuji_limit {
+        let which = match c.law {
+            ContactLaw::Linear => "the Eq. (19) limit (pi/5) sqrt(m_p/k_s)".to_string(),
+            ContactLaw::HertzMindlin(_) => format!(
+                "the Hertz-Mindlin limit, a fifth of a wall contact at {} m/s (contact.reference_impact_speed_m_s),",
+                shown(s.contact.reference_impact_speed_m_s.unwrap_or(10.0))
+            ),
+        };
         return Err(invalid(
             "time.particle_step_s",
             format!("{:e} s", t.particle_step_s),
             format!(
-                "exceeds the Eq. (19) limit (pi/5) sqrt(m_p/k_s) = {tsuji:.4e} s; lower it, or pass \
+                "exceeds {which} = {limit:.4e} s; lower it, or pass \
                  --allow-large-step (time.allow_above_tsuji_limit = true) to run anyway"
             ),
         ));

@@ -42,6 +42,7 @@ pub fn dem_params(s: &Scenario, d: &Derived) -> DemParams {
         skin_m: s.neighbour.skin_fraction * s.grains.diameter_m,
         rebuild_every_step: s.neighbour.rebuild == Rebuild::EveryStep,
         adaptive_skin_steps: s.neighbour.adaptive_skin_steps as f64,
+        law: d.law,
     }
 }
 

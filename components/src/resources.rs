@@ -29,6 +29,32 @@ pub struct DemParams {
     pub rebuild_every_step: bool,
     /// Fast grains' skin lasts them this many steps at their build speed (0: one skin for all).
     pub adaptive_skin_steps: f64,
+    /// The contact law the kernels run; `Linear` reads `k_n_m` and the dampings above.
+    pub law: ContactLaw,
+}
+
+/// The contact law of the kernels, with the parameters a law of its own needs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ContactLaw {
+    /// Linear spring-dashpot (Eqs. 16-17) with `DemParams::k_n_m`, `eta_n_s_m`, `eta_t_n_s_m`.
+    Linear,
+    /// Hertz-Mindlin.
+    HertzMindlin(HertzMindlin),
+}
+
+/// Hertz-Mindlin constants for grains of one material (and a wall of the same).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HertzMindlin {
+    /// `(4/3) E*` with `E* = E / (2 (1 - nu^2))` [Pa]: the normal force is
+    /// this times `sqrt(R*) delta^(3/2)`.
+    pub normal_pa: f64,
+    /// `8 G*` with `G* = E / (4 (2 - nu) (1 + nu))` [Pa]: the tangential
+    /// stiffness is this times `sqrt(R* delta)`.
+    pub tangential_pa: f64,
+    /// Tsuji's alpha, dimensionless: the dashpot `alpha sqrt(m* k) delta^(1/4)`
+    /// (k = `normal_pa sqrt(R*)`, or `tangential_pa sqrt(R*)` along t) gives the
+    /// target restitution at any impact speed.
+    pub alpha: f64,
 }
 
 impl DemParams {
@@ -48,6 +74,7 @@ impl DemParams {
             skin_m: 6.6e-5,
             rebuild_every_step: false,
             adaptive_skin_steps: 10.0,
+            law: ContactLaw::Linear,
         }
     }
 }

@@ -95,6 +95,38 @@ pub struct ContactParams {
     /// LAMMPS's peer runs use 0).
     #[serde(default)]
     pub tangential_damping_n_s_m: Option<f64>,
+    /// The contact law (default: the paper's linear spring-dashpot, which
+    /// `stiffness_n_m` and the dampings parametrise).
+    #[serde(default)]
+    pub law: ContactLawKind,
+    /// Hertz-Mindlin: the grains' Young's modulus E [Pa] (quartz: about 7e10;
+    /// DEM codes often soften it to 1e7-1e8 for a longer step).
+    #[serde(default)]
+    pub youngs_modulus_pa: Option<f64>,
+    /// Hertz-Mindlin: the grains' Poisson ratio nu (quartz: about 0.17).
+    #[serde(default)]
+    pub poisson_ratio: Option<f64>,
+    /// Hertz-Mindlin: the impact speed whose contact the particle step must
+    /// resolve [m/s] (default 10: the fastest impacts of the paper's Case 1).
+    /// A Hertz contact is shorter the faster the impact.
+    #[serde(default)]
+    pub reference_impact_speed_m_s: Option<f64>,
+}
+
+/// Which contact law the grains follow.
+#[derive(Serialize, Deserialize, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ContactLawKind {
+    /// Linear spring-dashpot, Kang & Liu Eqs. (16)-(17): `stiffness_n_m`,
+    /// `damping_n_s_m` or `restitution`, `friction_coefficient`.
+    #[default]
+    Linear,
+    /// Hertz normal force `(4/3) E* sqrt(R*) delta^(3/2)` with a dashpot
+    /// `alpha sqrt(m* k_n) delta^(1/4)` whose alpha gives `restitution` at
+    /// any impact speed (Tsuji et al. 1992), Mindlin's tangential stiffness
+    /// `8 G* sqrt(R* delta)` with the same damping ratio, Coulomb cap at
+    /// `friction_coefficient`: `youngs_modulus_pa`, `poisson_ratio`,
+    /// `restitution`. The wall is of the grains' material.
+    HertzMindlin,
 }
 
 /// The bottom wall at y = 0, seen by grains.

@@ -1,6 +1,14 @@
-//! The linear spring-dashpot contact law of Kang & Liu (2009), Eqs. (16)-(17),
-//! for grain pairs and for the bottom wall (a grain of infinite mass and
-//! diameter at rest, Sec. 3: effective mass m_p, R_wall = 0).
+//! Contact laws and the pair and wall kernels that run them: the linear
+//! spring-dashpot of Kang & Liu (2009), Eqs. (16)-(17), and Hertz-Mindlin.
+//! The bottom wall is a grain of infinite mass and diameter at rest (Sec. 3:
+//! effective mass m_p, R_wall = 0; effective radius r for Hertz).
+//!
+//! A law is a [`ContactModel`]: its force from a contact's geometry,
+//! relative velocity and history. The kernels are generic over it (one copy
+//! compiled per law, no dispatch in the loop); [`pair_kernel`] and
+//! [`wall_kernel`] pick the scene's law once per call. Time-step limits,
+//! contact durations and restitutions, which `check` reports, are computed
+//! where the scene is validated (`saltecs::scenario`).
 //!
 //! Sign conventions: `n` is the unit vector from grain i to grain j (for the
 //! wall, from the grain down into the wall), `t = (-n_y, n_x)`. The relative
@@ -69,6 +77,187 @@ pub fn contact_law(p: &DemParams, delta: f64, vn: f64, vt: f64, shear: f64) -> C
     ContactForce { fn_n, ft_n: if slides { capped } else { trial }, shear_m: if slides { capped_shear } else { shear } }
 }
 
+/// A contact law, as the kernels see it. Both laws here keep one scalar of
+/// history per pair and per wall contact, the tangential spring's
+/// displacement [m] (the pair list's `shear`, the store's `wall_shear`); a
+/// law that needs more would widen those arrays.
+pub trait ContactModel: Copy + Send + Sync {
+    /// Scalars of history per pair contact and per wall contact.
+    const HISTORY: usize;
+    /// A pair contact: radii [m] and masses [kg] of the two grains, overlap
+    /// `delta` [m], normal and tangential relative velocity `vn`, `vt` [m/s]
+    /// (`vn > 0` approaching), stored tangential displacement `shear` [m].
+    #[allow(clippy::too_many_arguments)]
+    fn pair(
+        &self,
+        p: &DemParams,
+        ra: f64,
+        rb: f64,
+        ma: f64,
+        mb: f64,
+        delta: f64,
+        vn: f64,
+        vt: f64,
+        shear: f64,
+    ) -> ContactForce;
+    /// A grain of radius `r` and mass `m` on the wall, as [`ContactModel::pair`].
+    #[allow(clippy::too_many_arguments)]
+    fn wall(&self, p: &DemParams, r: f64, m: f64, delta: f64, vn: f64, vt: f64, shear: f64) -> ContactForce;
+}
+
+/// The linear spring-dashpot, [`contact_law`]: neither radius nor mass enters.
+#[derive(Clone, Copy, Debug)]
+pub struct Linear;
+
+impl ContactModel for Linear {
+    const HISTORY: usize = 1;
+    #[inline(always)]
+    fn pair(
+        &self,
+        p: &DemParams,
+        _: f64,
+        _: f64,
+        _: f64,
+        _: f64,
+        delta: f64,
+        vn: f64,
+        vt: f64,
+        shear: f64,
+    ) -> ContactForce {
+        contact_law(p, delta, vn, vt, shear)
+    }
+    #[inline(always)]
+    fn wall(&self, p: &DemParams, _: f64, _: f64, delta: f64, vn: f64, vt: f64, shear: f64) -> ContactForce {
+        contact_law(p, delta, vn, vt, shear)
+    }
+}
+
+impl ContactModel for HertzMindlin {
+    const HISTORY: usize = 1;
+    #[inline(always)]
+    fn pair(
+        &self,
+        p: &DemParams,
+        ra: f64,
+        rb: f64,
+        ma: f64,
+        mb: f64,
+        delta: f64,
+        vn: f64,
+        vt: f64,
+        shear: f64,
+    ) -> ContactForce {
+        hertz_mindlin_law(self, p, ra * rb / (ra + rb), ma * mb / (ma + mb), delta, vn, vt, shear)
+    }
+    #[inline(always)]
+    fn wall(&self, p: &DemParams, r: f64, m: f64, delta: f64, vn: f64, vt: f64, shear: f64) -> ContactForce {
+        hertz_mindlin_law(self, p, r, m, delta, vn, vt, shear)
+    }
+}
+
+/// Hertz-Mindlin for effective radius `r_eff` [m] and mass `m_eff` [kg]:
+/// normal force `k_n delta + eta_n vn` with `k_n = (4/3) E* sqrt(R* delta)`
+/// and Tsuji's dashpot `eta_n = alpha sqrt(m* (4/3) E* sqrt(R*)) delta^(1/4)`;
+/// tangential `-k_t xi - eta_t vt` with Mindlin's `k_t = 8 G* sqrt(R* delta)`
+/// and the same alpha, capped at `mu |fn|` with the displacement brought back
+/// onto the limit as in [`contact_law`]. The stiffness follows the overlap
+/// without rescaling the stored displacement (LAMMPS's `mindlin`).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub fn hertz_mindlin_law(
+    h: &HertzMindlin,
+    p: &DemParams,
+    r_eff: f64,
+    m_eff: f64,
+    delta: f64,
+    vn: f64,
+    vt: f64,
+    shear: f64,
+) -> ContactForce {
+    let root_r = r_eff.sqrt();
+    let root_delta = delta.sqrt();
+    let quarter = root_delta.sqrt(); // delta^(1/4)
+    let (kn_hat, kt_hat) = (h.normal_pa * root_r, h.tangential_pa * root_r);
+    let (kn, kt) = (kn_hat * root_delta, kt_hat * root_delta);
+    let eta_n = h.alpha * (m_eff * kn_hat).sqrt() * quarter;
+    let eta_t = h.alpha * (m_eff * kt_hat).sqrt() * quarter;
+    let fn_n = kn * delta + eta_n * vn;
+    let shear = shear + vt * p.dt_s;
+    let trial = -kt * shear - eta_t * vt;
+    let limit = p.mu * fn_n.abs();
+    let capped = limit.copysign(trial);
+    let capped_shear = -(capped + eta_t * vt) / kt;
+    let slides = trial.abs() > limit;
+    ContactForce { fn_n, ft_n: if slides { capped } else { trial }, shear_m: if slides { capped_shear } else { shear } }
+}
+
+/// Restitution of a Hertz contact with Tsuji's dashpot of coefficient
+/// `alpha`, the same at every impact speed and effective mass: the contact
+/// `x'' = -x^(3/2) - alpha x^(1/4) x'` (units in which m* = k = v0 = 1)
+/// integrated with fourth-order Runge-Kutta until the overlap closes;
+/// returns the rebound speed and the contact's duration in those units (0
+/// and infinity when it never closes: the grains stick).
+pub fn hertz_rebound(alpha: f64) -> (f64, f64) {
+    let f = |x: f64, v: f64| {
+        let x = x.max(0.0);
+        -x * x.sqrt() - alpha * x.sqrt().sqrt() * v
+    };
+    let h = 1e-4;
+    let (mut x, mut v, mut t) = (0.0f64, 1.0f64, 0.0f64);
+    while t < 100.0 {
+        let (k1x, k1v) = (v, f(x, v));
+        let (k2x, k2v) = (v + 0.5 * h * k1v, f(x + 0.5 * h * k1x, v + 0.5 * h * k1v));
+        let (k3x, k3v) = (v + 0.5 * h * k2v, f(x + 0.5 * h * k2x, v + 0.5 * h * k2v));
+        let (k4x, k4v) = (v + h * k3v, f(x + h * k3x, v + h * k3v));
+        let (nx, nv) =
+            (x + h / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x), v + h / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v));
+        if nx <= 0.0 && t > 0.0 {
+            // The closing instant by linear interpolation inside the step.
+            let s = x / (x - nx);
+            return (-(v + s * (nv - v)), t + s * h);
+        }
+        (x, v, t) = (nx, nv, t + h);
+    }
+    (0.0, f64::INFINITY)
+}
+
+/// Tsuji's alpha for a target restitution `e` in (0, 1], by bisection on
+/// [`hertz_rebound`] (the restitution falls as alpha grows); `None` when no
+/// alpha up to 10 damps the contact that much (the grains would stick).
+pub fn tsuji_alpha(e: f64) -> Option<f64> {
+    if e >= 1.0 {
+        return Some(0.0);
+    }
+    let (mut lo, mut hi) = (0.0f64, 10.0f64);
+    if hertz_rebound(hi).0 > e {
+        return None;
+    }
+    for _ in 0..40 {
+        let mid = 0.5 * (lo + hi);
+        if hertz_rebound(mid).0 > e { lo = mid } else { hi = mid }
+    }
+    Some(0.5 * (lo + hi))
+}
+
+/// Duration of an undamped Hertz contact [s] (Johnson 1985, Sec. 11.4):
+/// `2.9432 delta_max / v` with the deepest overlap
+/// `delta_max = (15 m* v^2 / (16 E* sqrt(R*)))^(2/5)`, for normal impact
+/// speed `v` [m/s], effective mass `m_eff` [kg], radius `r_eff` [m] and
+/// `normal_pa` = (4/3) E* [Pa].
+pub fn hertz_contact_time_s(normal_pa: f64, r_eff: f64, m_eff: f64, v: f64) -> f64 {
+    let e_star = 0.75 * normal_pa;
+    let delta_max = (15.0 * m_eff * v * v / (16.0 * e_star * r_eff.sqrt())).powf(0.4);
+    2.9432 * delta_max / v
+}
+
+/// Evaluates every pair of the list with the scene's law, [`pair_kernel_with`].
+pub fn pair_kernel(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) -> (u64, f64) {
+    match p.law {
+        ContactLaw::Linear => pair_kernel_with(store, pairs, p, Linear),
+        ContactLaw::HertzMindlin(h) => pair_kernel_with(store, pairs, p, h),
+    }
+}
+
 /// Evaluates every pair of the list: force on i, tangential force, overlap and
 /// updated history per pair. Pairs apart get zero force and lose their
 /// history. Also starts each grain's force and torque sum: the forces of the
@@ -77,12 +266,17 @@ pub fn contact_law(p: &DemParams, delta: f64, vn: f64, vt: f64, shear: f64) -> C
 /// task takes a run of grains and their pairs as first grain), so every
 /// write goes to the task's own slots and the result does not depend on how
 /// rayon splits the work. Returns (contacts, largest overlap [m]).
-pub fn pair_kernel(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) -> (u64, f64) {
+pub fn pair_kernel_with<L: ContactModel>(
+    store: &mut GrainStore,
+    pairs: &mut PairList,
+    p: &DemParams,
+    law: L,
+) -> (u64, f64) {
     let w = p.width_m;
-    let GrainStore { pos, vel, omega, radius, force: grain_force, torque: grain_torque, .. } = store;
+    let GrainStore { pos, vel, omega, radius, mass, force: grain_force, torque: grain_torque, .. } = store;
     let PairStateMut { i, j, first, shear, force } = pairs.state_mut();
     let n = pos.len();
-    assert!(vel.len() == n && omega.len() == n && radius.len() == n);
+    assert!(vel.len() == n && omega.len() == n && radius.len() == n && mass.len() == n);
     assert!(grain_force.len() == n && grain_torque.len() == n);
     // A `PairList` is well formed by construction (`PairParts::check`): its
     // per-pair arrays are as long as `i`, and the pairs of `first[k]..first[k+1]`
@@ -185,7 +379,9 @@ pub fn pair_kernel(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) 
                     let dv = va - vb;
                     let vn = dv.dot(n);
                     let vt = dv.dot(t) + wa * ra + wb * rb;
-                    let c = contact_law(p, delta, vn, vt, h);
+                    // SAFETY: as above. The linear law reads no mass: the loads go with it.
+                    let (ma, mb) = unsafe { (*mass.get_unchecked(a), *mass.get_unchecked(b)) };
+                    let c = law.pair(p, ra, rb, ma, mb, delta, vn, vt, h);
                     let pf = PairForce { f: -c.fn_n * n + c.ft_n * t, ft: c.ft_n };
                     // SAFETY: l < np, as above.
                     unsafe {
@@ -255,13 +451,21 @@ pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
     );
 }
 
-/// Bottom wall at y = 0: adds the wall force and torque, keeps the wall
-/// contact's tangential history per grain, and on a rough wall holds every
-/// touching grain fixed from then on. Returns (wall contacts, largest overlap
+/// Bottom wall at y = 0: adds the wall force and torque and keeps the wall
+/// contact's tangential history per grain (a rough wall's hold on the
+/// grains that touch it is `integrate::hold_on_rough_wall`, after it). Returns (wall contacts, largest overlap
 /// [m], the summed wall force on the grains [N]); the force is summed per chunk
 /// and the chunks in order, the same sum for any thread count.
 pub fn wall_kernel(store: &mut GrainStore, p: &DemParams) -> (u64, f64, DVec2) {
-    let GrainStore { pos, vel, omega, radius, force, torque, wall_shear, .. } = store;
+    match p.law {
+        ContactLaw::Linear => wall_kernel_with(store, p, Linear),
+        ContactLaw::HertzMindlin(h) => wall_kernel_with(store, p, h),
+    }
+}
+
+/// [`wall_kernel`] for one law.
+pub fn wall_kernel_with<L: ContactModel>(store: &mut GrainStore, p: &DemParams, law: L) -> (u64, f64, DVec2) {
+    let GrainStore { pos, vel, omega, radius, mass, force, torque, wall_shear, .. } = store;
     // In parallel over grains (each writes its own slots): serial, this pass
     // was 5% of a two-thread step on the agitated bed.
     force
@@ -274,7 +478,7 @@ pub fn wall_kernel(store: &mut GrainStore, p: &DemParams) -> (u64, f64, DVec2) {
             // Slices of one length: no bounds checks in the loop.
             let (torque, wall_shear) = (&mut torque[..n], &mut wall_shear[..n]);
             let (pos, vel) = (&pos[base..base + n], &vel[base..base + n]);
-            let (omega, radius) = (&omega[base..base + n], &radius[base..base + n]);
+            let (omega, radius, mass) = (&omega[base..base + n], &radius[base..base + n], &mass[base..base + n]);
             let (mut count, mut max_ov, mut sum) = (0u64, 0.0f64, DVec2::ZERO);
             for k in 0..n {
                 let delta = radius[k] - pos[k].y;
@@ -285,7 +489,7 @@ pub fn wall_kernel(store: &mut GrainStore, p: &DemParams) -> (u64, f64, DVec2) {
                 // n = (0, -1), t = (1, 0); the wall is at rest with R_wall = 0.
                 let vn = -vel[k].y;
                 let vt = vel[k].x + omega[k] * radius[k];
-                let c = contact_law(p, delta, vn, vt, wall_shear[k]);
+                let c = law.wall(p, radius[k], mass[k], delta, vn, vt, wall_shear[k]);
                 wall_shear[k] = c.shear_m;
                 let f = DVec2::new(c.ft_n, c.fn_n);
                 force[k] += f;
@@ -347,6 +551,50 @@ mod tests {
 
     fn params() -> DemParams {
         DemParams::paper(0.01, 0.01)
+    }
+
+    /// The dimensionless Hertz contact without damping: it returns the
+    /// impact speed, after Johnson's 2.9432 delta_max with
+    /// delta_max = (5/4)^(2/5) from the energy balance.
+    #[test]
+    fn undamped_hertz_rebound_is_elastic_and_lasts_as_johnson_says() {
+        let (e, t) = hertz_rebound(0.0);
+        assert!((e - 1.0).abs() < 1e-9, "{e}");
+        let johnson = 2.9432 * 1.25f64.powf(0.4);
+        assert!((t / johnson - 1.0).abs() < 1e-4, "{t} vs {johnson}");
+    }
+
+    /// Tsuji's alpha against the closed form of the damping LAMMPS's
+    /// `hertz/material` derives from a restitution (Antypov & Elliott 2011,
+    /// EPL 94, 50004: alpha = sqrt(5) |ln e| / sqrt(ln^2 e + pi^2) in this
+    /// law's units), which they found accurate to about a percent.
+    #[test]
+    fn tsuji_alpha_agrees_with_the_closed_form_and_inverts_the_rebound() {
+        for e in [0.3, 0.5, 0.7, 0.9, 0.99] {
+            let a = tsuji_alpha(e).unwrap();
+            let l = f64::ln(e);
+            let closed = 5f64.sqrt() * -l / (l * l + std::f64::consts::PI.powi(2)).sqrt();
+            assert!((a / closed - 1.0).abs() < 0.02, "e {e}: alpha {a}, closed form {closed}");
+            assert!((hertz_rebound(a).0 - e).abs() < 1e-6, "e {e}");
+        }
+        assert_eq!(tsuji_alpha(1.0), Some(0.0));
+    }
+
+    #[test]
+    fn hertz_mindlin_force_is_hertz_plus_tsuji_and_capped_by_coulomb() {
+        let p = params();
+        let h = HertzMindlin { normal_pa: 7e6, tangential_pa: 9e6, alpha: 0.25 };
+        let (r, m, delta, vn) = (8.25e-5, 2.5e-8, 1e-6, 0.1);
+        let c = hertz_mindlin_law(&h, &p, r, m, delta, vn, 0.0, 0.0);
+        let elastic = 7e6 * r.sqrt() * delta.powf(1.5);
+        let dashpot = 0.25 * (m * 7e6 * r.sqrt()).sqrt() * delta.powf(0.25) * vn;
+        assert!((c.fn_n / (elastic + dashpot) - 1.0).abs() < 1e-12);
+        // Sliding fast: on the Coulomb limit, the stored displacement brought back onto it.
+        let c = hertz_mindlin_law(&h, &p, r, m, delta, 0.0, 1.0, 0.0);
+        assert!((c.ft_n + 0.4 * c.fn_n).abs() < 1e-15 * c.fn_n.abs().max(1.0));
+        let kt = 9e6 * (r * delta).sqrt();
+        let eta_t = 0.25 * (m * 9e6 * r.sqrt()).sqrt() * delta.powf(0.25);
+        assert!((-kt * c.shear_m - eta_t * 1.0 - c.ft_n).abs() < 1e-12 * c.fn_n);
     }
 
     #[test]

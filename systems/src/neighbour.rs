@@ -2,8 +2,9 @@
 //!
 //! At each build the grains are sorted by cell, so that every array of the
 //! [`GrainStore`] is in cell order and a pair's two grains sit close in
-//! memory. Contact history (the tangential spring) is keyed by the pair of
-//! stable ids and carried across builds.
+//! memory. Contact history (the tangential spring) is carried across builds:
+//! each new pair maps its two grains back to their old indices through the
+//! build's permutation and takes the history of the old pair between them.
 //!
 //! Each grain has a *reach* `s_i`: half the skin, or, for a fast grain, the
 //! distance it covers in `adaptive_skin_steps` steps at its build speed
