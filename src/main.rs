@@ -40,8 +40,9 @@ enum Command {
         /// Replace an existing output folder.
         #[arg(long)]
         force: bool,
-        /// Worker threads for the force loops.
-        #[arg(long, default_value_t = 1)]
+        /// Worker threads (default: the machine's cores; results are the same for any count, and a
+        /// busy machine falls back to one thread by itself; `--threads 1` for timing comparisons).
+        #[arg(long, default_value_t = cores())]
         threads: usize,
         /// Simulated time [s] (overrides time.duration_s).
         #[arg(long)]
@@ -60,8 +61,9 @@ enum Command {
         /// Replace an existing file.
         #[arg(long)]
         force: bool,
-        /// Worker threads for the force loops.
-        #[arg(long, default_value_t = 1)]
+        /// Worker threads (default: the machine's cores; results are the same for any count, and a
+        /// busy machine falls back to one thread by itself; `--threads 1` for timing comparisons).
+        #[arg(long, default_value_t = cores())]
         threads: usize,
         /// Most simulated time [s]; fails if the bed is not at rest by then.
         #[arg(long, default_value_t = 3.0)]
@@ -226,6 +228,11 @@ fn load(args: &SceneArgs, extra: &[String]) -> Result<LoadedScenario, String> {
         );
     }
     Ok(scene)
+}
+
+/// The machine's cores (at least 1).
+fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 fn print_check(scene: &LoadedScenario) {

@@ -22,6 +22,9 @@ pub struct Simulation {
     outer: Schedule,
     writeback: Schedule,
     pool: rayon::ThreadPool,
+    /// A one-thread pool beside `pool` when that has more, and which of the
+    /// two the steps run on (results are the same on either, bit for bit).
+    solo: Option<(rayon::ThreadPool, ThreadChooser)>,
     /// Particle steps per gas step.
     pub substeps: u32,
     /// Grain count.
@@ -137,6 +140,10 @@ impl Simulation {
             substep,
             outer: sys::outer_schedule(),
             writeback,
+            solo: (threads > 1).then(|| {
+                let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("one thread starts");
+                (one, ThreadChooser::default())
+            }),
             pool,
             substeps: s.time.substeps_per_gas_step,
             n_grains: n,
@@ -186,8 +193,13 @@ impl Simulation {
     /// rest of its gas step is not: no gas solve, probe or sample sees the
     /// bad state). Once failed, it takes no more steps and returns the same failure.
     pub fn try_advance(&mut self, n: u64) -> Result<(), sys::check::NonFinite> {
-        let Simulation { world, gas, substep, outer, pool, substeps, .. } = self;
-        pool.install(|| {
+        let Simulation { world, gas, substep, outer, pool, solo, substeps, .. } = self;
+        let (pool, chooser) = match solo {
+            Some((one, chooser)) => (if chooser.use_all() { &*pool } else { &*one }, Some(chooser)),
+            None => (&*pool, None),
+        };
+        let t0 = std::time::Instant::now();
+        let result = pool.install(|| {
             let failed = |world: &World| world.resource::<sys::check::Health>().failure.clone();
             // State put into the store from outside since the last call: found before any system sees it.
             let step = world.resource::<Clock>().step;
@@ -216,7 +228,16 @@ impl Simulation {
                 }
                 Ok(())
             })
-        })
+        });
+        if let Some(chooser) = chooser {
+            chooser.record(t0.elapsed().as_secs_f64() / (n.max(1) * *substeps as u64) as f64);
+        }
+        result
+    }
+
+    /// Which pool the steps ran on last: all of the run's threads, or one.
+    pub fn running_on_all_threads(&self) -> bool {
+        self.solo.as_ref().is_none_or(|(_, c)| c.use_all())
     }
 
     /// The first non-finite value the run met, if any (the run stopped there).
@@ -350,21 +371,81 @@ pub fn kinetic_energy(s: &GrainStore) -> f64 {
     e
 }
 
+/// Runs the steps on all threads or on one, whichever the last calls found
+/// faster: on a machine with fewer free cores than threads the threads wait
+/// for each other (a worker that lost its core holds its share of a phase
+/// for a whole time slice), and one thread is faster. Every
+/// [`ThreadChooser::EXPLORE_EVERY`] calls the other choice is tried again,
+/// so the choice follows the machine's load; the numbers are the same
+/// either way (fixed chunks, fixed summation order).
+#[derive(Debug, Default)]
+pub struct ThreadChooser {
+    /// Moving averages of the wall time per particle step [s], all threads and one.
+    all_s: Option<f64>,
+    one_s: Option<f64>,
+    calls: u64,
+    /// Try the other choice on the next call: the one taken just got much slower.
+    explore_next: bool,
+}
+
+impl ThreadChooser {
+    /// Calls between two tries of the choice not taken.
+    pub const EXPLORE_EVERY: u64 = 64;
+
+    /// The choice for the next call.
+    fn use_all(&self) -> bool {
+        let best_all = match (self.all_s, self.one_s) {
+            (Some(a), Some(o)) => a <= o,
+            (None, _) => return true,
+            (Some(_), None) => return self.calls != 1, // the second call measures one thread
+        };
+        let explore = self.explore_next || self.calls % Self::EXPLORE_EVERY == Self::EXPLORE_EVERY - 1;
+        if explore { !best_all } else { best_all }
+    }
+
+    /// The wall time per particle step of the call just made, on the pool `use_all` chose.
+    fn record(&mut self, per_step_s: f64) {
+        let explored = self.explore_next;
+        let slot = if self.use_all() { &mut self.all_s } else { &mut self.one_s };
+        // A call much slower than the average of its choice: the machine's
+        // load changed, and the other choice's average is stale: tried next.
+        let surprise = slot.is_some_and(|m| per_step_s > 1.3 * m);
+        // Weighted towards the latest call: the load of the machine changes.
+        *slot = Some(slot.map_or(per_step_s, |m| 0.5 * m + 0.5 * per_step_s));
+        self.explore_next = surprise && !explored;
+        self.calls += 1;
+    }
+}
+
+/// How long a spinning worker waits without work before it goes back to
+/// rayon's sleep, and how long the entering worker waits for the others to
+/// start spinning [s]. The parallel phases of a step come every few tens
+/// of microseconds; a gap much longer than that means the thread feeding
+/// them lost its core (a machine with more runnable threads than cores),
+/// and a spinner that kept going would take the core it needs.
+const SPIN_IDLE_LIMIT_S: f64 = 200e-6;
+
 /// Runs `f` on this worker while the pool's other workers wait for work
 /// spinning, instead of going to sleep between the parallel phases. A step
 /// of 8000 grains is a few hundred microseconds in five or six parallel
 /// phases; a worker that fell asleep between them took tens of microseconds
 /// to wake, about as long as its share of a phase, and the second thread
-/// gave 1.27x on the agitated bed. The cost: with more than one thread the
-/// workers keep their cores busy for the whole `advance` call (yielding them
-/// to any other runnable thread), so a run gains most when it gets no more
-/// threads than there are free cores (the CLI's default is one).
+/// gave 1.27x on the agitated bed. The spinning is bounded: a worker that
+/// finds no work for [`SPIN_IDLE_LIMIT_S`] goes back to rayon's own sleep
+/// (which wakes it for the next job, only later), and the entering worker
+/// waits no longer than that for the others to start. On a quiet machine
+/// the gaps between phases are far shorter and the workers spin throughout;
+/// on a machine with more runnable threads than cores they soon sleep, and
+/// more threads than free cores no longer collapse the run
+/// (`bench/shared_machine.sh`).
 fn with_workers_awake<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    use std::time::{Duration, Instant};
     let others = rayon::current_num_threads().saturating_sub(1);
     let Some(me) = rayon::current_thread_index().filter(|_| others > 0) else {
         return f();
     };
+    let idle_limit = Duration::from_secs_f64(SPIN_IDLE_LIMIT_S);
     let (stop, started) = (AtomicBool::new(false), AtomicUsize::new(0));
     rayon::scope(|s| {
         // A broadcast, not one spawned job per other worker: rayon wakes every
@@ -379,19 +460,24 @@ fn with_workers_awake<R: Send>(f: impl FnOnce() -> R + Send) -> R {
                 return;
             }
             started.fetch_add(1, Ordering::AcqRel);
+            let mut last_work = Instant::now();
             while !stop.load(Ordering::Acquire) {
                 // Takes and runs one pending job of the pool, if there is one;
                 // if not, hands the core to any other runnable thread (a no-op
-                // on an idle core, but on a busy machine a spinner that kept
-                // its core would slow the thread doing the work).
-                if rayon::yield_now() != Some(rayon::Yield::Executed) {
+                // on an idle core), and after a long gap without work stops.
+                if rayon::yield_now() == Some(rayon::Yield::Executed) {
+                    last_work = Instant::now();
+                } else if last_work.elapsed() > idle_limit {
+                    return;
+                } else {
                     std::thread::yield_now();
                 }
             }
         });
-        // Until every other worker spins: the parallel phases of `f` then
-        // start with all of them awake.
-        while started.load(Ordering::Acquire) < others {
+        // Until every other worker spins, or the wait says they cannot get
+        // a core: the parallel phases of `f` then start with them awake.
+        let t0 = Instant::now();
+        while started.load(Ordering::Acquire) < others && t0.elapsed() < idle_limit {
             std::hint::spin_loop();
         }
         // Stopped on the way out, also when `f` panics: the scope waits for
@@ -432,32 +518,68 @@ mod tests {
         assert!(panicked);
     }
 
+    /// The chooser follows the faster pool and tries the other one every
+    /// EXPLORE_EVERY calls; when the machine's load changes, it switches.
+    #[test]
+    fn thread_chooser_takes_the_faster_pool_and_retries_the_other() {
+        let mut c = ThreadChooser::default();
+        let time = |all: bool, loaded: bool| if all == loaded { 2.0 } else { 1.0 };
+        let mut on_all = Vec::new();
+        for k in 0..400u64 {
+            let loaded = k >= 200; // all threads faster, then one thread faster
+            on_all.push(c.use_all());
+            c.record(time(c.use_all(), loaded));
+        }
+        let quiet_all = on_all[..200].iter().filter(|&&a| a).count();
+        let loaded_all = on_all[210..].iter().filter(|&&a| a).count();
+        assert!(
+            quiet_all >= 200 - 200 / ThreadChooser::EXPLORE_EVERY as usize - 2,
+            "{quiet_all} of 200 on all threads"
+        );
+        assert!(loaded_all <= 190 / ThreadChooser::EXPLORE_EVERY as usize + 1, "{loaded_all} of 190 on all threads");
+        // A call much slower than its choice's average tries the other at once.
+        let switched = on_all[200..].iter().position(|&a| !a).unwrap();
+        assert!(switched <= 3, "switched after {switched} calls");
+    }
+
     /// Entering the pool again and again, as `advance` does every few steps:
     /// the other workers come to spin every time (the spinners were once jobs
     /// on the entering worker's own queue, which rayon need not wake anyone
-    /// for; a bench run hung with its other worker asleep). Two and three
-    /// threads, tens of thousands of entries, some after a pause long enough
-    /// for idle workers to fall asleep; run on a thread of its own, so that
-    /// a hang fails.
+    /// for; a bench run hung with its other worker asleep), and leave when
+    /// work stops coming. Two and three threads, thousands of entries, some
+    /// after a pause long enough for idle workers to fall asleep, some whose
+    /// work pauses longer than the spinners' idle limit. Run on a thread of
+    /// its own: the test fails on a hang, which it tells from a slow machine
+    /// by progress (no entry completed for 60 s), not by a total time.
     #[test]
     fn spinning_workers_start_on_every_entry() {
         let (tx, rx) = std::sync::mpsc::channel();
         std::thread::spawn(move || {
-            let mut entries = 0u64;
             for threads in [2, 3] {
                 let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-                for k in 0..20_000u64 {
-                    let sum: u64 = pool.install(|| with_workers_awake(|| (0..1000u64).into_par_iter().sum()));
-                    assert_eq!(sum, 999 * 1000 / 2);
+                for k in 0..4_000u64 {
+                    let sum: u64 = pool.install(|| {
+                        with_workers_awake(|| {
+                            let a: u64 = (0..1000u64).into_par_iter().sum();
+                            if k % 500 == 7 {
+                                // A serial stretch past the idle limit: the spinners sleep, then the next phase wakes them.
+                                std::thread::sleep(std::time::Duration::from_secs_f64(5.0 * SPIN_IDLE_LIMIT_S));
+                            }
+                            a + (0..1000u64).into_par_iter().sum::<u64>()
+                        })
+                    });
+                    assert_eq!(sum, 999 * 1000);
                     if k % 1000 == 0 {
                         std::thread::sleep(std::time::Duration::from_millis(5));
                     }
-                    entries += 1;
+                    tx.send(()).unwrap();
                 }
             }
-            tx.send(entries).unwrap();
         });
-        let entries = rx.recv_timeout(std::time::Duration::from_secs(120)).expect("no hang");
-        assert_eq!(entries, 40_000);
+        let mut entries = 0u64;
+        while entries < 8_000 {
+            rx.recv_timeout(std::time::Duration::from_secs(60)).expect("no entry for 60 s: a hang");
+            entries += 1;
+        }
     }
 }
