@@ -279,7 +279,7 @@ fn print_check(scene: &LoadedScenario) {
     }
     println!(
         "gas step                           {:.4e} s ({} particle steps)",
-        dt * s.time.substeps_per_gas_step as f64,
+        s.time.gas_step_s(),
         s.time.substeps_per_gas_step
     );
     if s.physics.gas != GasModel::None {

@@ -374,7 +374,7 @@ impl Profiles {
             interval_s: o.sample_interval_s,
             model: s.physics.gas,
             acc: ProfileSums::zeroed(bins),
-            gas_step_s: s.time.particle_step_s * s.time.substeps_per_gas_step as f64,
+            gas_step_s: s.time.gas_step_s(),
             area_m2: s.domain.width_m * s.grains.diameter_m,
             stress_at_close: (0, vec![0.0; bins], vec![0.0; bins], vec![0.0; bins]),
         }

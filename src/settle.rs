@@ -232,7 +232,7 @@ pub fn settle_grains(
     let settle = settling_scene(scene)?;
     let (poured, pour_top_m) = pour(&settle)?;
     let mut sim = Simulation::new(&settle, &poured, threads)?;
-    let gas_step_s = settle.scenario.time.particle_step_s * settle.scenario.time.substeps_per_gas_step as f64;
+    let gas_step_s = settle.scenario.time.gas_step_s();
     let (mut peak, mut held_since): (f64, Option<f64>) = (0.0, None);
     let mut longest_held = 0.0f64;
     let mut next_report = 0.1;

@@ -308,7 +308,7 @@ pub fn gas_params(scene: &LoadedScenario) -> GasParams {
         y0_m: crate::scenario::roughness_length(s),
         magnus: s.physics.magnus,
         fluid_torque: s.physics.fluid_torque,
-        dt_s: s.time.particle_step_s * s.time.substeps_per_gas_step as f64,
+        dt_s: s.time.gas_step_s(),
         depth_m: s.grains.diameter_m,
         grain_diameter_m: s.grains.diameter_m,
         solver: s.gas.solver,

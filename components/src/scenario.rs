@@ -163,6 +163,14 @@ pub struct TimeParams {
     pub allow_above_tsuji_limit: bool,
 }
 
+impl TimeParams {
+    /// The gas step dt_f = substeps x dt_p [s]: the one definition every
+    /// part of saltecs reads.
+    pub fn gas_step_s(&self) -> f64 {
+        self.particle_step_s * self.substeps_per_gas_step as f64
+    }
+}
+
 fn default_substeps() -> u32 {
     10
 }
@@ -462,7 +470,8 @@ impl Output {
     }
 }
 
-fn default_probe_heights() -> Vec<f64> {
+/// The default probe heights above the bed [m]: 4, 20 and 80 mm, the paper's.
+pub fn default_probe_heights() -> Vec<f64> {
     vec![0.004, 0.02, 0.08]
 }
 fn default_probe_band() -> f64 {

@@ -10,6 +10,8 @@ use std::path::Path;
 
 use super::fit::kolmogorov_sf;
 use super::{Table, read_table};
+use crate::probes::{IMPACT, LIFT_OFF, probe_label};
+use saltecs_components::scenario::default_probe_heights;
 
 /// The two-sample KS distance `D = sup |F_a - F_b|` and its asymptotic p-value
 /// (Kolmogorov distribution at `(sqrt(ne) + 0.12 + 0.11 / sqrt(ne)) D`,
@@ -101,10 +103,10 @@ fn select(t: &Table, start: f64, end: f64, filters: &[(&str, &str)]) -> Vec<usiz
 fn samples(r: &Run, quantity: &str, source: &str) -> Vec<f64> {
     if let Some(method) = source.strip_prefix("events/") {
         let (kind, col) = match quantity {
-            "impact_speed" => ("impact", "speed_m_s"),
-            "lift_off_speed" => ("lift_off", "speed_m_s"),
-            "impact_angle" => ("impact", "angle_deg"),
-            _ => ("lift_off", "angle_deg"),
+            "impact_speed" => (IMPACT, "speed_m_s"),
+            "lift_off_speed" => (LIFT_OFF, "speed_m_s"),
+            "impact_angle" => (IMPACT, "angle_deg"),
+            _ => (LIFT_OFF, "angle_deg"),
         };
         let rows = select(&r.events, r.start_s, r.end_s, &[("method", method), ("kind", kind)]);
         return r.events.gather(col, &rows);
@@ -126,7 +128,7 @@ fn samples(r: &Run, quantity: &str, source: &str) -> Vec<f64> {
 /// Compares every distribution of `out` with `reference`.
 pub fn compare(out: &Path, window: Window, reference: &Path, ref_window: Window) -> Result<Vec<Comparison>, String> {
     let (a, b) = (load(out, window)?, load(reference, ref_window)?);
-    let mut probes: Vec<String> = ["z_4mm", "z_20mm", "z_80mm"].iter().map(|s| s.to_string()).collect();
+    let mut probes: Vec<String> = default_probe_heights().into_iter().map(probe_label).collect();
     if let Some(c) = a.probes.cat("probe") {
         for v in &c.values {
             if !probes.contains(v) {

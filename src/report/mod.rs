@@ -28,6 +28,7 @@ use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::properties::WriterProperties;
 
+use crate::probes::{IMPACT, LIFT_OFF};
 use fit::{Histogram, Model};
 use plot::{CurveSeries, HistSeries, Panel};
 
@@ -433,7 +434,7 @@ struct Probe {
 }
 
 fn probe_name(z_m: f64) -> String {
-    format!("z_{}mm", (z_m * 1e6).round() / 1e3)
+    crate::probes::probe_label(z_m)
 }
 
 /// Collects the probes found in the table (grouped by the `probe` column) and
@@ -632,15 +633,15 @@ pub fn run_report_with(out: &Path, opts: &ReportOptions) -> Result<ReportSummary
     ];
     let mut event_rows_by: BTreeMap<(String, String), Vec<usize>> = BTreeMap::new();
     for m in &methods {
-        let imp = select(m, "impact");
-        let lift = select(m, "lift_off");
+        let imp = select(m, IMPACT);
+        let lift = select(m, LIFT_OFF);
         event_counts.push((m.clone(), imp.len(), lift.len()));
-        event_rows_by.insert((m.clone(), "impact".into()), imp);
-        event_rows_by.insert((m.clone(), "lift_off".into()), lift);
+        event_rows_by.insert((m.clone(), IMPACT.into()), imp);
+        event_rows_by.insert((m.clone(), LIFT_OFF.into()), lift);
     }
     for eq in &event_quantities {
         let EventQuantity { quantity, figure_no, heading, figure, kind, units, x_label, density_units } = *eq;
-        let ev_kind = if quantity.starts_with("impact") { "impact" } else { "lift_off" };
+        let ev_kind = if quantity.starts_with(IMPACT) { IMPACT } else { LIFT_OFF };
         let col = if quantity.ends_with("speed") { speed } else { angle };
         let mut by_method: Vec<(String, SampleFit)> = Vec::new();
         let mut table_rows: Vec<String> = Vec::new();
