@@ -1,6 +1,7 @@
 //! A run: the World (grains as entities, resources), its schedules and its
-//! thread pool. The data flow of one gas step is
-//! `Substep` x substeps_per_gas_step, then `Outer` (gas, write-back, probes, output).
+//! thread pools. The data flow of one gas step is `GasStep` (the gas solve
+//! and the coupling it freezes for the step), then `Substep` x
+//! substeps_per_gas_step, then `Outer` (write-back, measure, probes, output).
 
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::ScheduleLabel;

@@ -1,7 +1,9 @@
 //! System sets and the two schedules of a run.
 //!
-//! `Substep` (one particle step) is run `substeps_per_gas_step` times per
-//! `Outer` step (one gas step). A feature adds its systems into these sets and
+//! One gas step: `GasStep` (the gas solve and the coupling forces it
+//! freezes, absent without a gridded gas), then `Substep` (one particle
+//! step) `substeps_per_gas_step` times, then `Outer` (write-back, shared
+//! measurements, probes, output). A feature adds its systems into these sets and
 //! never orders itself against another feature's systems; a feature the scene
 //! does not use adds nothing.
 
@@ -45,8 +47,6 @@ pub enum SubstepSet {
 /// Phases of one gas step, chained in this order.
 #[derive(SystemSet, Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum OuterSet {
-    /// The gas solve (gas models add systems here).
-    Gas,
     /// Store -> ECS components, when a sample is due.
     Writeback,
     /// Measurements the probes share (the bed surface), when a sample is due.
@@ -89,9 +89,7 @@ pub fn substep_schedule() -> Schedule {
 pub fn outer_schedule() -> Schedule {
     let mut s = Schedule::new(Outer);
     s.set_executor(SingleThreadedExecutor::new());
-    s.configure_sets(
-        (OuterSet::Gas, OuterSet::Writeback, OuterSet::Measure, OuterSet::Probe, OuterSet::Output).chain(),
-    );
+    s.configure_sets((OuterSet::Writeback, OuterSet::Measure, OuterSet::Probe, OuterSet::Output).chain());
     s.add_systems((
         writeback::write_back.in_set(OuterSet::Writeback).run_if(writeback::sample_due),
         measure::measure_bed_surface.in_set(OuterSet::Measure).run_if(writeback::sample_due),
