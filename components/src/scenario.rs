@@ -274,7 +274,7 @@ pub enum TurbulenceOrigin {
 
 /// How hard the SIMPLEC solve works per gas step: the cost and mass-balance
 /// knobs of the paper's gas model. The defaults were set from measured
-/// residuals (systems/src/gas_simplec.rs): two line sweeps left a momentum
+/// residuals (systems/src/gas/simplec.rs): two line sweeps left a momentum
 /// residual ~1e-4 of its starting value at the paper's gas step (measured with
 /// the earlier sequential sweeps; the red-black ones converge at least as far
 /// at that step, and more slowly at much longer gas steps: unit test there).

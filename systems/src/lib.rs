@@ -14,17 +14,18 @@
 // more plainly than zipping five iterators.
 #![allow(clippy::needless_range_loop)]
 
-pub mod check;
-pub mod contact;
-pub mod fluid;
-pub mod gas_column;
-pub mod gas_simplec;
-pub mod integrate;
-pub mod measure;
-pub mod neighbour;
+// The layers of one gas step, each using only those before it: the
+// granular core, the gas and its coupling, the sample; the schedule wires
+// them into sets.
+pub mod dem;
+pub mod gas;
+pub mod sample;
 pub mod schedule;
-pub mod stress;
-pub mod writeback;
+
+// The modules under their short names, as the rest of saltecs and users' code name them.
+pub use dem::{check, contact, integrate, neighbour};
+pub use gas::{column as gas_column, fluid, simplec as gas_simplec};
+pub use sample::{measure, stress, writeback};
 
 pub use schedule::*;
 

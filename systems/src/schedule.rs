@@ -12,7 +12,9 @@ use bevy_ecs::schedule::{ScheduleLabel, SingleThreadedExecutor};
 
 use saltecs_components::scenario::{BottomWall, GasModel, TurbulenceOrigin};
 
-use crate::{contact, fluid, gas_column, gas_simplec, integrate, measure, neighbour, stress, writeback};
+use crate::dem::{contact, integrate, neighbour};
+use crate::gas::{column as gas_column, fluid, simplec as gas_simplec};
+use crate::sample::{measure, stress, writeback};
 
 /// Label of the particle-step schedule.
 #[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]

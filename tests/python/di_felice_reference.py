@@ -1,4 +1,4 @@
-"""Reference drag values for `systems/src/fluid.rs` (test `drag_matches_di_felice_1994`).
+"""Reference drag values for `systems/src/gas/fluid.rs` (test `drag_matches_di_felice_1994`).
 
 Written from the paper's Eqs. (7)-(9) (Kang & Liu 2009, after Di Felice 1994),
 not from the Rust code: the force on a grain in a slip w = u_f - u_p is

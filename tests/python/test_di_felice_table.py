@@ -1,4 +1,4 @@
-"""The Di Felice table in systems/src/fluid.rs is what di_felice_reference.py prints.
+"""The Di Felice table in systems/src/gas/fluid.rs is what di_felice_reference.py prints.
 
 The Rust test compares `drag_beta` with that table; this keeps the table from
 drifting away from the script that says where its numbers come from.
@@ -17,7 +17,7 @@ def test_the_rust_table_is_the_scripts_output():
     ).stdout.splitlines()
     rows = [line for line in printed if line.startswith("(")]
     assert len(rows) == 30
-    rust = (HERE.parents[1] / "systems" / "src" / "fluid.rs").read_text()
+    rust = (HERE.parents[1] / "systems" / "src" / "gas" / "fluid.rs").read_text()
     table = rust[rust.index("const DI_FELICE") :]
     table = table[: table.index("];")]
     in_rust = [line.strip() for line in table.splitlines() if line.strip().startswith("(")]

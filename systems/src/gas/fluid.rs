@@ -20,7 +20,7 @@ use glam::DVec2;
 use rayon::prelude::*;
 use saltecs_components::*;
 
-use crate::integrate::GRAIN_CHUNK;
+use crate::dem::integrate::GRAIN_CHUNK;
 
 /// Di Felice exponent `chi = 3.7 - 0.65 exp(-(1.5 - log10 Re)^2 / 2)` (physics-notes item 4).
 #[inline]

@@ -5,7 +5,7 @@ use bevy_ecs::prelude::*;
 use rayon::prelude::*;
 use saltecs_components::*;
 
-use crate::check::{self, Health};
+use crate::dem::check::{self, Health};
 
 /// Grains per rayon task: large enough that the split costs little.
 pub const GRAIN_CHUNK: usize = 512;

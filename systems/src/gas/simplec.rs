@@ -423,7 +423,7 @@ fn block_correction(c: &Coefs, sums: &RowSums, x: &[f64], q: &mut [f64], r: &mut
     apply_operator(c, x, q, nx, ny);
     r.clear();
     r.extend((0..ny).map(|j| sum_pairs(&c.b[j * nx..(j + 1) * nx], &q[j * nx..(j + 1) * nx], |b, q| b - q)));
-    crate::gas_column::solve_tridiagonal(&sums.a, &sums.b, &sums.c, r);
+    crate::gas::column::solve_tridiagonal(&sums.a, &sums.b, &sums.c, r);
 }
 
 /// Alternating line relaxation, red-black: each sweep corrects the row means
@@ -817,7 +817,7 @@ pub fn wall_row(g: &GasParams, y_s: f64, dy: f64, ny: usize) -> (usize, f64) {
     match g.turbulence_origin {
         TurbulenceOrigin::Wall => (0, 0.5 * dy),
         TurbulenceOrigin::BedSurface => {
-            let j = crate::gas_column::bed_face(y_s, dy, ny);
+            let j = crate::gas::column::bed_face(y_s, dy, ny);
             (j, (j as f64 + 0.5) * dy - y_s + g.y0_m)
         }
     }

@@ -28,8 +28,8 @@ use saltecs_components::*;
 /// resolved flux `-rho alpha u v` of the horizontal variations, and the top stress.
 pub fn fluid_face_stress(g: &GasParams, f: &GasField) -> Vec<f64> {
     match g.model {
-        GasModel::Column => crate::gas_column::face_stress(g, f),
-        GasModel::SimplecKEpsilon => crate::gas_simplec::face_stress(g, f),
+        GasModel::Column => crate::gas::column::face_stress(g, f),
+        GasModel::SimplecKEpsilon => crate::gas::simplec::face_stress(g, f),
         GasModel::None | GasModel::LogProfile => Vec::new(),
     }
 }

@@ -24,7 +24,7 @@ use glam::DVec2;
 use rayon::prelude::*;
 use saltecs_components::*;
 
-use crate::integrate::GRAIN_CHUNK;
+use crate::dem::integrate::GRAIN_CHUNK;
 
 /// Pairs per pass of the pair kernel (its scratch arrays' length).
 pub const PAIR_CHUNK: usize = 512;
@@ -628,7 +628,7 @@ mod tests {
         assert!((ov - 5e-6).abs() < 1e-12);
         assert!(s.force[0].y > 0.0 && s.force[0].x < 0.0, "{:?}", s.force[0]);
         // A rough wall: the hold that runs after the wall contacts fixes it.
-        assert_eq!(crate::integrate::hold_on_rough_wall_kernel(&mut s), 1);
+        assert_eq!(crate::dem::integrate::hold_on_rough_wall_kernel(&mut s), 1);
         assert!(s.is_fixed(0) && s.vel[0] == DVec2::ZERO);
     }
 
@@ -671,7 +671,7 @@ mod tests {
         let omega: Vec<f64> = (0..n).map(|_| 200.0 * rnd()).collect();
         let mut store = GrainStore { vel, omega, ..crate::test_store(&pos, r) };
         let mut pairs = PairList::default();
-        crate::neighbour::rebuild(&mut store, &mut pairs, &p);
+        crate::dem::neighbour::rebuild(&mut store, &mut pairs, &p);
         let (contacts, _) = pair_kernel(&mut store, &mut pairs, &p);
         sum_pair_forces_kernel(&mut store, &pairs);
 
