@@ -15,6 +15,21 @@ use parquet::basic::{Compression, ZstdLevel};
 use parquet::file::metadata::KeyValue;
 use parquet::file::properties::WriterProperties;
 
+/// Writes `bytes` to `path` so that a reader (or a run killed half-way)
+/// sees the old file or the new one, never a part: a temporary name in the
+/// same folder, flushed to disk, then renamed over `path`.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), String> {
+    use std::io::Write as _;
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let err = |e: std::io::Error| format!("cannot write `{}`: {e}", path.display());
+    let mut f = fs::File::create(&tmp).map_err(err)?;
+    f.write_all(bytes).map_err(err)?;
+    f.sync_all().map_err(err)?;
+    fs::rename(&tmp, path).map_err(err)
+}
+
 /// Creates the run folder. An existing, non-empty folder is refused unless
 /// `force` is set (then it is emptied first): nothing is overwritten silently.
 pub fn create_run_dir(dir: &Path, force: bool) -> Result<(), String> {
@@ -125,4 +140,22 @@ fn test_pause_on() -> bool {
 fn test_pause(stage: &str, path: &Path) {
     eprintln!("test pause: {stage} {}", path.display());
     let _ = std::io::stdin().read_line(&mut String::new());
+}
+
+#[cfg(test)]
+mod atomic_tests {
+    use super::*;
+
+    #[test]
+    fn write_atomic_replaces_the_file_and_leaves_no_temporary() {
+        let dir = std::env::temp_dir().join(format!("saltecs-atomic-{}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("run.json");
+        write_atomic(&path, b"{\"a\": 1}").unwrap();
+        write_atomic(&path, b"{\"a\": 2}").unwrap();
+        assert_eq!(fs::read_to_string(&path).unwrap(), "{\"a\": 2}");
+        let names: Vec<_> = fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("run.json")], "a temporary was left: {names:?}");
+        fs::remove_dir_all(&dir).unwrap();
+    }
 }

@@ -98,7 +98,7 @@ pub fn run_scene_with(
     let out = opts.out.clone().unwrap_or_else(|| PathBuf::from(&s.output.folder));
     let grains = crate::init::initial_state(s, &scene.base_dir)?;
     create_run_dir(&out, opts.force)?;
-    std::fs::write(out.join("scenario.ron"), &scene.text).map_err(|e| format!("cannot write scenario.ron: {e}"))?;
+    crate::output::write_atomic(&out.join("scenario.ron"), scene.text.as_bytes())?;
     let meta = RunMetadata { scenario_ron: scene.text.clone(), seed: s.grains.seed };
 
     let mut sim = Simulation::new(scene, &grains, opts.threads)?;
@@ -182,7 +182,7 @@ pub fn run_scene_with(
         output_folder: out.display().to_string(),
     };
     let json = serde_json::to_string_pretty(&summary).expect("summary serialises");
-    std::fs::write(out.join("run.json"), json).map_err(|e| format!("cannot write run.json: {e}"))?;
+    crate::output::write_atomic(&out.join("run.json"), json.as_bytes())?;
     match error {
         Some(e) => Err(e),
         None => Ok(summary),

@@ -375,9 +375,9 @@ pub fn run_sweep(opts: &SweepOptions) -> Result<SweepSummary, String> {
         results,
     };
     let json = serde_json::to_string_pretty(&summary).map_err(|e| e.to_string())?;
-    fs::write(opts.out.join("sweep.json"), json).map_err(|e| format!("cannot write sweep.json: {e}"))?;
+    crate::output::write_atomic(&opts.out.join("sweep.json"), json.as_bytes())?;
     write_parquet(&opts.out.join("sweep.parquet"), &summary)?;
-    fs::write(opts.out.join("summary.md"), markdown(&summary)).map_err(|e| format!("cannot write summary.md: {e}"))?;
+    crate::output::write_atomic(&opts.out.join("summary.md"), markdown(&summary).as_bytes())?;
     Ok(summary)
 }
 
