@@ -440,6 +440,9 @@ pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
         return Err(invalid("name", format!("{:?}", s.name), "must be a non-empty name without `/`"));
     }
     validate_domain_and_grains(s)?;
+    // Both laws cap the tangential force at mu |f_n|.
+    let mu = s.contact.friction_coefficient;
+    check(mu >= 0.0 && mu <= 10.0, "contact.friction_coefficient", mu, "must be in [0, 10]")?;
     let contact = match s.contact.law {
         ContactLawKind::Linear => validate_linear_contact(s)?,
         ContactLawKind::HertzMindlin => validate_hertz_contact(s)?,
@@ -557,12 +560,6 @@ fn validate_linear_contact(s: &Scenario) -> Result<Derived, ScenarioError> {
         c.stiffness_n_m,
         "must be in (0, 1e9] N/m",
     )?;
-    check(
-        c.friction_coefficient >= 0.0 && c.friction_coefficient <= 10.0,
-        "contact.friction_coefficient",
-        c.friction_coefficient,
-        "must be in [0, 10]",
-    )?;
     let mass = GrainProps::sphere_mass_kg(g.density_kg_m3, g.diameter_m);
     let k = c.stiffness_n_m;
     // Above critical damping 2 sqrt(m_eff k) a contact no longer rebounds and
@@ -654,12 +651,6 @@ fn validate_hertz_contact(s: &Scenario) -> Result<Derived, ScenarioError> {
     let e = need("contact.restitution", c.restitution)?;
     check(young >= 1e4 && young <= 1e12, "contact.youngs_modulus_pa", young, "must be in [1e4, 1e12] Pa")?;
     check(nu > -1.0 && nu < 0.5, "contact.poisson_ratio", nu, "must be in (-1, 0.5)")?;
-    check(
-        c.friction_coefficient >= 0.0 && c.friction_coefficient <= 10.0,
-        "contact.friction_coefficient",
-        c.friction_coefficient,
-        "must be in [0, 10]",
-    )?;
     check(e > 0.0 && e <= 1.0, "contact.restitution", e, "must be in (0, 1]")?;
     let alpha = sys::contact::tsuji_alpha(e).ok_or_else(|| {
         invalid("contact.restitution", e, "is below what Tsuji's dashpot reaches (alpha <= 10): the grains would stick")

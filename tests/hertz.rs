@@ -151,12 +151,7 @@ fn oblique_slow_impact_sticks_and_spins_the_grain() {
     let mut sim = sim(hertz_scene(e, dt), &[grain(0, 0.005, R + vn * dt * 5.0, vt, -vn)], 1);
     run_through_contact(&mut sim, 1_000_000);
     let g = sim.snapshot()[0];
-    assert!(g.omega < 0.0, "grain spins forward-rolling (clockwise): omega = {}", g.omega);
-    let slip = g.vel.x + g.omega * R;
-    assert!(slip.abs() < 0.3 * vt, "contact-point slip {slip} m/s after a sticking impact");
-    let dvt = vt - g.vel.x;
-    assert!(dvt > 0.0 && dvt < 0.5 * vt, "tangential speed lost {dvt} m/s");
-    assert!((-g.omega * R / (2.5 * dvt) - 1.0).abs() < 1e-9, "angular impulse is r times the tangential impulse");
+    assert_stuck_and_spun(&g, vt);
 }
 
 #[test]
@@ -171,25 +166,5 @@ fn sliding_grain_ends_rolling_at_five_sevenths_after_decelerating_at_mu_g() {
     s.domain.width_m = 0.2;
     let static_overlap = (mass() * g_acc / (normal_pa() * R.sqrt())).powf(2.0 / 3.0);
     let mut sim = sim(s, &[grain(0, 0.01, R - static_overlap, u0, 0.0)], 1);
-    let slide_time = 2.0 / 7.0 * u0 / (MU * g_acc);
-    let steps = (1.5 * slide_time / (10.0 * dt)) as usize;
-    let mut samples = Vec::new();
-    for _ in 0..steps {
-        sim.step();
-        let st = sim.snapshot()[0];
-        samples.push((sim.time_s(), st.vel.x, st.omega));
-    }
-    let pts: Vec<(f64, f64)> =
-        samples.iter().filter(|s| s.0 > 0.1 * slide_time && s.0 < 0.9 * slide_time).map(|s| (s.0, s.1)).collect();
-    let n = pts.len() as f64;
-    let (mt, mu_) = (pts.iter().map(|p| p.0).sum::<f64>() / n, pts.iter().map(|p| p.1).sum::<f64>() / n);
-    let slope =
-        pts.iter().map(|p| (p.0 - mt) * (p.1 - mu_)).sum::<f64>() / pts.iter().map(|p| (p.0 - mt).powi(2)).sum::<f64>();
-    assert!((-slope / (MU * g_acc) - 1.0).abs() < 0.01, "deceleration {} vs mu g = {}", -slope, MU * g_acc);
-    let tail: Vec<_> = samples.iter().filter(|s| s.0 > 1.2 * slide_time).collect();
-    let u_end = tail.iter().map(|s| s.1).sum::<f64>() / tail.len() as f64;
-    assert!((u_end / (5.0 / 7.0 * u0) - 1.0).abs() < 0.005, "final speed {u_end}, 5/7 u0 = {}", 5.0 / 7.0 * u0);
-    for s in &tail {
-        assert!((s.1 + s.2 * R).abs() < 1e-3 * u0, "still slipping at t = {}: u = {}, omega r = {}", s.0, s.1, s.2 * R);
-    }
+    assert_slides_then_rolls(&mut sim, u0, g_acc, 10.0 * dt);
 }

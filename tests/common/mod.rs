@@ -481,3 +481,46 @@ pub fn check_momentum_budget(model: &str, tolerance: f64) {
         assert!(miss.abs() < tolerance, "{model} {origin}: mismatch {miss:.3e} ({b:?})");
     }
 }
+
+/// Steps a grain sliding on the wall without spin (started at `u0` [m/s]) for
+/// 1.5 times its sliding time `2/7 u0 / (mu g)`, one sample per gas step of
+/// `gas_step_s` [s], and checks what a sphere (I = m d^2 / 10) does: it
+/// decelerates at mu g (least-squares slope over the middle 80% of the
+/// slide, within 1%), then rolls at 5/7 u0 (the last 20%, within 0.5%) with
+/// no slip (|u + omega r| < 1e-3 u0).
+pub fn assert_slides_then_rolls(sim: &mut Simulation, u0: f64, g_acc: f64, gas_step_s: f64) {
+    let slide_time = 2.0 / 7.0 * u0 / (MU * g_acc);
+    let steps = ((1.5 * slide_time) / gas_step_s) as usize;
+    let mut samples = Vec::new();
+    for _ in 0..steps {
+        sim.step();
+        let st = sim.snapshot()[0];
+        samples.push((sim.time_s(), st.vel.x, st.omega));
+    }
+    let pts: Vec<(f64, f64)> =
+        samples.iter().filter(|s| s.0 > 0.1 * slide_time && s.0 < 0.9 * slide_time).map(|s| (s.0, s.1)).collect();
+    let n = pts.len() as f64;
+    let (mt, mu_) = (pts.iter().map(|p| p.0).sum::<f64>() / n, pts.iter().map(|p| p.1).sum::<f64>() / n);
+    let slope =
+        pts.iter().map(|p| (p.0 - mt) * (p.1 - mu_)).sum::<f64>() / pts.iter().map(|p| (p.0 - mt).powi(2)).sum::<f64>();
+    assert!((-slope / (MU * g_acc) - 1.0).abs() < 0.01, "deceleration {} vs mu g = {}", -slope, MU * g_acc);
+    let tail: Vec<_> = samples.iter().filter(|s| s.0 > 1.2 * slide_time).collect();
+    let u_end = tail.iter().map(|s| s.1).sum::<f64>() / tail.len() as f64;
+    assert!((u_end / (5.0 / 7.0 * u0) - 1.0).abs() < 0.005, "final speed {u_end}, 5/7 u0 = {}", 5.0 / 7.0 * u0);
+    for s in &tail {
+        assert!((s.1 + s.2 * R).abs() < 1e-3 * u0, "still slipping at t = {}: u = {}, omega r = {}", s.0, s.1, s.2 * R);
+    }
+}
+
+/// After a slow oblique impact at tangential speed `vt` [m/s] whose contact
+/// point sticks: the grain spins forward-rolling, leaves with a contact-point
+/// slip under 30% of `vt`, has lost less than half of `vt`, and its angular
+/// impulse is r times its tangential one (`d omega = 2.5 dv_t / r`).
+pub fn assert_stuck_and_spun(g: &GrainState, vt: f64) {
+    assert!(g.omega < 0.0, "grain spins forward-rolling (clockwise): omega = {}", g.omega);
+    let slip = g.vel.x + g.omega * R;
+    assert!(slip.abs() < 0.3 * vt, "contact-point slip {slip} m/s after a sticking impact");
+    let dvt = vt - g.vel.x;
+    assert!(dvt > 0.0 && dvt < 0.5 * vt, "tangential speed lost {dvt} m/s");
+    assert!((-g.omega * R / (2.5 * dvt) - 1.0).abs() < 1e-9, "angular impulse is r times the tangential impulse");
+}

@@ -66,15 +66,24 @@ pub fn contact_law(p: &DemParams, delta: f64, vn: f64, vt: f64, shear: f64) -> C
     let fn_n = p.k_n_m * delta + p.eta_n_s_m * vn;
     let shear = shear + vt * p.dt_s;
     let trial = -p.k_n_m * shear - p.eta_t_n_s_m * vt;
-    let limit = p.mu * fn_n.abs();
-    // Both outcomes computed and one selected: whether a contact slides is
-    // hard to predict in a sheared bed, and a select costs less than a miss.
     // The capped shear multiplies by 1/k (hoisted out of the pair loop): the
     // division, now done for every contact, was a third of the law's time.
+    let (ft_n, shear_m) = coulomb_cap(trial, p.mu * fn_n.abs(), shear, p.eta_t_n_s_m * vt, 1.0 / p.k_n_m);
+    ContactForce { fn_n, ft_n, shear_m }
+}
+
+/// Coulomb's cap on a tangential trial force `trial` [N] at `limit` =
+/// mu |f_n| [N]: the force, and the stored displacement [m] (`shear`, or,
+/// when the contact slides, brought back onto the limit: `-k xi - eta_t vt
+/// = ft`, with `eta_t_vt` = eta_t vt [N] and `inv_k` = 1/k [m/N]). Both
+/// outcomes computed and one selected: whether a contact slides is hard to
+/// predict in a sheared bed, and a select costs less than a miss.
+#[inline(always)]
+fn coulomb_cap(trial: f64, limit: f64, shear: f64, eta_t_vt: f64, inv_k: f64) -> (f64, f64) {
     let capped = limit.copysign(trial);
-    let capped_shear = -(capped + p.eta_t_n_s_m * vt) * (1.0 / p.k_n_m);
+    let capped_shear = -(capped + eta_t_vt) * inv_k;
     let slides = trial.abs() > limit;
-    ContactForce { fn_n, ft_n: if slides { capped } else { trial }, shear_m: if slides { capped_shear } else { shear } }
+    (if slides { capped } else { trial }, if slides { capped_shear } else { shear })
 }
 
 /// A contact law, as the kernels see it. Both laws here keep one scalar of
@@ -184,11 +193,8 @@ pub fn hertz_mindlin_law(
     let fn_n = kn * delta + eta_n * vn;
     let shear = shear + vt * p.dt_s;
     let trial = -kt * shear - eta_t * vt;
-    let limit = p.mu * fn_n.abs();
-    let capped = limit.copysign(trial);
-    let capped_shear = -(capped + eta_t * vt) / kt;
-    let slides = trial.abs() > limit;
-    ContactForce { fn_n, ft_n: if slides { capped } else { trial }, shear_m: if slides { capped_shear } else { shear } }
+    let (ft_n, shear_m) = coulomb_cap(trial, p.mu * fn_n.abs(), shear, eta_t * vt, 1.0 / kt);
+    ContactForce { fn_n, ft_n, shear_m }
 }
 
 /// Restitution of a Hertz contact with Tsuji's dashpot of coefficient
