@@ -2,10 +2,16 @@
 out/, not committed): one row per run in runs.csv and summary.md, the figures
 as PNG. Run by results/winds/make.sh after the runs and their reports.
 
-Every statistic is over the run's statistics window: from its steady state
-(run.json `steady_state_s`) to its end. A run whose transport died, or that
-never moved, has its window's flux reported as measured (zero or nearly so),
-and its transport state beside it.
+Every statistic is over the second half of the run (the column spins down
+for seconds, and the steady-state detector, run.json `steady_state_s`,
+fires early on a plateau of that drift or late on a fluctuation of a
+few-grain flux; it is reported beside). A run whose transport died, or that never moved,
+has its window's flux reported as measured (zero or nearly so), and its
+transport state beside it. Where one setting (u*, seed, launched grains)
+was run for several durations, runs.md lists each and the laws table and
+the figures use the longest.
+
+    make.py OUT_ROOT DEST
 """
 import json
 import math
@@ -62,10 +68,8 @@ def one_run(run: Path) -> dict:
     seed = int(scene_value(run, "seed"))
     launched = int(scene_value(run, "launched_count"))
     width = scene_value(run, "width_m")
-    start = info.get("statistics_start_s") or info.get("steady_state_s")
     end = info["simulated_s"]
-    if start is None or start >= end:
-        start = end / 2
+    start = end / 2
     ts = table(run, "timeseries")
     ts = ts[ts.time_s >= start]
     half = start + (end - start) / 2
@@ -160,8 +164,16 @@ def one_run(run: Path) -> dict:
 def main(root: Path, dest: Path) -> None:
     runs = sorted(p for p in root.iterdir() if (p / "run.json").is_file())
     rows = [one_run(r) for r in runs]
+    # The longest run of each setting stands for it in the laws and figures.
+    longest = {}
+    for r in rows:
+        key = (round(r["u_star_m_s"], 6), r["seed"], r["launched"])
+        if key not in longest or r["window_end_s"] > longest[key]["window_end_s"]:
+            longest[key] = r
+    for r in rows:
+        r["longest"] = longest[(round(r["u_star_m_s"], 6), r["seed"], r["launched"])] is r
     df = pd.DataFrame([{k: v for k, v in r.items() if not k.startswith("_")} for r in rows])
-    df = df.sort_values(["launched", "u_star_m_s", "seed"], ascending=[False, True, True])
+    df = df.sort_values(["launched", "u_star_m_s", "seed", "window_end_s"], ascending=[False, True, True, True])
     dest.mkdir(parents=True, exist_ok=True)
     df.to_csv(dest / "runs.csv", index=False, float_format="%.5g")
     cols = ["u_star_m_s", "seed", "launched", "transport", "steady_state_s", "window_start_s", "window_end_s",
@@ -173,8 +185,8 @@ def main(root: Path, dest: Path) -> None:
         for _, r in df.iterrows():
             f.write("| " + " | ".join(f"{r[c]:.4g}" if isinstance(r[c], float) else str(r[c]) for c in cols) + " |\n")
     # The figures leave out u* = 3.5 m/s (its bed blown away; README).
-    saltating = [r for r in rows if r["launched"] > 0 and r["u_star_m_s"] < 2]
-    laws_table(df[df.launched > 0], dest)
+    saltating = [r for r in rows if r["launched"] > 0 and r["u_star_m_s"] < 2 and r["longest"]]
+    laws_table(df[(df.launched > 0) & df.longest], dest)
     figures(saltating, dest)
 
 

@@ -18,6 +18,10 @@ runs=(
   "fluid_u0.40 0.40 1 0 1.5" "fluid_u0.60 0.60 1 0 1.5" "fluid_u1.00 1.00 1 0 1.5"
   "fluid_u1.50 1.50 1 0 1.5" "fluid_u2.50 2.50 1 0 1.5"
   "u0.60_5s 0.60 1 30 5" "u1.00_5s 1.00 1 30 5"
+  # Continued to 6 s (bit-for-bit the same as the shorter runs over their
+  # first seconds): the settings whose 2.5 s runs had not settled.
+  "u0.25_6s 0.25 1 30 6" "u0.30_6s 0.30 1 30 6" "u0.40_6s 0.40 1 30 6" "u0.40_s2_6s 0.40 2 30 6"
+  "u0.50_6s 0.50 1 30 6" "u0.80_6s 0.80 1 30 6" "u1.00_s2_6s 1.00 2 30 6"
 )
 if [[ "${1:-}" != --tables ]]; then
   for r in "${runs[@]}"; do
@@ -29,7 +33,9 @@ if [[ "${1:-}" != --tables ]]; then
   done | { mkdir -p out/winds; xargs -P "$jobs" -I{} bash -c {}; }
   for r in "${runs[@]}"; do
     read -r label _ <<<"$r"
-    $bin report out/winds/$label > /dev/null || echo "report of $label failed"
+    # The fits over make.py's window: the second half of the run.
+    from=$(python3 -c "import json; print(json.load(open('out/winds/$label/run.json'))['simulated_s'] / 2)")
+    $bin report out/winds/$label --from "$from" > /dev/null || echo "report of $label failed"
   done
 fi
 venv=target/tmp/winds-venv
