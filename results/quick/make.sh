@@ -36,7 +36,7 @@ import pandas as pd
 from make import one_run
 root = Path("out/quick_variants")
 order = ["lattice_wall", "lattice_bedsurface", "settled_wall", "settled_bedsurface"]
-rows = [{k: v for k, v in one_run(root / n).items() if not k.startswith("_")} for n in order]
+rows = [{k: v for k, v in one_run(root / n, window="steady").items() if not k.startswith("_")} for n in order]
 df = pd.DataFrame(rows)
 df.to_csv("results/quick/runs.csv", index=False, float_format="%.5g")
 cols = ["run", "transport", "steady_state_s", "window_start_s", "Q_kg_m_s", "Q_first_half_kg_m_s", "Q_second_half_kg_m_s",

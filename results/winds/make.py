@@ -62,7 +62,10 @@ def decay_length(z: np.ndarray, q: np.ndarray) -> float:
     return -1.0 / slope if slope < 0 else float("nan")
 
 
-def one_run(run: Path) -> dict:
+def one_run(run: Path, window: str = "half") -> dict:
+    """One run's row. `window`: "half", the second half of the run (this
+    study); "steady", from the run's steady state (or its half, if none) to
+    its end (results/quick/)."""
     info = json.loads((run / "run.json").read_text())
     tau = scene_value(run, "top_shear_stress_pa")
     seed = int(scene_value(run, "seed"))
@@ -70,6 +73,9 @@ def one_run(run: Path) -> dict:
     width = scene_value(run, "width_m")
     end = info["simulated_s"]
     start = end / 2
+    if window == "steady":
+        steady = info.get("statistics_start_s") or info.get("steady_state_s")
+        start = steady if steady is not None and steady < end else end / 2
     ts = table(run, "timeseries")
     ts = ts[ts.time_s >= start]
     half = start + (end - start) / 2
