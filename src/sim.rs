@@ -195,12 +195,14 @@ impl Simulation {
     /// bad state). Once failed, it takes no more steps and returns the same failure.
     pub fn try_advance(&mut self, n: u64) -> Result<(), sys::check::NonFinite> {
         let Simulation { world, gas, substep, outer, pool, solo, substeps, .. } = self;
-        let (pool, chooser) = match solo {
-            Some((one, chooser)) => (if chooser.use_all() { &*pool } else { &*one }, Some(chooser)),
-            None => (&*pool, None),
+        // With a one-thread pool beside it, the chooser picks the pool for this call.
+        let all = solo.as_ref().is_none_or(|(_, chooser)| chooser.use_all());
+        let run_on = match solo {
+            Some((one, _)) if !all => &*one,
+            _ => &*pool,
         };
         let t0 = std::time::Instant::now();
-        let result = pool.install(|| {
+        let result = run_on.install(|| {
             let failed = |world: &World| world.resource::<sys::check::Health>().failure.clone();
             // State put into the store from outside since the last call: found before any system sees it.
             let step = world.resource::<Clock>().step;
@@ -230,15 +232,10 @@ impl Simulation {
                 Ok(())
             })
         });
-        if let Some(chooser) = chooser {
-            chooser.record(t0.elapsed().as_secs_f64() / (n.max(1) * *substeps as u64) as f64);
+        if let Some((_, chooser)) = solo {
+            chooser.record(all, t0.elapsed().as_secs_f64() / (n.max(1) * *substeps as u64) as f64);
         }
         result
-    }
-
-    /// Which pool the steps ran on last: all of the run's threads, or one.
-    pub fn running_on_all_threads(&self) -> bool {
-        self.solo.as_ref().is_none_or(|(_, c)| c.use_all())
     }
 
     /// The first non-finite value the run met, if any (the run stopped there).
@@ -404,10 +401,10 @@ impl ThreadChooser {
         if explore { !best_all } else { best_all }
     }
 
-    /// The wall time per particle step of the call just made, on the pool `use_all` chose.
-    fn record(&mut self, per_step_s: f64) {
+    /// The wall time per particle step of the call just made, on all threads (`all`) or on one.
+    fn record(&mut self, all: bool, per_step_s: f64) {
         let explored = self.explore_next;
-        let slot = if self.use_all() { &mut self.all_s } else { &mut self.one_s };
+        let slot = if all { &mut self.all_s } else { &mut self.one_s };
         // A call much slower than the average of its choice: the machine's
         // load changed, and the other choice's average is stale: tried next.
         let surprise = slot.is_some_and(|m| per_step_s > 1.3 * m);
@@ -528,8 +525,9 @@ mod tests {
         let mut on_all = Vec::new();
         for k in 0..400u64 {
             let loaded = k >= 200; // all threads faster, then one thread faster
-            on_all.push(c.use_all());
-            c.record(time(c.use_all(), loaded));
+            let all = c.use_all();
+            on_all.push(all);
+            c.record(all, time(all, loaded));
         }
         let quiet_all = on_all[..200].iter().filter(|&&a| a).count();
         let loaded_all = on_all[210..].iter().filter(|&&a| a).count();

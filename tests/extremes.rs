@@ -613,19 +613,18 @@ fn heavily_overlapping_initial_grains_are_refused_with_their_count_and_the_worst
         "{e}"
     );
     std::fs::write(dir.join("scene.ron"), saltecs::scenario::to_ron(&scene.scenario)).unwrap();
-    let check = std::process::Command::new(env!("CARGO_BIN_EXE_saltecs"))
-        .arg("check")
-        .arg(dir.join("scene.ron"))
-        .output()
-        .unwrap();
+    let run_check = || {
+        std::process::Command::new(env!("CARGO_BIN_EXE_saltecs"))
+            .arg("check")
+            .arg(dir.join("scene.ron"))
+            .output()
+            .unwrap()
+    };
+    let check = run_check();
     let stderr = String::from_utf8_lossy(&check.stderr);
     assert!(!check.status.success() && stderr.contains("data row 8: grain 7"), "check passed a bad bed: {stderr}");
     bed_csv(&dir, &lattice(20));
-    let check = std::process::Command::new(env!("CARGO_BIN_EXE_saltecs"))
-        .arg("check")
-        .arg(dir.join("scene.ron"))
-        .output()
-        .unwrap();
+    let check = run_check();
     let stdout = String::from_utf8_lossy(&check.stdout);
     assert!(check.status.success() && stdout.contains("initial state") && stdout.contains("20 grains"), "{stdout}");
     std::fs::remove_dir_all(&dir).unwrap();

@@ -91,7 +91,8 @@ fn coulomb_cap(trial: f64, limit: f64, shear: f64, eta_t_vt: f64, inv_k: f64) ->
 /// displacement [m] (the pair list's `shear`, the store's `wall_shear`); a
 /// law that needs more would widen those arrays.
 pub trait ContactModel: Copy + Send + Sync {
-    /// Scalars of history per pair contact and per wall contact.
+    /// Scalars of history per pair contact and per wall contact; the kernels
+    /// refuse, when compiled, a law that asks for more than they store.
     const HISTORY: usize;
     /// A pair contact: radii [m] and masses [kg] of the two grains, overlap
     /// `delta` [m], normal and tangential relative velocity `vn`, `vt` [m/s]
@@ -278,6 +279,8 @@ pub fn pair_kernel_with<L: ContactModel>(
     p: &DemParams,
     law: L,
 ) -> (u64, f64) {
+    // The pair list keeps one scalar of history per pair (`shear`).
+    const { assert!(L::HISTORY == 1, "the pair list stores one history scalar per pair") };
     let w = p.width_m;
     let GrainStore { pos, vel, omega, radius, mass, force: grain_force, torque: grain_torque, .. } = store;
     let PairStateMut { i, j, first, shear, force } = pairs.state_mut();
@@ -471,6 +474,8 @@ pub fn wall_kernel(store: &mut GrainStore, p: &DemParams) -> (u64, f64, DVec2) {
 
 /// [`wall_kernel`] for one law.
 pub fn wall_kernel_with<L: ContactModel>(store: &mut GrainStore, p: &DemParams, law: L) -> (u64, f64, DVec2) {
+    // The store keeps one scalar of wall history per grain (`wall_shear`).
+    const { assert!(L::HISTORY == 1, "the store keeps one wall history scalar per grain") };
     let GrainStore { pos, vel, omega, radius, mass, force, torque, wall_shear, .. } = store;
     // In parallel over grains (each writes its own slots): serial, this pass
     // was 5% of a two-thread step on the agitated bed.
