@@ -250,7 +250,11 @@ pub fn coupled(
     let mut sim = Simulation::new(&scene, &grains, threads)?;
     let out = std::env::temp_dir().join(format!("saltecs-bench-coupled-{}", std::process::id()));
     crate::output::create_run_dir(&out, true)?;
-    let meta = crate::output::RunMetadata { scenario_ron: scene.text.clone(), seed: scene.scenario.grains.seed };
+    let meta = crate::output::RunMetadata {
+        scenario_ron: scene.text.clone(),
+        seed: scene.scenario.grains.seed,
+        branched_from: None,
+    };
     let o = &scene.scenario.output;
     sim.add_probe(crate::probes::TimeSeries::new(&scene.scenario), &out, &meta)?;
     sim.add_probe(crate::probes::ImpactBand::new(o.impact_band_m), &out, &meta)?;

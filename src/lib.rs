@@ -6,6 +6,7 @@
 //! [`sim::Simulation`]; [`run`] steps it and hands samples to [`output`].
 
 pub mod bench;
+pub mod checkpoint;
 pub mod init;
 pub mod output;
 pub mod probe;

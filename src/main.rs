@@ -47,6 +47,32 @@ enum Command {
         /// Simulated time [s] (overrides time.duration_s).
         #[arg(long)]
         duration: Option<f64>,
+        /// Start from a checkpoint's state instead of the scene's initial state: a checkpoint folder,
+        /// or a run folder (its newest checkpoint). The grains and box must match; physics, gas,
+        /// time, contact law and output may change.
+        #[arg(long = "from", value_name = "CHECKPOINT")]
+        from: Option<PathBuf>,
+        /// With --from: a perturbed copy, every grain's velocity components scaled by 1 + 1e-6 r
+        /// (r uniform in [-1, 1) from this seed), so that copies of one state become independent runs.
+        #[arg(long, value_name = "SEED", requires = "from")]
+        perturb: Option<u64>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Continue a run that was killed or that ended, from its newest checkpoint.
+    Resume {
+        /// The run's output folder.
+        out: PathBuf,
+        /// Simulated time to run to [s] (default: the run's time.duration_s).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Resume from this checkpoint folder instead of the newest.
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+        /// Worker threads (default: the machine's cores; results are the same for any count).
+        #[arg(long, default_value_t = cores())]
+        threads: usize,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -299,6 +325,22 @@ fn print_check(scene: &LoadedScenario) {
     }
 }
 
+fn print_run(sum: &saltecs::run::RunSummary) {
+    println!(
+        "{}: {} grains, {} particle steps, {:.4} s simulated in {:.2} s wall, {:.3e} particle-steps/s ({} thread{})",
+        sum.name,
+        sum.grains,
+        sum.particle_steps,
+        sum.simulated_s,
+        sum.wall_s,
+        sum.particle_steps_per_s,
+        sum.threads,
+        if sum.threads == 1 { "" } else { "s" }
+    );
+    print!("{}", phase_table(sum));
+    println!("output: {}", sum.output_folder);
+}
+
 fn run(cli: Cli) -> Result<(), String> {
     match cli.command {
         Command::Check { scene } => {
@@ -310,24 +352,20 @@ fn run(cli: Cli) -> Result<(), String> {
             let source = scene.scenario.grains.bed_csv.as_deref().unwrap_or("generated lattice");
             println!("initial state                      {} grains ({source})", grains.len());
         }
-        Command::Scenario { scene, out, force, threads, duration, quiet } => {
+        Command::Scenario { scene, out, force, threads, duration, from, perturb, quiet } => {
             let extra: Vec<String> = duration.map(|d| format!("time.duration_s={d}")).into_iter().collect();
             let scene = load(&scene, &extra)?;
             let opts = RunOptions { out, force, threads, progress: !quiet };
-            let sum = run_scene(&scene, &opts)?;
-            println!(
-                "{}: {} grains, {} particle steps, {:.4} s simulated in {:.2} s wall, {:.3e} particle-steps/s ({} thread{})",
-                sum.name,
-                sum.grains,
-                sum.particle_steps,
-                sum.simulated_s,
-                sum.wall_s,
-                sum.particle_steps_per_s,
-                sum.threads,
-                if sum.threads == 1 { "" } else { "s" }
-            );
-            print!("{}", phase_table(&sum));
-            println!("output: {}", sum.output_folder);
+            let sum = match from {
+                Some(ck) => saltecs::run::branch_scene_with(&scene, &ck, perturb, &opts, |_, _, _| Ok(()))?,
+                None => run_scene(&scene, &opts)?,
+            };
+            print_run(&sum);
+        }
+        Command::Resume { out, duration, checkpoint, threads, quiet } => {
+            let opts = saltecs::run::ResumeOptions { duration_s: duration, checkpoint, threads, progress: !quiet };
+            let sum = saltecs::run::resume_run(&out, &opts)?;
+            print_run(&sum);
         }
         Command::Settle { scene, out, force, threads, max_time, quiet } => {
             let scene = load(&scene, &[])?;

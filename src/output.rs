@@ -53,6 +53,8 @@ pub fn create_run_dir(dir: &Path, force: bool) -> Result<(), String> {
 pub struct RunMetadata {
     pub scenario_ron: String,
     pub seed: u64,
+    /// The checkpoint a branch started from (`saltecs.branched_from`), if any.
+    pub branched_from: Option<String>,
 }
 
 /// Writes record batches of one schema as numbered Parquet parts in a folder.
@@ -74,6 +76,7 @@ impl TableWriter {
                 KeyValue::new("saltecs.version".into(), env!("CARGO_PKG_VERSION").to_string()),
                 KeyValue::new("saltecs.seed".into(), meta.seed.to_string()),
                 KeyValue::new("saltecs.scenario".into(), meta.scenario_ron.clone()),
+                KeyValue::new("saltecs.branched_from".into(), meta.branched_from.clone().unwrap_or_default()),
             ]))
             .build();
         Ok(TableWriter { dir, schema, props, next_part: 0, rows: 0 })
@@ -111,6 +114,26 @@ impl TableWriter {
         self.next_part += 1;
         self.rows += batch.num_rows() as u64;
         Ok(())
+    }
+
+    /// Continues a table that a checkpoint left with `next_part` parts and
+    /// `rows` rows: the parts after them (rows sampled after the checkpoint
+    /// by the run that went on) and any temporary part are deleted, so that
+    /// every row is written once.
+    pub fn continue_at(&mut self, next_part: u32, rows: u64) {
+        for e in fs::read_dir(&self.dir).into_iter().flatten().flatten() {
+            let n = e.file_name().to_string_lossy().into_owned();
+            let later = n
+                .strip_prefix("part-")
+                .and_then(|r| r.strip_suffix(".parquet"))
+                .and_then(|k| k.parse::<u32>().ok())
+                .is_some_and(|k| k >= next_part);
+            if later || (n.starts_with(".part-") && n.ends_with(".tmp")) {
+                let _ = fs::remove_file(e.path());
+            }
+        }
+        self.next_part = next_part;
+        self.rows = rows;
     }
 
     /// Rows written so far.

@@ -48,6 +48,7 @@ use bevy_ecs::prelude::*;
 use saltecs_components::*;
 use saltecs_systems::OuterSet;
 
+use crate::checkpoint::TableState;
 use crate::output::{RunMetadata, TableWriter};
 use crate::sim::Simulation;
 
@@ -113,6 +114,21 @@ pub trait Probe: Send + Sync + 'static {
     /// Rows still held at the end of the run (a partly filled average, say).
     fn finish(&mut self, _ctx: &SampleContext) -> Result<Option<RecordBatch>, ArrowError> {
         Ok(None)
+    }
+    /// What the probe carries from one sample to the next (running sums, the
+    /// previous positions), for a checkpoint; a resumed run hands it to
+    /// [`Probe::load_state`]. The default, `null`, is for a probe that
+    /// carries nothing: a probe with state must implement both, or its
+    /// resumed rows will differ from an uninterrupted run's.
+    fn save_state(&self) -> serde_json::Value {
+        serde_json::Value::Null
+    }
+    /// Takes back the state [`Probe::save_state`] gave (the default takes `null` only).
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
+        match state {
+            serde_json::Value::Null => Ok(()),
+            _ => Err(format!("probe `{}` has a saved state but does not implement load_state", self.table())),
+        }
     }
 }
 
@@ -201,11 +217,40 @@ pub struct TableStats {
 }
 
 type FlushFn = fn(&mut World, bool) -> Result<(String, TableStats), String>;
+type SaveFn = fn(&World) -> TableState;
+/// Restores a probe's state (`false`), or continues its table's parts (`true`).
+type LoadFn = fn(&mut World, &TableState, bool) -> Result<(), String>;
 
-/// Every probe of a run, so that the run can flush and finish them without knowing their types.
+/// Every probe of a run, so that the run can flush, finish, save and restore
+/// them without knowing their types.
 #[derive(Resource, Default)]
 pub struct ProbeRegistry {
     flushers: Vec<FlushFn>,
+    savers: Vec<SaveFn>,
+    loaders: Vec<(String, LoadFn)>,
+}
+
+fn save_probe<P: Probe>(world: &World) -> TableState {
+    let t = world.resource::<ProbeTable<P>>();
+    debug_assert!(t.buffer.is_empty(), "a checkpoint follows a flush");
+    TableState {
+        table: t.probe.table(),
+        next_part: t.writer.parts(),
+        rows: t.writer.rows(),
+        next_s: t.next_s,
+        state: t.probe.save_state(),
+    }
+}
+
+fn load_probe<P: Probe>(world: &mut World, st: &TableState, files: bool) -> Result<(), String> {
+    let mut t = world.resource_mut::<ProbeTable<P>>();
+    if files {
+        t.writer.continue_at(st.next_part, st.rows);
+    } else {
+        t.probe.load_state(&st.state)?;
+        t.next_s = st.next_s;
+    }
+    Ok(())
 }
 
 fn flush_probe<P: Probe>(world: &mut World, finish: bool) -> Result<(String, TableStats), String> {
@@ -237,6 +282,9 @@ impl Simulation {
             return Err(format!("probe `{}` is added twice", probe.table()));
         }
         let table = probe.table();
+        if self.world.get_resource::<ProbeRegistry>().is_some_and(|r| r.loaders.iter().any(|(t, _)| *t == table)) {
+            return Err(format!("two probes write the table `{table}`"));
+        }
         if table.is_empty() || table.contains(['/', '\\', '.']) {
             return Err(format!("probe table name `{table}` must be a plain folder name"));
         }
@@ -249,7 +297,10 @@ impl Simulation {
             next_s: 0.0,
             error: None,
         });
-        self.world.get_resource_or_insert_with(ProbeRegistry::default).flushers.push(flush_probe::<P>);
+        let mut reg = self.world.get_resource_or_insert_with(ProbeRegistry::default);
+        reg.flushers.push(flush_probe::<P>);
+        reg.savers.push(save_probe::<P>);
+        reg.loaders.push((table, load_probe::<P>));
         self.outer_mut().add_systems(run_probe::<P>.in_set(OuterSet::Probe));
         Ok(())
     }
@@ -267,6 +318,44 @@ impl Simulation {
     /// Ends every probe: its last rows, then a final part. Returns each table's totals.
     pub fn finish_probes(&mut self) -> Result<Vec<(String, TableStats)>, String> {
         self.flush_or_finish(true)
+    }
+
+    /// Every table's writer and probe state, after [`Simulation::flush_probes`]
+    /// (a checkpoint holds no buffered rows: they are in parts).
+    pub fn save_tables(&self) -> Vec<TableState> {
+        self.world
+            .get_resource::<ProbeRegistry>()
+            .map(|r| r.savers.iter().map(|f| f(&self.world)).collect())
+            .unwrap_or_default()
+    }
+
+    /// Restores every table's writer and probe from a checkpoint: the probes
+    /// of this run and of the checkpoint must be the same tables.
+    pub fn load_tables(&mut self, saved: &[TableState]) -> Result<(), String> {
+        let loaders = self.world.get_resource::<ProbeRegistry>().map(|r| r.loaders.clone()).unwrap_or_default();
+        if let Some(extra) = saved.iter().find(|s| !loaders.iter().any(|(t, _)| *t == s.table)) {
+            return Err(format!(
+                "the checkpoint holds the table `{}`, which this run has no probe for (add the probe that wrote it)",
+                extra.table
+            ));
+        }
+        let mut pairs = Vec::new();
+        for (table, load) in &loaders {
+            let st = saved.iter().find(|s| s.table == *table).ok_or_else(|| {
+                format!(
+                    "the checkpoint has no state for the table `{table}`: it was written by a run without that probe"
+                )
+            })?;
+            pairs.push((*load, st));
+        }
+        // Every probe's state first; the table files are touched only once all are taken.
+        for (load, st) in &pairs {
+            load(&mut self.world, st, false)?;
+        }
+        for (load, st) in &pairs {
+            load(&mut self.world, st, true)?;
+        }
+        Ok(())
     }
 
     fn flush_or_finish(&mut self, finish: bool) -> Result<Vec<(String, TableStats)>, String> {

@@ -199,6 +199,27 @@ impl Probe for ImpactBand {
         ];
         RecordBatch::try_new(self.schema(), cols).map(Some)
     }
+
+    fn save_state(&self) -> serde_json::Value {
+        serde_json::json!({ "prev_y_m": crate::checkpoint::nan_to_none(&self.prev_y), "counts": self.counts })
+    }
+
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
+        #[derive(serde::Deserialize)]
+        struct S {
+            prev_y_m: Vec<Option<f64>>,
+            counts: BTreeMap<String, u64>,
+        }
+        let st: S = state_of(state, "events")?;
+        self.prev_y = crate::checkpoint::none_to_nan(&st.prev_y_m);
+        self.counts = st.counts;
+        Ok(())
+    }
+}
+
+/// A probe's saved state, parsed, or an error that names the table.
+fn state_of<T: serde::de::DeserializeOwned>(state: &serde_json::Value, table: &str) -> Result<T, String> {
+    serde_json::from_value(state.clone()).map_err(|e| format!("the checkpoint's state of the table `{table}`: {e}"))
 }
 
 // ---------------------------------------------------------------- probes
@@ -290,6 +311,19 @@ impl Probe for HeightProbes {
         ];
         RecordBatch::try_new(self.schema(), cols).map(Some)
     }
+
+    fn save_state(&self) -> serde_json::Value {
+        serde_json::json!({ "counts": self.counts })
+    }
+
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
+        #[derive(serde::Deserialize)]
+        struct S {
+            counts: BTreeMap<String, (u64, f64)>,
+        }
+        self.counts = state_of::<S>(state, "probes")?.counts;
+        Ok(())
+    }
 }
 
 // ---------------------------------------------------------------- profiles
@@ -328,7 +362,7 @@ pub struct Profiles {
     stress_at_close: (u64, Vec<f64>, Vec<f64>, Vec<f64>),
 }
 
-#[derive(Clone)]
+#[derive(Clone, serde::Serialize, serde::Deserialize)]
 struct ProfileSums {
     start_s: Option<f64>,
     samples: u64,
@@ -540,12 +574,35 @@ impl Probe for Profiles {
         self.reset();
         out
     }
+
+    fn save_state(&self) -> serde_json::Value {
+        serde_json::json!({ "window": self.acc, "stress_at_close": self.stress_at_close })
+    }
+
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
+        #[derive(serde::Deserialize)]
+        struct S {
+            window: ProfileSums,
+            stress_at_close: (u64, Vec<f64>, Vec<f64>, Vec<f64>),
+        }
+        let st: S = state_of(state, "profiles")?;
+        if st.window.solid.len() != self.bins || st.stress_at_close.1.len() != self.bins {
+            return Err(format!(
+                "the checkpoint's profiles have {} bins, this scene {}",
+                st.window.solid.len(),
+                self.bins
+            ));
+        }
+        self.acc = st.window;
+        self.stress_at_close = st.stress_at_close;
+        Ok(())
+    }
 }
 
 // ---------------------------------------------------------------- time series
 
 /// One time-series row's quantities that the steady-state criterion watches.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, serde::Serialize, serde::Deserialize)]
 struct Watched {
     time_s: f64,
     airborne: f64,
@@ -553,7 +610,7 @@ struct Watched {
 }
 
 /// The steady-state detector (criterion in [`saltecs_components::scenario::SteadyState`]).
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct SteadyDetector {
     window_s: f64,
     tolerance: f64,
@@ -620,7 +677,7 @@ pub struct TimeSeries {
 }
 
 /// Whether saltation outlives the run: the airborne count at each sample.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TransportWatch {
     /// Some grain was airborne at some sample.
     pub ever_airborne: bool,
@@ -733,5 +790,20 @@ impl Probe for TimeSeries {
             Arc::new(BooleanArray::from(vec![steady])) as ArrayRef,
         ];
         RecordBatch::try_new(self.schema(), cols).map(Some)
+    }
+
+    fn save_state(&self) -> serde_json::Value {
+        serde_json::json!({ "steady": self.steady, "transport": self.transport })
+    }
+
+    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
+        #[derive(serde::Deserialize)]
+        struct S {
+            steady: SteadyDetector,
+            transport: TransportWatch,
+        }
+        let st: S = state_of(state, "timeseries")?;
+        (self.steady, self.transport) = (st.steady, st.transport);
+        Ok(())
     }
 }

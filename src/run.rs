@@ -1,11 +1,12 @@
 //! Running a scene to its end: output folder, time series, progress, summary.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use indicatif::{ProgressBar, ProgressStyle};
 use saltecs_components::*;
 
+use crate::checkpoint::{Checkpoint, Lineage};
 use crate::output::{RunMetadata, create_run_dir};
 use crate::probe::TableStats;
 use crate::probes::{HeightProbes, ImpactBand, Profiles, TimeSeries};
@@ -80,6 +81,12 @@ pub struct RunSummary {
     /// CPU time of the whole process, user plus system [s] (Linux; None elsewhere).
     pub cpu_s: Option<f64>,
     pub output_folder: String,
+    /// The newest checkpoint the run wrote (`saltecs resume` continues from it).
+    pub checkpoint: Option<String>,
+    /// The checkpoint a branch started from, its time in its own run and how its gas started.
+    pub branched_from: Option<crate::checkpoint::BranchOrigin>,
+    /// How often the run was resumed from a checkpoint.
+    pub resumes: u32,
 }
 
 /// Runs a scene from its initial state to `time.duration_s`.
@@ -94,14 +101,185 @@ pub fn run_scene_with(
     opts: &RunOptions,
     add_probes: impl FnOnce(&mut Simulation, &std::path::Path, &RunMetadata) -> Result<(), String>,
 ) -> Result<RunSummary, String> {
+    run_from(scene, opts, Start::Fresh, add_probes)
+}
+
+/// Where a run's state comes from.
+enum Start {
+    /// The scene's initial state.
+    Fresh,
+    /// A checkpoint of this run (its folder): continued bit for bit.
+    Resume(Box<Checkpoint>, PathBuf),
+    /// A checkpoint of another run: the scene's physics from its state.
+    Branch(Box<Checkpoint>, crate::checkpoint::BranchOrigin),
+}
+
+/// Runs `scene` from the state of a checkpoint (a checkpoint folder, or a run
+/// folder's newest one) into a new output folder: the grains, their contacts
+/// and the gas (when the gas model and grid are the same; else the log law
+/// above the measured bed) are the checkpoint's, the clock starts at 0. The
+/// grains and the box must be the checkpoint's: `domain`, `grains.diameter_m`,
+/// `grains.density_kg_m3`, `bottom_wall` and `top` may not change; physics,
+/// gas, time, contact law, neighbour search and output may. With `perturb`,
+/// a copy: every mobile grain's velocity components are scaled by
+/// `1 + 1e-6 r`, r uniform in [-1, 1) from that seed ([`PERTURBATION`]).
+pub fn branch_scene_with(
+    scene: &LoadedScenario,
+    from: &Path,
+    perturb: Option<u64>,
+    opts: &RunOptions,
+    add_probes: impl FnOnce(&mut Simulation, &std::path::Path, &RunMetadata) -> Result<(), String>,
+) -> Result<RunSummary, String> {
+    let (dir, mut ck) = crate::checkpoint::read(from)?;
+    if let Some(seed) = perturb {
+        perturb_velocities(&mut ck.store, seed);
+    }
+    let old = crate::checkpoint::scene_of(&ck)?;
+    let changed = crate::checkpoint::differences(&old, &scene.scenario);
+    const FIXED: [&str; 5] = ["domain.", "grains.diameter_m", "grains.density_kg_m3", "bottom_wall", "top"];
+    if let Some((path, a, b)) = changed.iter().find(|(p, _, _)| FIXED.iter().any(|f| p.starts_with(f))) {
+        return Err(format!(
+            "cannot branch from `{}`: {path} is {a} there and {b} in this scene; a branch keeps the checkpoint's \
+             grains and box (domain, grains.diameter_m, grains.density_kg_m3, bottom_wall, top) and may change \
+             physics, gas, time, contact, neighbour and output",
+            dir.display()
+        ));
+    }
+    if ck.store.len() != (scene.scenario.grains.bed_count + scene.scenario.grains.launched_count) as usize {
+        eprintln!(
+            "note: the branch has the checkpoint's {} grains; the scene's grains.bed_count and launched_count \
+             describe an initial state it does not make",
+            ck.store.len()
+        );
+    }
+    let origin = crate::checkpoint::BranchOrigin {
+        checkpoint: dir.display().to_string(),
+        time_s: ck.manifest.clock.time_s,
+        step: ck.manifest.clock.step,
+        gas_start: String::new(),
+        perturbation_seed: perturb,
+        changed: changed.iter().map(|(p, a, b)| format!("{p}: {a} -> {b}")).collect(),
+    };
+    run_from(scene, opts, Start::Branch(Box::new(ck), origin), add_probes)
+}
+
+/// The relative size of a copy's velocity perturbation ([`branch_scene_with`]):
+/// far below anything measured, and grown by the collisions' chaos to
+/// independent trajectories within milliseconds (`results/tradeoff/`
+/// measures how soon), while the state stays the checkpoint's steady state.
+pub const PERTURBATION: f64 = 1e-6;
+
+/// Scales every mobile grain's velocity components by `1 + PERTURBATION r`,
+/// r uniform in [-1, 1) from `seed`, in grain-id order (so that the copy
+/// does not depend on the store's order).
+fn perturb_velocities(store: &mut saltecs_components::GrainStore, seed: u64) {
+    let mut rng = crate::init::Rng::new(seed);
+    let mut order: Vec<usize> = (0..store.len()).collect();
+    order.sort_by_key(|&k| store.id[k]);
+    for k in order {
+        let (a, b) = (rng.range(-1.0, 1.0), rng.range(-1.0, 1.0));
+        if !store.is_fixed(k) {
+            store.vel[k].x *= 1.0 + PERTURBATION * a;
+            store.vel[k].y *= 1.0 + PERTURBATION * b;
+        }
+    }
+}
+
+/// How to resume a run.
+#[derive(Clone, Debug)]
+pub struct ResumeOptions {
+    /// Simulated time to run to [s] (default: the run's `time.duration_s`).
+    pub duration_s: Option<f64>,
+    /// The checkpoint to resume from (default: the run folder's newest).
+    pub checkpoint: Option<PathBuf>,
+    pub threads: usize,
+    pub progress: bool,
+}
+
+/// Continues the run in `out` from its newest checkpoint (or
+/// `opts.checkpoint`) to its end, or to `opts.duration_s`: the tables
+/// continue where the checkpoint left them (the parts written after it are
+/// replaced), so every sample is in them once; the result is the
+/// uninterrupted run's, bit for bit. A run that ended can be resumed with a
+/// longer duration; with its own it is finished again, unchanged.
+pub fn resume_run_with(
+    out: &Path,
+    opts: &ResumeOptions,
+    add_probes: impl FnOnce(&mut Simulation, &std::path::Path, &RunMetadata) -> Result<(), String>,
+) -> Result<RunSummary, String> {
+    let scene_path = out.join("scenario.ron");
+    if !scene_path.exists() {
+        return Err(format!("`{}` is not a saltecs run folder: it has no scenario.ron", out.display()));
+    }
+    let sets: Vec<String> = opts.duration_s.map(|d| format!("time.duration_s={d}")).into_iter().collect();
+    let scene = crate::scenario::load(&scene_path, &sets).map_err(|e| e.to_string())?;
+    let (dir, ck) = crate::checkpoint::read(opts.checkpoint.as_deref().unwrap_or(out))?;
+    let old = crate::checkpoint::scene_of(&ck)?;
+    let changed: Vec<_> = crate::checkpoint::differences(&old, &scene.scenario)
+        .into_iter()
+        .filter(|(p, _, _)| p != "time.duration_s")
+        .collect();
+    if let Some((path, a, b)) = changed.first() {
+        return Err(format!(
+            "checkpoint `{}` was written under another scene than the run's scenario.ron: {path} is {a} there and \
+             {b} here; resume the run that wrote it, or start this scene from it with `saltecs scenario SCENE --from {}`",
+            dir.display(),
+            dir.display()
+        ));
+    }
+    let t = ck.manifest.clock.time_s;
+    if scene.scenario.time.duration_s + 0.5 * scene.scenario.time.gas_step_s() < t {
+        return Err(format!(
+            "the checkpoint is at t = {t} s, past --duration {} s: pass a longer --duration",
+            scene.scenario.time.duration_s
+        ));
+    }
+    let run = RunOptions { out: Some(out.to_path_buf()), force: false, threads: opts.threads, progress: opts.progress };
+    run_from(&scene, &run, Start::Resume(Box::new(ck), dir), add_probes)
+}
+
+/// Resumes the run in `out` with the built-in probes only ([`resume_run_with`]).
+pub fn resume_run(out: &Path, opts: &ResumeOptions) -> Result<RunSummary, String> {
+    resume_run_with(out, opts, |_, _, _| Ok(()))
+}
+
+fn run_from(
+    scene: &LoadedScenario,
+    opts: &RunOptions,
+    start: Start,
+    add_probes: impl FnOnce(&mut Simulation, &std::path::Path, &RunMetadata) -> Result<(), String>,
+) -> Result<RunSummary, String> {
     let s = &scene.scenario;
     let out = opts.out.clone().unwrap_or_else(|| PathBuf::from(&s.output.folder));
-    let grains = crate::init::initial_state(s, &scene.base_dir)?;
-    create_run_dir(&out, opts.force)?;
+    let (mut sim, lineage, wall_before) = match &start {
+        Start::Fresh => {
+            let grains = crate::init::initial_state(s, &scene.base_dir)?;
+            create_run_dir(&out, opts.force)?;
+            (Simulation::new(scene, &grains, opts.threads)?, Lineage::default(), 0.0)
+        }
+        Start::Branch(ck, origin) => {
+            let (sim, gas_start) = Simulation::from_checkpoint(scene, ck, true, opts.threads)?;
+            create_run_dir(&out, opts.force)?;
+            let origin = crate::checkpoint::BranchOrigin { gas_start, ..origin.clone() };
+            eprintln!(
+                "branch from {} (t = {:.4} s there): gas from the {}",
+                origin.checkpoint, origin.time_s, origin.gas_start
+            );
+            (sim, Lineage { branched_from: Some(origin), resumes: 0 }, 0.0)
+        }
+        Start::Resume(ck, _) => {
+            let (sim, _) = Simulation::from_checkpoint(scene, ck, false, opts.threads)?;
+            let mut lineage = ck.manifest.lineage.clone();
+            lineage.resumes += 1;
+            (sim, lineage, ck.manifest.wall_s)
+        }
+    };
     crate::output::write_atomic(&out.join("scenario.ron"), scene.text.as_bytes())?;
-    let meta = RunMetadata { scenario_ron: scene.text.clone(), seed: s.grains.seed };
-
-    let mut sim = Simulation::new(scene, &grains, opts.threads)?;
+    let meta = RunMetadata {
+        scenario_ron: scene.text.clone(),
+        seed: s.grains.seed,
+        branched_from: lineage.branched_from.as_ref().map(|b| b.checkpoint.clone()),
+    };
     let o = &s.output;
     sim.add_probe(TimeSeries::new(s), &out, &meta)?;
     sim.add_probe(ImpactBand::new(o.impact_band_m), &out, &meta)?;
@@ -109,7 +287,15 @@ pub fn run_scene_with(
     sim.enable_stress_profile(s);
     sim.add_probe(Profiles::new(s), &out, &meta)?;
     add_probes(&mut sim, &out, &meta)?;
-    let Advanced { tables, wall_s: wall, failure } = advance_with_progress(&mut sim, s, opts)?;
+    if let Start::Resume(ck, dir) = &start {
+        sim.load_stress(ck.manifest.stress.as_ref())
+            .and_then(|()| sim.load_tables(&ck.manifest.tables))
+            .map_err(|e| format!("cannot resume from `{}`: {e}", dir.display()))?;
+    }
+    let keeper = CheckpointKeeper { out: out.clone(), scenario_ron: scene.text.clone(), lineage: lineage.clone() };
+    let resumed = matches!(start, Start::Resume(..));
+    let Advanced { tables, wall_s: wall, failure, checkpoint } =
+        advance_with_progress(&mut sim, s, opts, &keeper, wall_before, !resumed)?;
     let error = failure.map(|f| {
         format!(
             "{f}. The run stopped there; what was sampled before it is kept in {} (run.json records this \
@@ -123,8 +309,14 @@ pub fn run_scene_with(
 
     let times = sim.world.resource::<PhaseTimes>().clone();
     let steady = sim.probe::<TimeSeries>().and_then(|t| t.steady.detected_s);
+    let steady_branch = match &start {
+        Start::Branch(ck, origin) => branch_of_steady_state(ck, origin),
+        _ => false,
+    };
     let (start, source) = match (o.steady_state.statistics_start_s, steady) {
         (Some(t), _) => (Some(t), "scene"),
+        // The checkpoint was at its steady state and the physics did not change: it holds from the start.
+        (None, _) if steady_branch => (Some(0.0), "branch_of_steady_state"),
         (None, Some(t)) => (Some(t), "steady_state"),
         (None, None) => (None, "none"),
     };
@@ -151,7 +343,7 @@ pub fn run_scene_with(
         particle_steps: sim.steps(),
         simulated_s: sim.time_s(),
         wall_s: wall,
-        particle_steps_per_s: sim.steps() as f64 * n / wall,
+        particle_steps_per_s: sim.steps() as f64 * n / wall.max(1e-9),
         pair_list_builds: sim.world.resource::<PairList>().builds,
         grain_diameter_m: s.grains.diameter_m,
         probe_heights_m: o.probe_heights_m.clone(),
@@ -180,6 +372,9 @@ pub fn run_scene_with(
         peak_memory_bytes: crate::bench::peak_memory_bytes(),
         cpu_s: crate::bench::cpu_seconds(),
         output_folder: out.display().to_string(),
+        checkpoint: checkpoint.map(|p| p.display().to_string()),
+        branched_from: lineage.branched_from.clone(),
+        resumes: lineage.resumes,
     };
     let json = serde_json::to_string_pretty(&summary).expect("summary serialises");
     crate::output::write_atomic(&out.join("run.json"), json.as_bytes())?;
@@ -200,12 +395,55 @@ fn engine_counts(sim: &Simulation) -> std::collections::BTreeMap<String, u64> {
     c
 }
 
-/// How stepping a scene ended: each table's totals, the wall time [s] and,
-/// when a particle step made the state non-finite, that failure.
+/// How stepping a scene ended: each table's totals, the wall time [s] (of
+/// the whole run, across resumes), the newest checkpoint and, when a
+/// particle step made the state non-finite, that failure.
 struct Advanced {
     tables: Vec<(String, TableStats)>,
     wall_s: f64,
     failure: Option<saltecs_systems::check::NonFinite>,
+    checkpoint: Option<PathBuf>,
+}
+
+/// Writes a run's checkpoints (after flushing the probes, so that the
+/// checkpoint's part counters hold every row sampled before it).
+struct CheckpointKeeper {
+    out: PathBuf,
+    scenario_ron: String,
+    lineage: Lineage,
+}
+
+impl CheckpointKeeper {
+    fn write(&self, sim: &mut Simulation, wall_s: f64) -> Result<PathBuf, String> {
+        sim.flush_probes()?;
+        crate::checkpoint::write(&self.out, &sim.checkpoint(&self.scenario_ron, wall_s, &self.lineage))
+    }
+}
+
+/// A branch whose checkpoint had reached its steady state (the run that
+/// wrote it had detected it, or took its statistics from a set time) and
+/// that changed nothing but output, duration and the initial-state fields.
+fn branch_of_steady_state(ck: &Checkpoint, origin: &crate::checkpoint::BranchOrigin) -> bool {
+    let steady = ck
+        .manifest
+        .tables
+        .iter()
+        .any(|t| t.table == "timeseries" && t.state.pointer("/steady/detected_s").is_some_and(|v| !v.is_null()));
+    let inert = |c: &String| {
+        [
+            "output.",
+            "time.duration_s",
+            "name",
+            "grains.bed_count",
+            "grains.bed_csv",
+            "grains.launched_count",
+            "grains.seed",
+            "grains.launch_",
+        ]
+        .iter()
+        .any(|p| c.starts_with(p))
+    };
+    steady && origin.changed.iter().all(inert)
 }
 
 /// Steps the scene to its end with a progress bar; flushes the probes' rows to
@@ -217,28 +455,39 @@ fn advance_with_progress(
     sim: &mut Simulation,
     s: &saltecs_components::scenario::Scenario,
     opts: &RunOptions,
+    keeper: &CheckpointKeeper,
+    wall_before_s: f64,
+    checkpoint_at_start: bool,
 ) -> Result<Advanced, String> {
     let dt_gas = s.time.particle_step_s * sim.substeps as f64;
     let gas_steps = (s.time.duration_s / dt_gas).round().max(1.0) as u64;
+    let mut done = (sim.steps() / sim.substeps as u64).min(gas_steps);
     let bar = if opts.progress { ProgressBar::new(gas_steps) } else { ProgressBar::hidden() };
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {msg} | eta {eta}")
             .expect("valid progress template")
             .progress_chars("=> "),
     );
+    bar.set_position(done);
     let n = sim.n_grains as f64;
     let start = Instant::now();
-    let mut last_flush = Instant::now();
-    let mut done = 0;
+    let wall = |start: Instant| wall_before_s + start.elapsed().as_secs_f64();
+    let (steps0, mut last_flush, mut last_ck) = (sim.steps(), Instant::now(), Instant::now());
+    // A run killed before its first timed checkpoint resumes from its start.
+    let mut checkpoint = if checkpoint_at_start { Some(keeper.write(sim, wall(start))?) } else { None };
     while done < gas_steps {
         let chunk = (gas_steps - done).min(50);
         if let Err(failure) = sim.try_advance(chunk) {
             bar.finish_and_clear();
-            let wall = start.elapsed().as_secs_f64();
-            return Ok(Advanced { tables: sim.flush_probes()?, wall_s: wall, failure: Some(failure) });
+            return Ok(Advanced {
+                tables: sim.flush_probes()?,
+                wall_s: wall(start),
+                failure: Some(failure),
+                checkpoint,
+            });
         }
         done += chunk;
-        let rate = sim.steps() as f64 * n / start.elapsed().as_secs_f64().max(1e-9);
+        let rate = (sim.steps() - steps0) as f64 * n / start.elapsed().as_secs_f64().max(1e-9);
         bar.set_position(done);
         bar.set_message(format!(
             "t = {:.4} / {:.4} s | {:.3e} particle-steps/s",
@@ -246,14 +495,19 @@ fn advance_with_progress(
             s.time.duration_s,
             rate
         ));
-        if last_flush.elapsed().as_secs_f64() >= s.output.flush_interval_s {
+        if done < gas_steps && last_ck.elapsed().as_secs_f64() >= s.output.checkpoint_interval_s {
+            checkpoint = Some(keeper.write(sim, wall(start))?);
+            (last_ck, last_flush) = (Instant::now(), Instant::now());
+        } else if last_flush.elapsed().as_secs_f64() >= s.output.flush_interval_s {
             sim.flush_probes()?;
             last_flush = Instant::now();
         }
     }
-    let wall = start.elapsed().as_secs_f64();
+    // The last checkpoint before the probes finish: a resume with a longer
+    // duration continues the windows they would close early.
+    checkpoint = Some(keeper.write(sim, wall(start))?);
     bar.finish_and_clear();
-    Ok(Advanced { tables: sim.finish_probes()?, wall_s: wall, failure: None })
+    Ok(Advanced { tables: sim.finish_probes()?, wall_s: wall(start), failure: None, checkpoint })
 }
 
 /// The phase table printed at the end of a run, as LAMMPS prints its timing breakdown.

@@ -328,6 +328,12 @@ fn validate_measurements(s: &Scenario) -> Result<(), ScenarioError> {
         o.flush_interval_s,
         "must be at least 0.01 s (wall clock; each flush writes a Parquet part per table)",
     )?;
+    check(
+        o.checkpoint_interval_s >= 0.01,
+        "output.checkpoint_interval_s",
+        o.checkpoint_interval_s,
+        "must be at least 0.01 s (wall clock; each checkpoint writes the whole state)",
+    )?;
     let st = &o.steady_state;
     check(
         st.window_s >= dt,

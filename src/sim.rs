@@ -54,10 +54,6 @@ impl Simulation {
     /// Spawns the grains and builds the schedules; computes the forces at t = 0.
     pub fn new(scene: &LoadedScenario, grains: &[GrainState], threads: usize) -> Result<Simulation, String> {
         let s = &scene.scenario;
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads.max(1))
-            .build()
-            .map_err(|e| format!("cannot start {threads} threads: {e}"))?;
         let mut world = World::new();
         let params = dem_params(s, &scene.derived);
         let mut store = GrainStore::default();
@@ -65,18 +61,7 @@ impl Simulation {
         for g in grains {
             let props = GrainProps::sphere(density, g.diameter_m);
             let (m, inertia) = (props.mass_kg, props.inertia_kg_m2);
-            let mut e = world.spawn((
-                GrainId(g.id),
-                Position(g.pos),
-                Velocity(g.vel),
-                Spin(g.omega),
-                Contact::default(),
-                props,
-            ));
-            if g.fixed {
-                e.insert(Fixed);
-            }
-            store.entity.push(e.id());
+            store.entity.push(Entity::PLACEHOLDER);
             store.id.push(g.id);
             store.pos.push(g.pos);
             store.vel.push(if g.fixed { DVec2::ZERO } else { g.vel });
@@ -92,19 +77,42 @@ impl Simulation {
         store.wall_shear = vec![0.0; n];
         store.contacts = vec![0; n];
         store.pos_at_build = store.pos.clone();
+        spawn_entities(&mut world, &mut store, density);
         world.insert_resource(store);
         world.insert_resource(PairList::default());
         world.insert_resource(params.clone());
         world.insert_resource(Clock::default());
         world.insert_resource(StepStats::default());
-        world.insert_resource(sys::check::Health::default());
-        world.insert_resource(PhaseTimes::default());
         world.insert_resource(NeighbourState { max_reach_frac2: 0.0, force_rebuild: true });
         world.insert_resource(SampleClock { interval_s: s.output.sample_interval_s, next_s: 0.0 });
 
         // The bed surface at t = 0: the initial wind's log law starts there.
         let bed = sys::measure::measure_bed(world.resource::<GrainStore>(), &params, 0.0);
         world.insert_resource(bed);
+        if sys::gas_schedule(s.physics.gas, false, false, crate::scenario::turbulence_origin(s)).is_some() {
+            world.insert_resource(initial_gas(scene, world.resource::<GrainStore>(), bed.y_m));
+            world.insert_resource(CouplingLedger::default());
+        }
+        let mut sim = Simulation::assemble(world, scene, threads)?;
+        let mut setup = sys::setup_schedule();
+        sys::add_wall_kind(&mut setup, s.bottom_wall);
+        let Simulation { world, pool, .. } = &mut sim;
+        pool.install(|| setup.run(world));
+        // After the set-up, so that its wall force (counted by the first kick) is not counted twice.
+        sim.world.insert_resource(WallLedger::default());
+        Ok(sim)
+    }
+
+    /// The parts every run has, whatever its state came from: the resources
+    /// that follow from the scene alone, the schedules and the thread pools.
+    fn assemble(mut world: World, scene: &LoadedScenario, threads: usize) -> Result<Simulation, String> {
+        let s = &scene.scenario;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads.max(1))
+            .build()
+            .map_err(|e| format!("cannot start {threads} threads: {e}"))?;
+        world.insert_resource(sys::check::Health::default());
+        world.insert_resource(PhaseTimes::default());
         let model = s.physics.gas;
         if model != GasModel::None {
             world.insert_resource(gas_params(scene));
@@ -112,29 +120,14 @@ impl Simulation {
         let gas =
             sys::gas_schedule(model, s.physics.magnus, s.physics.fluid_torque, crate::scenario::turbulence_origin(s));
         if gas.is_some() {
-            let mut field = gas_field(scene, bed.y_m);
-            // The void fraction at t = 0, so that the first step sees no d(alpha)/dt from nothing.
-            let store = world.resource::<GrainStore>();
-            let mut cells = vec![0u32; store.len()];
-            sys::fluid::void_fraction(store, &mut field, s.grains.diameter_m, &mut cells);
-            if !field.alpha_prev.is_empty() {
-                field.alpha_prev.clone_from(&field.alpha);
-            }
-            world.insert_resource(field);
             world.insert_resource(sys::fluid::DragLinearisation::default());
-            world.insert_resource(CouplingLedger::default());
         }
         let mut substep = sys::substep_schedule();
         sys::add_wall_kind(&mut substep, s.bottom_wall);
         sys::add_fluid_forces(&mut substep, model);
-
-        let mut setup = sys::setup_schedule();
-        sys::add_wall_kind(&mut setup, s.bottom_wall);
-        pool.install(|| setup.run(&mut world));
-        // After the set-up, so that its wall force (counted by the first kick) is not counted twice.
-        world.insert_resource(WallLedger::default());
         let mut writeback = Schedule::new(WritebackNow);
         writeback.add_systems(sys::writeback::write_back);
+        let n_grains = world.resource::<GrainStore>().len();
         Ok(Simulation {
             world,
             gas,
@@ -147,8 +140,154 @@ impl Simulation {
             }),
             pool,
             substeps: s.time.substeps_per_gas_step,
-            n_grains: n,
+            n_grains,
         })
+    }
+
+    /// A run from a checkpoint's state. `Resume` continues the run that wrote
+    /// it, bit for bit: its clocks, ledgers and counters carry on (the
+    /// caller restores the probes with [`Simulation::load_tables`] and the
+    /// stress sums with [`Simulation::load_stress`]). `Branch` starts a new
+    /// run under `scene` from the grains, contacts and (when the gas model
+    /// and grid are the same) gas of the checkpoint, with its clock, ledgers
+    /// and phase times at zero; a changed gas model or grid starts as the
+    /// log law above the measured bed. Under the checkpoint's own scene a
+    /// branch steps as the run would have gone on, bit for bit (its clock
+    /// apart). Returns how the gas started.
+    pub fn from_checkpoint(
+        scene: &LoadedScenario,
+        ck: &crate::checkpoint::Checkpoint,
+        branch: bool,
+        threads: usize,
+    ) -> Result<(Simulation, String), String> {
+        let s = &scene.scenario;
+        let m = &ck.manifest;
+        let mut world = World::new();
+        let params = dem_params(s, &scene.derived);
+        let mut store = ck.store.clone();
+        store.entity = vec![Entity::PLACEHOLDER; store.len()];
+        let gridded = sys::gas_schedule(s.physics.gas, false, false, crate::scenario::turbulence_origin(s)).is_some();
+        // The fluid force arrays exist exactly when a gridded gas model runs.
+        let n = store.len();
+        if gridded && store.fluid_force.len() != n {
+            (store.fluid_force, store.fluid_torque) = (vec![DVec2::ZERO; n], vec![0.0; n]);
+        } else if !gridded {
+            (store.fluid_force, store.fluid_torque) = (Vec::new(), Vec::new());
+        }
+        spawn_entities(&mut world, &mut store, s.grains.density_kg_m3);
+        let pairs = PairList::from_parts(ck.pairs.clone(), if branch { 0 } else { m.pair_list_builds })?;
+        let mut neighbour = m.neighbour;
+        let mut gas_start = String::from("none");
+        if branch {
+            // A new skin or step changes how far each grain may move before a
+            // rebuild: the next step builds the list anew (the history is kept).
+            let old = crate::checkpoint::scene_of(ck)?;
+            if old.neighbour != s.neighbour || old.time.particle_step_s != s.time.particle_step_s {
+                neighbour.force_rebuild = true;
+            }
+            world.insert_resource(Clock::default());
+            world.insert_resource(SampleClock { interval_s: s.output.sample_interval_s, next_s: 0.0 });
+            world.insert_resource(StepStats::default());
+            world.insert_resource(WallLedger::default());
+        } else {
+            world.insert_resource(m.clock);
+            world.insert_resource(m.sample_clock);
+            world.insert_resource(m.step_stats);
+            world.insert_resource(m.wall_ledger);
+        }
+        // The bed as last measured (the prescribed wind of `LogProfile` stands on it), at its time in the branch's clock.
+        let bed = if branch { BedSurface { time_s: m.bed.time_s - m.clock.time_s, ..m.bed } } else { m.bed };
+        if gridded {
+            let fresh = initial_gas(scene, &store, bed.y_m);
+            let same = ck.gas.as_ref().is_some_and(|g| {
+                crate::checkpoint::gas_shape(g) == crate::checkpoint::gas_shape(&fresh)
+                    && ck_model(ck) == Some(s.physics.gas)
+            });
+            match (&ck.gas, same) {
+                (Some(g), true) => {
+                    world.insert_resource(g.clone());
+                    gas_start = "checkpoint".into();
+                }
+                _ if !branch => {
+                    return Err("the checkpoint's gas field does not fit the scene's gas model and grid".into());
+                }
+                _ => {
+                    world.insert_resource(fresh);
+                    gas_start = format!("log law above the bed at y = {:.4e} m", bed.y_m);
+                }
+            }
+            let ledger = if branch { CouplingLedger::default() } else { m.coupling_ledger.unwrap_or_default() };
+            world.insert_resource(ledger);
+        }
+        world.insert_resource(bed);
+        world.insert_resource(store);
+        world.insert_resource(pairs);
+        world.insert_resource(params);
+        world.insert_resource(neighbour);
+        let mut sim = Simulation::assemble(world, scene, threads)?;
+        if !branch {
+            sim.world.insert_resource(m.phase_times.clone());
+        }
+        Ok((sim, gas_start))
+    }
+
+    /// The whole state, for a checkpoint (after the probes were flushed).
+    pub fn checkpoint(
+        &self,
+        scenario_ron: &str,
+        wall_s: f64,
+        lineage: &crate::checkpoint::Lineage,
+    ) -> crate::checkpoint::Checkpoint {
+        use crate::checkpoint::*;
+        let w = &self.world;
+        let mut store = w.resource::<GrainStore>().clone();
+        store.entity.clear();
+        let pairs = w.resource::<PairList>();
+        let gas = w.get_resource::<GasField>().cloned();
+        let manifest = Manifest {
+            format: FORMAT.into(),
+            format_version: FORMAT_VERSION,
+            saltecs_version: env!("CARGO_PKG_VERSION").into(),
+            scenario_ron: scenario_ron.into(),
+            grains: store.len(),
+            pairs: pairs.len(),
+            clock: *w.resource::<Clock>(),
+            sample_clock: *w.resource::<SampleClock>(),
+            neighbour: *w.resource::<NeighbourState>(),
+            step_stats: *w.resource::<StepStats>(),
+            bed: *w.resource::<BedSurface>(),
+            wall_ledger: *w.resource::<WallLedger>(),
+            coupling_ledger: w.get_resource::<CouplingLedger>().copied(),
+            phase_times: w.resource::<PhaseTimes>().clone(),
+            pair_list_builds: pairs.builds,
+            gas: gas.as_ref().map(|g| GasGrid {
+                nx: g.nx,
+                ny: g.ny,
+                dx_m: g.dx_m,
+                dy_m: g.dy_m,
+                bed_surface_m: g.bed_surface_m,
+            }),
+            stress: w.get_resource::<StressSums>().map(StressState::of),
+            tables: self.save_tables(),
+            wall_s,
+            lineage: lineage.clone(),
+            random_generators: "none: no random generator is drawn from after the initial state".into(),
+        };
+        Checkpoint { manifest, store, pairs: pairs.parts().clone(), gas }
+    }
+
+    /// The stress sums of a checkpoint, in place of this run's (after
+    /// [`Simulation::enable_stress_profile`]).
+    pub fn load_stress(&mut self, st: Option<&crate::checkpoint::StressState>) -> Result<(), String> {
+        match (st, self.world.contains_resource::<StressSums>()) {
+            (Some(st), true) => {
+                self.world.insert_resource(st.sums());
+                Ok(())
+            }
+            (None, false) => Ok(()),
+            (Some(_), false) => Err("the checkpoint measured the stress profile and this run does not".into()),
+            (None, true) => Err("this run measures the stress profile and the checkpoint did not".into()),
+        }
     }
 
     /// Measures the shear-stress profile from now on (`systems::stress`: the
@@ -292,6 +431,45 @@ impl Simulation {
     pub fn kinetic_energy_j(&self) -> f64 {
         kinetic_energy(self.world.resource::<GrainStore>())
     }
+}
+
+/// Spawns one entity per store entry (in store order) with the grain's
+/// components, and records the entities in the store.
+fn spawn_entities(world: &mut World, store: &mut GrainStore, density_kg_m3: f64) {
+    for k in 0..store.len() {
+        let props = GrainProps::sphere(density_kg_m3, 2.0 * store.radius[k]);
+        let mut e = world.spawn((
+            GrainId(store.id[k]),
+            Position(store.pos[k]),
+            Velocity(store.vel[k]),
+            Spin(store.omega[k]),
+            Contact { count: store.contacts[k], on_wall: store.wall_shear[k] != 0.0, force_n: store.force[k] },
+            props,
+        ));
+        if store.is_fixed(k) {
+            e.insert(Fixed);
+        }
+        store.entity[k] = e.id();
+    }
+}
+
+/// The gas of a gridded model at the start: the log law above the bed
+/// ([`gas_field`]), with the void fraction of the grains, so that the first
+/// step sees no d(alpha)/dt from nothing.
+fn initial_gas(scene: &LoadedScenario, store: &GrainStore, bed_y_m: f64) -> GasField {
+    let s = &scene.scenario;
+    let mut field = gas_field(scene, bed_y_m);
+    let mut cells = vec![0u32; store.len()];
+    sys::fluid::void_fraction(store, &mut field, s.grains.diameter_m, &mut cells);
+    if !field.alpha_prev.is_empty() {
+        field.alpha_prev.clone_from(&field.alpha);
+    }
+    field
+}
+
+/// The gas model of the scene a checkpoint was written under.
+fn ck_model(ck: &crate::checkpoint::Checkpoint) -> Option<GasModel> {
+    crate::checkpoint::scene_of(ck).ok().map(|s| s.physics.gas)
 }
 
 /// Gas parameters of a scene with a gas model.

@@ -118,7 +118,7 @@ fn probe_sim(
     out: &Path,
 ) -> saltecs::sim::Simulation {
     let mut sim = sim(s.clone(), grains, 1);
-    let meta = RunMetadata { scenario_ron: "test".into(), seed: 1 };
+    let meta = RunMetadata { scenario_ron: "test".into(), seed: 1, branched_from: None };
     let o = &s.output;
     sim.add_probe(TimeSeries::new(&s), out, &meta).unwrap();
     sim.add_probe(ImpactBand::new(o.impact_band_m), out, &meta).unwrap();

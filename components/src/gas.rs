@@ -97,7 +97,7 @@ impl GasField {
 
 /// Momentum exchanged between the phases in the last gas step [N s]: what the
 /// gas lost and what the grains received through the fluid forces.
-#[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct CouplingLedger {
     pub gas_loss_n_s: DVec2,
     pub grain_gain_n_s: DVec2,

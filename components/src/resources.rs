@@ -80,7 +80,7 @@ impl DemParams {
 }
 
 /// Simulated time.
-#[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Clock {
     /// Particle steps taken.
     pub step: u64,
@@ -314,7 +314,7 @@ pub struct PairForce {
 }
 
 /// Counters of the last particle step, for time series and benchmarks.
-#[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StepStats {
     /// Grain-grain contacts (overlapping pairs).
     pub pair_contacts: u64,
@@ -329,13 +329,13 @@ pub struct StepStats {
 /// computed before the first step is not counted: that step's kick counts it).
 /// With the fluid's impulse it closes the grains' momentum budget, and its
 /// horizontal part is the shear stress the bed puts on the wall.
-#[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct WallLedger {
     pub impulse_n_s: DVec2,
 }
 
 /// When the next sample is due.
-#[derive(Resource, Clone, Copy, Debug, PartialEq)]
+#[derive(Resource, Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct SampleClock {
     /// Interval between samples [s].
     pub interval_s: f64,
@@ -359,7 +359,7 @@ impl SampleClock {
 }
 
 /// Neighbour-search bookkeeping.
-#[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct NeighbourState {
     /// Largest (displacement / reach)^2 of any grain since the last build, dimensionless:
     /// above 1 the pair list must be rebuilt.
@@ -421,7 +421,7 @@ impl Phase {
 }
 
 /// Wall time spent per phase [s].
-#[derive(Resource, Clone, Debug, Default, PartialEq)]
+#[derive(Resource, Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct PhaseTimes {
     pub seconds: [f64; 9],
 }
@@ -448,7 +448,7 @@ impl PhaseTimes {
 /// profile falls to `phi_bed / 2`. Every height "above the bed" is `y - y_m`.
 /// Grains whose smoothed solid fraction stays below 0.2 are no bed: the
 /// surface is then the wall (0).
-#[derive(Resource, Clone, Copy, Debug, Default, PartialEq)]
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct BedSurface {
     /// Height of the surface above the bottom wall [m] (0 when there is no bed).
     pub y_m: f64,

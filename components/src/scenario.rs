@@ -417,10 +417,19 @@ pub struct Output {
     /// what a killed run can lose at most (default 30 s).
     #[serde(default = "default_flush")]
     pub flush_interval_s: f64,
+    /// Wall-clock seconds between checkpoints (`<out>/checkpoints/`): what a
+    /// killed run can lose at most, once resumed with `saltecs resume`
+    /// (default 300 s; one is also written at the start and at the end).
+    #[serde(default = "default_checkpoint")]
+    pub checkpoint_interval_s: f64,
 }
 
 fn default_flush() -> f64 {
     30.0
+}
+
+fn default_checkpoint() -> f64 {
+    300.0
 }
 
 /// Steady-state criterion: the means of the airborne grain count and of the
@@ -466,6 +475,7 @@ impl Output {
             profile_window_s: default_profile_window(),
             steady_state: SteadyState::default(),
             flush_interval_s: default_flush(),
+            checkpoint_interval_s: default_checkpoint(),
         }
     }
 }
