@@ -158,6 +158,14 @@ enum Command {
         /// Run nothing; measure again the variant folders an earlier sweep left in --out.
         #[arg(long)]
         analyse_only: bool,
+        /// Every variant starts from this checkpoint (a checkpoint folder or a run folder), as
+        /// `saltecs scenario --from` does.
+        #[arg(long = "from", value_name = "CHECKPOINT")]
+        from: Option<PathBuf>,
+        /// With --from: N perturbed copies of every variant (`--perturb 1..N`); the tables give each
+        /// measure's mean and spread over them, and the reference's copies the noise floor.
+        #[arg(long = "seeds", value_name = "N", default_value_t = 1, requires = "from")]
+        seeds: usize,
     },
     /// Benchmarks that print figures.
     Bench {
@@ -400,7 +408,7 @@ fn run(cli: Cli) -> Result<(), String> {
             let rel = saltecs::settle::relative_to(&sum.out, &scene.base_dir);
             println!("use it in the scene: grains: (bed_csv: Some(\"{}\"), ...)", rel.display());
         }
-        Command::Sweep { scene, vary, reference, out, force, threads, jobs, duration, analyse_only } => {
+        Command::Sweep { scene, vary, reference, out, force, threads, jobs, duration, analyse_only, from, seeds } => {
             let axes = vary.iter().map(|v| saltecs::sweep::parse_vary(v)).collect::<Result<Vec<_>, _>>()?;
             let mut sets = scene.sets.clone();
             if scene.allow_large_step {
@@ -422,6 +430,8 @@ fn run(cli: Cli) -> Result<(), String> {
                 jobs,
                 exe,
                 analyse_only,
+                from,
+                copies: seeds,
             };
             let summary = saltecs::sweep::run_sweep(&opts)?;
             print!("{}", saltecs::sweep::markdown(&summary));

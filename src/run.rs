@@ -134,17 +134,7 @@ pub fn branch_scene_with(
     if let Some(seed) = perturb {
         perturb_velocities(&mut ck.store, seed);
     }
-    let old = crate::checkpoint::scene_of(&ck)?;
-    let changed = crate::checkpoint::differences(&old, &scene.scenario);
-    const FIXED: [&str; 5] = ["domain.", "grains.diameter_m", "grains.density_kg_m3", "bottom_wall", "top"];
-    if let Some((path, a, b)) = changed.iter().find(|(p, _, _)| FIXED.iter().any(|f| p.starts_with(f))) {
-        return Err(format!(
-            "cannot branch from `{}`: {path} is {a} there and {b} in this scene; a branch keeps the checkpoint's \
-             grains and box (domain, grains.diameter_m, grains.density_kg_m3, bottom_wall, top) and may change \
-             physics, gas, time, contact, neighbour and output",
-            dir.display()
-        ));
-    }
+    let changed = branch_changes(scene, &dir, &ck)?;
     if ck.store.len() != (scene.scenario.grains.bed_count + scene.scenario.grains.launched_count) as usize {
         eprintln!(
             "note: the branch has the checkpoint's {} grains; the scene's grains.bed_count and launched_count \
@@ -183,6 +173,27 @@ fn perturb_velocities(store: &mut saltecs_components::GrainStore, seed: u64) {
             store.vel[k].y *= 1.0 + PERTURBATION * b;
         }
     }
+}
+
+/// The scenario fields a branch of `ck` under `scene` changes, as `(path,
+/// old, new)`; refused when one of them is the box or the grains'.
+pub fn branch_changes(
+    scene: &LoadedScenario,
+    dir: &Path,
+    ck: &Checkpoint,
+) -> Result<Vec<(String, String, String)>, String> {
+    let old = crate::checkpoint::scene_of(ck)?;
+    let changed = crate::checkpoint::differences(&old, &scene.scenario);
+    const FIXED: [&str; 5] = ["domain.", "grains.diameter_m", "grains.density_kg_m3", "bottom_wall", "top"];
+    if let Some((path, a, b)) = changed.iter().find(|(p, _, _)| FIXED.iter().any(|f| p.starts_with(f))) {
+        return Err(format!(
+            "cannot branch from `{}`: {path} is {a} there and {b} in this scene; a branch keeps the checkpoint's \
+             grains and box (domain, grains.diameter_m, grains.density_kg_m3, bottom_wall, top) and may change \
+             physics, gas, time, contact, neighbour and output",
+            dir.display()
+        ));
+    }
+    Ok(changed)
 }
 
 /// How to resume a run.

@@ -448,7 +448,7 @@ pub fn validate(s: &Scenario) -> Result<Derived, ScenarioError> {
     validate_domain_and_grains(s)?;
     // Both laws cap the tangential force at mu |f_n|.
     let mu = s.contact.friction_coefficient;
-    check(mu >= 0.0 && mu <= 10.0, "contact.friction_coefficient", mu, "must be in [0, 10]")?;
+    check((0.0..=10.0).contains(&mu), "contact.friction_coefficient", mu, "must be in [0, 10]")?;
     let contact = match s.contact.law {
         ContactLawKind::Linear => validate_linear_contact(s)?,
         ContactLawKind::HertzMindlin => validate_hertz_contact(s)?,
@@ -655,14 +655,14 @@ fn validate_hertz_contact(s: &Scenario) -> Result<Derived, ScenarioError> {
     let young = need("contact.youngs_modulus_pa", c.youngs_modulus_pa)?;
     let nu = need("contact.poisson_ratio", c.poisson_ratio)?;
     let e = need("contact.restitution", c.restitution)?;
-    check(young >= 1e4 && young <= 1e12, "contact.youngs_modulus_pa", young, "must be in [1e4, 1e12] Pa")?;
+    check((1e4..=1e12).contains(&young), "contact.youngs_modulus_pa", young, "must be in [1e4, 1e12] Pa")?;
     check(nu > -1.0 && nu < 0.5, "contact.poisson_ratio", nu, "must be in (-1, 0.5)")?;
     check(e > 0.0 && e <= 1.0, "contact.restitution", e, "must be in (0, 1]")?;
     let alpha = sys::contact::tsuji_alpha(e).ok_or_else(|| {
         invalid("contact.restitution", e, "is below what Tsuji's dashpot reaches (alpha <= 10): the grains would stick")
     })?;
     let v_ref = c.reference_impact_speed_m_s.unwrap_or(10.0);
-    check(v_ref >= 1e-3 && v_ref <= 1e3, "contact.reference_impact_speed_m_s", v_ref, "must be in [1e-3, 1e3] m/s")?;
+    check((1e-3..=1e3).contains(&v_ref), "contact.reference_impact_speed_m_s", v_ref, "must be in [1e-3, 1e3] m/s")?;
     let h = HertzMindlin {
         normal_pa: 4.0 / 3.0 * young / (2.0 * (1.0 - nu * nu)),
         tangential_pa: 8.0 * young / (4.0 * (2.0 - nu) * (1.0 + nu)),

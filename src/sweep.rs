@@ -100,6 +100,41 @@ pub struct Variant {
     pub sets: Vec<String>,
     /// Folder name under the sweep folder.
     pub folder: String,
+    /// The variant this run is a copy of (`--seeds`; `None`: the run is the variant).
+    #[serde(default)]
+    pub group: Option<usize>,
+    /// The copy's perturbation seed (`saltecs scenario --perturb`).
+    #[serde(default)]
+    pub copy: Option<u64>,
+}
+
+impl Variant {
+    /// Which variant of [`variants`] this run is (a copy's variant, or its own index).
+    pub fn group_index(&self) -> usize {
+        self.group.unwrap_or(self.index)
+    }
+}
+
+/// Every variant `copies` times, each copy its own run (`<folder>_c<k>`,
+/// perturbation seeds 1..=copies); one copy leaves the list as it is.
+pub fn with_copies(list: Vec<Variant>, copies: usize) -> Vec<Variant> {
+    if copies <= 1 {
+        return list;
+    }
+    let mut out = Vec::new();
+    for v in list {
+        for c in 1..=copies as u64 {
+            out.push(Variant {
+                index: out.len(),
+                label: format!("{}, copy {c}", v.label),
+                sets: v.sets.clone(),
+                folder: format!("{}_c{c}", v.folder),
+                group: Some(v.index),
+                copy: Some(c),
+            });
+        }
+    }
+    out
 }
 
 /// A field's name in labels: its last path segment (`gas.nx` -> `nx`).
@@ -153,7 +188,14 @@ pub fn variants(axes: &[Axis]) -> Vec<Variant> {
                 .map(|ch| if ch.is_ascii_alphanumeric() || "=.-_".contains(ch) { ch } else { '_' })
                 .collect();
             let folder = format!("v{index:02}_{slug}");
-            Variant { index, label, sets: c.iter().map(|(f, v)| format!("{f}={v}")).collect(), folder }
+            Variant {
+                index,
+                label,
+                sets: c.iter().map(|(f, v)| format!("{f}={v}")).collect(),
+                folder,
+                group: None,
+                copy: None,
+            }
         })
         .collect()
 }
@@ -178,6 +220,10 @@ pub struct SweepOptions {
     pub exe: PathBuf,
     /// Run nothing: measure the variant folders an earlier sweep left in `out`.
     pub analyse_only: bool,
+    /// Every variant branches from this checkpoint (`saltecs scenario --from`).
+    pub from: Option<PathBuf>,
+    /// Perturbed copies of each variant (`--seeds`; 1: the variant alone).
+    pub copies: usize,
 }
 
 /// Everything measured of one variant.
@@ -267,6 +313,72 @@ pub struct SweepSummary {
     pub reference: Option<usize>,
     pub reference_rule: String,
     pub results: Vec<VariantResult>,
+    /// The checkpoint every variant branched from.
+    #[serde(default)]
+    pub from: Option<String>,
+    /// Perturbed copies per variant (0 or 1: none).
+    #[serde(default)]
+    pub copies: usize,
+    /// Each variant over its copies (empty without copies).
+    #[serde(default)]
+    pub groups: Vec<GroupResult>,
+}
+
+/// Mean, standard deviation and count of a measure over a variant's copies
+/// (NaN copies left out; sd NaN below two).
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct Spread {
+    #[serde(deserialize_with = "nan_if_null")]
+    pub mean: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub sd: f64,
+    pub n: usize,
+}
+
+impl Spread {
+    pub fn of(xs: impl IntoIterator<Item = f64>) -> Spread {
+        let v: Vec<f64> = xs.into_iter().filter(|x| x.is_finite()).collect();
+        let n = v.len();
+        if n == 0 {
+            return Spread { mean: f64::NAN, sd: f64::NAN, n };
+        }
+        let mean = v.iter().sum::<f64>() / n as f64;
+        let sd =
+            if n > 1 { (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt() } else { f64::NAN };
+        Spread { mean, sd, n }
+    }
+
+    /// Standard error of the mean.
+    pub fn se(&self) -> f64 {
+        self.sd / (self.n as f64).sqrt()
+    }
+}
+
+/// One variant over its perturbed copies, against the reference variant's copies.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct GroupResult {
+    /// The variant's index in the product of the axes.
+    pub group: usize,
+    pub label: String,
+    pub is_reference: bool,
+    /// Copies that ran to their end.
+    pub copies_ok: usize,
+    pub cpu_s: Spread,
+    pub flux_kg_m_s: Spread,
+    /// `(mean flux - reference mean flux) / reference mean flux`, and twice its standard error.
+    #[serde(deserialize_with = "nan_if_null")]
+    pub flux_rel_change: f64,
+    #[serde(deserialize_with = "nan_if_null")]
+    pub flux_rel_change_2se: f64,
+    /// The flux differs from the reference's by more than twice the combined standard error.
+    pub flux_significant: bool,
+    /// KS max against the reference's first copy, over the copies. For the
+    /// reference's own copies 2..N this is the noise floor.
+    pub ks_max: Spread,
+    /// Mean KS max above the noise floor's by more than twice the combined standard error.
+    pub ks_significant: bool,
+    pub bed_surface_m: Spread,
+    pub q_v_decay_length_m: Spread,
 }
 
 /// Runs a sweep into `opts.out`.
@@ -274,12 +386,19 @@ pub fn run_sweep(opts: &SweepOptions) -> Result<SweepSummary, String> {
     if opts.axes.is_empty() {
         return Err("sweep: give at least one --vary field=v1,v2,...".into());
     }
-    let list = variants(&opts.axes);
-    // Every variant is validated before anything runs.
+    if opts.copies > 1 && opts.from.is_none() {
+        return Err("sweep: --seeds N makes perturbed copies of a checkpoint's state: give --from CHECKPOINT".into());
+    }
+    let list = with_copies(variants(&opts.axes), opts.copies);
+    let ck = opts.from.as_deref().map(crate::checkpoint::read).transpose()?;
+    // Every variant is validated before anything runs (and its branch, with --from).
     let mut scenes = Vec::new();
     for v in &list {
         let sets: Vec<String> = opts.sets.iter().chain(&v.sets).cloned().collect();
         let scene = crate::scenario::load(&opts.scene, &sets).map_err(|e| format!("variant `{}`: {e}", v.label))?;
+        if let Some((dir, ck)) = &ck {
+            crate::run::branch_changes(&scene, dir, ck).map_err(|e| format!("variant `{}`: {e}", v.label))?;
+        }
         scenes.push(scene);
     }
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -319,7 +438,7 @@ pub fn run_sweep(opts: &SweepOptions) -> Result<SweepSummary, String> {
         .zip(outcomes)
         .map(|((v, scene), outcome)| measure_variant(&opts.out, v, scene, outcome))
         .collect();
-    let reference = pick_reference(&results, opts.reference.as_deref())?;
+    let reference = pick_reference(&results, opts.reference.as_deref(), opts.copies > 1)?;
     if let Some(r) = reference {
         let ref_dir = opts.out.join(&results[r].variant.folder);
         let (rf, rb, rq, re) = (
@@ -361,7 +480,11 @@ pub fn run_sweep(opts: &SweepOptions) -> Result<SweepSummary, String> {
             }
         }
     }
+    let groups = if opts.copies > 1 { group_results(&results, reference) } else { Vec::new() };
     let summary = SweepSummary {
+        from: ck.as_ref().map(|(dir, _)| dir.display().to_string()),
+        copies: opts.copies,
+        groups,
         scene: opts.scene.display().to_string(),
         sets: opts.sets.clone(),
         axes: opts.axes.clone(),
@@ -400,6 +523,12 @@ fn run_children(opts: &SweepOptions, list: &[Variant], jobs: usize) -> Result<Ve
                 cmd.arg("--set").arg(s);
             }
             cmd.arg("--out").arg(opts.out.join(&v.folder)).arg("--threads").arg(opts.threads.to_string());
+            if let Some(from) = &opts.from {
+                cmd.arg("--from").arg(from);
+            }
+            if let Some(c) = v.copy {
+                cmd.arg("--perturb").arg(c.to_string());
+            }
             cmd.arg("--quiet").stdin(Stdio::null()).stdout(log.try_clone().map_err(|e| e.to_string())?).stderr(log);
             let child = cmd.spawn().map_err(|e| format!("cannot start `{}`: {e}", opts.exe.display()))?;
             eprintln!("sweep: started {} ({}/{})", v.label, next + 1, list.len());
@@ -489,11 +618,34 @@ fn measure_variant(out: &Path, v: &Variant, scene: &LoadedScenario, outcome: Out
 }
 
 /// The reference variant's index: named (index or label), else the costliest successful one.
-fn pick_reference(results: &[VariantResult], named: Option<&str>) -> Result<Option<usize>, String> {
+/// The reference run: the one named (index, label or folder; with copies,
+/// a variant's index or label names its first copy), or the costliest.
+/// With copies, the costliest variant on average, its first copy.
+fn pick_reference(results: &[VariantResult], named: Option<&str>, copies: bool) -> Result<Option<usize>, String> {
+    let base =
+        |r: &VariantResult| r.variant.label.rsplit_once(", copy ").map_or(r.variant.label.clone(), |(b, _)| b.into());
+    if copies && named.is_none() {
+        let mut by_group: BTreeMap<usize, Vec<f64>> = BTreeMap::new();
+        for r in results.iter().filter(|r| r.error.is_none()) {
+            by_group.entry(r.variant.group_index()).or_default().push(r.cost_s());
+        }
+        let costliest = by_group
+            .iter()
+            .map(|(g, c)| (*g, c.iter().sum::<f64>() / c.len() as f64))
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(g, _)| g);
+        return Ok(
+            costliest.and_then(|g| results.iter().position(|r| r.variant.group_index() == g && r.error.is_none()))
+        );
+    }
     if let Some(name) = named {
         let i = results
             .iter()
-            .position(|r| r.variant.index.to_string() == name || r.variant.label == name || r.variant.folder == name)
+            .position(|r| {
+                let own = r.variant.index.to_string() == name || r.variant.label == name || r.variant.folder == name;
+                let group = copies && (r.variant.group_index().to_string() == name || base(r) == name);
+                own || (group && r.error.is_none())
+            })
             .ok_or_else(|| {
                 let labels: Vec<String> =
                     results.iter().map(|r| format!("{}: {}", r.variant.index, r.variant.label)).collect();
@@ -510,6 +662,58 @@ fn pick_reference(results: &[VariantResult], named: Option<&str>) -> Result<Opti
         .filter(|(_, r)| r.error.is_none())
         .max_by(|a, b| a.1.cost_s().total_cmp(&b.1.cost_s()))
         .map(|(i, _)| i))
+}
+
+/// Each variant over its copies. The errors of every run are against the
+/// reference's first copy; the reference's other copies measure the noise
+/// floor: the KS distance two copies of one variant have from each other.
+pub fn group_results(results: &[VariantResult], reference: Option<usize>) -> Vec<GroupResult> {
+    let mut groups: BTreeMap<usize, Vec<&VariantResult>> = BTreeMap::new();
+    for r in results {
+        groups.entry(r.variant.group_index()).or_default().push(r);
+    }
+    let ref_group = reference.map(|i| results[i].variant.group_index());
+    let ok = |rs: &[&VariantResult]| -> Vec<VariantResult> {
+        rs.iter().filter(|r| r.error.is_none()).map(|r| (*r).clone()).collect()
+    };
+    let ref_runs: Vec<VariantResult> = ref_group.map(|g| ok(&groups[&g])).unwrap_or_default();
+    let ref_flux = Spread::of(ref_runs.iter().map(|r| r.flux_kg_m_s));
+    // The noise floor: the reference's copies other than the one all are compared with.
+    let noise = Spread::of(
+        ref_runs
+            .iter()
+            .filter(|r| Some(r.variant.index) != reference.map(|i| results[i].variant.index))
+            .map(|r| r.ks_max),
+    );
+    groups
+        .iter()
+        .map(|(&g, rs)| {
+            let runs = ok(rs);
+            let flux = Spread::of(runs.iter().map(|r| r.flux_kg_m_s));
+            let is_reference = Some(g) == ref_group;
+            let ks = if is_reference { noise } else { Spread::of(runs.iter().map(|r| r.ks_max)) };
+            let two_se = |a: &Spread, b: &Spread| 2.0 * (a.se().powi(2) + b.se().powi(2)).sqrt();
+            let flux_rel_change = (flux.mean - ref_flux.mean) / ref_flux.mean;
+            let flux_rel_change_2se = two_se(&flux, &ref_flux) / ref_flux.mean;
+            let label =
+                rs[0].variant.label.rsplit_once(", copy ").map_or(rs[0].variant.label.clone(), |(b, _)| b.into());
+            GroupResult {
+                group: g,
+                label,
+                is_reference,
+                copies_ok: runs.len(),
+                cpu_s: Spread::of(runs.iter().map(|r| r.cost_s())),
+                flux_kg_m_s: flux,
+                flux_rel_change,
+                flux_rel_change_2se,
+                flux_significant: !is_reference && flux_rel_change.abs() > flux_rel_change_2se,
+                ks_significant: !is_reference && ks.mean - noise.mean > two_se(&ks, &noise),
+                ks_max: ks,
+                bed_surface_m: Spread::of(runs.iter().map(|r| r.bed_surface_m)),
+                q_v_decay_length_m: Spread::of(runs.iter().map(|r| r.q_v_decay_length_m.unwrap_or(f64::NAN))),
+            }
+        })
+        .collect()
 }
 
 /// Restitution of one grain against the wall and of a head-on pair, at the
@@ -684,6 +888,60 @@ pub fn markdown(s: &SweepSummary) -> String {
          distributions and the u, v, v* distributions at each probe height, among those with at least {MIN_SAMPLES} \
          samples on both sides. Flux, bed surface and airborne count are means over each variant's statistics window.\n"
     ));
+    if !s.groups.is_empty() {
+        out.push_str(&group_markdown(s));
+    }
+    out
+}
+
+/// The variants over their copies: each measure as mean +- sd, and whether its change is significant.
+pub fn group_markdown(s: &SweepSummary) -> String {
+    let mut out = format!(
+        "\n## Over {} perturbed copies per variant (from {})\n\n| variant | copies | CPU s | flux kg/(m s) | \
+         flux change | significant | KS max | above noise | bed surface mm |\n|---|---|---|---|---|---|---|---|---|\n",
+        s.copies,
+        s.from.as_deref().unwrap_or("-")
+    );
+    let pm = |x: &Spread, scale: f64, digits: usize| {
+        if x.n == 0 {
+            "-".to_string()
+        } else if x.sd.is_finite() {
+            format!("{:.digits$} +- {:.digits$}", x.mean * scale, x.sd * scale)
+        } else {
+            format!("{:.digits$}", x.mean * scale)
+        }
+    };
+    for g in &s.groups {
+        let name = if g.is_reference { format!("**{}** (ref)", g.label) } else { g.label.clone() };
+        let yes = |b: bool| {
+            if g.is_reference {
+                "-"
+            } else if b {
+                "yes"
+            } else {
+                "no"
+            }
+        };
+        out.push_str(&format!(
+            "| {name} | {} | {} | {} | {:+.1}% +- {:.1}% | {} | {} | {} | {} |\n",
+            g.copies_ok,
+            pm(&g.cpu_s, 1.0, 0),
+            pm(&g.flux_kg_m_s, 1.0, 4),
+            100.0 * g.flux_rel_change,
+            100.0 * g.flux_rel_change_2se,
+            yes(g.flux_significant),
+            pm(&g.ks_max, 1.0, 3),
+            yes(g.ks_significant),
+            pm(&g.bed_surface_m, 1e3, 2),
+        ));
+    }
+    out.push_str(
+        "\nEvery copy branches from the same checkpoint, its grain velocities scaled by 1 + 1e-6 r (r uniform in \
+         [-1, 1) from the copy's seed). Flux change: the variant's mean over its copies against the reference's, \
+         +- twice the combined standard error; significant when it is larger. KS max of every run is against the \
+         reference's first copy; the reference's row is its other copies': the noise floor. Above noise: the \
+         variant's mean KS max exceeds the floor's by more than twice the combined standard error.\n",
+    );
     out
 }
 

@@ -159,3 +159,64 @@ fn a_bad_variant_is_refused_before_anything_runs() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("equal lists"));
 }
+
+/// `--from CHECKPOINT --seeds 3`: every variant is three perturbed copies of
+/// one state. The reference's copies differ from each other (the noise floor
+/// is above zero: the perturbation takes), a variant with the reference's
+/// own physics is its copies again, bit for bit (flux change exactly 0, not
+/// significant), and each variant's flux change is its copies' mean against
+/// the reference's, recomputed here from the per-run table.
+#[test]
+fn copies_of_a_checkpoint_give_each_variant_a_spread_and_the_reference_a_noise_floor() {
+    let base = temp_out("copies-base");
+    // SIMPLEC gas (the scene's): enough samples in 0.01 s for KS distances;
+    // the grains dropped from 5 mm hit the bed by 0.03 s: collisions make the copies part.
+    let small =
+        ["--set", "grains.bed_count=300", "--set", "grains.bed_csv=none", "--set", "grains.launch_height_m=0.005"];
+    let o = saltecs()
+        .args(["scenario", "quick", "--quiet", "--duration", "0.04", "--out"])
+        .arg(&base)
+        .args(small)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = temp_out("copies");
+    let o = saltecs()
+        .args(["sweep", "quick", "--duration", "0.01", "--jobs", "2", "--seeds", "3", "--from"])
+        .arg(&base)
+        .args(small)
+        .args(["--set", "output.steady_state.statistics_start_s=0"])
+        .args(["--vary", "contact.friction_coefficient=0.4,0.40,0.1", "--reference", "friction_coefficient=0.4"])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let sweep: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap()).unwrap();
+    let groups = sweep["groups"].as_array().unwrap();
+    assert_eq!(groups.len(), 3);
+    let (reference, twin) = (&groups[0], &groups[1]);
+    assert_eq!(reference["is_reference"], true);
+    assert_eq!(reference["copies_ok"], 3);
+    let noise = reference["ks_max"]["mean"].as_f64().unwrap();
+    assert!(noise > 0.0 && reference["ks_max"]["n"] == 2, "noise floor {noise}: {}", reference["ks_max"]);
+    assert_eq!(twin["flux_rel_change"].as_f64().unwrap(), 0.0);
+    assert_eq!((&twin["flux_significant"], &twin["ks_significant"]), (&false.into(), &false.into()));
+
+    let table = read_sweep(&out);
+    let flux = f64_col(&table, "flux_kg_m_s");
+    assert_eq!(flux.len(), 9, "three copies of three variants");
+    let mean = |g: usize| flux[3 * g..3 * g + 3].iter().sum::<f64>() / 3.0;
+    for (g, group) in groups.iter().enumerate() {
+        let change = group["flux_rel_change"].as_f64().unwrap();
+        assert!((change - (mean(g) - mean(0)) / mean(0)).abs() < 1e-12, "variant {g}: {change}");
+    }
+    for c in 1..=3u64 {
+        let run = out.join(format!("v02_friction_coefficient=0.1_c{c}/run.json"));
+        let run: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run).unwrap()).unwrap();
+        assert_eq!(run["branched_from"]["perturbation_seed"], c);
+    }
+    let _ = std::fs::remove_dir_all(&base);
+    let _ = std::fs::remove_dir_all(&out);
+}

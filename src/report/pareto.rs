@@ -83,6 +83,19 @@ pub fn sweep_report(dir: &Path) -> Result<SweepReport, String> {
         plots.push(path);
     }
     md.push_str("\nThe reference itself has error 0 by definition and is drawn as a square at the bottom edge.\n");
+    if !s.groups.is_empty() {
+        md.push_str(
+            "\n## Over the copies\n\n`pareto_copies_ks.png` and `pareto_copies_flux.png`: one point per variant at its \
+             mean CPU time, its mean KS max against the reference's first copy (bars: +- one sd over the copies; \
+             grey band: the noise floor, the reference's other copies, mean +- sd) and its flux change against \
+             the reference (bars: +- twice the combined standard error).\n",
+        );
+        for (file, ks) in [("pareto_copies_ks.png", true), ("pareto_copies_flux.png", false)] {
+            let path = report_dir.join(file);
+            draw_groups(&path, &s, ks, text)?;
+            plots.push(path);
+        }
+    }
     fs::write(report_dir.join("report.md"), md).map_err(|e| format!("cannot write report.md: {e}"))?;
     Ok(SweepReport { variants: s.results.len(), report_dir, plots })
 }
@@ -90,7 +103,7 @@ pub fn sweep_report(dir: &Path) -> Result<SweepReport, String> {
 /// The label on a chart: for each `--vary`, the fields [`shown_fields`] picks
 /// at this variant's point of it.
 fn short_label(s: &SweepSummary, r: &VariantResult) -> String {
-    let at = axis_points(&s.axes, r.variant.index);
+    let at = axis_points(&s.axes, r.variant.group_index());
     let parts: Vec<String> = s
         .axes
         .iter()
@@ -194,6 +207,87 @@ fn draw(path: &Path, s: &SweepSummary, m: &Measure, text: bool) -> Result<(), St
             let lx = if right + width > x1 { (*x - x1 * 0.01 - width).max(x0) } else { right };
             chart
                 .draw_series(std::iter::once(Text::new(label.clone(), (lx, *y + y1 * 0.02), (FAMILY, 13))))
+                .map_err(|e| err(&e))?;
+        }
+    }
+    root.present().map_err(|e| err(&e))
+}
+
+/// The variants over their copies: KS max (`ks`) or the flux change, with
+/// their uncertainty, and the noise floor of KS.
+fn draw_groups(path: &Path, s: &SweepSummary, ks: bool, text: bool) -> Result<(), String> {
+    let err = |e: &dyn std::fmt::Display| format!("drawing `{}`: {e}", path.display());
+    // (label, cost, value, bar half-width, is reference)
+    let pts: Vec<(String, f64, f64, f64, bool)> = s
+        .groups
+        .iter()
+        .filter(|g| g.copies_ok > 0 && g.cpu_s.mean.is_finite())
+        .map(|g| {
+            let (v, bar) = if ks {
+                (g.ks_max.mean, g.ks_max.sd)
+            } else {
+                (100.0 * g.flux_rel_change, 100.0 * g.flux_rel_change_2se)
+            };
+            (
+                format!("{} ({:.0} s)", g.label, g.cpu_s.mean),
+                g.cpu_s.mean,
+                v,
+                if bar.is_finite() { bar } else { 0.0 },
+                g.is_reference,
+            )
+        })
+        .filter(|p| p.2.is_finite())
+        .collect();
+    let noise = s.groups.iter().find(|g| g.is_reference).map(|g| g.ks_max).filter(|n| n.mean.is_finite());
+    let x1 = pts.iter().map(|p| p.1).fold(0.0f64, f64::max).max(1e-9) * 1.35;
+    let hi = pts.iter().map(|p| p.2 + p.3).fold(0.0f64, f64::max);
+    let lo = pts.iter().map(|p| p.2 - p.3).fold(0.0f64, f64::min);
+    let pad = 0.12 * (hi - lo).max(1e-9);
+    let (y0, y1) = if ks { (0.0, hi + pad) } else { (lo - pad, hi + pad) };
+    let root = BitMapBackend::new(path, (900, 620)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(&e))?;
+    let mut b = ChartBuilder::on(&root);
+    b.margin(16);
+    let title =
+        if ks { "Distributions over the copies: KS max to the reference" } else { "Total mass flux over the copies" };
+    if text {
+        b.caption(title, (FAMILY, 20)).x_label_area_size(46).y_label_area_size(70);
+    }
+    let mut chart = b.build_cartesian_2d(0.0..x1, y0..y1).map_err(|e| err(&e))?;
+    if text {
+        chart
+            .configure_mesh()
+            .x_desc("mean CPU time per copy [s]")
+            .y_desc(if ks { "KS D (max over distributions)" } else { "flux change against the reference [%]" })
+            .label_style((FAMILY, 14))
+            .draw()
+            .map_err(|e| err(&e))?;
+    }
+    if let (true, Some(n)) = (ks, noise) {
+        let sd = if n.sd.is_finite() { n.sd } else { 0.0 };
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(0.0, (n.mean - sd).max(0.0)), (x1, n.mean + sd)],
+                RGBColor(220, 220, 220).filled(),
+            )))
+            .map_err(|e| err(&e))?;
+    }
+    if !ks {
+        chart.draw_series(LineSeries::new([(0.0, 0.0), (x1, 0.0)], BLACK.stroke_width(1))).map_err(|e| err(&e))?;
+    }
+    let (blue, red) = (RGBColor(31, 119, 180), RGBColor(214, 39, 40));
+    for (label, x, y, bar, is_ref) in &pts {
+        let c = if *is_ref { red } else { blue };
+        chart
+            .draw_series(std::iter::once(PathElement::new([(*x, y - bar), (*x, y + bar)], c.stroke_width(2))))
+            .map_err(|e| err(&e))?;
+        chart.draw_series(std::iter::once(Circle::new((*x, *y), 5, c.filled()))).map_err(|e| err(&e))?;
+        if text {
+            let width = label.chars().count() as f64 * 6.2 / 800.0 * x1;
+            let right = *x + x1 * 0.01;
+            let lx = if right + width > x1 { (*x - x1 * 0.01 - width).max(0.0) } else { right };
+            chart
+                .draw_series(std::iter::once(Text::new(label.clone(), (lx, *y + (y1 - y0) * 0.02), (FAMILY, 13))))
                 .map_err(|e| err(&e))?;
         }
     }
