@@ -200,8 +200,9 @@ fn u32s(v: impl IntoIterator<Item = u32>) -> ArrayRef {
     Arc::new(UInt32Array::from_iter_values(v))
 }
 
-/// A table of named columns as the bytes of a Parquet file (uncompressed:
-/// positions and velocities do not compress, and a checkpoint is read whole).
+/// A table of named columns as the bytes of a Parquet file (zstd level 1:
+/// positions and velocities hardly compress, but the constant and mostly-zero
+/// columns (radii, masses, springs of grains out of contact) do).
 fn parquet_bytes(cols: Vec<(&str, ArrayRef)>, meta: &str) -> Result<Vec<u8>, String> {
     let fields: Vec<Field> = cols
         .iter()
@@ -213,7 +214,9 @@ fn parquet_bytes(cols: Vec<(&str, ArrayRef)>, meta: &str) -> Result<Vec<u8>, Str
     let schema = Arc::new(Schema::new(fields));
     let batch = RecordBatch::try_new(schema.clone(), cols.into_iter().map(|(_, a)| a).collect())
         .map_err(|e| format!("checkpoint table: {e}"))?;
+    let zstd = parquet::basic::ZstdLevel::try_new(1).expect("zstd level 1 exists");
     let props = parquet::file::properties::WriterProperties::builder()
+        .set_compression(parquet::basic::Compression::ZSTD(zstd))
         .set_key_value_metadata(Some(vec![parquet::file::metadata::KeyValue::new(
             "saltecs.checkpoint".into(),
             meta.to_string(),
@@ -342,7 +345,7 @@ pub fn write(dir: &Path, ck: &Checkpoint) -> Result<PathBuf, String> {
             files.push(("gas_faces.parquet", parquet_bytes(vec![("v_north_m_s", f64s(g.v_north.clone()))], &meta)?));
         }
     }
-    let manifest = serde_json::to_vec_pretty(&ck.manifest).map_err(|e| err(&tmp, &e))?;
+    let manifest = serde_json::to_vec(&ck.manifest).map_err(|e| err(&tmp, &e))?;
     files.push(("manifest.json", manifest));
     let mut sums = String::from("# crc32 bytes file: every file of this checkpoint, written last\n");
     for (file, bytes) in &files {

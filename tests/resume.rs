@@ -249,8 +249,9 @@ fn a_damaged_checkpoint_or_one_of_another_scene_is_refused_and_nothing_is_touche
     refused(
         "other version",
         &|d| {
-            let text = std::fs::read_to_string(d.join("manifest.json")).unwrap();
-            let text = text.replace("\"format_version\": 1,", "\"format_version\": 99,");
+            let mut manifest = json(&d.join("manifest.json"));
+            manifest["format_version"] = 99.into();
+            let text = manifest.to_string();
             std::fs::write(d.join("manifest.json"), &text).unwrap();
             let sums = std::fs::read_to_string(d.join("checksums.txt")).unwrap();
             let fixed: String = sums
