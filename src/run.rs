@@ -432,14 +432,17 @@ impl CheckpointKeeper {
 }
 
 /// A branch whose checkpoint had reached its steady state (the run that
-/// wrote it had detected it, or took its statistics from a set time) and
-/// that changed nothing but output, duration and the initial-state fields.
+/// wrote it had detected it, or its scene set a statistics start at or
+/// before the checkpoint) and that changed nothing but output, duration and
+/// the initial-state fields.
 fn branch_of_steady_state(ck: &Checkpoint, origin: &crate::checkpoint::BranchOrigin) -> bool {
-    let steady = ck
+    let detected = ck
         .manifest
         .tables
         .iter()
         .any(|t| t.table == "timeseries" && t.state.pointer("/steady/detected_s").is_some_and(|v| !v.is_null()));
+    let declared = crate::checkpoint::scene_of(ck).ok().and_then(|s| s.output.steady_state.statistics_start_s);
+    let steady = detected || declared.is_some_and(|t| t <= ck.manifest.clock.time_s);
     let inert = |c: &String| {
         [
             "output.",

@@ -336,3 +336,21 @@ fn a_branch_keeps_the_grains_says_where_it_came_from_and_refuses_another_box() {
         let _ = std::fs::remove_dir_all(d);
     }
 }
+
+/// The committed warm start of the wind scene: a branch that changes only its
+/// duration takes its statistics from its first sample, and its grains move
+/// (saltation goes on from the checkpoint instead of starting from a bed at rest).
+#[test]
+fn the_wind_warm_start_gives_statistics_from_its_start() {
+    let out = temp_out("warm");
+    let mut c = saltecs();
+    c.args(["scenario", "wind", "--quiet", "--duration", "0.02", "--from", "scenarios/warm/wind", "--out"]).arg(&out);
+    run_ok(c);
+    let sum = json(&out.join("run.json"));
+    assert_eq!(sum["statistics_start_source"], "branch_of_steady_state");
+    assert_eq!(sum["statistics_start_s"], 0.0);
+    assert_eq!(sum["branched_from"]["gas_start"], "checkpoint");
+    let flux = common::f64s(&common::read_table_parts(&out.join("timeseries")), "flux_kg_m_s");
+    assert!(flux[0] > 0.01, "saltation goes on from the first sample: flux {} kg/(m s)", flux[0]);
+    let _ = std::fs::remove_dir_all(&out);
+}
