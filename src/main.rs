@@ -166,6 +166,10 @@ enum Command {
         /// measure's mean and spread over them, and the reference's copies the noise floor.
         #[arg(long = "seeds", value_name = "N", default_value_t = 1, requires = "from")]
         seeds: usize,
+        /// Measure every variant from this time on [s] instead of its run.json statistics_start_s
+        /// (with --analyse-only: the same runs over another window).
+        #[arg(long, value_name = "SECONDS")]
+        statistics_from: Option<f64>,
     },
     /// Benchmarks that print figures.
     Bench {
@@ -408,7 +412,20 @@ fn run(cli: Cli) -> Result<(), String> {
             let rel = saltecs::settle::relative_to(&sum.out, &scene.base_dir);
             println!("use it in the scene: grains: (bed_csv: Some(\"{}\"), ...)", rel.display());
         }
-        Command::Sweep { scene, vary, reference, out, force, threads, jobs, duration, analyse_only, from, seeds } => {
+        Command::Sweep {
+            scene,
+            vary,
+            reference,
+            out,
+            force,
+            threads,
+            jobs,
+            duration,
+            analyse_only,
+            from,
+            seeds,
+            statistics_from,
+        } => {
             let axes = vary.iter().map(|v| saltecs::sweep::parse_vary(v)).collect::<Result<Vec<_>, _>>()?;
             let mut sets = scene.sets.clone();
             if scene.allow_large_step {
@@ -432,6 +449,7 @@ fn run(cli: Cli) -> Result<(), String> {
                 analyse_only,
                 from,
                 copies: seeds,
+                statistics_from_s: statistics_from,
             };
             let summary = saltecs::sweep::run_sweep(&opts)?;
             print!("{}", saltecs::sweep::markdown(&summary));

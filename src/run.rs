@@ -278,8 +278,10 @@ fn run_from(
             );
             (sim, Lineage { branched_from: Some(origin), resumes: 0 }, 0.0)
         }
-        Start::Resume(ck, _) => {
+        Start::Resume(ck, dir) => {
             let (sim, _) = Simulation::from_checkpoint(scene, ck, false, opts.threads)?;
+            let c = ck.manifest.clock;
+            eprintln!("resume from {} (t = {:.4} s, particle step {})", dir.display(), c.time_s, c.step);
             let mut lineage = ck.manifest.lineage.clone();
             lineage.resumes += 1;
             (sim, lineage, ck.manifest.wall_s)

@@ -224,6 +224,9 @@ pub struct SweepOptions {
     pub from: Option<PathBuf>,
     /// Perturbed copies of each variant (`--seeds`; 1: the variant alone).
     pub copies: usize,
+    /// Measure every run from this time on [s] instead of its run.json
+    /// `statistics_start_s` (with `analyse_only`: the same runs over another window).
+    pub statistics_from_s: Option<f64>,
 }
 
 /// Everything measured of one variant.
@@ -313,6 +316,9 @@ pub struct SweepSummary {
     pub reference: Option<usize>,
     pub reference_rule: String,
     pub results: Vec<VariantResult>,
+    /// The statistics start every run was measured from, when one was given for all.
+    #[serde(default)]
+    pub statistics_from_s: Option<f64>,
     /// The checkpoint every variant branched from.
     #[serde(default)]
     pub from: Option<String>,
@@ -436,7 +442,7 @@ pub fn run_sweep(opts: &SweepOptions) -> Result<SweepSummary, String> {
         .iter()
         .zip(&scenes)
         .zip(outcomes)
-        .map(|((v, scene), outcome)| measure_variant(&opts.out, v, scene, outcome))
+        .map(|((v, scene), outcome)| measure_variant(&opts.out, v, scene, outcome, opts.statistics_from_s))
         .collect();
     let reference = pick_reference(&results, opts.reference.as_deref(), opts.copies > 1)?;
     if let Some(r) = reference {
@@ -460,7 +466,8 @@ pub fn run_sweep(opts: &SweepOptions) -> Result<SweepSummary, String> {
             };
             res.restitution_wall_error = res.restitution_wall - re;
             let dir = opts.out.join(&res.variant.folder);
-            match compare(&dir, Window::default(), &ref_dir, Window::default()) {
+            let window = Window { from: opts.statistics_from_s, until: None };
+            match compare(&dir, window, &ref_dir, window) {
                 Ok(rows) => {
                     let mut max = 0.0f64;
                     for c in rows {
@@ -483,6 +490,7 @@ pub fn run_sweep(opts: &SweepOptions) -> Result<SweepSummary, String> {
     let groups = if opts.copies > 1 { group_results(&results, reference) } else { Vec::new() };
     let summary = SweepSummary {
         from: ck.as_ref().map(|(dir, _)| dir.display().to_string()),
+        statistics_from_s: opts.statistics_from_s,
         copies: opts.copies,
         groups,
         scene: opts.scene.display().to_string(),
@@ -559,7 +567,13 @@ fn run_children(opts: &SweepOptions, list: &[Variant], jobs: usize) -> Result<Ve
 }
 
 /// Reads one finished variant: run.json, report fits, time-series means, restitution.
-fn measure_variant(out: &Path, v: &Variant, scene: &LoadedScenario, outcome: Outcome) -> VariantResult {
+fn measure_variant(
+    out: &Path,
+    v: &Variant,
+    scene: &LoadedScenario,
+    outcome: Outcome,
+    from_s: Option<f64>,
+) -> VariantResult {
     let mut r = VariantResult { variant: v.clone(), ..VariantResult::default() };
     let (fw, fp) = (scene.derived.restitution_wall, scene.derived.restitution_pair);
     r.restitution_wall_formula = fw;
@@ -588,8 +602,8 @@ fn measure_variant(out: &Path, v: &Variant, scene: &LoadedScenario, outcome: Out
     r.particle_steps_per_s = run.get("particle_steps_per_s").and_then(|x| x.as_f64()).unwrap_or(nan);
     r.peak_memory_bytes = run.get("peak_memory_bytes").and_then(|x| x.as_u64());
     r.steady_state_s = run.get("steady_state_s").and_then(|x| x.as_f64());
-    r.statistics_start_s = run.get("statistics_start_s").and_then(|x| x.as_f64()).unwrap_or(0.0);
-    match run_report(&dir, None) {
+    r.statistics_start_s = from_s.or_else(|| run.get("statistics_start_s").and_then(|x| x.as_f64())).unwrap_or(0.0);
+    match run_report(&dir, from_s) {
         Ok(rep) => {
             let m = |c: &str| rep.series_means.get(c).copied().unwrap_or(nan);
             (r.flux_kg_m_s, r.bed_surface_m, r.airborne) = (m("flux_kg_m_s"), m("bed_surface_m"), m("airborne"));
@@ -617,7 +631,6 @@ fn measure_variant(out: &Path, v: &Variant, scene: &LoadedScenario, outcome: Out
     r
 }
 
-/// The reference variant's index: named (index or label), else the costliest successful one.
 /// The reference run: the one named (index, label or folder; with copies,
 /// a variant's index or label names its first copy), or the costliest.
 /// With copies, the costliest variant on average, its first copy.
@@ -642,9 +655,10 @@ fn pick_reference(results: &[VariantResult], named: Option<&str>, copies: bool) 
         let i = results
             .iter()
             .position(|r| {
-                let own = r.variant.index.to_string() == name || r.variant.label == name || r.variant.folder == name;
-                let group = copies && (r.variant.group_index().to_string() == name || base(r) == name);
-                own || (group && r.error.is_none())
+                // With copies a number names a variant (its first copy that ran), not a run.
+                let index = if copies { r.variant.group_index() } else { r.variant.index };
+                let own = index.to_string() == name || r.variant.label == name || r.variant.folder == name;
+                own || (copies && base(r) == name && r.error.is_none())
             })
             .ok_or_else(|| {
                 let labels: Vec<String> =
@@ -857,6 +871,9 @@ pub fn markdown(s: &SweepSummary) -> String {
         s.threads_per_variant,
         s.jobs
     );
+    if let Some(t) = s.statistics_from_s {
+        out.push_str(&format!("Every run measured from t = {t} s on.\n\n"));
+    }
     out.push_str(
         "| variant | CPU s | wall s | particle-steps/s | peak MiB | steady s | flux kg/(m s) | flux err | bed surface mm | \
          q_v decay mm | e wall (Eq. 18) | KS max |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",

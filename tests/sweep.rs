@@ -212,6 +212,28 @@ fn copies_of_a_checkpoint_give_each_variant_a_spread_and_the_reference_a_noise_f
         let change = group["flux_rel_change"].as_f64().unwrap();
         assert!((change - (mean(g) - mean(0)) / mean(0)).abs() < 1e-12, "variant {g}: {change}");
     }
+    // The same runs measured again over a later window only, against the
+    // third variant (a number names a variant, not one of the nine runs).
+    let o = saltecs()
+        .args(["sweep", "quick", "--duration", "0.01", "--seeds", "3", "--analyse-only", "--statistics-from", "0.005"])
+        .arg("--from")
+        .arg(&base)
+        .args(small)
+        .args(["--set", "output.steady_state.statistics_start_s=0"])
+        .args(["--vary", "contact.friction_coefficient=0.4,0.40,0.1", "--reference", "2"])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let late: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap()).unwrap();
+    assert_eq!(late["statistics_from_s"], 0.005);
+    assert_eq!(late["groups"][2]["is_reference"], true, "--reference 2 is the third variant");
+    assert_eq!(late["reference"], 6, "its first copy is run 6");
+    assert!(late["results"].as_array().unwrap().iter().all(|r| r["statistics_start_s"] == 0.005));
+    let late_flux = f64_col(&read_sweep(&out), "flux_kg_m_s");
+    assert!(late_flux.iter().zip(&flux).all(|(a, b)| a != b), "another window, other means: {late_flux:?}");
     for c in 1..=3u64 {
         let run = out.join(format!("v02_friction_coefficient=0.1_c{c}/run.json"));
         let run: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run).unwrap()).unwrap();

@@ -21,10 +21,18 @@ run() {
     # changed knob's own transient (and after the copies have parted: README).
     "$bin" sweep wind --from scenarios/warm/wind --seeds "$copies" --out "out/tradeoff_warm/$knob" $mode \
         --jobs "$jobs" --duration 0.4 --set output.steady_state.statistics_start_s=0.1 "$@"
-    "$bin" report "out/tradeoff_warm/$knob"
-    mkdir -p "results/tradeoff/warm/$knob"
-    cp "out/tradeoff_warm/$knob"/{summary.md,sweep.parquet,sweep.json} "results/tradeoff/warm/$knob/"
-    cp "out/tradeoff_warm/$knob"/report/{report.md,pareto_copies_ks.png,pareto_copies_flux.png} "results/tradeoff/warm/$knob/"
+    keep "$knob" "results/tradeoff/warm/$knob"
+    # Again over the last 0.15 s only, where the copies have parted (README:
+    # 1e-6 grows to independent fluxes in 0.2-0.3 s): a fair noise floor.
+    "$bin" sweep wind --from scenarios/warm/wind --seeds "$copies" --out "out/tradeoff_warm/$knob" --analyse-only \
+        --duration 0.4 --set output.steady_state.statistics_start_s=0.1 --statistics-from 0.25 "$@"
+    keep "$knob" "results/tradeoff/warm/$knob/late"
+}
+keep() {
+    "$bin" report "out/tradeoff_warm/$1"
+    mkdir -p "$2"
+    cp "out/tradeoff_warm/$1"/{summary.md,sweep.parquet,sweep.json} "$2/"
+    cp "out/tradeoff_warm/$1"/report/{report.md,pareto_copies_ks.png,pareto_copies_flux.png} "$2/"
 }
 knobs=${*:-"step stiffness substeps switches rebuild"}
 for k in $knobs; do
