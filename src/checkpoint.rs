@@ -67,7 +67,7 @@ pub struct Manifest {
     /// The gas grid's shape (`None`: no gridded gas).
     pub gas: Option<GasGrid>,
     /// The stress-profile sums (`None`: not measured).
-    pub stress: Option<StressState>,
+    pub stress: Option<StressSums>,
     /// Each table's writer and probe.
     pub tables: Vec<TableState>,
     /// Wall time the run had spent up to this checkpoint [s].
@@ -112,44 +112,6 @@ pub struct GasGrid {
     pub dx_m: f64,
     pub dy_m: f64,
     pub bed_surface_m: f64,
-}
-
-/// [`StressSums`] with its NaN heights (grains not yet seen) as nulls.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct StressState {
-    pub spacing_m: f64,
-    pub planes: usize,
-    pub steps: u64,
-    pub crossing_n_s: Vec<f64>,
-    pub contact_n: Vec<f64>,
-    pub fluid_pa: Vec<f64>,
-    pub last_y_m: Vec<Option<f64>>,
-}
-
-impl StressState {
-    pub fn of(s: &StressSums) -> StressState {
-        StressState {
-            spacing_m: s.spacing_m,
-            planes: s.planes,
-            steps: s.steps,
-            crossing_n_s: s.crossing_n_s.clone(),
-            contact_n: s.contact_n.clone(),
-            fluid_pa: s.fluid_pa.clone(),
-            last_y_m: nan_to_none(&s.last_y_m),
-        }
-    }
-
-    pub fn sums(&self) -> StressSums {
-        StressSums {
-            spacing_m: self.spacing_m,
-            planes: self.planes,
-            steps: self.steps,
-            crossing_n_s: self.crossing_n_s.clone(),
-            contact_n: self.contact_n.clone(),
-            fluid_pa: self.fluid_pa.clone(),
-            last_y_m: none_to_nan(&self.last_y_m),
-        }
-    }
 }
 
 /// NaN ("not known yet") as `None`, for JSON, which has no NaN.

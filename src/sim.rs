@@ -267,7 +267,7 @@ impl Simulation {
                 dy_m: g.dy_m,
                 bed_surface_m: g.bed_surface_m,
             }),
-            stress: w.get_resource::<StressSums>().map(StressState::of),
+            stress: w.get_resource::<StressSums>().cloned(),
             tables: self.save_tables(),
             wall_s,
             lineage: lineage.clone(),
@@ -278,10 +278,10 @@ impl Simulation {
 
     /// The stress sums of a checkpoint, in place of this run's (after
     /// [`Simulation::enable_stress_profile`]).
-    pub fn load_stress(&mut self, st: Option<&crate::checkpoint::StressState>) -> Result<(), String> {
+    pub fn load_stress(&mut self, st: Option<&StressSums>) -> Result<(), String> {
         match (st, self.world.contains_resource::<StressSums>()) {
             (Some(st), true) => {
-                self.world.insert_resource(st.sums());
+                self.world.insert_resource(st.clone());
                 Ok(())
             }
             (None, false) => Ok(()),

@@ -509,7 +509,7 @@ mod tests {
 /// each plane and what the gas carries. A probe differences two readings to
 /// get a window's mean. At steady state the horizontally averaged momentum
 /// balance says `tau_fluid + tau_grain = tau_top` at every height above the bed.
-#[derive(Resource, Clone, Debug, Default, PartialEq)]
+#[derive(Resource, Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct StressSums {
     /// Height of each plane above the wall [m]: `(b + 1/2) spacing`, b = 0, 1, ...
     pub spacing_m: f64,
@@ -527,6 +527,7 @@ pub struct StressSums {
     /// [Pa] (zero without a gridded gas).
     pub fluid_pa: Vec<f64>,
     /// Each grain's height [m] at the last gas step, by grain id (NaN: not seen yet).
+    #[serde(with = "nan_as_null")]
     pub last_y_m: Vec<f64>,
 }
 
@@ -557,5 +558,20 @@ impl StressSums {
         let last = (hi / self.spacing_m - 0.5).floor() + 1.0;
         let clamp = |x: f64| x.clamp(0.0, self.planes as f64) as usize;
         clamp(first)..clamp(last)
+    }
+}
+
+/// Serde for float arrays with NaN ("not known yet") entries: NaN as `null`,
+/// for JSON, which has no NaN.
+pub mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[f64], s: S) -> Result<S::Ok, S::Error> {
+        let opt: Vec<Option<f64>> = v.iter().map(|x| (!x.is_nan()).then_some(*x)).collect();
+        opt.serialize(s)
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<f64>, D::Error> {
+        Ok(Vec::<Option<f64>>::deserialize(d)?.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect())
     }
 }

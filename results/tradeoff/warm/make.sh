@@ -52,3 +52,16 @@ for k in $knobs; do
     *) echo "unknown knob $k" >&2; exit 2 ;;
     esac
 done
+# How soon the copies part: the reference copies of the step and stiffness sweeps.
+venv=target/tmp/winds-venv
+if [[ ! -x $venv/bin/python ]]; then
+  python3 -m venv $venv
+  $venv/bin/pip install -q -r results/winds/requirements.txt
+fi
+[[ -d out/tradeoff_warm/step && -d out/tradeoff_warm/stiffness ]] && {
+  for sweep in step stiffness; do
+    ref=$(basename "$(ls -d out/tradeoff_warm/$sweep/v*_c1 | sed -n "$([ $sweep = step ] && echo 1 || echo 3)p")")
+    $venv/bin/python results/tradeoff/warm/decorrelation.py "out/tradeoff_warm/$sweep" "${ref%_c1}"
+    echo
+  done
+} > results/tradeoff/warm/decorrelation.md
