@@ -65,3 +65,4 @@ fi
     echo
   done
 } > results/tradeoff/warm/decorrelation.md
+$venv/bin/python results/tradeoff/warm/tables.py results/tradeoff/warm > results/tradeoff/warm/tables.md
