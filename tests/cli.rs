@@ -251,7 +251,11 @@ fn a_killed_run_leaves_every_finished_part_readable() {
     // A kill inside a write, made certain by the pause points: with the part
     // half-written (row groups, no footer), then complete but not yet renamed.
     // The five parts before it were finished, and only they have final names.
-    for stage in ["half-written", "complete"] {
+    // The pause points exist only with debug assertions (the dev and test
+    // profiles the README's `cargo test` uses); a `--release` test binary
+    // and the saltecs it runs have none, and would wait for them forever.
+    let stages: &[&str] = if cfg!(debug_assertions) { &["half-written", "complete"] } else { &[] };
+    for &stage in stages {
         let out = temp_out(&format!("killed-{stage}"));
         let what = format!("killed at the 6th `{stage}` stop");
         let path = kill_at_pause(&out, stage, 6);
