@@ -181,20 +181,24 @@ fn copies_of_a_checkpoint_give_each_variant_a_spread_and_the_reference_a_noise_f
         .unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let out = temp_out("copies");
-    let o = saltecs()
-        .args(["sweep", "quick", "--duration", "0.01", "--jobs", "2", "--seeds", "3", "--from"])
-        .arg(&base)
-        .args(small)
-        .args(["--set", "output.steady_state.statistics_start_s=0"])
-        .args(["--vary", "contact.friction_coefficient=0.4,0.40,0.1", "--reference", "friction_coefficient=0.4"])
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let sweep: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap()).unwrap();
-    let groups = sweep["groups"].as_array().unwrap();
+    // Three variants of three copies each from `base`, with `extra` arguments; returns sweep.json.
+    let run_sweep = |extra: &[&str]| -> serde_json::Value {
+        let o = saltecs()
+            .args(["sweep", "quick", "--duration", "0.01", "--jobs", "2", "--seeds", "3", "--from"])
+            .arg(&base)
+            .args(small)
+            .args(["--set", "output.steady_state.statistics_start_s=0"])
+            .args(["--vary", "contact.friction_coefficient=0.4,0.40,0.1"])
+            .args(extra)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap()).unwrap()
+    };
+    let first = run_sweep(&["--reference", "friction_coefficient=0.4"]);
+    let groups = first["groups"].as_array().unwrap();
     assert_eq!(groups.len(), 3);
     let (reference, twin) = (&groups[0], &groups[1]);
     assert_eq!(reference["is_reference"], true);
@@ -214,20 +218,7 @@ fn copies_of_a_checkpoint_give_each_variant_a_spread_and_the_reference_a_noise_f
     }
     // The same runs measured again over a later window only, against the
     // third variant (a number names a variant, not one of the nine runs).
-    let o = saltecs()
-        .args(["sweep", "quick", "--duration", "0.01", "--seeds", "3", "--analyse-only", "--statistics-from", "0.005"])
-        .arg("--from")
-        .arg(&base)
-        .args(small)
-        .args(["--set", "output.steady_state.statistics_start_s=0"])
-        .args(["--vary", "contact.friction_coefficient=0.4,0.40,0.1", "--reference", "2"])
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let late: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap()).unwrap();
+    let late = run_sweep(&["--reference", "2", "--analyse-only", "--statistics-from", "0.005"]);
     assert_eq!(late["statistics_from_s"], 0.005);
     assert_eq!(late["groups"][2]["is_reference"], true, "--reference 2 is the third variant");
     assert_eq!(late["reference"], 6, "its first copy is run 6");
