@@ -368,6 +368,8 @@ fn run(cli: Cli) -> Result<(), String> {
             let extra: Vec<String> = duration.map(|d| format!("time.duration_s={d}")).into_iter().collect();
             let scene = load(&scene, &extra)?;
             let opts = RunOptions { out, force, threads, progress: !quiet };
+            // A run stopped by SIGTERM or Ctrl-C writes a checkpoint first (only runs: elsewhere a signal stops at once).
+            saltecs::run::catch_stop_signals();
             let sum = match from {
                 Some(ck) => saltecs::run::branch_scene_with(&scene, &ck, perturb, &opts, |_, _, _| Ok(()))?,
                 None => run_scene(&scene, &opts)?,
@@ -376,6 +378,7 @@ fn run(cli: Cli) -> Result<(), String> {
         }
         Command::Resume { out, duration, checkpoint, threads, quiet } => {
             let opts = saltecs::run::ResumeOptions { duration_s: duration, checkpoint, threads, progress: !quiet };
+            saltecs::run::catch_stop_signals();
             let sum = saltecs::run::resume_run(&out, &opts)?;
             print_run(&sum);
         }

@@ -307,8 +307,16 @@ fn run_from(
     }
     let keeper = CheckpointKeeper { out: out.clone(), scenario_ron: scene.text.clone(), lineage: lineage.clone() };
     let resumed = matches!(start, Start::Resume(..));
-    let Advanced { tables, wall_s: wall, failure, checkpoint } =
+    let Advanced { tables, wall_s: wall, failure, checkpoint, stopped_by } =
         advance_with_progress(&mut sim, s, opts, &keeper, wall_before, !resumed)?;
+    let stopped = stopped_by.map(|sig| {
+        format!(
+            "stopped by {sig} at t = {:.4} s with a checkpoint ({}); `saltecs resume {}` continues the run",
+            sim.time_s(),
+            checkpoint.as_ref().map_or("none".into(), |p| p.display().to_string()),
+            out.display()
+        )
+    });
     let error = failure.map(|f| {
         format!(
             "{f}. The run stopped there; what was sampled before it is kept in {} (run.json records this \
@@ -320,6 +328,7 @@ fn run_from(
         )
     });
 
+    let error = error.or(stopped);
     let times = sim.world.resource::<PhaseTimes>().clone();
     let steady = sim.probe::<TimeSeries>().and_then(|t| t.steady.detected_s);
     let steady_branch = match &start {
@@ -408,6 +417,45 @@ fn engine_counts(sim: &Simulation) -> std::collections::BTreeMap<String, u64> {
     c
 }
 
+/// The signal that asked the run to stop (0: none): set by the handlers of
+/// [`catch_stop_signals`], read between chunks of gas steps.
+static STOP_SIGNAL: std::sync::atomic::AtomicI32 = std::sync::atomic::AtomicI32::new(0);
+
+#[cfg(unix)]
+extern "C" fn on_stop_signal(sig: libc::c_int) {
+    use std::sync::atomic::Ordering;
+    // A second signal while the first is handled: stop at once (as without a handler).
+    if STOP_SIGNAL.swap(sig, Ordering::SeqCst) != 0 {
+        unsafe { libc::_exit(128 + sig) };
+    }
+}
+
+/// From now on SIGTERM (what batch systems send before they kill a job at
+/// its time limit) and SIGINT (Ctrl-C) make a run write a checkpoint, flush
+/// its tables and `run.json`, and stop at the end of its current chunk of
+/// gas steps (under a second for the committed scenes); a second signal
+/// stops it at once. The command line installs them; a program that embeds
+/// saltecs may.
+pub fn catch_stop_signals() {
+    #[cfg(unix)]
+    unsafe {
+        let handler = on_stop_signal as extern "C" fn(libc::c_int) as libc::sighandler_t;
+        libc::signal(libc::SIGTERM, handler);
+        libc::signal(libc::SIGINT, handler);
+    }
+}
+
+fn stop_signal() -> Option<&'static str> {
+    match STOP_SIGNAL.load(std::sync::atomic::Ordering::SeqCst) {
+        0 => None,
+        #[cfg(unix)]
+        libc::SIGTERM => Some("SIGTERM"),
+        #[cfg(unix)]
+        libc::SIGINT => Some("SIGINT"),
+        _ => Some("a signal"),
+    }
+}
+
 /// How stepping a scene ended: each table's totals, the wall time [s] (of
 /// the whole run, across resumes), the newest checkpoint and, when a
 /// particle step made the state non-finite, that failure.
@@ -416,6 +464,8 @@ struct Advanced {
     wall_s: f64,
     failure: Option<saltecs_systems::check::NonFinite>,
     checkpoint: Option<PathBuf>,
+    /// The signal that stopped the run before its end, if one did.
+    stopped_by: Option<&'static str>,
 }
 
 /// Writes a run's checkpoints (after flushing the probes, so that the
@@ -500,6 +550,7 @@ fn advance_with_progress(
                 wall_s: wall(start),
                 failure: Some(failure),
                 checkpoint,
+                stopped_by: None,
             });
         }
         done += chunk;
@@ -511,6 +562,12 @@ fn advance_with_progress(
             s.time.duration_s,
             rate
         ));
+        if let Some(sig) = stop_signal() {
+            checkpoint = Some(keeper.write(sim, wall(start))?);
+            bar.finish_and_clear();
+            let tables = sim.flush_probes()?;
+            return Ok(Advanced { tables, wall_s: wall(start), failure: None, checkpoint, stopped_by: Some(sig) });
+        }
         if done < gas_steps && last_ck.elapsed().as_secs_f64() >= s.output.checkpoint_interval_s {
             checkpoint = Some(keeper.write(sim, wall(start))?);
             (last_ck, last_flush) = (Instant::now(), Instant::now());
@@ -523,7 +580,7 @@ fn advance_with_progress(
     // duration continues the windows they would close early.
     checkpoint = Some(keeper.write(sim, wall(start))?);
     bar.finish_and_clear();
-    Ok(Advanced { tables: sim.finish_probes()?, wall_s: wall(start), failure: None, checkpoint })
+    Ok(Advanced { tables: sim.finish_probes()?, wall_s: wall(start), failure: None, checkpoint, stopped_by: None })
 }
 
 /// The phase table printed at the end of a run, as LAMMPS prints its timing breakdown.

@@ -354,3 +354,40 @@ fn the_wind_warm_start_gives_statistics_from_its_start() {
     assert!(flux[0] > 0.01, "saltation goes on from the first sample: flux {} kg/(m s)", flux[0]);
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// SIGTERM (a batch system's time limit) or Ctrl-C: the run writes a
+/// checkpoint at the step it reached, its tables and run.json, says how to
+/// go on, and exits with an error; the checkpoint resumes.
+#[test]
+fn a_run_stopped_by_sigterm_writes_a_checkpoint_first_and_resumes() {
+    let out = temp_out("sigterm");
+    let mut child = quick(&out, 1.0, &["--set", "grains.bed_count=300", "--set", "grains.bed_csv=none"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Until the start's checkpoint exists and some steps were taken.
+    let t0 = Instant::now();
+    while !out.join("checkpoints").exists() && t0.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(800));
+    assert!(Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
+    let t1 = Instant::now();
+    let o = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && t1.elapsed() < Duration::from_secs(30), "{err}");
+    assert!(err.contains("stopped by SIGTERM") && err.contains("saltecs resume"), "{err}");
+    let sum = json(&out.join("run.json"));
+    assert!(sum["error"].as_str().unwrap().contains("stopped by SIGTERM"), "{}", sum["error"]);
+    let ck = newest_checkpoint(&out);
+    let steps = json(&ck.join("manifest.json"))["clock"]["step"].as_u64().unwrap();
+    assert!(steps > 0 && sum["particle_steps"] == steps, "checkpoint at {steps}, run.json {}", sum["particle_steps"]);
+    // It goes on from there: a little further, then finished.
+    let t = json(&ck.join("manifest.json"))["clock"]["time_s"].as_f64().unwrap();
+    let mut c = resume(&out);
+    c.args(["--duration", &format!("{}", t + 0.002)]);
+    run_ok(c);
+    assert_eq!(json(&out.join("run.json"))["resumes"], 1);
+    let _ = std::fs::remove_dir_all(&out);
+}
