@@ -361,7 +361,7 @@ fn the_wind_warm_start_gives_statistics_from_its_start() {
 #[test]
 fn a_run_stopped_by_sigterm_writes_a_checkpoint_first_and_resumes() {
     let out = temp_out("sigterm");
-    let mut child = quick(&out, 1.0, &["--set", "grains.bed_count=300", "--set", "grains.bed_csv=none"])
+    let child = quick(&out, 1.0, &["--set", "grains.bed_count=300", "--set", "grains.bed_csv=none"])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
