@@ -114,16 +114,6 @@ pub struct GasGrid {
     pub bed_surface_m: f64,
 }
 
-/// NaN ("not known yet") as `None`, for JSON, which has no NaN.
-pub fn nan_to_none(v: &[f64]) -> Vec<Option<f64>> {
-    v.iter().map(|x| (!x.is_nan()).then_some(*x)).collect()
-}
-
-/// The inverse of [`nan_to_none`].
-pub fn none_to_nan(v: &[Option<f64>]) -> Vec<f64> {
-    v.iter().map(|x| x.unwrap_or(f64::NAN)).collect()
-}
-
 /// One table's writer and probe at the checkpoint.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct TableState {

@@ -201,20 +201,23 @@ impl Probe for ImpactBand {
     }
 
     fn save_state(&self) -> serde_json::Value {
-        serde_json::json!({ "prev_y_m": crate::checkpoint::nan_to_none(&self.prev_y), "counts": self.counts })
+        let st = EventsState { prev_y_m: self.prev_y.clone(), counts: self.counts.clone() };
+        serde_json::to_value(st).unwrap_or_default()
     }
 
     fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
-        #[derive(serde::Deserialize)]
-        struct S {
-            prev_y_m: Vec<Option<f64>>,
-            counts: BTreeMap<String, u64>,
-        }
-        let st: S = state_of(state, "events")?;
-        self.prev_y = crate::checkpoint::none_to_nan(&st.prev_y_m);
-        self.counts = st.counts;
+        let st: EventsState = state_of(state, "events")?;
+        (self.prev_y, self.counts) = (st.prev_y_m, st.counts);
         Ok(())
     }
+}
+
+/// What [`ImpactBand`] carries between samples (NaN heights, not seen yet, as null).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct EventsState {
+    #[serde(with = "saltecs_components::nan_as_null")]
+    prev_y_m: Vec<f64>,
+    counts: BTreeMap<String, u64>,
 }
 
 /// A probe's saved state, parsed, or an error that names the table.

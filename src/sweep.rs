@@ -109,6 +109,14 @@ pub struct Variant {
 }
 
 impl Variant {
+    /// The label of the variant this run is (a copy's label without its `, copy k`).
+    pub fn base_label(&self) -> &str {
+        match self.copy {
+            Some(_) => self.label.rsplit_once(", copy ").map_or(&self.label, |(b, _)| b),
+            None => &self.label,
+        }
+    }
+
     /// Which variant of [`variants`] this run is (a copy's variant, or its own index).
     pub fn group_index(&self) -> usize {
         self.group.unwrap_or(self.index)
@@ -635,8 +643,6 @@ fn measure_variant(
 /// a variant's index or label names its first copy), or the costliest.
 /// With copies, the costliest variant on average, its first copy.
 fn pick_reference(results: &[VariantResult], named: Option<&str>, copies: bool) -> Result<Option<usize>, String> {
-    let base =
-        |r: &VariantResult| r.variant.label.rsplit_once(", copy ").map_or(r.variant.label.clone(), |(b, _)| b.into());
     if copies && named.is_none() {
         let mut by_group: BTreeMap<usize, Vec<f64>> = BTreeMap::new();
         for r in results.iter().filter(|r| r.error.is_none()) {
@@ -658,7 +664,7 @@ fn pick_reference(results: &[VariantResult], named: Option<&str>, copies: bool) 
                 // With copies a number names a variant (its first copy that ran), not a run.
                 let index = if copies { r.variant.group_index() } else { r.variant.index };
                 let own = index.to_string() == name || r.variant.label == name || r.variant.folder == name;
-                own || (copies && base(r) == name && r.error.is_none())
+                own || (copies && r.variant.base_label() == name && r.error.is_none())
             })
             .ok_or_else(|| {
                 let labels: Vec<String> =
@@ -709,8 +715,7 @@ pub fn group_results(results: &[VariantResult], reference: Option<usize>) -> Vec
             let two_se = |a: &Spread, b: &Spread| 2.0 * (a.se().powi(2) + b.se().powi(2)).sqrt();
             let flux_rel_change = (flux.mean - ref_flux.mean) / ref_flux.mean;
             let flux_rel_change_2se = two_se(&flux, &ref_flux) / ref_flux.mean;
-            let label =
-                rs[0].variant.label.rsplit_once(", copy ").map_or(rs[0].variant.label.clone(), |(b, _)| b.into());
+            let label = rs[0].variant.base_label().to_string();
             GroupResult {
                 group: g,
                 label,

@@ -373,10 +373,10 @@ fn a_run_stopped_by_sigterm_writes_a_checkpoint_first_and_resumes() {
     }
     std::thread::sleep(Duration::from_millis(800));
     assert!(Command::new("kill").args(["-TERM", &child.id().to_string()]).status().unwrap().success());
-    let t1 = Instant::now();
+    // A run that ignored the signal would finish its 1 s and succeed.
     let o = child.wait_with_output().unwrap();
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(!o.status.success() && t1.elapsed() < Duration::from_secs(30), "{err}");
+    assert!(!o.status.success(), "{err}");
     assert!(err.contains("stopped by SIGTERM") && err.contains("saltecs resume"), "{err}");
     let sum = json(&out.join("run.json"));
     assert!(sum["error"].as_str().unwrap().contains("stopped by SIGTERM"), "{}", sum["error"]);
