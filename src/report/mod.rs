@@ -529,50 +529,191 @@ fn opt_num(x: Option<f64>) -> String {
 
 /// Builds the report with explicit options; see [`run_report`].
 pub fn run_report_with(out: &Path, opts: &ReportOptions) -> Result<ReportSummary, String> {
-    if !out.is_dir() {
-        return Err(format!("`{}` is not a run output folder", out.display()));
-    }
-    let info = read_run_json(out);
-    let (start_s, start_source) = match (opts.from, info.statistics_start_s) {
-        (Some(f), _) if f.is_finite() => (f, StartSource::Cli),
-        (Some(f), _) => return Err(format!("--from must be a finite number of seconds, got {f}")),
-        (None, Some(Some(s))) => (s, StartSource::RunJson),
-        (None, Some(None)) => (0.0, StartSource::NeverSteady),
-        (None, None) => (0.0, StartSource::Default),
-    };
-    let d_p = info.grain_diameter_m.unwrap_or(DEFAULT_GRAIN_DIAMETER_M);
-    let report_dir = out.join("report");
-    fs::create_dir_all(&report_dir).map_err(|e| format!("cannot create `{}`: {e}", report_dir.display()))?;
-    let font = if opts.draw_text { plot::ensure_font() } else { None };
-    let text = font.is_some();
+    let g = Gathered::load(out, opts)?;
+    let mut c = Collected::default();
+    // The sections run in the order report.md lists them, so fits.parquet,
+    // the "Files" list and "No samples for" keep that order too.
+    let (events_md, event_counts) = events_section(&g, &mut c)?;
+    let (probes_md, probe_counts) = probes_section(&g, &mut c)?;
+    let (profiles_md, windows, bins) = profiles_section(&g, &mut c)?;
 
-    let events = read_table(&out.join("events"))?;
-    let probes_t = read_table(&out.join("probes"))?;
-    let profiles = read_table(&out.join("profiles"))?;
-    let timeseries = read_table(&out.join("timeseries"))?;
-    let ev_rows = events.rows_from(start_s);
-    let pr_rows = probes_t.rows_from(start_s);
-    let pf_rows = profiles.rows_from(start_s);
-    let ts_rows = timeseries.rows_from(start_s);
-    // Means of the time series over the statistics window (NaN without rows).
-    let series_means: std::collections::BTreeMap<String, f64> = SERIES_MEANS
-        .iter()
-        .map(|c| {
-            let v: Vec<f64> = timeseries.gather(c, &ts_rows).into_iter().filter(|v| v.is_finite()).collect();
-            (c.to_string(), if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 })
+    let mut md = samples_text(&g, &event_counts, &probe_counts, windows, bins);
+    md.push_str(&method_text(g.font.as_deref(), opts.draw_text));
+    let _ = writeln!(md, "\n## Impact and lift-off (events)\n");
+    md.push_str(&events_md);
+    md.push_str(&probes_md);
+    md.push_str(&profiles_md);
+    md.push_str(&files_text(&c));
+
+    let md_path = g.report_dir.join("report.md");
+    fs::write(&md_path, md).map_err(|e| format!("writing `{}`: {e}", md_path.display()))?;
+    write_fits(&g.report_dir.join("fits.parquet"), &c.fits)?;
+    let Gathered { info, report_dir, start_s, start_source, series_means, font, .. } = g;
+    let Collected { fits, no_samples, plots } = c;
+    Ok(ReportSummary {
+        name: info.name,
+        report_dir,
+        start_s,
+        start_source,
+        fits,
+        series_means,
+        no_samples,
+        plots,
+        font,
+    })
+}
+
+/// What every section of a report reads: run.json, the four tables with
+/// their rows inside the statistics window, and where the report goes.
+struct Gathered {
+    out: PathBuf,
+    info: RunInfo,
+    start_s: f64,
+    start_source: StartSource,
+    /// Grain diameter [m]: run.json's, else [`DEFAULT_GRAIN_DIAMETER_M`].
+    d_p: f64,
+    report_dir: PathBuf,
+    font: Option<PathBuf>,
+    /// Draw the charts' text (a font was found and text was asked for).
+    text: bool,
+    events: Table,
+    probes: Table,
+    profiles: Table,
+    timeseries: Table,
+    ev_rows: Vec<usize>,
+    pr_rows: Vec<usize>,
+    pf_rows: Vec<usize>,
+    ts_rows: Vec<usize>,
+    /// Means over the statistics window of the time series' [`SERIES_MEANS`] columns.
+    series_means: BTreeMap<String, f64>,
+}
+
+impl Gathered {
+    /// Reads run.json and the tables of the run folder `out`, settles the
+    /// statistics start and creates `out/report/`.
+    fn load(out: &Path, opts: &ReportOptions) -> Result<Gathered, String> {
+        if !out.is_dir() {
+            return Err(format!("`{}` is not a run output folder", out.display()));
+        }
+        let info = read_run_json(out);
+        let (start_s, start_source) = match (opts.from, info.statistics_start_s) {
+            (Some(f), _) if f.is_finite() => (f, StartSource::Cli),
+            (Some(f), _) => return Err(format!("--from must be a finite number of seconds, got {f}")),
+            (None, Some(Some(s))) => (s, StartSource::RunJson),
+            (None, Some(None)) => (0.0, StartSource::NeverSteady),
+            (None, None) => (0.0, StartSource::Default),
+        };
+        let d_p = info.grain_diameter_m.unwrap_or(DEFAULT_GRAIN_DIAMETER_M);
+        let report_dir = out.join("report");
+        fs::create_dir_all(&report_dir).map_err(|e| format!("cannot create `{}`: {e}", report_dir.display()))?;
+        let font = if opts.draw_text { plot::ensure_font() } else { None };
+        let text = font.is_some();
+
+        let events = read_table(&out.join("events"))?;
+        let probes = read_table(&out.join("probes"))?;
+        let profiles = read_table(&out.join("profiles"))?;
+        let timeseries = read_table(&out.join("timeseries"))?;
+        let ev_rows = events.rows_from(start_s);
+        let pr_rows = probes.rows_from(start_s);
+        let pf_rows = profiles.rows_from(start_s);
+        let ts_rows = timeseries.rows_from(start_s);
+        // Means of the time series over the statistics window (NaN without rows).
+        let series_means = SERIES_MEANS
+            .iter()
+            .map(|c| {
+                let v: Vec<f64> = timeseries.gather(c, &ts_rows).into_iter().filter(|v| v.is_finite()).collect();
+                (c.to_string(), if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 })
+            })
+            .collect();
+        Ok(Gathered {
+            out: out.to_path_buf(),
+            info,
+            start_s,
+            start_source,
+            d_p,
+            report_dir,
+            font,
+            text,
+            events,
+            probes,
+            profiles,
+            timeseries,
+            ev_rows,
+            pr_rows,
+            pf_rows,
+            ts_rows,
+            series_means,
         })
-        .collect();
+    }
+}
 
-    let mut fits: Vec<Fit> = Vec::new();
-    let mut no_samples: Vec<String> = Vec::new();
-    let mut plots: Vec<PathBuf> = Vec::new();
-    let mut md = String::new();
-    let mut sections = String::new();
+/// What the sections add to as they go: the rows of fits.parquet, the
+/// distributions without samples and the PNG files written.
+#[derive(Default)]
+struct Collected {
+    fits: Vec<Fit>,
+    no_samples: Vec<String>,
+    plots: Vec<PathBuf>,
+}
 
-    // --- events: impact and lift-off speed and angle, per method ---
+/// (event method, impacts, lift-offs) for the "Samples" section.
+type EventCounts = Vec<(String, usize, usize)>;
+
+/// (probe, z [m], grains, ascending grains) for the "Samples" section.
+type ProbeCounts = Vec<(String, f64, usize, usize)>;
+
+/// The event figures, in report order.
+const EVENT_QUANTITIES: [EventQuantity; 4] = [
+    EventQuantity {
+        quantity: "impact_speed",
+        figure_no: "Fig. 6",
+        heading: "resultant impact speed",
+        figure: "fig06_impact_speed.png",
+        kind: Kind::LogNormal,
+        units: "m_s",
+        x_label: "resultant impact speed u_I [m/s]",
+        density_units: "s/m",
+    },
+    EventQuantity {
+        quantity: "lift_off_speed",
+        figure_no: "Fig. 7",
+        heading: "resultant lift-off speed",
+        figure: "fig07_lift_off_speed.png",
+        kind: Kind::LogNormal,
+        units: "m_s",
+        x_label: "resultant lift-off speed u_L [m/s]",
+        density_units: "s/m",
+    },
+    EventQuantity {
+        quantity: "impact_angle",
+        figure_no: "Fig. 9",
+        heading: "impact angle",
+        figure: "fig09_impact_angle.png",
+        kind: Kind::Exponential,
+        units: "deg",
+        x_label: "impact angle alpha_I from the horizontal [deg]",
+        density_units: "1/deg",
+    },
+    EventQuantity {
+        quantity: "lift_off_angle",
+        figure_no: "Fig. 10",
+        heading: "lift-off angle",
+        figure: "fig10_lift_off_angle.png",
+        kind: Kind::Exponential,
+        units: "deg",
+        x_label: "lift-off angle alpha_L from the horizontal [deg]",
+        density_units: "1/deg",
+    },
+];
+
+/// Impact and lift-off speed and angle, per event method: fits them, draws
+/// Figs. 6, 7, 9 and 10 and returns the section's text (under its "##"
+/// heading) with (method, impacts, lift-offs) for the "Samples" section.
+fn events_section(g: &Gathered, c: &mut Collected) -> Result<(String, EventCounts), String> {
+    let events = &g.events;
     let mut methods: Vec<String> = EVENT_METHODS.iter().map(|s| s.to_string()).collect();
-    if let Some(c) = events.cat("method") {
-        for v in &c.values {
+    if let Some(cat) = events.cat("method") {
+        for v in &cat.values {
             if !v.is_empty() && !methods.contains(v) {
                 methods.push(v.clone());
             }
@@ -583,54 +724,12 @@ pub fn run_report_with(out: &Path, opts: &ReportOptions) -> Result<ReportSummary
     let select = |method: &str, kind: &str| -> Vec<usize> {
         match (events.cat("method"), events.cat("kind")) {
             (Some(m), Some(k)) => {
-                ev_rows.iter().copied().filter(|&r| m.value(r) == method && k.value(r) == kind).collect()
+                g.ev_rows.iter().copied().filter(|&r| m.value(r) == method && k.value(r) == kind).collect()
             }
             _ => Vec::new(),
         }
     };
-    let mut event_counts: Vec<(String, usize, usize)> = Vec::new();
-    let event_quantities = [
-        EventQuantity {
-            quantity: "impact_speed",
-            figure_no: "Fig. 6",
-            heading: "resultant impact speed",
-            figure: "fig06_impact_speed.png",
-            kind: Kind::LogNormal,
-            units: "m_s",
-            x_label: "resultant impact speed u_I [m/s]",
-            density_units: "s/m",
-        },
-        EventQuantity {
-            quantity: "lift_off_speed",
-            figure_no: "Fig. 7",
-            heading: "resultant lift-off speed",
-            figure: "fig07_lift_off_speed.png",
-            kind: Kind::LogNormal,
-            units: "m_s",
-            x_label: "resultant lift-off speed u_L [m/s]",
-            density_units: "s/m",
-        },
-        EventQuantity {
-            quantity: "impact_angle",
-            figure_no: "Fig. 9",
-            heading: "impact angle",
-            figure: "fig09_impact_angle.png",
-            kind: Kind::Exponential,
-            units: "deg",
-            x_label: "impact angle alpha_I from the horizontal [deg]",
-            density_units: "1/deg",
-        },
-        EventQuantity {
-            quantity: "lift_off_angle",
-            figure_no: "Fig. 10",
-            heading: "lift-off angle",
-            figure: "fig10_lift_off_angle.png",
-            kind: Kind::Exponential,
-            units: "deg",
-            x_label: "lift-off angle alpha_L from the horizontal [deg]",
-            density_units: "1/deg",
-        },
-    ];
+    let mut event_counts: EventCounts = Vec::new();
     let mut event_rows_by: BTreeMap<(String, String), Vec<usize>> = BTreeMap::new();
     for m in &methods {
         let imp = select(m, IMPACT);
@@ -639,8 +738,9 @@ pub fn run_report_with(out: &Path, opts: &ReportOptions) -> Result<ReportSummary
         event_rows_by.insert((m.clone(), IMPACT.into()), imp);
         event_rows_by.insert((m.clone(), LIFT_OFF.into()), lift);
     }
-    for eq in &event_quantities {
-        let EventQuantity { quantity, figure_no, heading, figure, kind, units, x_label, density_units } = *eq;
+    let mut sections = String::new();
+    for eq in &EVENT_QUANTITIES {
+        let EventQuantity { quantity, heading, kind, units, .. } = *eq;
         let ev_kind = if quantity.starts_with(IMPACT) { IMPACT } else { LIFT_OFF };
         let col = if quantity.ends_with("speed") { speed } else { angle };
         let mut by_method: Vec<(String, SampleFit)> = Vec::new();
@@ -648,18 +748,18 @@ pub fn run_report_with(out: &Path, opts: &ReportOptions) -> Result<ReportSummary
         for m in &methods {
             let source = format!("events/{m}");
             let rows = &event_rows_by[&(m.clone(), ev_kind.to_string())];
-            let values: Vec<f64> = col.map(|c| rows.iter().map(|&r| c[r]).collect()).unwrap_or_default();
+            let values: Vec<f64> = col.map(|col| rows.iter().map(|&r| col[r]).collect()).unwrap_or_default();
             match fit_sample(quantity, &source, None, kind, &values, units, None) {
                 Some(sf) => {
                     table_rows.push(fit_table_row(&sf.fit, None));
-                    fits.push(sf.fit.clone());
+                    c.fits.push(sf.fit.clone());
                     by_method.push((m.clone(), sf));
                 }
                 None => {
                     // The two contract methods are always listed; others only when present.
                     if EVENT_METHODS.contains(&m.as_str()) || !values.is_empty() {
                         table_rows.push(no_samples_row(&source, None, values.len()));
-                        no_samples.push(format!("{quantity} ({source})"));
+                        c.no_samples.push(format!("{quantity} ({source})"));
                     }
                 }
             }
@@ -676,334 +776,90 @@ pub fn run_report_with(out: &Path, opts: &ReportOptions) -> Result<ReportSummary
         for r in &table_rows {
             sections.push_str(r);
         }
-        // Figure: crossing if present, else snapshot, with the other overlaid.
-        if let Some((first, sf)) = by_method.first() {
-            let mut hists = vec![HistSeries { label: format!("{first} (n = {})", sf.fit.n), hist: sf.hist.clone() }];
-            let mut curves = vec![CurveSeries {
-                label: format!("{} fit, {first}: {}", eq_name(kind), params_text(&sf.fit)),
-                points: curve(&sf.model, &sf.hist, 300),
-            }];
-            if let Some((second, sf2)) = by_method.get(1) {
-                hists.push(HistSeries {
-                    label: format!("{second} (n = {})", sf2.fit.n),
-                    hist: fit::histogram_on(&sf2.x, &sf.hist.edges),
-                });
-                curves.push(CurveSeries {
-                    label: format!("{} fit, {second}: {}", eq_name(kind), params_text(&sf2.fit)),
-                    points: curve(&sf2.model, &sf.hist, 300),
-                });
-            }
-            let panel = Panel {
-                title: format!("{figure_no}: {heading}"),
-                x_label: x_label.to_string(),
-                y_label: format!("probability density [{density_units}]"),
-                hists,
-                curves,
-            };
-            let path = report_dir.join(figure);
-            plot::draw_panels(&path, (800, 600), &[panel], text)?;
-            let _ = writeln!(sections, "\n![{figure}]({figure})");
-            plots.push(path);
-        } else {
-            let _ = writeln!(sections, "\n{figure}: not drawn (no samples)");
-        }
+        sections.push_str(&event_figure(g, eq, &by_method, &mut c.plots)?);
     }
+    Ok((sections, event_counts))
+}
 
-    // --- probes: u, v and v* at each height ---
-    let probe_list = probes(&probes_t, &pr_rows, &info.probe_heights_m);
-    let mut u_table = String::new();
-    let mut v_table = String::new();
-    let mut vs_table = String::new();
-    let mut skew_table = String::new();
-    let (mut u_panels, mut v_panels, mut up_panels, mut vs_hists) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let mut probe_counts: Vec<(String, f64, usize, usize)> = Vec::new();
-    for p in &probe_list {
-        let source = format!("probes/{}", p.name);
-        let z = Some(p.z_m).filter(|z| z.is_finite());
-        let z_text = z.map(|z| format!("z = {} mm", num(z * 1e3))).unwrap_or_else(|| p.name.clone());
-        let u = probes_t.gather("u_m_s", &p.rows);
-        let v = probes_t.gather("v_m_s", &p.rows);
-        let (v_star, v_up_mean) = fit::nondimensional_ascending(&v);
-        probe_counts.push((p.name.clone(), p.z_m, p.rows.len(), v_star.len()));
-
-        match fit_sample("u", &source, z, Kind::Normal, &u, "m_s", None) {
-            Some(sf) => {
-                u_table.push_str(&fit_table_row(&sf.fit, z));
-                let _ = writeln!(
-                    skew_table,
-                    "| {source} | {} | {} | {} | {} | {} |",
-                    opt_num(z),
-                    sf.fit.n,
-                    num(sf.fit.mean),
-                    num(sf.fit.std),
-                    opt_num(sf.fit.skewness)
-                );
-                u_panels.push(Panel {
-                    title: format!("u at {z_text} (n = {}, G1 = {})", sf.fit.n, opt_num(sf.fit.skewness)),
-                    x_label: "horizontal grain velocity u [m/s]".into(),
-                    y_label: "probability density [s/m]".into(),
-                    curves: vec![CurveSeries { label: "normal fit".into(), points: curve(&sf.model, &sf.hist, 300) }],
-                    hists: vec![HistSeries { label: p.name.clone(), hist: sf.hist.clone() }],
-                });
-                fits.push(sf.fit);
-            }
-            None => {
-                u_table.push_str(&no_samples_row(&source, z, u.len()));
-                let _ = writeln!(skew_table, "| {source} | {} | {} | no samples | | |", opt_num(z), u.len());
-                no_samples.push(format!("u ({source})"));
-            }
-        }
-        match fit_sample("v", &source, z, Kind::Normal, &v, "m_s", None) {
-            Some(sf) => {
-                v_table.push_str(&fit_table_row(&sf.fit, z));
-                v_panels.push(Panel {
-                    title: format!("v at {z_text} (n = {})", sf.fit.n),
-                    x_label: "vertical grain velocity v [m/s]".into(),
-                    y_label: "probability density [s/m]".into(),
-                    curves: vec![CurveSeries { label: "normal fit".into(), points: curve(&sf.model, &sf.hist, 300) }],
-                    hists: vec![HistSeries { label: p.name.clone(), hist: sf.hist.clone() }],
-                });
-                fits.push(sf.fit);
-            }
-            None => {
-                v_table.push_str(&no_samples_row(&source, z, v.len()));
-                no_samples.push(format!("v ({source})"));
-            }
-        }
-        let mean_se = fit::moments(&v_star).map(|m| m.sd * v_up_mean / (m.n as f64).sqrt()).unwrap_or(f64::NAN);
-        match fit_sample("ascending_v_star", &source, z, Kind::Eq43, &v_star, "", Some((v_up_mean, mean_se))) {
-            Some(sf) => {
-                vs_table.push_str(&fit_table_row(&sf.fit, z));
-                // Fig. 17: the dimensional v of ascending grains with Eq. (42), f = 2/(pi vbar) exp(-v^2/(pi vbar^2)).
-                let up: Vec<f64> = v.iter().copied().filter(|v| v.is_finite() && *v > 0.0).collect();
-                if let Some(h) = fit::histogram_fd(&up) {
-                    let eq42 = Model::HalfNormal { sigma: fit::EQ43_SIGMA * v_up_mean };
-                    up_panels.push(Panel {
-                        title: format!("ascending v at {z_text} (n = {})", up.len()),
-                        x_label: "vertical velocity of ascending grains v [m/s]".into(),
-                        y_label: "probability density [s/m]".into(),
-                        curves: vec![CurveSeries {
-                            label: format!("Eq. (42), mean v = {} m/s", num(v_up_mean)),
-                            points: curve(&eq42, &h, 300),
-                        }],
-                        hists: vec![HistSeries { label: p.name.clone(), hist: h }],
-                    });
-                }
-                vs_hists.push(HistSeries { label: format!("{z_text} (n = {})", sf.fit.n), hist: sf.hist.clone() });
-                fits.push(sf.fit);
-            }
-            None => {
-                vs_table.push_str(&no_samples_row(&source, z, v_star.len()));
-                no_samples.push(format!("ascending_v_star ({source})"));
-            }
-        }
+/// Draws one event figure: the first method's histogram and fit (crossing if
+/// present, else snapshot), with the second one's overlaid on the same bins.
+/// Returns its line of report.md.
+fn event_figure(
+    g: &Gathered,
+    eq: &EventQuantity,
+    by_method: &[(String, SampleFit)],
+    plots: &mut Vec<PathBuf>,
+) -> Result<String, String> {
+    let EventQuantity { figure_no, heading, figure, kind, x_label, density_units, .. } = *eq;
+    let Some((first, sf)) = by_method.first() else {
+        return Ok(format!("\n{figure}: not drawn (no samples)\n"));
+    };
+    let mut hists = vec![HistSeries { label: format!("{first} (n = {})", sf.fit.n), hist: sf.hist.clone() }];
+    let mut curves = vec![CurveSeries {
+        label: format!("{} fit, {first}: {}", eq_name(kind), params_text(&sf.fit)),
+        points: curve(&sf.model, &sf.hist, 300),
+    }];
+    if let Some((second, sf2)) = by_method.get(1) {
+        hists.push(HistSeries {
+            label: format!("{second} (n = {})", sf2.fit.n),
+            hist: fit::histogram_on(&sf2.x, &sf.hist.edges),
+        });
+        curves.push(CurveSeries {
+            label: format!("{} fit, {second}: {}", eq_name(kind), params_text(&sf2.fit)),
+            points: curve(&sf2.model, &sf.hist, 300),
+        });
     }
+    let panel = Panel {
+        title: format!("{figure_no}: {heading}"),
+        x_label: x_label.to_string(),
+        y_label: format!("probability density [{density_units}]"),
+        hists,
+        curves,
+    };
+    let path = g.report_dir.join(figure);
+    plot::draw_panels(&path, (800, 600), &[panel], g.text)?;
+    plots.push(path);
+    Ok(format!("\n![{figure}]({figure})\n"))
+}
+
+/// The probes' fit tables and figure panels, filled probe by probe.
+#[derive(Default)]
+struct ProbeFits {
+    u_table: String,
+    v_table: String,
+    vs_table: String,
+    skew_table: String,
+    u_panels: Vec<Panel>,
+    v_panels: Vec<Panel>,
+    up_panels: Vec<Panel>,
+    vs_hists: Vec<HistSeries>,
+    counts: ProbeCounts,
+}
+
+/// u, v and v* at each probe height: fits them, draws Figs. 12, 14, 17 and
+/// 19 and returns the three sections' text with the probes' sample counts.
+fn probes_section(g: &Gathered, c: &mut Collected) -> Result<(String, ProbeCounts), String> {
+    let mut pf = ProbeFits::default();
+    for p in &probes(&g.probes, &g.pr_rows, &g.info.probe_heights_m) {
+        fit_probe(g, p, &mut pf, c);
+    }
+    let ProbeFits { u_table, v_table, vs_table, skew_table, u_panels, v_panels, up_panels, vs_hists, counts } = pf;
     let panel_size = |k: usize| ((400 * k as u32).max(800), 500);
     let probe_fig = |name: &str, panels: Vec<Panel>, plots: &mut Vec<PathBuf>| -> Result<String, String> {
         if panels.is_empty() {
             return Ok(format!("\n{name}: not drawn (no samples)\n"));
         }
-        let path = report_dir.join(name);
-        plot::draw_panels(&path, panel_size(panels.len()), &panels, text)?;
+        let path = g.report_dir.join(name);
+        plot::draw_panels(&path, panel_size(panels.len()), &panels, g.text)?;
         plots.push(path);
         Ok(format!("\n![{name}]({name})\n"))
     };
-    let fig12 = probe_fig("fig12_u_at_heights.png", u_panels, &mut plots)?;
-    let fig14 = probe_fig("fig14_v_at_heights.png", v_panels, &mut plots)?;
-    let fig17 = probe_fig("fig17_ascending_v.png", up_panels, &mut plots)?;
-    let fig19 = if vs_hists.is_empty() {
-        "\nfig19_v_star_eq43.png: not drawn (no samples)\n".to_string()
-    } else {
-        let eq43 = Model::eq43();
-        let hi = vs_hists.iter().map(|h| *h.hist.edges.last().expect("edges")).fold(0.0f64, f64::max);
-        let points = (0..=300).map(|i| hi * i as f64 / 300.0).map(|x| (x, eq43.pdf(x))).collect();
-        let panel = Panel {
-            title: "Fig. 19: v* = v / mean(v) of ascending grains, all heights".into(),
-            x_label: "non-dimensional vertical velocity v* [-]".into(),
-            y_label: "probability density [-]".into(),
-            hists: vs_hists,
-            curves: vec![CurveSeries { label: "Eq. (43): (2/pi) exp(-v*^2/pi)".into(), points }],
-        };
-        let path = report_dir.join("fig19_v_star_eq43.png");
-        plot::draw_panels(&path, (800, 600), &[panel], text)?;
-        plots.push(path);
-        "\n![fig19_v_star_eq43.png](fig19_v_star_eq43.png)\n".to_string()
-    };
+    let fig12 = probe_fig("fig12_u_at_heights.png", u_panels, &mut c.plots)?;
+    let fig14 = probe_fig("fig14_v_at_heights.png", v_panels, &mut c.plots)?;
+    let fig17 = probe_fig("fig17_ascending_v.png", up_panels, &mut c.plots)?;
+    let fig19 = v_star_figure(g, vs_hists, &mut c.plots)?;
 
-    // --- profiles: q_v(z) decay, Eq. (25) ---
-    let profile = averaged_qv_profile(&profiles, &pf_rows);
-    let windows = {
-        let mut t: Vec<i64> = profiles.gather("time_s", &pf_rows).iter().map(|t| (t * 1e9).round() as i64).collect();
-        t.sort_unstable();
-        t.dedup();
-        t.len()
-    };
-    let (pz, pq): (Vec<f64>, Vec<f64>) = profile.iter().copied().unzip();
-    let decay = fit::fit_exp_decay(&pz, &pq, d_p, QV_FIT_MIN_Z_M);
-    let mut qv_text = String::new();
-    match &decay {
-        Some(d) => {
-            fits.push(Fit {
-                quantity: "q_v_decay".into(),
-                source: "profiles".into(),
-                z_probe_m: None,
-                model: "exponential_eq25".into(),
-                n: d.n as u64,
-                p1_name: "a".into(),
-                p1: d.a,
-                p1_se: d.a_se,
-                p2_name: Some("decay_length_m".into()),
-                p2: Some(d.decay_length_m),
-                p2_se: Some(d.decay_length_se_m),
-                r2: d.r2,
-                ks_d: None,
-                ks_p: None,
-                mean: f64::NAN,
-                std: f64::NAN,
-                skewness: None,
-            });
-            let _ = writeln!(
-                qv_text,
-                "Least squares on ln q_v over {} height bins with z > {} m and q_v > 0 (d_p = {} m):\n\n\
-                 | a | decay length d_p/a [m] | q_v0 [kg/(m^2 s)] | R^2 (ln q_v) |\n| --- | --- | --- | --- |\n\
-                 | {} ± {} | {} ± {} | {} ± {} | {} |",
-                d.n,
-                QV_FIT_MIN_Z_M,
-                num(d_p),
-                num(d.a),
-                num(d.a_se),
-                num(d.decay_length_m),
-                num(d.decay_length_se_m),
-                num(d.q0),
-                num(d.q0_se),
-                num(d.r2)
-            );
-        }
-        None => {
-            no_samples.push("q_v_decay (profiles)".into());
-            let _ = writeln!(
-                qv_text,
-                "no samples: {} height bins with q_v > 0 above z = {} m (at least 2 needed)",
-                profile.iter().filter(|(z, q)| *z > QV_FIT_MIN_Z_M && *q > 0.0).count(),
-                QV_FIT_MIN_Z_M
-            );
-        }
-    }
-    let fig16 = if profile.iter().any(|(_, q)| *q > 0.0) {
-        let pts: Vec<(f64, f64)> = profile.iter().map(|&(z, q)| (q, z)).collect();
-        let line = decay.map(|d| {
-            let zmax = pz.iter().copied().fold(QV_FIT_MIN_Z_M, f64::max);
-            let line: Vec<(f64, f64)> = (0..=100)
-                .map(|i| QV_FIT_MIN_Z_M + (zmax - QV_FIT_MIN_Z_M) * i as f64 / 100.0)
-                .map(|z| (d.q0 * (-d.a * z / d_p).exp(), z))
-                .collect();
-            (format!("Eq. (25) fit above {QV_FIT_MIN_Z_M} m: a = {}", num(d.a)), line)
-        });
-        let path = report_dir.join("fig16_q_v_profile.png");
-        plot::draw_profile(
-            &path,
-            "Fig. 16: upward mass flux of ascending grains",
-            &pts,
-            line.as_ref().map(|(l, v)| (l.as_str(), v.clone())),
-            text,
-        )?;
-        plots.push(path);
-        "\n![fig16_q_v_profile.png](fig16_q_v_profile.png)\n".to_string()
-    } else {
-        "\nfig16_q_v_profile.png: not drawn (no samples)\n".to_string()
-    };
-
-    // --- report.md ---
-    let _ = writeln!(md, "# Report: {}\n", info.name);
-    let _ = writeln!(md, "Run folder: `{}`\n", out.display());
-    let _ = writeln!(md, "## Statistics start\n");
-    let _ = writeln!(md, "Only rows with time_s >= **{} s** are used: {}.\n", num(start_s), start_source.describe());
-    if start_source == StartSource::NeverSteady
-        && let Some(s) = timeseries.f64("steady")
-    {
-        let steady = s.iter().filter(|v| **v > 0.5).count();
-        let _ = writeln!(md, "The time series marks {steady} of {} rows as steady.\n", timeseries.rows);
-    }
-    if !info.found {
-        let _ = writeln!(md, "run.json was not found or is not valid JSON; defaults are used.\n");
-    }
-    if info.grain_diameter_m.is_none() {
-        let _ = writeln!(md, "run.json gives no grain_diameter_m; d_p = {} m is assumed.\n", num(d_p));
-    }
-    let _ = writeln!(md, "## Samples\n");
-    let _ = writeln!(md, "| table | parts | rows | rows with time_s >= start |\n| --- | --- | --- | --- |");
-    for (name, t, used) in [
-        ("events", &events, ev_rows.len()),
-        ("probes", &probes_t, pr_rows.len()),
-        ("profiles", &profiles, pf_rows.len()),
-        ("timeseries", &timeseries, ts_rows.len()),
-    ] {
-        if t.present {
-            let _ = writeln!(md, "| {name} | {} | {} | {used} |", t.parts, t.rows);
-        } else {
-            let _ = writeln!(md, "| {name} | missing | 0 | 0 |");
-        }
-    }
-    let _ = writeln!(md, "\n| event method | impacts | lift-offs |\n| --- | --- | --- |");
-    for (m, i, l) in &event_counts {
-        let _ = writeln!(md, "| {m} | {i} | {l} |");
-    }
-    let _ = writeln!(md, "\n| probe | z [m] | grains | ascending (v > 0) |\n| --- | --- | --- | --- |");
-    for (name, z, n, up) in &probe_counts {
-        let _ = writeln!(md, "| {name} | {} | {n} | {up} |", num(*z));
-    }
-    let _ =
-        writeln!(md, "\nProfiles: {windows} averaging windows with time_s >= start, {} height bins.", profile.len());
-    if !ts_rows.is_empty() {
-        let _ = writeln!(
-            md,
-            "\nTime series over the statistics window: mean horizontal flux {} kg/(m s), mean airborne grains {}, \
-             mean bed surface {} m.",
-            num(series_means["flux_kg_m_s"]),
-            num(series_means["airborne"]),
-            num(series_means["bed_surface_m"])
-        );
-    }
-    let _ = writeln!(md, "\n## Method\n");
-    let _ = writeln!(
-        md,
-        "- Parameters are maximum-likelihood estimates with asymptotic standard errors (± is one se).\n\
-         - R^2 is computed as the paper does, from the histogram: 1 - SS_res/SS_tot over the bins, comparing the \
-         histogram density with the fitted density averaged over each bin, (F(b) - F(a))/(b - a).\n\
-         - Binning: Freedman-Diaconis, width 2 IQR n^(-1/3) over [min, max] of the sample, clamped to 5..200 bins; \
-         the figures use the same bins (the second method in a figure is drawn on the first one's bins).\n\
-         - KS: one-sample Kolmogorov-Smirnov D = sup |F_n - F| with the asymptotic p-value of the Kolmogorov \
-         distribution, P(K > D sqrt(n)). The parameters were fitted to the same sample, so p is optimistic (too \
-         large; a Lilliefors-type correction would lower it); with n in the thousands even small, physically \
-         unimportant departures give small p.\n\
-         - mean and sd columns are the sample mean and sample standard deviation (divisor n - 1); skewness is the \
-         adjusted Fisher-Pearson coefficient G1 = sqrt(n(n-1))/(n-2) m3/m2^1.5.\n\
-         - Ascending grains: v* = v / mean(v) over v > 0 at each probe. A half-normal scale sigma is fitted by MLE \
-         (sigma^2 = mean(v*^2), se = sigma/sqrt(2n)) and compared with Eq. (43)'s sqrt(pi/2) = {:.4}; R^2 and KS are \
-         against Eq. (43) itself, which has no free parameter (v* is scaled by its own sample mean).\n\
-         - Events: `snapshot` = grains in the 1 mm band above the bed at each sampling instant (the paper's way); \
-         `crossing` = each crossing of the plane 1 mm above the bed (flux-weighted). Figures 6, 7, 9 and 10 show \
-         `crossing` when it has samples (else `snapshot`) filled, and the other method as an outline.",
-        fit::EQ43_SIGMA
-    );
-    match &font {
-        Some(p) => {
-            let _ = writeln!(md, "- Chart text uses the font `{}`.", p.display());
-        }
-        None if !opts.draw_text => {
-            let _ = writeln!(md, "- Charts are drawn without text (titles, axis labels and legends), as requested.");
-        }
-        None => {
-            let _ = writeln!(
-                md,
-                "- No font was found (SALTECS_FONT, {}): charts are drawn without text (no titles, axis labels or \
-                 legends). Set SALTECS_FONT to a .ttf file to get them.",
-                plot::FONT_CANDIDATES.join(", ")
-            );
-        }
-    }
-    let _ = writeln!(md, "\n## Impact and lift-off (events)\n");
-    md.push_str(&sections);
+    let mut md = String::new();
     let _ =
         writeln!(md, "\n## Horizontal velocity u at the probes\n\nNormal fit (MLE mean and population sd [m/s]):\n");
     md.push_str(&fit_table_header());
@@ -1029,32 +885,327 @@ pub fn run_report_with(out: &Path, opts: &ReportOptions) -> Result<ReportSummary
     md.push_str(&vs_table);
     md.push_str(&fig17);
     md.push_str(&fig19);
+    Ok((md, counts))
+}
+
+/// Fits u, v and v* at one probe, adding their table rows and panels to `pf`.
+fn fit_probe(g: &Gathered, p: &Probe, pf: &mut ProbeFits, c: &mut Collected) {
+    let source = format!("probes/{}", p.name);
+    let z = Some(p.z_m).filter(|z| z.is_finite());
+    let z_text = z.map(|z| format!("z = {} mm", num(z * 1e3))).unwrap_or_else(|| p.name.clone());
+    let u = g.probes.gather("u_m_s", &p.rows);
+    let v = g.probes.gather("v_m_s", &p.rows);
+    let (v_star, v_up_mean) = fit::nondimensional_ascending(&v);
+    pf.counts.push((p.name.clone(), p.z_m, p.rows.len(), v_star.len()));
+
+    match fit_sample("u", &source, z, Kind::Normal, &u, "m_s", None) {
+        Some(sf) => {
+            pf.u_table.push_str(&fit_table_row(&sf.fit, z));
+            let _ = writeln!(
+                pf.skew_table,
+                "| {source} | {} | {} | {} | {} | {} |",
+                opt_num(z),
+                sf.fit.n,
+                num(sf.fit.mean),
+                num(sf.fit.std),
+                opt_num(sf.fit.skewness)
+            );
+            pf.u_panels.push(Panel {
+                title: format!("u at {z_text} (n = {}, G1 = {})", sf.fit.n, opt_num(sf.fit.skewness)),
+                x_label: "horizontal grain velocity u [m/s]".into(),
+                y_label: "probability density [s/m]".into(),
+                curves: vec![CurveSeries { label: "normal fit".into(), points: curve(&sf.model, &sf.hist, 300) }],
+                hists: vec![HistSeries { label: p.name.clone(), hist: sf.hist.clone() }],
+            });
+            c.fits.push(sf.fit);
+        }
+        None => {
+            pf.u_table.push_str(&no_samples_row(&source, z, u.len()));
+            let _ = writeln!(pf.skew_table, "| {source} | {} | {} | no samples | | |", opt_num(z), u.len());
+            c.no_samples.push(format!("u ({source})"));
+        }
+    }
+    match fit_sample("v", &source, z, Kind::Normal, &v, "m_s", None) {
+        Some(sf) => {
+            pf.v_table.push_str(&fit_table_row(&sf.fit, z));
+            pf.v_panels.push(Panel {
+                title: format!("v at {z_text} (n = {})", sf.fit.n),
+                x_label: "vertical grain velocity v [m/s]".into(),
+                y_label: "probability density [s/m]".into(),
+                curves: vec![CurveSeries { label: "normal fit".into(), points: curve(&sf.model, &sf.hist, 300) }],
+                hists: vec![HistSeries { label: p.name.clone(), hist: sf.hist.clone() }],
+            });
+            c.fits.push(sf.fit);
+        }
+        None => {
+            pf.v_table.push_str(&no_samples_row(&source, z, v.len()));
+            c.no_samples.push(format!("v ({source})"));
+        }
+    }
+    let mean_se = fit::moments(&v_star).map(|m| m.sd * v_up_mean / (m.n as f64).sqrt()).unwrap_or(f64::NAN);
+    match fit_sample("ascending_v_star", &source, z, Kind::Eq43, &v_star, "", Some((v_up_mean, mean_se))) {
+        Some(sf) => {
+            pf.vs_table.push_str(&fit_table_row(&sf.fit, z));
+            // Fig. 17: the dimensional v of ascending grains with Eq. (42), f = 2/(pi vbar) exp(-v^2/(pi vbar^2)).
+            let up: Vec<f64> = v.iter().copied().filter(|v| v.is_finite() && *v > 0.0).collect();
+            if let Some(h) = fit::histogram_fd(&up) {
+                let eq42 = Model::HalfNormal { sigma: fit::EQ43_SIGMA * v_up_mean };
+                pf.up_panels.push(Panel {
+                    title: format!("ascending v at {z_text} (n = {})", up.len()),
+                    x_label: "vertical velocity of ascending grains v [m/s]".into(),
+                    y_label: "probability density [s/m]".into(),
+                    curves: vec![CurveSeries {
+                        label: format!("Eq. (42), mean v = {} m/s", num(v_up_mean)),
+                        points: curve(&eq42, &h, 300),
+                    }],
+                    hists: vec![HistSeries { label: p.name.clone(), hist: h }],
+                });
+            }
+            pf.vs_hists.push(HistSeries { label: format!("{z_text} (n = {})", sf.fit.n), hist: sf.hist.clone() });
+            c.fits.push(sf.fit);
+        }
+        None => {
+            pf.vs_table.push_str(&no_samples_row(&source, z, v_star.len()));
+            c.no_samples.push(format!("ascending_v_star ({source})"));
+        }
+    }
+}
+
+/// Draws Fig. 19, every probe's v* histogram with Eq. (43); returns its line of report.md.
+fn v_star_figure(g: &Gathered, vs_hists: Vec<HistSeries>, plots: &mut Vec<PathBuf>) -> Result<String, String> {
+    if vs_hists.is_empty() {
+        return Ok("\nfig19_v_star_eq43.png: not drawn (no samples)\n".to_string());
+    }
+    let eq43 = Model::eq43();
+    let hi = vs_hists.iter().map(|h| *h.hist.edges.last().expect("edges")).fold(0.0f64, f64::max);
+    let points = (0..=300).map(|i| hi * i as f64 / 300.0).map(|x| (x, eq43.pdf(x))).collect();
+    let panel = Panel {
+        title: "Fig. 19: v* = v / mean(v) of ascending grains, all heights".into(),
+        x_label: "non-dimensional vertical velocity v* [-]".into(),
+        y_label: "probability density [-]".into(),
+        hists: vs_hists,
+        curves: vec![CurveSeries { label: "Eq. (43): (2/pi) exp(-v*^2/pi)".into(), points }],
+    };
+    let path = g.report_dir.join("fig19_v_star_eq43.png");
+    plot::draw_panels(&path, (800, 600), &[panel], g.text)?;
+    plots.push(path);
+    Ok("\n![fig19_v_star_eq43.png](fig19_v_star_eq43.png)\n".to_string())
+}
+
+/// The q_v(z) decay of Eq. (25) from the averaged profiles: fits it, draws
+/// Fig. 16 and returns the section's text with the number of averaging
+/// windows and of height bins, for the "Samples" section.
+fn profiles_section(g: &Gathered, c: &mut Collected) -> Result<(String, usize, usize), String> {
+    let d_p = g.d_p;
+    let profile = averaged_qv_profile(&g.profiles, &g.pf_rows);
+    let windows = {
+        let mut t: Vec<i64> =
+            g.profiles.gather("time_s", &g.pf_rows).iter().map(|t| (t * 1e9).round() as i64).collect();
+        t.sort_unstable();
+        t.dedup();
+        t.len()
+    };
+    let (pz, pq): (Vec<f64>, Vec<f64>) = profile.iter().copied().unzip();
+    let decay = fit::fit_exp_decay(&pz, &pq, d_p, QV_FIT_MIN_Z_M);
+    let mut md = String::new();
     let _ = writeln!(md, "\n## Upward mass flux of ascending grains q_v(z), Eq. (25)\n");
-    md.push_str(&qv_text);
-    md.push_str(&fig16);
+    match &decay {
+        Some(d) => {
+            c.fits.push(Fit {
+                quantity: "q_v_decay".into(),
+                source: "profiles".into(),
+                z_probe_m: None,
+                model: "exponential_eq25".into(),
+                n: d.n as u64,
+                p1_name: "a".into(),
+                p1: d.a,
+                p1_se: d.a_se,
+                p2_name: Some("decay_length_m".into()),
+                p2: Some(d.decay_length_m),
+                p2_se: Some(d.decay_length_se_m),
+                r2: d.r2,
+                ks_d: None,
+                ks_p: None,
+                mean: f64::NAN,
+                std: f64::NAN,
+                skewness: None,
+            });
+            let _ = writeln!(
+                md,
+                "Least squares on ln q_v over {} height bins with z > {} m and q_v > 0 (d_p = {} m):\n\n\
+                 | a | decay length d_p/a [m] | q_v0 [kg/(m^2 s)] | R^2 (ln q_v) |\n| --- | --- | --- | --- |\n\
+                 | {} ± {} | {} ± {} | {} ± {} | {} |",
+                d.n,
+                QV_FIT_MIN_Z_M,
+                num(d_p),
+                num(d.a),
+                num(d.a_se),
+                num(d.decay_length_m),
+                num(d.decay_length_se_m),
+                num(d.q0),
+                num(d.q0_se),
+                num(d.r2)
+            );
+        }
+        None => {
+            c.no_samples.push("q_v_decay (profiles)".into());
+            let _ = writeln!(
+                md,
+                "no samples: {} height bins with q_v > 0 above z = {} m (at least 2 needed)",
+                profile.iter().filter(|(z, q)| *z > QV_FIT_MIN_Z_M && *q > 0.0).count(),
+                QV_FIT_MIN_Z_M
+            );
+        }
+    }
+    if profile.iter().any(|(_, q)| *q > 0.0) {
+        let pts: Vec<(f64, f64)> = profile.iter().map(|&(z, q)| (q, z)).collect();
+        let line = decay.map(|d| {
+            let zmax = pz.iter().copied().fold(QV_FIT_MIN_Z_M, f64::max);
+            let line: Vec<(f64, f64)> = (0..=100)
+                .map(|i| QV_FIT_MIN_Z_M + (zmax - QV_FIT_MIN_Z_M) * i as f64 / 100.0)
+                .map(|z| (d.q0 * (-d.a * z / d_p).exp(), z))
+                .collect();
+            (format!("Eq. (25) fit above {QV_FIT_MIN_Z_M} m: a = {}", num(d.a)), line)
+        });
+        let path = g.report_dir.join("fig16_q_v_profile.png");
+        plot::draw_profile(
+            &path,
+            "Fig. 16: upward mass flux of ascending grains",
+            &pts,
+            line.as_ref().map(|(l, v)| (l.as_str(), v.clone())),
+            g.text,
+        )?;
+        c.plots.push(path);
+        md.push_str("\n![fig16_q_v_profile.png](fig16_q_v_profile.png)\n");
+    } else {
+        md.push_str("\nfig16_q_v_profile.png: not drawn (no samples)\n");
+    }
+    Ok((md, windows, profile.len()))
+}
+
+/// The head of report.md: the title, the statistics start and the
+/// "Samples" section (tables, event methods, probes, profile windows
+/// `windows` and height bins `bins`, and the time series' means).
+fn samples_text(
+    g: &Gathered,
+    event_counts: &[(String, usize, usize)],
+    probe_counts: &[(String, f64, usize, usize)],
+    windows: usize,
+    bins: usize,
+) -> String {
+    let mut md = String::new();
+    let _ = writeln!(md, "# Report: {}\n", g.info.name);
+    let _ = writeln!(md, "Run folder: `{}`\n", g.out.display());
+    let _ = writeln!(md, "## Statistics start\n");
+    let _ =
+        writeln!(md, "Only rows with time_s >= **{} s** are used: {}.\n", num(g.start_s), g.start_source.describe());
+    if g.start_source == StartSource::NeverSteady
+        && let Some(s) = g.timeseries.f64("steady")
+    {
+        let steady = s.iter().filter(|v| **v > 0.5).count();
+        let _ = writeln!(md, "The time series marks {steady} of {} rows as steady.\n", g.timeseries.rows);
+    }
+    if !g.info.found {
+        let _ = writeln!(md, "run.json was not found or is not valid JSON; defaults are used.\n");
+    }
+    if g.info.grain_diameter_m.is_none() {
+        let _ = writeln!(md, "run.json gives no grain_diameter_m; d_p = {} m is assumed.\n", num(g.d_p));
+    }
+    let _ = writeln!(md, "## Samples\n");
+    let _ = writeln!(md, "| table | parts | rows | rows with time_s >= start |\n| --- | --- | --- | --- |");
+    for (name, t, used) in [
+        ("events", &g.events, g.ev_rows.len()),
+        ("probes", &g.probes, g.pr_rows.len()),
+        ("profiles", &g.profiles, g.pf_rows.len()),
+        ("timeseries", &g.timeseries, g.ts_rows.len()),
+    ] {
+        if t.present {
+            let _ = writeln!(md, "| {name} | {} | {} | {used} |", t.parts, t.rows);
+        } else {
+            let _ = writeln!(md, "| {name} | missing | 0 | 0 |");
+        }
+    }
+    let _ = writeln!(md, "\n| event method | impacts | lift-offs |\n| --- | --- | --- |");
+    for (m, i, l) in event_counts {
+        let _ = writeln!(md, "| {m} | {i} | {l} |");
+    }
+    let _ = writeln!(md, "\n| probe | z [m] | grains | ascending (v > 0) |\n| --- | --- | --- | --- |");
+    for (name, z, n, up) in probe_counts {
+        let _ = writeln!(md, "| {name} | {} | {n} | {up} |", num(*z));
+    }
+    let _ = writeln!(md, "\nProfiles: {windows} averaging windows with time_s >= start, {bins} height bins.");
+    if !g.ts_rows.is_empty() {
+        let _ = writeln!(
+            md,
+            "\nTime series over the statistics window: mean horizontal flux {} kg/(m s), mean airborne grains {}, \
+             mean bed surface {} m.",
+            num(g.series_means["flux_kg_m_s"]),
+            num(g.series_means["airborne"]),
+            num(g.series_means["bed_surface_m"])
+        );
+    }
+    md
+}
+
+/// The "Method" section of report.md: how the fits, R^2, bins and tests are
+/// computed, and which font the charts' text used (`font`; None with
+/// `draw_text` false: text was turned off, else no font was found).
+fn method_text(font: Option<&Path>, draw_text: bool) -> String {
+    let mut md = String::new();
+    let _ = writeln!(md, "\n## Method\n");
+    let _ = writeln!(
+        md,
+        "- Parameters are maximum-likelihood estimates with asymptotic standard errors (± is one se).\n\
+         - R^2 is computed as the paper does, from the histogram: 1 - SS_res/SS_tot over the bins, comparing the \
+         histogram density with the fitted density averaged over each bin, (F(b) - F(a))/(b - a).\n\
+         - Binning: Freedman-Diaconis, width 2 IQR n^(-1/3) over [min, max] of the sample, clamped to 5..200 bins; \
+         the figures use the same bins (the second method in a figure is drawn on the first one's bins).\n\
+         - KS: one-sample Kolmogorov-Smirnov D = sup |F_n - F| with the asymptotic p-value of the Kolmogorov \
+         distribution, P(K > D sqrt(n)). The parameters were fitted to the same sample, so p is optimistic (too \
+         large; a Lilliefors-type correction would lower it); with n in the thousands even small, physically \
+         unimportant departures give small p.\n\
+         - mean and sd columns are the sample mean and sample standard deviation (divisor n - 1); skewness is the \
+         adjusted Fisher-Pearson coefficient G1 = sqrt(n(n-1))/(n-2) m3/m2^1.5.\n\
+         - Ascending grains: v* = v / mean(v) over v > 0 at each probe. A half-normal scale sigma is fitted by MLE \
+         (sigma^2 = mean(v*^2), se = sigma/sqrt(2n)) and compared with Eq. (43)'s sqrt(pi/2) = {:.4}; R^2 and KS are \
+         against Eq. (43) itself, which has no free parameter (v* is scaled by its own sample mean).\n\
+         - Events: `snapshot` = grains in the 1 mm band above the bed at each sampling instant (the paper's way); \
+         `crossing` = each crossing of the plane 1 mm above the bed (flux-weighted). Figures 6, 7, 9 and 10 show \
+         `crossing` when it has samples (else `snapshot`) filled, and the other method as an outline.",
+        fit::EQ43_SIGMA
+    );
+    match font {
+        Some(p) => {
+            let _ = writeln!(md, "- Chart text uses the font `{}`.", p.display());
+        }
+        None if !draw_text => {
+            let _ = writeln!(md, "- Charts are drawn without text (titles, axis labels and legends), as requested.");
+        }
+        None => {
+            let _ = writeln!(
+                md,
+                "- No font was found (SALTECS_FONT, {}): charts are drawn without text (no titles, axis labels or \
+                 legends). Set SALTECS_FONT to a .ttf file to get them.",
+                plot::FONT_CANDIDATES.join(", ")
+            );
+        }
+    }
+    md
+}
+
+/// The "Files" section closing report.md: fits.parquet, the PNGs written
+/// and the distributions that had no samples.
+fn files_text(c: &Collected) -> String {
+    let mut md = String::new();
     let _ = writeln!(md, "\n## Files\n\n- fits.parquet: one row per fit (the tables above)");
-    for p in &plots {
+    for p in &c.plots {
         let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let _ = writeln!(md, "- [{name}]({name})");
     }
-    if !no_samples.is_empty() {
-        let _ = writeln!(md, "\nNo samples for: {}.", no_samples.join(", "));
+    if !c.no_samples.is_empty() {
+        let _ = writeln!(md, "\nNo samples for: {}.", c.no_samples.join(", "));
     }
-
-    let md_path = report_dir.join("report.md");
-    fs::write(&md_path, md).map_err(|e| format!("writing `{}`: {e}", md_path.display()))?;
-    write_fits(&report_dir.join("fits.parquet"), &fits)?;
-    Ok(ReportSummary {
-        name: info.name,
-        report_dir,
-        start_s,
-        start_source,
-        fits,
-        series_means,
-        no_samples,
-        plots,
-        font,
-    })
+    md
 }
 
 /// The figures and fits of the events table.
