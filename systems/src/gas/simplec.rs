@@ -905,19 +905,137 @@ impl SimplecWork {
     }
 }
 
-/// One gas step of the SIMPLEC k-epsilon model. The loops over cells run
-/// over grid rows in parallel; every cell's arithmetic is the same whatever
-/// the number of threads, so the result is too.
+/// The constants of one SIMPLEC step that all its parts share: the grid, the
+/// gas, the wall row and the per-cell quotients, divided once (a division per
+/// cell and term was a visible share of the assembly). The index helpers are
+/// its methods.
+#[derive(Clone, Copy)]
+struct Grid<'a> {
+    /// The gas: the wall functions, the solver's settings, `tau_top`.
+    gas: &'a GasParams,
+    nx: usize,
+    ny: usize,
+    /// Cell width and height [m].
+    dx: f64,
+    dy: f64,
+    /// Density [kg/m^3] and dynamic viscosity [Pa s].
+    rho: f64,
+    mu: f64,
+    /// Cell volume per unit depth, `dx dy` [m^2].
+    vol: f64,
+    /// `dy / dx` and `dx / dy`, the diffusion conductances' geometry.
+    dy_dx: f64,
+    dx_dy: f64,
+    /// `rho vol / dt` [kg/(m s)], the implicit Euler transient.
+    rho_vol_dt: f64,
+    /// `1 / (2 dx)`, `1 / dy` and `1 / (2 dy)` [1/m], the production's velocity gradients.
+    inv_2dx: f64,
+    inv_dy: f64,
+    inv_2dy: f64,
+    /// The bottom and top rows' centres' distance from the bottom and the top, `dy / 2` [m].
+    y_p: f64,
+    /// The row of cells whose lower face is the wall the wall functions act
+    /// at, and its centre's distance from that wall [m]: row 0 and dy/2 from
+    /// the wall (`Wall`), or the lowest row wholly above the bed surface and
+    /// its centre's height above it plus y0 (`BedSurface`; see [`wall_row`]).
+    jw: usize,
+    y_w: f64,
+    /// Rows per task of the loops over grid rows ([`rows_per_task`]).
+    rows: usize,
+    /// Each column's periodic east and west neighbour ([`SimplecWork`]'s tables).
+    east: &'a [usize],
+    west: &'a [usize],
+}
+
+impl<'a> Grid<'a> {
+    fn new(g: &'a GasParams, f: &GasField, east: &'a [usize], west: &'a [usize]) -> Grid<'a> {
+        let (nx, ny) = (f.nx, f.ny);
+        let (dx, dy, dt, rho) = (f.dx_m, f.dy_m, g.dt_s, g.rho_kg_m3);
+        let vol = dx * dy;
+        let (jw, y_w) = wall_row(g, f.bed_surface_m, dy, ny);
+        Grid {
+            gas: g,
+            nx,
+            ny,
+            dx,
+            dy,
+            rho,
+            mu: g.mu_pa_s,
+            vol,
+            dy_dx: dy / dx,
+            dx_dy: dx / dy,
+            rho_vol_dt: rho * vol / dt,
+            inv_2dx: 1.0 / (2.0 * dx),
+            inv_dy: 1.0 / dy,
+            inv_2dy: 1.0 / (2.0 * dy),
+            y_p: 0.5 * dy,
+            jw,
+            y_w,
+            rows: rows_per_task(ny),
+            east,
+            west,
+        }
+    }
+
+    /// Cell (i, j), row-major.
+    #[inline]
+    fn idx(&self, i: usize, j: usize) -> usize {
+        j * self.nx + i
+    }
+
+    /// Column i's east neighbour (periodic).
+    #[inline]
+    fn ea(&self, i: usize) -> usize {
+        self.east[i]
+    }
+
+    /// Column i's west neighbour (periodic).
+    #[inline]
+    fn we(&self, i: usize) -> usize {
+        self.west[i]
+    }
+
+    /// `p` of cell (i, j) with j clamped into the grid: zero gradient at the
+    /// bottom and the top.
+    #[inline]
+    fn pval(&self, p: &[f64], i: usize, j: isize) -> f64 {
+        p[self.idx(i, j.clamp(0, self.ny as isize - 1) as usize)]
+    }
+
+    /// [`wall_coef`] at the wall row's distance from its wall [kg/(m^2 s)].
+    #[inline]
+    fn wall_coef(&self, k: f64) -> f64 {
+        wall_coef(self.gas, k, self.y_w)
+    }
+
+    /// `(d phi/dx, d phi/dy)` of cell (i, j) [phi/m]: central, one-sided in y
+    /// at the bottom and the top row.
+    #[inline]
+    fn grad(&self, phi: &[f64], i: usize, j: usize) -> (f64, f64) {
+        let ny = self.ny;
+        let ddx = (phi[self.idx(self.ea(i), j)] - phi[self.idx(self.we(i), j)]) * self.inv_2dx;
+        let ddy = if ny == 1 {
+            0.0
+        } else if j == 0 {
+            (phi[self.idx(i, 1)] - phi[self.idx(i, 0)]) * self.inv_dy
+        } else if j + 1 == ny {
+            (phi[self.idx(i, j)] - phi[self.idx(i, j - 1)]) * self.inv_dy
+        } else {
+            (phi[self.idx(i, j + 1)] - phi[self.idx(i, j - 1)]) * self.inv_2dy
+        };
+        (ddx, ddy)
+    }
+}
+
+/// One gas step of the SIMPLEC k-epsilon model: `solver.outer_iterations`
+/// outer iterations of the parts below (the module comment's steps 1-4):
+/// `face_fluxes`, `pressure_differences`, `momentum_coefficients` and the
+/// u and v relaxations, `rhie_chow`, `pressure_coefficients`, `production`,
+/// then `correct` beside `k_epsilon`, then `mu_t`. The
+/// loops over cells run over grid rows in parallel; every cell's arithmetic
+/// is the same whatever the number of threads, so the result is too.
 pub fn simplec_step(g: &GasParams, f: &mut GasField, w: &mut SimplecWork) {
-    let (nx, ny) = (f.nx, f.ny);
-    assert!((w.nx, w.ny) == (nx, ny), "SimplecWork made for another grid");
-    let (dx, dy, dt, rho) = (f.dx_m, f.dy_m, g.dt_s, g.rho_kg_m3);
-    let vol = dx * dy;
-    // Per-cell constants, divided once: a division per cell and term was a
-    // visible share of the assembly.
-    let (dy_dx, dx_dy, rho_vol_dt) = (dy / dx, dx / dy, rho * vol / dt);
-    let (inv_2dx, inv_dy, inv_2dy) = (1.0 / (2.0 * dx), 1.0 / dy, 1.0 / (2.0 * dy));
-    let idx = |i: usize, j: usize| j * nx + i;
+    assert!((w.nx, w.ny) == (f.nx, f.ny), "SimplecWork made for another grid");
     let SimplecWork {
         east,
         west,
@@ -948,9 +1066,8 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField, w: &mut SimplecWork) {
         pressure,
         ..
     } = w;
-    let (east, west) = (&*east, &*west);
-    let ea = |i: usize| east[i];
-    let we = |i: usize| west[i];
+    let grid = Grid::new(g, f, east, west);
+    let Grid { nx, ny, rho, jw, .. } = grid;
     let GasField {
         u,
         v,
@@ -972,344 +1089,481 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField, w: &mut SimplecWork) {
     v_old.copy_from_slice(v);
     k_old.copy_from_slice(k);
     e_old.copy_from_slice(eps);
-    let y_p = 0.5 * dy;
-    // The row of cells whose lower face is the wall the wall functions act
-    // at, and its centre's distance from that wall: row 0 and dy/2 from the
-    // wall (`Wall`), or the lowest row wholly above the bed surface
-    // and its centre's height above it plus y0 (`BedSurface`; see [`wall_row`]).
-    let (jw, y_w) = wall_row(g, f.bed_surface_m, dy, ny);
     let sv = g.solver;
-    let rows = rows_per_task(ny);
-    // Zero gradient at bottom and top.
-    let pval = |p: &[f64], i: usize, j: isize| -> f64 { p[idx(i, j.clamp(0, ny as isize - 1) as usize)] };
     // No turbulent mixing inside the bed (rows below the wall row).
     mu_t[..jw * nx].iter_mut().for_each(|m| *m = 0.0);
     for _outer in 0..sv.outer_iterations {
-        mu_eff.par_iter_mut().zip(&*mu_t).for_each(|(m, t)| *m = g.mu_pa_s + t);
-        // Face mass fluxes (per unit depth) and diffusion conductances; the
-        // north faces of row j are row j + 1 of `fnn` (row 0, the bottom, is 0).
-        {
-            let (mu_eff, u_east, v_north) = (&*mu_eff, &*u_east, &*v_north);
-            fnn[..nx].iter_mut().for_each(|v| *v = 0.0);
-            (fe.par_chunks_mut(nx)
-                .zip(de.par_chunks_mut(nx))
-                .zip(dn.par_chunks_mut(nx))
-                .zip(fnn[nx..].par_chunks_mut(nx)))
-            .enumerate()
-            .with_min_len(rows)
-            .for_each(|(j, (((fe, de), dn), fnn))| {
-                for i in 0..nx {
-                    let p = idx(i, j);
-                    let e = idx(ea(i), j);
-                    let ae = 0.5 * (alpha[p] + alpha[e]);
-                    fe[i] = rho * ae * u_east[p] * dy;
-                    de[i] = ae * 0.5 * (mu_eff[p] + mu_eff[e]) * dy_dx;
-                    if j + 1 < ny {
-                        let nn = idx(i, j + 1);
-                        let an = 0.5 * (alpha[p] + alpha[nn]);
-                        fnn[i] = rho * an * v_north[(j + 1) * nx + i] * dx;
-                        dn[i] = an * 0.5 * (mu_eff[p] + mu_eff[nn]) * dx_dy;
-                    } else {
-                        (fnn[i], dn[i]) = (0.0, 0.0); // the top
-                    }
-                }
-            });
-        }
-        {
-            let pp = &*pr;
-            (gpx.par_chunks_mut(nx).zip(gpy.par_chunks_mut(nx))).enumerate().with_min_len(rows).for_each(
-                |(j, (gx, gy))| {
-                    for i in 0..nx {
-                        gx[i] = (pval(pp, ea(i), j as isize) - pval(pp, we(i), j as isize)) / 2.0;
-                        gy[i] = (pval(pp, i, j as isize + 1) - pval(pp, i, j as isize - 1)) / 2.0;
-                    }
-                },
-            );
-        }
-        // Momentum coefficients, shared by u and v apart from the boundaries,
-        // and the right-hand sides.
-        {
-            let (fe, fnn, de, dn, mu_eff) = (&*fe, &*fnn, &*de, &*dn, &*mu_eff);
-            let (uu, vv) = (&*u, &*v);
-            let (u_old, v_old) = (&*u_old, &*v_old);
-            let (drag_coef, drag_coef_up, magnus_reaction, kk) = (&*drag_coef, &*drag_coef_up, &*magnus_reaction, &*k);
-            cu.rows(nx).zip(cv.rows(nx)).enumerate().with_min_len(rows).for_each(|(j, (ru, rv))| {
-                for i in 0..nx {
-                    let p = idx(i, j);
-                    let (e, w) = (idx(ea(i), j), idx(we(i), j));
-                    let (ee, ww) = (idx(ea(ea(i)), j), idx(we(we(i)), j));
-                    let (f_e, f_w) = (fe[p], fe[w]);
-                    let (f_n, f_s) = (fnn[(j + 1) * nx + i], fnn[j * nx + i]);
-                    let a_e = de[p] + (-f_e).max(0.0);
-                    let a_w = de[w] + f_w.max(0.0);
-                    let a_n = if j + 1 < ny { dn[p] + (-f_n).max(0.0) } else { 0.0 };
-                    let a_s = if j > 0 { dn[idx(i, j - 1)] + f_s.max(0.0) } else { 0.0 };
-                    let sum = a_e + a_w + a_n + a_s;
-                    let a_p = sum + alpha[p] * rho_vol_dt + drag_coef[p] * vol;
-                    (ru.ae[i], ru.aw[i], ru.an[i], ru.as_[i]) = (a_e, a_w, a_n, a_s);
-                    (rv.ae[i], rv.aw[i], rv.an[i], rv.as_[i]) = (a_e, a_w, a_n, a_s);
-                    // u across the bed surface (the lower face of row jw > 0):
-                    // the wall function instead of diffusion, its stress
-                    // `alpha c_w u` taken from row jw and given to the row
-                    // below, whose grains take it by drag (no sink).
-                    let mut apu_bed = a_p;
-                    if jw > 0 && j == jw {
-                        ru.as_[i] = f_s.max(0.0);
-                        apu_bed = a_p - dn[idx(i, j - 1)] + alpha[p] * wall_coef(g, kk[p], y_w) * dx;
-                    } else if jw > 0 && j + 1 == jw {
-                        let up = idx(i, j + 1);
-                        ru.an[i] = (-f_n).max(0.0) + alpha[up] * wall_coef(g, kk[up], y_w) * dx;
-                        apu_bed = a_p - dn[p];
-                    }
-                    let transient = alpha[p] * rho_vol_dt;
-                    // Deferred QUICK correction for a field phi.
-                    let dc = |phi: &[f64]| -> f64 {
-                        let (pp, pe, pw, pee, pww) = (phi[p], phi[e], phi[w], phi[ee], phi[ww]);
-                        let east = quick_minus_upwind(f_e, Some(pw), pp, pe, pp, Some(pee));
-                        let west = quick_minus_upwind(f_w, Some(pww), pw, pp, pw, Some(pe));
-                        let n_up2 = if j >= 1 { Some(phi[idx(i, j - 1)]) } else { None };
-                        let north = if j + 1 < ny {
-                            let nn2 = if j + 2 < ny { Some(phi[idx(i, j + 2)]) } else { None };
-                            quick_minus_upwind(f_n, n_up2, pp, phi[idx(i, j + 1)], pp, nn2)
-                        } else {
-                            0.0
-                        };
-                        let south = if j >= 1 {
-                            let s2 = if j >= 2 { Some(phi[idx(i, j - 2)]) } else { None };
-                            let up2 = if j + 1 < ny { Some(phi[idx(i, j + 1)]) } else { None };
-                            quick_minus_upwind(f_s, s2, phi[idx(i, j - 1)], pp, phi[idx(i, j - 1)], up2)
-                        } else {
-                            0.0
-                        };
-                        -(f_e * east - f_w * west + f_n * north - f_s * south)
-                    };
-                    let (dpdx, dpdy) = (gpx[p], gpy[p]);
-                    let mut bu = transient * u_old[p] + dc(uu) - alpha[p] * dpdx * dy
-                        + (drag_coef_up[p].x + magnus_reaction[p].x) * vol;
-                    let bv = transient * v_old[p] + dc(vv) - alpha[p] * dpdy * dx
-                        + (drag_coef_up[p].y + magnus_reaction[p].y) * vol;
-                    let (mut apu, mut apv) = (apu_bed, a_p);
-                    if j == 0 {
-                        if jw == 0 {
-                            apu += alpha[p] * wall_coef(g, kk[p], y_w) * dx;
-                        }
-                        apv += alpha[p] * mu_eff[p] * dx / y_p; // v = 0 at the wall
-                    }
-                    if j + 1 == ny {
-                        bu += g.tau_top_pa * dx;
-                        apv += alpha[p] * mu_eff[p] * dx / y_p; // v = 0 at the top (no penetration)
-                    }
-                    (ru.ap[i], ru.b[i], rv.ap[i], rv.b[i]) = (apu, bu, apv, bv);
-                }
-            });
-        }
+        face_fluxes(&grid, alpha, mu_t, u_east, v_north, mu_eff, fe, fnn, de, dn);
+        pressure_differences(&grid, pr, gpx, gpy);
+        momentum_coefficients(
+            &grid,
+            alpha,
+            u,
+            v,
+            k,
+            u_old,
+            v_old,
+            drag_coef,
+            drag_coef_up,
+            magnus_reaction,
+            mu_eff,
+            fe,
+            fnn,
+            de,
+            dn,
+            gpx,
+            gpy,
+            cu,
+            cv,
+        );
         // u and v are independent systems: on two threads they relax side by side.
         let sweeps = sv.momentum_sweeps as usize;
         rayon::join(|| relax_u.sweeps(cu, u, nx, ny, sweeps), || relax_v.sweeps(cv, v, nx, ny, sweeps));
-
-        // Rhie-Chow face velocities with the pressure-gradient coefficients.
-        {
-            let (cu, cv) = (&*cu, &*cv);
-            (eu.par_iter_mut().zip(&mut *ev).zip(&mut *du).zip(&mut *dv)).enumerate().with_min_len(rows * nx).for_each(
-                |(p, (((eu, ev), du), dv))| {
-                    *eu = alpha[p] * dy / cu.ap[p];
-                    *ev = alpha[p] * dx / cv.ap[p];
-                    // Row jw - 1's north coefficient is the bed's wall function,
-                    // a flux out of the row above, not a neighbour of its own
-                    // sum: SIMPLEC's d counts it as if it were on the diagonal.
-                    let bed_face = if jw > 0 && p / nx + 1 == jw { cu.an[p] } else { 0.0 };
-                    *du = alpha[p] * dy / (cu.ap[p] - cu.ae[p] - cu.aw[p] - cu.an[p] - cu.as_[p] + bed_face);
-                    *dv = alpha[p] * dx / (cv.ap[p] - cv.ae[p] - cv.aw[p] - cv.an[p] - cv.as_[p]);
-                },
-            );
-            let (uu, vv, pp, eu, ev) = (&*u, &*v, &*pr, &*eu, &*ev);
-            (u_east.par_chunks_mut(nx).zip(v_north[nx..].par_chunks_mut(nx))).enumerate().with_min_len(rows).for_each(
-                |(j, (ue, vn))| {
-                    for i in 0..nx {
-                        let p = idx(i, j);
-                        let e = idx(ea(i), j);
-                        let (gp, ge) = (gpx[p], gpx[e]);
-                        ue[i] = 0.5 * (uu[p] + uu[e]) + 0.5 * (eu[p] + eu[e]) * (0.5 * (gp + ge) - (pp[e] - pp[p]));
-                        if j + 1 < ny {
-                            let nn = idx(i, j + 1);
-                            let (gp, gn) = (gpy[p], gpy[nn]);
-                            vn[i] =
-                                0.5 * (vv[p] + vv[nn]) + 0.5 * (ev[p] + ev[nn]) * (0.5 * (gp + gn) - (pp[nn] - pp[p]));
-                        }
-                    }
-                },
-            );
-        }
-        // Pressure correction: continuity of alpha rho u with d(alpha)/dt.
-        {
-            let (du, dv, u_east, v_north, alpha_prev) = (&*du, &*dv, &*u_east, &*v_north, &*alpha_prev);
-            cp.rows(nx).enumerate().with_min_len(rows).for_each(|(j, c)| {
-                for i in 0..nx {
-                    let p = idx(i, j);
-                    let (e, w) = (idx(ea(i), j), idx(we(i), j));
-                    let a_e = rho * 0.5 * (alpha[p] + alpha[e]) * 0.5 * (du[p] + du[e]) * dy;
-                    let a_w = rho * 0.5 * (alpha[p] + alpha[w]) * 0.5 * (du[p] + du[w]) * dy;
-                    let a_n = if j + 1 < ny {
-                        let nn = idx(i, j + 1);
-                        rho * 0.5 * (alpha[p] + alpha[nn]) * 0.5 * (dv[p] + dv[nn]) * dx
-                    } else {
-                        0.0
-                    };
-                    let a_s = if j > 0 {
-                        let s = idx(i, j - 1);
-                        rho * 0.5 * (alpha[p] + alpha[s]) * 0.5 * (dv[p] + dv[s]) * dx
-                    } else {
-                        0.0
-                    };
-                    let flux =
-                        |pp: usize, q: usize, vel: f64, area: f64| rho * 0.5 * (alpha[pp] + alpha[q]) * vel * area;
-                    let out = flux(p, e, u_east[p], dy) - flux(w, p, u_east[w], dy)
-                        + if j + 1 < ny { flux(p, idx(i, j + 1), v_north[(j + 1) * nx + i], dx) } else { 0.0 }
-                        - if j > 0 { flux(idx(i, j - 1), p, v_north[j * nx + i], dx) } else { 0.0 };
-                    (c.ae[i], c.aw[i], c.an[i], c.as_[i]) = (a_e, a_w, a_n, a_s);
-                    c.ap[i] = a_e + a_w + a_n + a_s;
-                    c.b[i] = -out - (alpha[p] - alpha_prev[p]) * rho_vol_dt;
-                }
-            });
-        }
-        // Production of turbulence with mu_t, from the momentum predictor's
-        // velocities: k and epsilon are then solved beside the pressure
-        // correction, on the other thread (the outer iterations converge to
-        // the same fixed point; after the correction they would wait for it).
-        {
-            let grad = |phi: &[f64], i: usize, j: usize| -> (f64, f64) {
-                let ddx = (phi[idx(ea(i), j)] - phi[idx(we(i), j)]) * inv_2dx;
-                let ddy = if ny == 1 {
-                    0.0
-                } else if j == 0 {
-                    (phi[idx(i, 1)] - phi[idx(i, 0)]) * inv_dy
-                } else if j + 1 == ny {
-                    (phi[idx(i, j)] - phi[idx(i, j - 1)]) * inv_dy
-                } else {
-                    (phi[idx(i, j + 1)] - phi[idx(i, j - 1)]) * inv_2dy
-                };
-                (ddx, ddy)
-            };
-            let (uu, vv, kk, mu_t) = (&*u, &*v, &*k, &*mu_t);
-            prod.par_chunks_mut(nx).enumerate().with_min_len(rows).for_each(|(j, prod)| {
-                for i in 0..nx {
-                    let p = idx(i, j);
-                    if j < jw {
-                        prod[i] = 0.0; // inside the bed
-                    } else if j == jw {
-                        // Wall function: G = tau_w du/dy with du/dy = u_tau / (kappa y_P).
-                        let tau_w = wall_coef(g, kk[p], y_w) * uu[p].abs();
-                        prod[i] = tau_w * C_MU.powf(0.25) * kk[p].max(0.0).sqrt() / (implied_kappa() * y_w);
-                    } else {
-                        let (ux, uy) = grad(uu, i, j);
-                        let (vx, vy) = grad(vv, i, j);
-                        prod[i] = mu_t[p] * (2.0 * ux * ux + 2.0 * vy * vy + (uy + vx).powi(2));
-                    }
-                }
-            });
-        }
-        // Mass imbalance below 1e-12 kg/(m s) per cell is round-off of fluxes of order rho u dy.
-        let abs_tol = 1e-12 * ((nx * ny) as f64).sqrt();
-        // Inexact by design (gas.solver.pressure_tolerance, 1e-3 by default, or
-        // its iteration cap): what is left is corrected in the next outer
-        // iteration (the step's mass balance is measured by the tests).
-        // The pressure correction and its corrections of p, the cell and the
-        // face velocities; run beside `turbulence` (rayon::join), their row
-        // loops taking whichever thread is free.
-        let correct = || {
-            pressure.solve(cp, pc, nx, ny, sv.pressure_tolerance, abs_tol, sv.pressure_max_iterations as usize);
-            {
-                let (pc, du, dv) = (&*pc, &*du, &*dv);
-                (u.par_chunks_mut(nx)
-                    .zip(v.par_chunks_mut(nx))
-                    .zip(u_east.par_chunks_mut(nx))
-                    .zip(v_north[nx..].par_chunks_mut(nx)))
-                .enumerate()
-                .with_min_len(rows)
-                .for_each(|(j, (((u, v), ue), vn))| {
-                    for i in 0..nx {
-                        let p = idx(i, j);
-                        let e = idx(ea(i), j);
-                        u[i] -= du[p] * (pval(pc, ea(i), j as isize) - pval(pc, we(i), j as isize)) / 2.0;
-                        v[i] -= dv[p] * (pval(pc, i, j as isize + 1) - pval(pc, i, j as isize - 1)) / 2.0;
-                        ue[i] -= 0.5 * (du[p] + du[e]) * (pc[e] - pc[p]);
-                        if j + 1 < ny {
-                            let nn = idx(i, j + 1);
-                            vn[i] -= 0.5 * (dv[p] + dv[nn]) * (pc[nn] - pc[p]);
-                        }
-                    }
-                });
-                pr.par_iter_mut().zip(pc).for_each(|(p, c)| *p += c);
-            }
-        };
-        // k and epsilon (upwind convection).
-        let turbulence = || {
-            for (which, sigma) in [(0, SIGMA_K), (1, SIGMA_EPS)] {
-                // Diffusivity of each cell, once (five uses per cell).
-                gam.par_iter_mut().enumerate().with_min_len(rows * nx).for_each(|(q, gm)| {
-                    *gm = alpha[q] * (g.mu_pa_s + mu_t[q] / sigma);
-                });
-                {
-                    let (gam, fe, fnn, prod, kk, ee, mu_t, k_old, e_old) =
-                        (&*gam, &*fe, &*fnn, &*prod, &*k, &*eps, &*mu_t, &*k_old, &*e_old);
-                    ct.rows(nx).enumerate().with_min_len(rows).for_each(|(j, c)| {
-                        for i in 0..nx {
-                            let p = idx(i, j);
-                            let (e, w) = (idx(ea(i), j), idx(we(i), j));
-                            let gam = |q: usize| gam[q];
-                            let (f_e, f_w) = (fe[p], fe[w]);
-                            let (f_n, f_s) = (fnn[(j + 1) * nx + i], fnn[j * nx + i]);
-                            c.ae[i] = 0.5 * (gam(p) + gam(e)) * dy_dx + (-f_e).max(0.0);
-                            c.aw[i] = 0.5 * (gam(p) + gam(w)) * dy_dx + f_w.max(0.0);
-                            c.an[i] = if j + 1 < ny {
-                                0.5 * (gam(p) + gam(idx(i, j + 1))) * dx_dy + (-f_n).max(0.0)
-                            } else {
-                                0.0
-                            };
-                            c.as_[i] =
-                                if j > 0 { 0.5 * (gam(p) + gam(idx(i, j - 1))) * dx_dy + f_s.max(0.0) } else { 0.0 };
-                            // The bed surface is a wall for k and epsilon too: no diffusion across it.
-                            if jw > 0 && j == jw {
-                                c.as_[i] = f_s.max(0.0);
-                            } else if jw > 0 && j + 1 == jw {
-                                c.an[i] = (-f_n).max(0.0);
-                            }
-                            let transient = alpha[p] * rho_vol_dt;
-                            let sum = c.ae[i] + c.aw[i] + c.an[i] + c.as_[i];
-                            let (kp, ep) = (kk[p].max(1e-12), ee[p].max(1e-12));
-                            let e_k = ep / kp;
-                            if which == 0 {
-                                c.ap[i] = sum + transient + alpha[p] * rho * e_k * vol;
-                                c.b[i] = transient * k_old[p] + alpha[p] * prod[p] * vol;
-                            } else if j == jw {
-                                // Wall function: epsilon fixed in the wall row.
-                                let fixed = C_MU.powf(0.75) * kp.powf(1.5) / (implied_kappa() * y_w);
-                                c.ap[i] = 1e30;
-                                c.b[i] = 1e30 * fixed;
-                            } else {
-                                c.ap[i] = sum + transient + alpha[p] * C2 * rho * e_k * vol;
-                                c.b[i] = transient * e_old[p] + alpha[p] * C1 * e_k * prod[p] * vol;
-                                if j + 1 == ny {
-                                    // Top: the log layer's own gradient, d(eps)/dy = -eps / y, leaves
-                                    // through the top face (zero gradient would pile epsilon up there).
-                                    let y_top = ny as f64 * dy;
-                                    c.ap[i] += alpha[p] * (mu_t[p] / SIGMA_EPS) * dx / y_top;
-                                }
-                            }
-                        }
-                    });
-                }
-                let target: &mut [f64] = if which == 0 { k } else { eps };
-                relax_u.sweeps(ct, target, nx, ny, sv.turbulence_sweeps as usize);
-                target.iter_mut().for_each(|x| *x = x.max(1e-10));
-            }
-        };
-        rayon::join(correct, turbulence);
+        rhie_chow(&grid, alpha, u, v, pr, gpx, gpy, cu, cv, eu, ev, du, dv, u_east, v_north);
+        pressure_coefficients(&grid, alpha, alpha_prev, du, dv, u_east, v_north, cp);
+        // Production of turbulence from the momentum predictor's velocities:
+        // k and epsilon are then solved beside the pressure correction, on the
+        // other thread (the outer iterations converge to the same fixed
+        // point; after the correction they would wait for it).
+        production(&grid, u, v, k, mu_t, prod);
+        // The pressure correction and k-epsilon, their row loops taking
+        // whichever thread is free.
+        rayon::join(
+            || correct(&grid, cp, du, dv, pressure, pc, pr, u, v, u_east, v_north),
+            || k_epsilon(&grid, alpha, mu_t, fe, fnn, prod, k_old, e_old, gam, ct, relax_u, k, eps),
+        );
 
         mu_t.par_iter_mut().zip(&*k).zip(&*eps).for_each(|((m, k), e)| *m = rho * C_MU * k * k / e);
         mu_t[..jw * nx].iter_mut().for_each(|m| *m = 0.0);
     }
     alpha_prev.copy_from_slice(alpha);
+}
+
+/// Each cell's effective viscosity `mu + mu_t` [Pa s] (`mu_eff`), and from
+/// the face velocities the face mass fluxes per unit depth [kg/(m s)] and the
+/// diffusion conductances [kg/(m s)] of the east (`fe`, `de`) and north
+/// (`fnn`, `dn`) faces, which every equation of the step convects and
+/// diffuses with. The north faces of row j are row j + 1 of `fnn` (row 0,
+/// the bottom, is 0); the top's flux and conductance are 0.
+#[allow(clippy::too_many_arguments)]
+fn face_fluxes(
+    grid: &Grid,
+    alpha: &[f64],
+    mu_t: &[f64],
+    u_east: &[f64],
+    v_north: &[f64],
+    mu_eff: &mut [f64],
+    fe: &mut [f64],
+    fnn: &mut [f64],
+    de: &mut [f64],
+    dn: &mut [f64],
+) {
+    let Grid { nx, ny, dx, dy, rho, mu, dy_dx, dx_dy, rows, .. } = *grid;
+    mu_eff.par_iter_mut().zip(mu_t).for_each(|(m, t)| *m = mu + t);
+    let mu_eff = &*mu_eff;
+    fnn[..nx].iter_mut().for_each(|v| *v = 0.0);
+    (fe.par_chunks_mut(nx).zip(de.par_chunks_mut(nx)).zip(dn.par_chunks_mut(nx)).zip(fnn[nx..].par_chunks_mut(nx)))
+        .enumerate()
+        .with_min_len(rows)
+        .for_each(|(j, (((fe, de), dn), fnn))| {
+            for i in 0..nx {
+                let p = grid.idx(i, j);
+                let e = grid.idx(grid.ea(i), j);
+                let ae = 0.5 * (alpha[p] + alpha[e]);
+                fe[i] = rho * ae * u_east[p] * dy;
+                de[i] = ae * 0.5 * (mu_eff[p] + mu_eff[e]) * dy_dx;
+                if j + 1 < ny {
+                    let nn = grid.idx(i, j + 1);
+                    let an = 0.5 * (alpha[p] + alpha[nn]);
+                    fnn[i] = rho * an * v_north[(j + 1) * nx + i] * dx;
+                    dn[i] = an * 0.5 * (mu_eff[p] + mu_eff[nn]) * dx_dy;
+                } else {
+                    (fnn[i], dn[i]) = (0.0, 0.0); // the top
+                }
+            }
+        });
+}
+
+/// Each cell's central pressure differences `(p_E - p_W) / 2` and
+/// `(p_N - p_S) / 2` [Pa] (zero gradient at the bottom and the top), once:
+/// the momentum sources and the Rhie-Chow faces both use them.
+fn pressure_differences(grid: &Grid, pr: &[f64], gpx: &mut [f64], gpy: &mut [f64]) {
+    let Grid { nx, rows, .. } = *grid;
+    (gpx.par_chunks_mut(nx).zip(gpy.par_chunks_mut(nx))).enumerate().with_min_len(rows).for_each(|(j, (gx, gy))| {
+        for i in 0..nx {
+            gx[i] = (grid.pval(pr, grid.ea(i), j as isize) - grid.pval(pr, grid.we(i), j as isize)) / 2.0;
+            gy[i] = (grid.pval(pr, i, j as isize + 1) - grid.pval(pr, i, j as isize - 1)) / 2.0;
+        }
+    });
+}
+
+/// The momentum predictor's equations for u (`cu`) and v (`cv`): upwind
+/// implicit, QUICK as a deferred correction, the transient, the grains' drag
+/// (implicit, and `drag_coef_up` explicit) and the Magnus reaction [N/m^3],
+/// the pressure differences, the wall functions (the bottom or the bed
+/// surface), `tau_top` [Pa] and no penetration at the bottom and the top.
+/// The neighbour coefficients are shared by u and v apart from the bed
+/// surface's.
+#[allow(clippy::too_many_arguments)]
+fn momentum_coefficients(
+    grid: &Grid,
+    alpha: &[f64],
+    u: &[f64],
+    v: &[f64],
+    k: &[f64],
+    u_old: &[f64],
+    v_old: &[f64],
+    drag_coef: &[f64],
+    drag_coef_up: &[DVec2],
+    magnus_reaction: &[DVec2],
+    mu_eff: &[f64],
+    fe: &[f64],
+    fnn: &[f64],
+    de: &[f64],
+    dn: &[f64],
+    gpx: &[f64],
+    gpy: &[f64],
+    cu: &mut Coefs,
+    cv: &mut Coefs,
+) {
+    let Grid { nx, ny, dx, dy, vol, rho_vol_dt, y_p, jw, rows, .. } = *grid;
+    let tau_top = grid.gas.tau_top_pa;
+    cu.rows(nx).zip(cv.rows(nx)).enumerate().with_min_len(rows).for_each(|(j, (ru, rv))| {
+        for i in 0..nx {
+            let p = grid.idx(i, j);
+            let (e, w) = (grid.idx(grid.ea(i), j), grid.idx(grid.we(i), j));
+            let (ee, ww) = (grid.idx(grid.ea(grid.ea(i)), j), grid.idx(grid.we(grid.we(i)), j));
+            let (f_e, f_w) = (fe[p], fe[w]);
+            let (f_n, f_s) = (fnn[(j + 1) * nx + i], fnn[j * nx + i]);
+            let a_e = de[p] + (-f_e).max(0.0);
+            let a_w = de[w] + f_w.max(0.0);
+            let a_n = if j + 1 < ny { dn[p] + (-f_n).max(0.0) } else { 0.0 };
+            let a_s = if j > 0 { dn[grid.idx(i, j - 1)] + f_s.max(0.0) } else { 0.0 };
+            let sum = a_e + a_w + a_n + a_s;
+            let a_p = sum + alpha[p] * rho_vol_dt + drag_coef[p] * vol;
+            (ru.ae[i], ru.aw[i], ru.an[i], ru.as_[i]) = (a_e, a_w, a_n, a_s);
+            (rv.ae[i], rv.aw[i], rv.an[i], rv.as_[i]) = (a_e, a_w, a_n, a_s);
+            // u across the bed surface (the lower face of row jw > 0):
+            // the wall function instead of diffusion, its stress
+            // `alpha c_w u` taken from row jw and given to the row
+            // below, whose grains take it by drag (no sink).
+            let mut apu_bed = a_p;
+            if jw > 0 && j == jw {
+                ru.as_[i] = f_s.max(0.0);
+                apu_bed = a_p - dn[grid.idx(i, j - 1)] + alpha[p] * grid.wall_coef(k[p]) * dx;
+            } else if jw > 0 && j + 1 == jw {
+                let up = grid.idx(i, j + 1);
+                ru.an[i] = (-f_n).max(0.0) + alpha[up] * grid.wall_coef(k[up]) * dx;
+                apu_bed = a_p - dn[p];
+            }
+            let transient = alpha[p] * rho_vol_dt;
+            // Deferred QUICK correction for a field phi.
+            let dc = |phi: &[f64]| -> f64 {
+                let (pp, pe, pw, pee, pww) = (phi[p], phi[e], phi[w], phi[ee], phi[ww]);
+                let east = quick_minus_upwind(f_e, Some(pw), pp, pe, pp, Some(pee));
+                let west = quick_minus_upwind(f_w, Some(pww), pw, pp, pw, Some(pe));
+                let n_up2 = if j >= 1 { Some(phi[grid.idx(i, j - 1)]) } else { None };
+                let north = if j + 1 < ny {
+                    let nn2 = if j + 2 < ny { Some(phi[grid.idx(i, j + 2)]) } else { None };
+                    quick_minus_upwind(f_n, n_up2, pp, phi[grid.idx(i, j + 1)], pp, nn2)
+                } else {
+                    0.0
+                };
+                let south = if j >= 1 {
+                    let s2 = if j >= 2 { Some(phi[grid.idx(i, j - 2)]) } else { None };
+                    let up2 = if j + 1 < ny { Some(phi[grid.idx(i, j + 1)]) } else { None };
+                    quick_minus_upwind(f_s, s2, phi[grid.idx(i, j - 1)], pp, phi[grid.idx(i, j - 1)], up2)
+                } else {
+                    0.0
+                };
+                -(f_e * east - f_w * west + f_n * north - f_s * south)
+            };
+            let (dpdx, dpdy) = (gpx[p], gpy[p]);
+            let mut bu =
+                transient * u_old[p] + dc(u) - alpha[p] * dpdx * dy + (drag_coef_up[p].x + magnus_reaction[p].x) * vol;
+            let bv =
+                transient * v_old[p] + dc(v) - alpha[p] * dpdy * dx + (drag_coef_up[p].y + magnus_reaction[p].y) * vol;
+            let (mut apu, mut apv) = (apu_bed, a_p);
+            if j == 0 {
+                if jw == 0 {
+                    apu += alpha[p] * grid.wall_coef(k[p]) * dx;
+                }
+                apv += alpha[p] * mu_eff[p] * dx / y_p; // v = 0 at the wall
+            }
+            if j + 1 == ny {
+                bu += tau_top * dx;
+                apv += alpha[p] * mu_eff[p] * dx / y_p; // v = 0 at the top (no penetration)
+            }
+            (ru.ap[i], ru.b[i], rv.ap[i], rv.b[i]) = (apu, bu, apv, bv);
+        }
+    });
+}
+
+/// Rhie-Chow face velocities [m/s] (`u_east`, `v_north`) from the predicted
+/// cell velocities, so that pressure and velocity stay coupled on the
+/// collocated grid (no checkerboard); on the way, the pressure-gradient
+/// coefficients `eu`, `ev` and SIMPLEC's `d = A / (a_P - sum a_nb)` (`du`,
+/// `dv`) [m^2 s/kg] that the pressure correction needs.
+#[allow(clippy::too_many_arguments)]
+fn rhie_chow(
+    grid: &Grid,
+    alpha: &[f64],
+    u: &[f64],
+    v: &[f64],
+    pr: &[f64],
+    gpx: &[f64],
+    gpy: &[f64],
+    cu: &Coefs,
+    cv: &Coefs,
+    eu: &mut [f64],
+    ev: &mut [f64],
+    du: &mut [f64],
+    dv: &mut [f64],
+    u_east: &mut [f64],
+    v_north: &mut [f64],
+) {
+    let Grid { nx, ny, dx, dy, jw, rows, .. } = *grid;
+    (eu.par_iter_mut().zip(&mut *ev).zip(&mut *du).zip(&mut *dv)).enumerate().with_min_len(rows * nx).for_each(
+        |(p, (((eu, ev), du), dv))| {
+            *eu = alpha[p] * dy / cu.ap[p];
+            *ev = alpha[p] * dx / cv.ap[p];
+            // Row jw - 1's north coefficient is the bed's wall function,
+            // a flux out of the row above, not a neighbour of its own
+            // sum: SIMPLEC's d counts it as if it were on the diagonal.
+            let bed_face = if jw > 0 && p / nx + 1 == jw { cu.an[p] } else { 0.0 };
+            *du = alpha[p] * dy / (cu.ap[p] - cu.ae[p] - cu.aw[p] - cu.an[p] - cu.as_[p] + bed_face);
+            *dv = alpha[p] * dx / (cv.ap[p] - cv.ae[p] - cv.aw[p] - cv.an[p] - cv.as_[p]);
+        },
+    );
+    let (eu, ev) = (&*eu, &*ev);
+    (u_east.par_chunks_mut(nx).zip(v_north[nx..].par_chunks_mut(nx))).enumerate().with_min_len(rows).for_each(
+        |(j, (ue, vn))| {
+            for i in 0..nx {
+                let p = grid.idx(i, j);
+                let e = grid.idx(grid.ea(i), j);
+                let (gp, ge) = (gpx[p], gpx[e]);
+                ue[i] = 0.5 * (u[p] + u[e]) + 0.5 * (eu[p] + eu[e]) * (0.5 * (gp + ge) - (pr[e] - pr[p]));
+                if j + 1 < ny {
+                    let nn = grid.idx(i, j + 1);
+                    let (gp, gn) = (gpy[p], gpy[nn]);
+                    vn[i] = 0.5 * (v[p] + v[nn]) + 0.5 * (ev[p] + ev[nn]) * (0.5 * (gp + gn) - (pr[nn] - pr[p]));
+                }
+            }
+        },
+    );
+}
+
+/// The pressure-correction equation (`cp`): continuity of `alpha rho u`
+/// with `d(alpha)/dt`, its coefficients from SIMPLEC's `d` and its right-hand
+/// side the faces' mass imbalance [kg/(m s)] per cell.
+#[allow(clippy::too_many_arguments)]
+fn pressure_coefficients(
+    grid: &Grid,
+    alpha: &[f64],
+    alpha_prev: &[f64],
+    du: &[f64],
+    dv: &[f64],
+    u_east: &[f64],
+    v_north: &[f64],
+    cp: &mut Coefs,
+) {
+    let Grid { nx, ny, dx, dy, rho, rho_vol_dt, rows, .. } = *grid;
+    cp.rows(nx).enumerate().with_min_len(rows).for_each(|(j, c)| {
+        for i in 0..nx {
+            let p = grid.idx(i, j);
+            let (e, w) = (grid.idx(grid.ea(i), j), grid.idx(grid.we(i), j));
+            let a_e = rho * 0.5 * (alpha[p] + alpha[e]) * 0.5 * (du[p] + du[e]) * dy;
+            let a_w = rho * 0.5 * (alpha[p] + alpha[w]) * 0.5 * (du[p] + du[w]) * dy;
+            let a_n = if j + 1 < ny {
+                let nn = grid.idx(i, j + 1);
+                rho * 0.5 * (alpha[p] + alpha[nn]) * 0.5 * (dv[p] + dv[nn]) * dx
+            } else {
+                0.0
+            };
+            let a_s = if j > 0 {
+                let s = grid.idx(i, j - 1);
+                rho * 0.5 * (alpha[p] + alpha[s]) * 0.5 * (dv[p] + dv[s]) * dx
+            } else {
+                0.0
+            };
+            let flux = |pp: usize, q: usize, vel: f64, area: f64| rho * 0.5 * (alpha[pp] + alpha[q]) * vel * area;
+            let out = flux(p, e, u_east[p], dy) - flux(w, p, u_east[w], dy)
+                + if j + 1 < ny { flux(p, grid.idx(i, j + 1), v_north[(j + 1) * nx + i], dx) } else { 0.0 }
+                - if j > 0 { flux(grid.idx(i, j - 1), p, v_north[j * nx + i], dx) } else { 0.0 };
+            (c.ae[i], c.aw[i], c.an[i], c.as_[i]) = (a_e, a_w, a_n, a_s);
+            c.ap[i] = a_e + a_w + a_n + a_s;
+            c.b[i] = -out - (alpha[p] - alpha_prev[p]) * rho_vol_dt;
+        }
+    });
+}
+
+/// The production of turbulence `G` [W/m^3] with `mu_t` (physics-notes item
+/// 3): none inside the bed, the wall function's `tau_w du/dy` in the wall
+/// row, the strain rate's elsewhere.
+fn production(grid: &Grid, u: &[f64], v: &[f64], k: &[f64], mu_t: &[f64], prod: &mut [f64]) {
+    let Grid { nx, jw, y_w, rows, .. } = *grid;
+    prod.par_chunks_mut(nx).enumerate().with_min_len(rows).for_each(|(j, prod)| {
+        for i in 0..nx {
+            let p = grid.idx(i, j);
+            if j < jw {
+                prod[i] = 0.0; // inside the bed
+            } else if j == jw {
+                // Wall function: G = tau_w du/dy with du/dy = u_tau / (kappa y_P).
+                let tau_w = grid.wall_coef(k[p]) * u[p].abs();
+                prod[i] = tau_w * C_MU.powf(0.25) * k[p].max(0.0).sqrt() / (implied_kappa() * y_w);
+            } else {
+                let (ux, uy) = grid.grad(u, i, j);
+                let (vx, vy) = grid.grad(v, i, j);
+                prod[i] = mu_t[p] * (2.0 * ux * ux + 2.0 * vy * vy + (uy + vx).powi(2));
+            }
+        }
+    });
+}
+
+/// Solves the pressure correction `cp` into `pc` [Pa] by conjugate gradients
+/// and corrects with it p (`pr`), the cell velocities and the face
+/// velocities [m/s].
+///
+/// Inexact by design (gas.solver.pressure_tolerance, 1e-3 by default, or
+/// its iteration cap): what is left is corrected in the next outer
+/// iteration (the step's mass balance is measured by the tests).
+#[allow(clippy::too_many_arguments)]
+fn correct(
+    grid: &Grid,
+    cp: &Coefs,
+    du: &[f64],
+    dv: &[f64],
+    pressure: &mut PressureSolver,
+    pc: &mut [f64],
+    pr: &mut [f64],
+    u: &mut [f64],
+    v: &mut [f64],
+    u_east: &mut [f64],
+    v_north: &mut [f64],
+) {
+    let Grid { nx, ny, rows, .. } = *grid;
+    let sv = grid.gas.solver;
+    // Mass imbalance below 1e-12 kg/(m s) per cell is round-off of fluxes of order rho u dy.
+    let abs_tol = 1e-12 * ((nx * ny) as f64).sqrt();
+    pressure.solve(cp, pc, nx, ny, sv.pressure_tolerance, abs_tol, sv.pressure_max_iterations as usize);
+    let pc = &*pc;
+    (u.par_chunks_mut(nx)
+        .zip(v.par_chunks_mut(nx))
+        .zip(u_east.par_chunks_mut(nx))
+        .zip(v_north[nx..].par_chunks_mut(nx)))
+    .enumerate()
+    .with_min_len(rows)
+    .for_each(|(j, (((u, v), ue), vn))| {
+        for i in 0..nx {
+            let p = grid.idx(i, j);
+            let e = grid.idx(grid.ea(i), j);
+            u[i] -= du[p] * (grid.pval(pc, grid.ea(i), j as isize) - grid.pval(pc, grid.we(i), j as isize)) / 2.0;
+            v[i] -= dv[p] * (grid.pval(pc, i, j as isize + 1) - grid.pval(pc, i, j as isize - 1)) / 2.0;
+            ue[i] -= 0.5 * (du[p] + du[e]) * (pc[e] - pc[p]);
+            if j + 1 < ny {
+                let nn = grid.idx(i, j + 1);
+                vn[i] -= 0.5 * (dv[p] + dv[nn]) * (pc[nn] - pc[p]);
+            }
+        }
+    });
+    pr.par_iter_mut().zip(pc).for_each(|(p, c)| *p += c);
+}
+
+/// Standard k-epsilon, upwind convection: k [m^2/s^2] and then epsilon
+/// [m^2/s^3], each assembled into `ct` and relaxed with u's line sets
+/// (`relax_u`, free once u is solved), then kept positive.
+#[allow(clippy::too_many_arguments)]
+fn k_epsilon(
+    grid: &Grid,
+    alpha: &[f64],
+    mu_t: &[f64],
+    fe: &[f64],
+    fnn: &[f64],
+    prod: &[f64],
+    k_old: &[f64],
+    e_old: &[f64],
+    gam: &mut [f64],
+    ct: &mut Coefs,
+    relax_u: &mut Relaxation,
+    k: &mut [f64],
+    eps: &mut [f64],
+) {
+    let Grid { nx, ny, mu, rows, .. } = *grid;
+    for (which, sigma) in [(0, SIGMA_K), (1, SIGMA_EPS)] {
+        // Diffusivity of each cell, once (five uses per cell).
+        gam.par_iter_mut().enumerate().with_min_len(rows * nx).for_each(|(q, gm)| {
+            *gm = alpha[q] * (mu + mu_t[q] / sigma);
+        });
+        k_epsilon_coefficients(grid, which, alpha, mu_t, fe, fnn, prod, k_old, e_old, gam, k, eps, ct);
+        let target: &mut [f64] = if which == 0 { &mut *k } else { &mut *eps };
+        relax_u.sweeps(ct, target, nx, ny, grid.gas.solver.turbulence_sweeps as usize);
+        target.iter_mut().for_each(|x| *x = x.max(1e-10));
+    }
+}
+
+/// The equation of k (`which` 0) or epsilon (1) into `ct`: diffusion with
+/// each cell's diffusivity `gam` [Pa s], none across the bed surface; the
+/// sink `rho eps` (`c2 rho eps^2 / k`) implicit, the production `G`
+/// (`c1 G eps / k`) explicit; epsilon fixed by the wall function in the wall
+/// row, and leaving through the top at the log layer's own gradient.
+#[allow(clippy::too_many_arguments)]
+fn k_epsilon_coefficients(
+    grid: &Grid,
+    which: usize,
+    alpha: &[f64],
+    mu_t: &[f64],
+    fe: &[f64],
+    fnn: &[f64],
+    prod: &[f64],
+    k_old: &[f64],
+    e_old: &[f64],
+    gam: &[f64],
+    k: &[f64],
+    eps: &[f64],
+    ct: &mut Coefs,
+) {
+    let Grid { nx, ny, dx, dy, rho, vol, dy_dx, dx_dy, rho_vol_dt, jw, y_w, rows, .. } = *grid;
+    ct.rows(nx).enumerate().with_min_len(rows).for_each(|(j, c)| {
+        for i in 0..nx {
+            let p = grid.idx(i, j);
+            let (e, w) = (grid.idx(grid.ea(i), j), grid.idx(grid.we(i), j));
+            let gam = |q: usize| gam[q];
+            let (f_e, f_w) = (fe[p], fe[w]);
+            let (f_n, f_s) = (fnn[(j + 1) * nx + i], fnn[j * nx + i]);
+            c.ae[i] = 0.5 * (gam(p) + gam(e)) * dy_dx + (-f_e).max(0.0);
+            c.aw[i] = 0.5 * (gam(p) + gam(w)) * dy_dx + f_w.max(0.0);
+            c.an[i] = if j + 1 < ny { 0.5 * (gam(p) + gam(grid.idx(i, j + 1))) * dx_dy + (-f_n).max(0.0) } else { 0.0 };
+            c.as_[i] = if j > 0 { 0.5 * (gam(p) + gam(grid.idx(i, j - 1))) * dx_dy + f_s.max(0.0) } else { 0.0 };
+            // The bed surface is a wall for k and epsilon too: no diffusion across it.
+            if jw > 0 && j == jw {
+                c.as_[i] = f_s.max(0.0);
+            } else if jw > 0 && j + 1 == jw {
+                c.an[i] = (-f_n).max(0.0);
+            }
+            let transient = alpha[p] * rho_vol_dt;
+            let sum = c.ae[i] + c.aw[i] + c.an[i] + c.as_[i];
+            let (kp, ep) = (k[p].max(1e-12), eps[p].max(1e-12));
+            let e_k = ep / kp;
+            if which == 0 {
+                c.ap[i] = sum + transient + alpha[p] * rho * e_k * vol;
+                c.b[i] = transient * k_old[p] + alpha[p] * prod[p] * vol;
+            } else if j == jw {
+                // Wall function: epsilon fixed in the wall row.
+                let fixed = C_MU.powf(0.75) * kp.powf(1.5) / (implied_kappa() * y_w);
+                c.ap[i] = 1e30;
+                c.b[i] = 1e30 * fixed;
+            } else {
+                c.ap[i] = sum + transient + alpha[p] * C2 * rho * e_k * vol;
+                c.b[i] = transient * e_old[p] + alpha[p] * C1 * e_k * prod[p] * vol;
+                if j + 1 == ny {
+                    // Top: the log layer's own gradient, d(eps)/dy = -eps / y, leaves
+                    // through the top face (zero gradient would pile epsilon up there).
+                    let y_top = ny as f64 * dy;
+                    c.ap[i] += alpha[p] * (mu_t[p] / SIGMA_EPS) * dx / y_top;
+                }
+            }
+        }
+    });
 }
 
 /// The 2D model's horizontally averaged shear stress at its `ny + 1` rows
