@@ -2,9 +2,13 @@
 //!
 //! At each build the grains are sorted by cell, so that every array of the
 //! [`GrainStore`] is in cell order and a pair's two grains sit close in
-//! memory. Contact history (the tangential spring) is carried across builds:
-//! each new pair maps its two grains back to their old indices through the
-//! build's permutation and takes the history of the old pair between them.
+//! memory. Contact history (the tangential spring) is carried across builds
+//! by store index, not by the stable ids: each new pair maps its two grains
+//! back to their indices at the last build through the build's permutation
+//! `perm` (new index -> old index) and takes the history of the old pair
+//! between them, found in the old list's pairs of either grain (none: 0).
+//! The store's order changes only at a build, so those are the old list's
+//! indices.
 //!
 //! Each grain has a *reach* `s_i`: half the skin, or, for a fast grain, the
 //! distance it covers in `adaptive_skin_steps` steps at its build speed
@@ -188,7 +192,36 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
     let s_cap = 4.0 * r_max;
     let reach_of = |v: DVec2| (v.length() * p.dt_s * p.adaptive_skin_steps).clamp(s0, s_cap.max(s0));
     let reach: Vec<f64> = store.vel.iter().map(|&v| reach_of(v)).collect();
+    let (perm, tables) = sort_by_cell(store, &grid, &reach, s0);
 
+    let (old, builds) = std::mem::take(pairs).into_parts();
+    let search =
+        PairSearch { grid, tables: &tables, pos: &store.pos, radius: &store.radius, width_m: p.width_m, r_max };
+    let mut new = list_pairs(&search);
+    // The history (parallel) and the CSR by second grain (serial) side by side.
+    let (shear, (second, second_pairs)) =
+        rayon::join(|| carry_history(&old, &perm, &new.i, &new.j), || by_second_grain(&new.j, n));
+    (new.shear, new.second, new.second_pairs) = (shear, second, second_pairs);
+    // The old list's force array, resized: the pair kernel writes every entry
+    // before anything reads one, and a fresh zeroed array was 6% of a build.
+    let np = new.i.len();
+    new.force = old.force;
+    new.force.resize(np, PairForce::default());
+    // SAFETY: the list is well formed by construction: `first` counts each
+    // grain's pairs in grain order, with that grain as `i` and a store index
+    // as `j`; `second` and `second_pairs` count and list every pair once by
+    // its `j`; every per-pair array has `np` entries (checked in debug builds).
+    *pairs = unsafe { PairList::from_parts_unchecked(new, builds + 1) };
+}
+
+/// Sorts every array of the store by cell (stable), so that a pair's grains
+/// sit close in memory, and makes the cell tables of the sorted grains from
+/// their cells and `reach` [m] (store order before the sort; a grain is fast
+/// above `s0` [m]). Sets `inv_reach2` [1/m^2] and `pos_at_build` for the
+/// drift check. Returns the permutation (new index -> old index), which
+/// [`carry_history`] maps the new pairs back through.
+fn sort_by_cell(store: &mut GrainStore, grid: &CellGrid, reach: &[f64], s0: f64) -> (Vec<u32>, CellTables) {
+    let n = store.len();
     // Sort by cell, stable (grains keep their order within a cell, and a bed
     // that barely moved is nearly sorted already, which the sort exploits).
     // Only occupied cells are stored, so a tall, mostly empty domain costs nothing.
@@ -211,6 +244,7 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
         perm.sort_by_key(|&k| grid.key(old_cells[k as usize]));
         perm
     };
+    // Every array, by name: a new one fails to compile until it is permuted here.
     let GrainStore {
         entity,
         id,
@@ -240,7 +274,7 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
             // What the drift checks each step against: (displacement / reach)^2 > 1.
             *inv_reach2 = reach.iter().map(|s| 1.0 / (s * s)).collect();
             let fast: Vec<bool> = reach.iter().map(|&s| s > s0).collect();
-            CellTables::new(&grid, cells, reach, fast)
+            CellTables::new(grid, cells, reach, fast)
         },
         || {
             permute(entity, &perm);
@@ -261,47 +295,68 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
             pos_at_build.clone_from(pos);
         },
     );
-    let CellTables { cells, reach, fast, occ_key, occ_start, row_occ, dense_base, dense, occ_of } = tables;
-    let (pos, radius) = (&*pos, &*radius);
-    // Occupied-cell index of the first cell of row `cy` at column >= x (or the
-    // row's end): the dense rows' table, or a binary search in a sparse row.
-    let occ_at = |cy: usize, x: usize| -> usize {
+    (perm, tables)
+}
+
+/// What the pair search of one build reads: the grid, the sorted grains'
+/// cell tables, positions [m] and radii [m], the domain's width [m]
+/// (periodic in x) and the largest radius [m].
+struct PairSearch<'a> {
+    grid: CellGrid,
+    tables: &'a CellTables,
+    pos: &'a [DVec2],
+    radius: &'a [f64],
+    width_m: f64,
+    r_max: f64,
+}
+
+impl PairSearch<'_> {
+    /// Occupied-cell index of the first cell of row `cy` at column >= x (or
+    /// the row's end): the dense rows' table, or a binary search in a sparse row.
+    #[inline]
+    fn occ_at(&self, cy: usize, x: usize) -> usize {
+        let CellTables { occ_key, row_occ, dense_base, dense, .. } = self.tables;
         let base = dense_base[cy];
         if base != u32::MAX {
             dense[base as usize + x] as usize
         } else {
             let (lo, hi) = (row_occ[cy].0 as usize, row_occ[cy].1 as usize);
-            let key = (cy * grid.nx + x) as u64;
+            let key = (cy * self.grid.nx + x) as u64;
             lo + occ_key[lo..hi].partition_point(|&k| k < key)
         }
-    };
-    // Grains of the cell in row `cy`, column `cx` (empty if it has none).
-    let range_of = |cy: usize, cx: usize| -> (usize, usize) {
-        let key = (cy * grid.nx + cx) as u64;
-        let o = occ_at(cy, cx);
+    }
+
+    /// Grains of the cell in row `cy`, column `cx` (empty if it has none).
+    #[inline]
+    fn range_of(&self, cy: usize, cx: usize) -> (usize, usize) {
+        let CellTables { occ_key, occ_start, .. } = self.tables;
+        let key = (cy * self.grid.nx + cx) as u64;
+        let o = self.occ_at(cy, cx);
         if o < occ_key.len() && occ_key[o] == key { (occ_start[o] as usize, occ_start[o + 1] as usize) } else { (0, 0) }
-    };
-    // Grains of the occupied cells of row `cy` with columns in `x0..=x1` (no wrap).
-    let row_span = |cy: usize, x0: usize, x1: usize| -> (usize, usize) {
-        let (lo, hi) = (occ_at(cy, x0), if x1 + 1 < grid.nx { occ_at(cy, x1 + 1) } else { row_occ[cy].1 as usize });
+    }
+
+    /// Grains of the occupied cells of row `cy` with columns in `x0..=x1` (no wrap).
+    #[inline]
+    fn row_span(&self, cy: usize, x0: usize, x1: usize) -> (usize, usize) {
+        let CellTables { occ_start, row_occ, .. } = self.tables;
+        let (lo, hi) =
+            (self.occ_at(cy, x0), if x1 + 1 < self.grid.nx { self.occ_at(cy, x1 + 1) } else { row_occ[cy].1 as usize });
         if row_occ[cy].1 == row_occ[cy].0 {
             return (0, 0);
         }
         (occ_start[lo] as usize, occ_start[hi] as usize)
-    };
+    }
 
-    // Pairs: own cell (later grains only) and the forward half of the 8 neighbours.
-    let (old, builds) = std::mem::take(pairs).into_parts();
-    let mut new = PairParts::default();
-    new.first.reserve(n + 1);
-    new.first.push(0);
-    // The pairs (a, b) listed for grain a, in a fixed order.
-    let pairs_of = |a: usize, js: &mut Vec<u32>| {
+    /// Appends to `js` the second grains of the pairs (a, b) listed for grain
+    /// a, in a fixed order: those whose gap is below the two grains' reaches.
+    fn pairs_of(&self, a: usize, js: &mut Vec<u32>) {
+        let PairSearch { grid, pos, radius, width_m, r_max, .. } = *self;
+        let CellTables { cells, reach, fast, occ_start, occ_of, .. } = self.tables;
         let (cx, cy) = (cells[a].0 as usize, cells[a].1 as usize);
         let (pa, ra, sa) = (pos[a], radius[a], reach[a]);
         let mut consider = |b: usize| {
             let mut d = pos[b] - pa;
-            d.x = crate::min_image_x(d.x, p.width_m);
+            d.x = crate::min_image_x(d.x, width_m);
             let cut = ra + radius[b] + sa + reach[b];
             // Branch-free: the candidate is written and kept only if listed
             // (two in five on the agitated bed, in no pattern a branch predictor can learn).
@@ -320,11 +375,11 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
             // us, east, and the three above); a fast partner finds us.
             let east = if cx + 1 == grid.nx { 0 } else { cx + 1 };
             let west = if cx == 0 { grid.nx - 1 } else { cx - 1 };
-            let mut stencil = [range_of(cy, east), (0, 0), (0, 0), (0, 0)];
+            let mut stencil = [self.range_of(cy, east), (0, 0), (0, 0), (0, 0)];
             if cy + 1 < grid.ny {
-                stencil[1] = range_of(cy + 1, west);
-                stencil[2] = range_of(cy + 1, cx);
-                stencil[3] = range_of(cy + 1, east);
+                stencil[1] = self.range_of(cy + 1, west);
+                stencil[2] = self.range_of(cy + 1, cx);
+                stencil[3] = self.range_of(cy + 1, east);
             }
             for b in (a + 1)..occ_start[occ_of[a] as usize + 1] as usize {
                 if !fast[b] {
@@ -349,13 +404,13 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
             for y in cy.saturating_sub(ncy)..(cy + ncy + 1).min(grid.ny) {
                 // The columns within reach, split in two where they wrap around the seam.
                 let spans = if 2 * ncx + 1 >= grid.nx {
-                    [row_span(y, 0, grid.nx - 1), (0, 0)]
+                    [self.row_span(y, 0, grid.nx - 1), (0, 0)]
                 } else if cx >= ncx && cx + ncx < grid.nx {
-                    [row_span(y, cx - ncx, cx + ncx), (0, 0)]
+                    [self.row_span(y, cx - ncx, cx + ncx), (0, 0)]
                 } else if cx < ncx {
-                    [row_span(y, 0, cx + ncx), row_span(y, grid.nx + cx - ncx, grid.nx - 1)]
+                    [self.row_span(y, 0, cx + ncx), self.row_span(y, grid.nx + cx - ncx, grid.nx - 1)]
                 } else {
-                    [row_span(y, cx - ncx, grid.nx - 1), row_span(y, 0, cx + ncx - grid.nx)]
+                    [self.row_span(y, cx - ncx, grid.nx - 1), self.row_span(y, 0, cx + ncx - grid.nx)]
                 };
                 for &(lo, hi) in &spans {
                     for b in lo..hi {
@@ -366,8 +421,19 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
                 }
             }
         }
-    };
-    // Chunks of grains in parallel, joined in grain order: the same list for any thread count.
+    }
+}
+
+/// The new half pair list's CSR by first grain (`first`, `i`, `j`; the other
+/// arrays empty): own cell (later grains only) and the forward half of the 8
+/// neighbours for slow grains, a wider search for fast ones
+/// ([`PairSearch::pairs_of`]). Chunks of grains in parallel, joined in grain
+/// order: the same list for any thread count.
+fn list_pairs(search: &PairSearch) -> PairParts {
+    let n = search.pos.len();
+    let mut new = PairParts::default();
+    new.first.reserve(n + 1);
+    new.first.push(0);
     // (The second grains are collected first, branch-free; the first is the grain itself.)
     let chunks: Vec<(Vec<u32>, Vec<u32>, Vec<u32>)> = (0..n.div_ceil(BUILD_CHUNK))
         .into_par_iter()
@@ -376,7 +442,7 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
             let mut ends = Vec::with_capacity(BUILD_CHUNK);
             let grains = c * BUILD_CHUNK..((c + 1) * BUILD_CHUNK).min(n);
             for a in grains.clone() {
-                pairs_of(a, &mut js);
+                search.pairs_of(a, &mut js);
                 ends.push(js.len() as u32);
             }
             let mut is = Vec::with_capacity(js.len());
@@ -397,59 +463,54 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
         new.i.extend_from_slice(&is);
         new.j.extend_from_slice(&js);
     }
+    new
+}
 
-    // Carry the tangential history: look the pair up among the old pairs of its
-    // two grains (a handful each). The scalar needs no sign change when the
-    // pair's orientation flips: n, t and the relative velocity all flip, so the
-    // displacement along t is the same number.
-    let np = new.i.len();
-    let (ni, nj) = (&new.i, &new.j);
-    // The history (parallel) and the CSR by second grain (serial) side by side.
-    let (shear, (second, second_pairs)) = rayon::join(
-        || {
-            if old.shear.is_empty() {
-                return vec![0.0; np];
-            }
-            (0..np)
-                .into_par_iter()
-                .map(|q| {
-                    let (oa, ob) = (perm[ni[q] as usize] as usize, perm[nj[q] as usize] as usize);
-                    let find = |from: usize, to: usize| {
-                        (old.first[from] as usize..old.first[from + 1] as usize)
-                            .find(|&r| old.j[r] as usize == to)
-                            .map(|r| old.shear[r])
-                    };
-                    find(oa, ob).or_else(|| find(ob, oa)).unwrap_or(0.0)
-                })
-                .collect()
-        },
-        || {
-            let mut second = vec![0u32; n + 1];
-            for &b in nj {
-                second[b as usize + 1] += 1;
-            }
-            for k in 0..n {
-                second[k + 1] += second[k];
-            }
-            let mut fill = second.clone();
-            let mut second_pairs = vec![0u32; np];
-            for (q, &b) in nj.iter().enumerate() {
-                second_pairs[fill[b as usize] as usize] = q as u32;
-                fill[b as usize] += 1;
-            }
-            (second, second_pairs)
-        },
-    );
-    (new.shear, new.second, new.second_pairs) = (shear, second, second_pairs);
-    // The old list's force array, resized: the pair kernel writes every entry
-    // before anything reads one, and a fresh zeroed array was 6% of a build.
-    new.force = old.force;
-    new.force.resize(np, PairForce::default());
-    // SAFETY: the list is well formed by construction: `first` counts each
-    // grain's pairs in grain order, with that grain as `i` and a store index
-    // as `j`; `second` and `second_pairs` count and list every pair once by
-    // its `j`; every per-pair array has `np` entries (checked in debug builds).
-    *pairs = unsafe { PairList::from_parts_unchecked(new, builds + 1) };
+/// The tangential history [m] of each new pair (`ni`, `nj`, new store
+/// indices): its two grains mapped back to their indices at the last build
+/// through `perm` (new index -> old index), and the pair looked up among the
+/// old pairs of those two grains (a handful each); 0 for a pair that is new.
+/// The scalar needs no sign change when the pair's orientation flips: n, t
+/// and the relative velocity all flip, so the displacement along t is the
+/// same number.
+fn carry_history(old: &PairParts, perm: &[u32], ni: &[u32], nj: &[u32]) -> Vec<f64> {
+    let np = ni.len();
+    if old.shear.is_empty() {
+        return vec![0.0; np];
+    }
+    (0..np)
+        .into_par_iter()
+        .map(|q| {
+            let (oa, ob) = (perm[ni[q] as usize] as usize, perm[nj[q] as usize] as usize);
+            let find = |from: usize, to: usize| {
+                (old.first[from] as usize..old.first[from + 1] as usize)
+                    .find(|&r| old.j[r] as usize == to)
+                    .map(|r| old.shear[r])
+            };
+            find(oa, ob).or_else(|| find(ob, oa)).unwrap_or(0.0)
+        })
+        .collect()
+}
+
+/// The CSR by second grain of pairs whose second grains are `nj`, over `n`
+/// grains: `(second, second_pairs)`, the pairs of each grain in pair order,
+/// for the kernels that gather a grain's forces as second grain.
+fn by_second_grain(nj: &[u32], n: usize) -> (Vec<u32>, Vec<u32>) {
+    let np = nj.len();
+    let mut second = vec![0u32; n + 1];
+    for &b in nj {
+        second[b as usize + 1] += 1;
+    }
+    for k in 0..n {
+        second[k + 1] += second[k];
+    }
+    let mut fill = second.clone();
+    let mut second_pairs = vec![0u32; np];
+    for (q, &b) in nj.iter().enumerate() {
+        second_pairs[fill[b as usize] as usize] = q as u32;
+        fill[b as usize] += 1;
+    }
+    (second, second_pairs)
 }
 
 /// System: rebuilds the pair list when any grain has moved more than its reach
