@@ -144,8 +144,9 @@ fn a_run_killed_at_random_moments_and_resumed_writes_the_uninterrupted_tables() 
         rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         150 + (rng >> 33) % 1100
     };
-    // Long enough that every kill lands before the end (each leg gains about its time less the start-up).
-    let duration = 0.006 * kills.max(3) as f64;
+    // Long enough that every kill lands before the end on a fast machine (each leg gains about its time
+    // less the start-up; 0.006 s a kill ended before the third kill here).
+    let duration = 0.015 * kills.max(3) as f64;
     let reference = temp_out("reference");
     run_ok(quick(&reference, duration, &sets));
 
@@ -191,8 +192,13 @@ fn a_run_killed_at_random_moments_and_resumed_writes_the_uninterrupted_tables() 
     assert_same_tables(&reference, &killed);
     assert_same_state(&newest_checkpoint(&reference), &newest_checkpoint(&killed));
     let (a, b) = (json(&reference.join("run.json")), json(&killed.join("run.json")));
-    for key in ["particle_steps", "counts", "probe_mean_u_m_s", "tables", "steady_state_s", "bed_surface_final_m"] {
+    for key in ["particle_steps", "counts", "probe_mean_u_m_s", "steady_state_s", "bed_surface_final_m"] {
         assert_eq!(a[key], b[key], "run.json {key}");
+    }
+    // Rows, not parts: a part is written every output.flush_interval_s of
+    // wall time, so how many there are depends on the machine's speed.
+    for t in ["events", "probes", "profiles", "timeseries"] {
+        assert_eq!(a["tables"][t]["rows"], b["tables"][t]["rows"], "run.json tables.{t}.rows");
     }
     assert!(b["resumes"].as_u64().unwrap() >= 1, "run.json counts the resumes: {}", b["resumes"]);
     let _ = std::fs::remove_dir_all(&reference);
