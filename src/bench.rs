@@ -120,7 +120,7 @@ pub fn dem(peer: &Path, bed: PeerBed, threads: usize, steps: u64, rebuild: Rebui
     let mut sim = Simulation::new(&scene, &grains, threads)?;
     sim.world.insert_resource(PhaseTimes::default());
     // Sampled every 10 gas steps: each `advance` call enters the thread pool once.
-    let chunks = steps.div_ceil(10 * sim.substeps as u64);
+    let chunks = steps.div_ceil(10 * sim.time_steps().substeps_per_gas_step as u64);
     let builds0 = sim.world.resource::<PairList>().builds;
     let mut contacts = 0.0;
     let start = Instant::now();
@@ -193,7 +193,9 @@ pub fn gas(peer: &Path, model: GasModel, threads: usize, gas_steps: u64) -> Resu
         model,
         cells,
         seconds_per_step_per_cell: gas_s / gas_steps as f64 / cells as f64,
-        coupled_particle_steps_per_s: (gas_steps * sim.substeps as u64) as f64 * sim.n_grains as f64 / wall,
+        coupled_particle_steps_per_s: (gas_steps * sim.time_steps().substeps_per_gas_step as u64) as f64
+            * sim.n_grains as f64
+            / wall,
         coupled_phase_share: Phase::ALL
             .iter()
             .map(|&p| (p.name(), times.get(p) / wall))
@@ -255,11 +257,8 @@ pub fn coupled(
         seed: scene.scenario.grains.seed,
         branched_from: None,
     };
-    let o = &scene.scenario.output;
-    sim.add_probe(crate::probes::TimeSeries::new(&scene.scenario), &out, &meta)?;
-    sim.add_probe(crate::probes::ImpactBand::new(o.impact_band_m), &out, &meta)?;
-    sim.add_probe(crate::probes::HeightProbes::new(&o.probe_heights_m, o.probe_band_m), &out, &meta)?;
-    sim.add_probe(crate::probes::Profiles::new(&scene.scenario), &out, &meta)?;
+    // The tables a run writes, and so the stress sums its profiles read.
+    crate::probes::add_builtin_probes(&mut sim, &scene.scenario, &out, &meta)?;
     sim.advance(warmup);
     let airborne = {
         let bed = sim.world.resource::<BedSurface>().y_m;
@@ -280,7 +279,8 @@ pub fn coupled(
         cells,
         gas_steps,
         wall_s: wall,
-        particle_steps_per_s: (gas_steps * sim.substeps as u64) as f64 * sim.n_grains as f64 / wall,
+        particle_steps_per_s: (gas_steps * sim.time_steps().substeps_per_gas_step as u64) as f64 * sim.n_grains as f64
+            / wall,
         pair_list_builds: sim.world.resource::<PairList>().builds - builds0,
         phase_seconds: Phase::ALL.iter().map(|&p| (p.name(), times.get(p))).filter(|p| p.1 > 0.0).collect(),
         peak_memory_bytes: peak_memory_bytes(),

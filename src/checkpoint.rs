@@ -124,7 +124,7 @@ pub struct TableState {
     pub rows: u64,
     /// Next sampling time of a probe with its own interval [s].
     pub next_s: f64,
-    /// The probe's own state ([`crate::probe::Probe::save_state`]).
+    /// The probe's own state (`Table::with_state`, saved by `crate::probe::ProbeState::save`).
     pub state: serde_json::Value,
 }
 

@@ -7,6 +7,7 @@
 
 pub mod bench;
 pub mod checkpoint;
+pub mod cli;
 pub mod init;
 pub mod output;
 pub mod probe;
@@ -19,5 +20,7 @@ pub mod sim;
 pub mod sweep;
 
 pub use arrow;
+pub use bevy_ecs;
+pub use cli::App;
 pub use saltecs_components as components;
 pub use saltecs_systems as systems;

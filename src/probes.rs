@@ -1,25 +1,50 @@
-//! The built-in probes, written with the public [`Probe`] trait:
+//! The built-in probes, written as any user's probe is (bevy systems with
+//! an [`InMut<Rows>`] sink, see [`crate::probe`]):
 //!
-//! - [`ImpactBand`] -> `events/`: grains in the band just above the bed
+//! - [`events`] -> `events/`: grains in the band just above the bed
 //!   (paper Sec. 4.2-4.3), as snapshots at each sampling instant (the paper's
 //!   way) and as crossings of the band's top plane (flux-weighted);
-//! - [`HeightProbes`] -> `probes/`: every grain in a thin band around each
+//! - [`height_probes`] -> `probes/`: every grain in a thin band around each
 //!   probe height above the bed (Sec. 4.4);
-//! - [`Profiles`] -> `profiles/`: window averages along x of gas and grain
+//! - [`profiles`] -> `profiles/`: window averages along x of gas and grain
 //!   quantities against height (Fig. 4, Fig. 16);
-//! - [`TimeSeries`] -> `timeseries/`: one row per sample, and the steady state.
+//! - [`timeseries`] -> `timeseries/`: one row per sample, and the steady state.
+//!
+//! [`add_builtin_probes`] adds all four, as every run does.
 
 use std::collections::{BTreeMap, VecDeque};
+use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
-use arrow::array::{ArrayRef, BooleanArray, DictionaryArray, Float64Array, RecordBatch, UInt64Array};
-use arrow::datatypes::{DataType, Field, Int32Type, Schema, SchemaRef};
-use arrow::error::ArrowError;
+use arrow::array::{ArrayRef, BooleanArray, DictionaryArray, Float64Array, UInt64Array};
+use arrow::datatypes::{DataType, Field, Int32Type, Schema};
+use bevy_ecs::prelude::*;
+use bevy_ecs::system::InMut;
 use saltecs_components::scenario::{GasModel, Scenario};
 use saltecs_components::*;
 
-use crate::probe::{Probe, SampleContext};
+use crate::output::RunMetadata;
+use crate::probe::{Grains, Rows, Sampling, Table};
+use crate::sim::Simulation;
+
+/// Table names of the built-in probes.
+pub const EVENTS: &str = "events";
+pub const PROBES: &str = "probes";
+pub const PROFILES: &str = "profiles";
+pub const TIMESERIES: &str = "timeseries";
+
+/// Adds the four built-in tables to a run (and the stress sums the
+/// profiles read), in the order their probes run.
+pub fn add_builtin_probes(sim: &mut Simulation, s: &Scenario, out: &Path, meta: &RunMetadata) -> Result<(), String> {
+    let o = &s.output;
+    sim.add_table(timeseries_table(s), timeseries(s), out, meta)?;
+    sim.add_table(events_table(), events(o.impact_band_m), out, meta)?;
+    sim.add_table(height_probes_table(), height_probes(&o.probe_heights_m, o.probe_band_m), out, meta)?;
+    sim.enable_stress_profile(s);
+    let p = ProfileSetup::new(s);
+    sim.add_table(profiles_table(p.bins).on_finish(profiles_finish(p.clone())), profiles(p), out, meta)
+}
 
 fn f64_col(v: Vec<f64>) -> ArrayRef {
     Arc::new(Float64Array::from(v))
@@ -67,7 +92,7 @@ pub const IMPACT: &str = "impact";
 /// Kind of an `events` row: moving up (v > 0).
 pub const LIFT_OFF: &str = "lift_off";
 
-/// Impact and lift-off (paper Sec. 4.2-4.3), table `events`.
+/// Impact and lift-off (paper Sec. 4.2-4.3), table `events`, at every gas step.
 ///
 /// - `snapshot` rows: at each sampling instant, every mobile grain whose centre
 ///   is between the bed surface and `band_m` above it, `impact` when it moves
@@ -79,18 +104,70 @@ pub const LIFT_OFF: &str = "lift_off";
 ///   or upwards (`lift_off`): each passage counted once, a flux-weighted
 ///   statistic. Both positions are compared with the current plane, so a bed
 ///   surface that moves between samples does not make resting grains "cross".
-pub struct ImpactBand {
-    band_m: f64,
-    /// Height of each grain at the previous gas step, by grain id [m] (NaN: unknown).
-    prev_y: Vec<f64>,
-    /// Rows written per `method/kind` (the engine's own count, to check the tables against).
-    pub counts: BTreeMap<String, u64>,
+pub fn events(band_m: f64) -> impl FnMut(InMut<Rows>, Grains) {
+    move |mut rows: InMut<Rows>, g: Grains| {
+        let plane = g.bed().y_m + band_m;
+        let at_sample = g.at_sample();
+        let mut out = EventRows::default();
+        let st = rows.state::<EventsState>();
+        if st.prev_y_m.is_empty() {
+            let max_id = g.store().id.iter().copied().max().map_or(0, |m| m as usize + 1);
+            st.prev_y_m = vec![f64::NAN; max_id];
+        }
+        for k in g.mobile() {
+            let y = g.pos(k).y;
+            let prev = std::mem::replace(&mut st.prev_y_m[g.id(k) as usize], y);
+            let down = prev >= plane && y < plane;
+            let up = prev < plane && y >= plane;
+            if down || up {
+                out.push(CROSSING, &g, k);
+            }
+            if at_sample {
+                let z = g.z_above_bed(k);
+                if (0.0..=band_m).contains(&z) && g.vel(k).y != 0.0 {
+                    out.push(SNAPSHOT, &g, k);
+                }
+            }
+        }
+        if out.time.is_empty() {
+            return;
+        }
+        for (m, k) in out.method.iter().zip(&out.kind) {
+            *st.counts.entry(format!("{m}/{k}")).or_default() += 1;
+        }
+        let r = out;
+        rows.push(vec![
+            dict_col(r.method),
+            dict_col(r.kind),
+            f64_col(r.time),
+            u64_col(r.step),
+            u64_col(r.id),
+            f64_col(r.z),
+            f64_col(r.u),
+            f64_col(r.v),
+            f64_col(r.speed),
+            f64_col(r.angle),
+            f64_col(r.spin),
+        ]);
+    }
 }
 
-impl ImpactBand {
-    pub fn new(band_m: f64) -> ImpactBand {
-        ImpactBand { band_m, prev_y: Vec::new(), counts: BTreeMap::new() }
-    }
+/// The `events` table: its columns, every gas step, and the probe's state.
+pub fn events_table() -> Table {
+    let schema = Schema::new(vec![
+        dict_field("method"),
+        dict_field("kind"),
+        f64_field("time_s"),
+        u64_field("step"),
+        u64_field("grain_id"),
+        f64_field("z_above_bed_m"),
+        f64_field("u_m_s"),
+        f64_field("v_m_s"),
+        f64_field("speed_m_s"),
+        f64_field("angle_deg"),
+        f64_field("spin_rad_s"),
+    ]);
+    Table::new(EVENTS, schema, Sampling::EveryGasStep).with_state(EventsState::default())
 }
 
 #[derive(Default)]
@@ -109,120 +186,30 @@ struct EventRows {
 }
 
 impl EventRows {
-    fn push(&mut self, method: &'static str, ctx: &SampleContext, k: usize) {
-        let g = ctx.grains;
-        let vel = g.vel[k];
+    fn push(&mut self, method: &'static str, g: &Grains, k: usize) {
+        let vel = g.vel(k);
         self.method.push(method);
         self.kind.push(if vel.y < 0.0 { IMPACT } else { LIFT_OFF });
-        self.time.push(ctx.time_s);
-        self.step.push(ctx.step);
-        self.id.push(g.id[k] as u64);
-        self.z.push(ctx.z_above_bed(k));
+        self.time.push(g.time_s());
+        self.step.push(g.step());
+        self.id.push(g.id(k) as u64);
+        self.z.push(g.z_above_bed(k));
         self.u.push(vel.x);
         self.v.push(vel.y);
         self.speed.push(vel.length());
         self.angle.push(angle_from_horizontal_deg(vel));
-        self.spin.push(g.omega[k]);
+        self.spin.push(g.spin(k));
     }
 }
 
-impl Probe for ImpactBand {
-    fn table(&self) -> String {
-        "events".into()
-    }
-
-    fn schema(&self) -> SchemaRef {
-        Arc::new(Schema::new(vec![
-            dict_field("method"),
-            dict_field("kind"),
-            f64_field("time_s"),
-            u64_field("step"),
-            u64_field("grain_id"),
-            f64_field("z_above_bed_m"),
-            f64_field("u_m_s"),
-            f64_field("v_m_s"),
-            f64_field("speed_m_s"),
-            f64_field("angle_deg"),
-            f64_field("spin_rad_s"),
-        ]))
-    }
-
-    fn interval_s(&self) -> Option<f64> {
-        None // crossings are looked for at every gas step
-    }
-
-    fn sample(&mut self, ctx: &SampleContext) -> Result<Option<RecordBatch>, ArrowError> {
-        let g = ctx.grains;
-        let plane = ctx.bed.y_m + self.band_m;
-        let mut rows = EventRows::default();
-        if self.prev_y.is_empty() {
-            let max_id = g.id.iter().copied().max().map_or(0, |m| m as usize + 1);
-            self.prev_y = vec![f64::NAN; max_id];
-        }
-        for k in 0..g.len() {
-            if g.is_fixed(k) {
-                continue;
-            }
-            let y = g.pos[k].y;
-            let prev = std::mem::replace(&mut self.prev_y[g.id[k] as usize], y);
-            let down = prev >= plane && y < plane;
-            let up = prev < plane && y >= plane;
-            if down || up {
-                rows.push(CROSSING, ctx, k);
-            }
-            if ctx.sample_due {
-                let z = y - ctx.bed.y_m;
-                if (0.0..=self.band_m).contains(&z) && g.vel[k].y != 0.0 {
-                    rows.push(SNAPSHOT, ctx, k);
-                }
-            }
-        }
-        if rows.time.is_empty() {
-            return Ok(None);
-        }
-        for (m, k) in rows.method.iter().zip(&rows.kind) {
-            *self.counts.entry(format!("{m}/{k}")).or_default() += 1;
-        }
-        let r = rows;
-        let cols = vec![
-            dict_col(r.method),
-            dict_col(r.kind),
-            f64_col(r.time),
-            u64_col(r.step),
-            u64_col(r.id),
-            f64_col(r.z),
-            f64_col(r.u),
-            f64_col(r.v),
-            f64_col(r.speed),
-            f64_col(r.angle),
-            f64_col(r.spin),
-        ];
-        RecordBatch::try_new(self.schema(), cols).map(Some)
-    }
-
-    fn save_state(&self) -> serde_json::Value {
-        let st = EventsState { prev_y_m: self.prev_y.clone(), counts: self.counts.clone() };
-        serde_json::to_value(st).unwrap_or_default()
-    }
-
-    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
-        let st: EventsState = state_of(state, "events")?;
-        (self.prev_y, self.counts) = (st.prev_y_m, st.counts);
-        Ok(())
-    }
-}
-
-/// What [`ImpactBand`] carries between samples (NaN heights, not seen yet, as null).
-#[derive(serde::Serialize, serde::Deserialize)]
-struct EventsState {
+/// What the `events` probe carries between gas steps (NaN heights, not seen yet, as null).
+#[derive(Default, serde::Serialize, serde::Deserialize)]
+pub struct EventsState {
+    /// Height of each grain at the previous gas step, by grain id [m] (NaN: unknown).
     #[serde(with = "saltecs_components::nan_as_null")]
     prev_y_m: Vec<f64>,
-    counts: BTreeMap<String, u64>,
-}
-
-/// A probe's saved state, parsed, or an error that names the table.
-fn state_of<T: serde::de::DeserializeOwned>(state: &serde_json::Value, table: &str) -> Result<T, String> {
-    serde_json::from_value(state.clone()).map_err(|e| format!("the checkpoint's state of the table `{table}`: {e}"))
+    /// Rows written per `method/kind` (the engine's own count, to check the tables against).
+    pub counts: BTreeMap<String, u64>,
 }
 
 // ---------------------------------------------------------------- probes
@@ -230,103 +217,68 @@ fn state_of<T: serde::de::DeserializeOwned>(state: &serde_json::Value, table: &s
 /// Velocity probes at heights above the bed (paper Sec. 4.4), table `probes`:
 /// at each sampling instant, every mobile grain whose centre lies within
 /// `band_m / 2` of a probe height above the bed surface.
-pub struct HeightProbes {
-    heights_m: Vec<f64>,
-    labels: Vec<String>,
-    band_m: f64,
-    /// Rows written and the sum of their `u_m_s`, per probe label (the engine's
-    /// own count, to check the tables against).
-    pub counts: BTreeMap<String, (u64, f64)>,
-}
-
-impl HeightProbes {
-    pub fn new(heights_m: &[f64], band_m: f64) -> HeightProbes {
-        HeightProbes {
-            heights_m: heights_m.to_vec(),
-            labels: heights_m.iter().map(|&z| probe_label(z)).collect(),
-            band_m,
-            counts: BTreeMap::new(),
-        }
-    }
-}
-
-impl Probe for HeightProbes {
-    fn table(&self) -> String {
-        "probes".into()
-    }
-
-    fn schema(&self) -> SchemaRef {
-        Arc::new(Schema::new(vec![
-            dict_field("probe"),
-            f64_field("z_probe_m"),
-            f64_field("time_s"),
-            u64_field("step"),
-            u64_field("grain_id"),
-            f64_field("z_above_bed_m"),
-            f64_field("u_m_s"),
-            f64_field("v_m_s"),
-            f64_field("spin_rad_s"),
-        ]))
-    }
-
-    fn interval_s(&self) -> Option<f64> {
-        None // at the scene's sampling instants (`ctx.sample_due`), with the write-back and the bed surface
-    }
-
-    fn sample(&mut self, ctx: &SampleContext) -> Result<Option<RecordBatch>, ArrowError> {
-        if !ctx.sample_due {
-            return Ok(None);
-        }
-        let g = ctx.grains;
+pub fn height_probes(heights_m: &[f64], band_m: f64) -> impl FnMut(InMut<Rows>, Grains) + use<> {
+    let heights_m = heights_m.to_vec();
+    let labels: Vec<String> = heights_m.iter().map(|&z| probe_label(z)).collect();
+    move |mut rows: InMut<Rows>, g: Grains| {
+        let counts = &mut rows.state::<HeightProbesState>().counts;
         let (mut probe, mut zp, mut id, mut z, mut u, mut v, mut spin) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        for (h, label) in self.heights_m.iter().zip(&self.labels) {
+        for (h, label) in heights_m.iter().zip(&labels) {
             for k in 0..g.len() {
-                let zk = ctx.z_above_bed(k);
-                if (zk - h).abs() <= 0.5 * self.band_m && !g.is_fixed(k) {
+                let zk = g.z_above_bed(k);
+                if (zk - h).abs() <= 0.5 * band_m && !g.is_fixed(k) {
                     probe.push(label.as_str());
-                    let c = self.counts.entry(label.clone()).or_default();
+                    let c = counts.entry(label.clone()).or_default();
+                    let vel = g.vel(k);
                     c.0 += 1;
-                    c.1 += g.vel[k].x;
+                    c.1 += vel.x;
                     zp.push(*h);
-                    id.push(g.id[k] as u64);
+                    id.push(g.id(k) as u64);
                     z.push(zk);
-                    u.push(g.vel[k].x);
-                    v.push(g.vel[k].y);
-                    spin.push(g.omega[k]);
+                    u.push(vel.x);
+                    v.push(vel.y);
+                    spin.push(g.spin(k));
                 }
             }
         }
-        if id.is_empty() {
-            return Ok(None);
-        }
         let n = id.len();
-        let cols = vec![
+        rows.push(vec![
             dict_col(probe),
             f64_col(zp),
-            f64_col(vec![ctx.time_s; n]),
-            u64_col(vec![ctx.step; n]),
+            f64_col(vec![g.time_s(); n]),
+            u64_col(vec![g.step(); n]),
             u64_col(id),
             f64_col(z),
             f64_col(u),
             f64_col(v),
             f64_col(spin),
-        ];
-        RecordBatch::try_new(self.schema(), cols).map(Some)
+        ]);
     }
+}
 
-    fn save_state(&self) -> serde_json::Value {
-        serde_json::json!({ "counts": self.counts })
-    }
+/// The `probes` table: its columns, at the scene's samples, and the probe's state.
+pub fn height_probes_table() -> Table {
+    let schema = Schema::new(vec![
+        dict_field("probe"),
+        f64_field("z_probe_m"),
+        f64_field("time_s"),
+        u64_field("step"),
+        u64_field("grain_id"),
+        f64_field("z_above_bed_m"),
+        f64_field("u_m_s"),
+        f64_field("v_m_s"),
+        f64_field("spin_rad_s"),
+    ]);
+    Table::new(PROBES, schema, Sampling::AtSamples).with_state(HeightProbesState::default())
+}
 
-    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
-        #[derive(serde::Deserialize)]
-        struct S {
-            counts: BTreeMap<String, (u64, f64)>,
-        }
-        self.counts = state_of::<S>(state, "probes")?.counts;
-        Ok(())
-    }
+/// What the `probes` probe counts.
+#[derive(Default, serde::Serialize, serde::Deserialize)]
+pub struct HeightProbesState {
+    /// Rows written and the sum of their `u_m_s`, per probe label (the engine's
+    /// own count, to check the tables against).
+    pub counts: BTreeMap<String, (u64, f64)>,
 }
 
 // ---------------------------------------------------------------- profiles
@@ -350,18 +302,89 @@ impl Probe for HeightProbes {
 /// per unit area and time, plus the contact forces across it) and its
 /// contact part `tau_contact_pa`. At steady state the two add to the top
 /// stress at every height (to within the window's noise).
-pub struct Profiles {
+pub fn profiles(p: ProfileSetup) -> impl FnMut(InMut<Rows>, Grains, ProfileInputs) {
+    move |mut rows: InMut<Rows>, g: Grains, inputs: ProfileInputs| {
+        let st = rows.state::<ProfilesState>();
+        p.accumulate(st, &g, &inputs);
+        let start = st.window.start_s.unwrap_or(g.time_s());
+        // The window closes at the sample that reaches its length (half a sample of slack).
+        if g.time_s() - start + 0.5 * p.interval_s >= p.window_s {
+            let cols = p.close(st, g.time_s(), &inputs);
+            if let Some(cols) = cols {
+                rows.push(cols);
+            }
+        }
+    }
+}
+
+/// The `profiles` table's last, partly filled window, at the end of the run.
+pub fn profiles_finish(p: ProfileSetup) -> impl FnMut(InMut<Rows>, Res<Clock>, ProfileInputs) {
+    move |mut rows: InMut<Rows>, clock: Res<Clock>, inputs: ProfileInputs| {
+        if let Some(cols) = p.close(rows.state::<ProfilesState>(), clock.time_s, &inputs) {
+            rows.push(cols);
+        }
+    }
+}
+
+/// The `profiles` table: its columns, at the scene's samples, and the probe's
+/// state for `bins` bins.
+pub fn profiles_table(bins: usize) -> Table {
+    let opt = |n: &str| Field::new(n, DataType::Float64, true);
+    let schema = Schema::new(vec![
+        f64_field("time_s"),
+        f64_field("window_start_s"),
+        u64_field("samples"),
+        f64_field("y_m"),
+        f64_field("z_above_bed_m"),
+        f64_field("concentration"),
+        f64_field("void_fraction"),
+        opt("grain_u_m_s"),
+        opt("grain_v_m_s"),
+        f64_field("q_kg_m2_s"),
+        f64_field("q_v_up_kg_m2_s"),
+        opt("gas_u_m_s"),
+        opt("k_m2_s2"),
+        opt("epsilon_m2_s3"),
+        opt("tau_fluid_pa"),
+        f64_field("tau_grain_pa"),
+        f64_field("tau_contact_pa"),
+    ]);
+    let state = ProfilesState {
+        window: ProfileSums::zeroed(bins),
+        stress_at_close: (0, vec![0.0; bins], vec![0.0; bins], vec![0.0; bins]),
+    };
+    Table::new(PROFILES, schema, Sampling::AtSamples).with_state(state)
+}
+
+/// What the profiles read besides the grains: the box, the gas and the stress sums.
+#[derive(bevy_ecs::system::SystemParam)]
+pub struct ProfileInputs<'w> {
+    dem: Res<'w, DemParams>,
+    bed: Res<'w, BedSurface>,
+    gas: Option<Res<'w, GasField>>,
+    gas_params: Option<Res<'w, GasParams>>,
+    stress: Option<Res<'w, StressSums>>,
+}
+
+/// The profiles' bins and windows, from the scene.
+#[derive(Clone, Debug)]
+pub struct ProfileSetup {
     bin_m: f64,
     bins: usize,
     depth_m: f64,
     window_s: f64,
     interval_s: f64,
     model: GasModel,
-    acc: ProfileSums,
     /// Gas step [s] and cross-section `W d` [m^2], for the stress profile.
     gas_step_s: f64,
     area_m2: f64,
-    /// The stress sums (gas steps, crossings, contacts, fluid) when the last window closed.
+}
+
+/// The window being filled, and the stress sums (gas steps, crossings,
+/// contacts, fluid) when the last window closed.
+#[derive(serde::Serialize, serde::Deserialize)]
+pub struct ProfilesState {
+    window: ProfileSums,
     stress_at_close: (u64, Vec<f64>, Vec<f64>, Vec<f64>),
 }
 
@@ -399,21 +422,18 @@ impl ProfileSums {
     }
 }
 
-impl Profiles {
-    pub fn new(s: &Scenario) -> Profiles {
+impl ProfileSetup {
+    pub fn new(s: &Scenario) -> ProfileSetup {
         let o = &s.output;
-        let bins = (s.domain.height_m / o.profile_bin_m).ceil() as usize;
-        Profiles {
+        ProfileSetup {
             bin_m: o.profile_bin_m,
-            bins,
+            bins: (s.domain.height_m / o.profile_bin_m).ceil() as usize,
             depth_m: s.grains.diameter_m,
             window_s: o.profile_window_s,
             interval_s: o.sample_interval_s,
             model: s.physics.gas,
-            acc: ProfileSums::zeroed(bins),
             gas_step_s: s.time.gas_step_s(),
             area_m2: s.domain.width_m * s.grains.diameter_m,
-            stress_at_close: (0, vec![0.0; bins], vec![0.0; bins], vec![0.0; bins]),
         }
     }
 
@@ -421,42 +441,39 @@ impl Profiles {
     /// (`systems::stress`): the fluid's and the grains' (crossings plus
     /// contacts), and the contacts' part [Pa], per bin centre; the sums are
     /// then kept as the next window's start.
-    fn close_stress(&mut self, ctx: &SampleContext) -> (Vec<Option<f64>>, Vec<f64>, Vec<f64>) {
+    fn close_stress(
+        &self,
+        st: &mut ProfilesState,
+        sums: Option<&StressSums>,
+    ) -> (Vec<Option<f64>>, Vec<f64>, Vec<f64>) {
         let n = self.bins;
-        let Some(st) = ctx.world.get_resource::<StressSums>() else {
+        let Some(sums) = sums else {
             return (vec![None; n], vec![0.0; n], vec![0.0; n]);
         };
-        let (steps0, cross0, contact0, fluid0) = &self.stress_at_close;
-        let steps = (st.steps - steps0).max(1) as f64;
-        let gridded = matches!(self.model, GasModel::Column | GasModel::SimplecKEpsilon);
-        let fluid = (0..n).map(|b| gridded.then(|| (st.fluid_pa[b] - fluid0[b]) / steps)).collect();
-        let contact: Vec<f64> = (0..n).map(|b| (st.contact_n[b] - contact0[b]) / (steps * self.area_m2)).collect();
+        let (steps0, cross0, contact0, fluid0) = &st.stress_at_close;
+        let steps = (sums.steps - steps0).max(1) as f64;
+        let gridded = self.model.is_gridded();
+        let fluid = (0..n).map(|b| gridded.then(|| (sums.fluid_pa[b] - fluid0[b]) / steps)).collect();
+        let contact: Vec<f64> = (0..n).map(|b| (sums.contact_n[b] - contact0[b]) / (steps * self.area_m2)).collect();
         let grain = (0..n)
-            .map(|b| (st.crossing_n_s[b] - cross0[b]) / (steps * self.gas_step_s * self.area_m2) + contact[b])
+            .map(|b| (sums.crossing_n_s[b] - cross0[b]) / (steps * self.gas_step_s * self.area_m2) + contact[b])
             .collect();
-        self.stress_at_close = (st.steps, st.crossing_n_s.clone(), st.contact_n.clone(), st.fluid_pa.clone());
+        st.stress_at_close = (sums.steps, sums.crossing_n_s.clone(), sums.contact_n.clone(), sums.fluid_pa.clone());
         (fluid, grain, contact)
     }
 
-    fn reset(&mut self) {
-        self.acc = ProfileSums::zeroed(self.bins);
-    }
-
-    fn accumulate(&mut self, ctx: &SampleContext) {
-        let g = ctx.grains;
+    fn accumulate(&self, st: &mut ProfilesState, g: &Grains, inputs: &ProfileInputs) {
+        let store = g.store();
         let (bin, n) = (self.bin_m, self.bins);
-        let a = &mut self.acc;
-        a.start_s.get_or_insert(ctx.time_s);
+        let a = &mut st.window;
+        a.start_s.get_or_insert(g.time_s());
         a.samples += 1;
-        a.bed_sum_m += ctx.bed.y_m;
-        let phi = saltecs_systems::measure::solid_fraction_profile(g, ctx.params.width_m, self.depth_m, bin, n);
+        a.bed_sum_m += g.bed().y_m;
+        let phi = saltecs_systems::measure::solid_fraction_profile(store, inputs.dem.width_m, self.depth_m, bin, n);
         a.solid.iter_mut().zip(&phi).for_each(|(s, p)| *s += p);
-        for k in 0..g.len() {
-            if g.is_fixed(k) {
-                continue;
-            }
-            let b = ((g.pos[k].y / bin) as usize).min(n - 1);
-            let (m, vel) = (g.mass[k], g.vel[k]);
+        for k in g.mobile() {
+            let b = ((store.pos[k].y / bin) as usize).min(n - 1);
+            let (m, vel) = (store.mass[k], store.vel[k]);
             a.mass[b] += m;
             a.mom_u[b] += m * vel.x;
             a.mom_v[b] += m * vel.y;
@@ -466,27 +483,28 @@ impl Profiles {
         }
         for b in 0..n {
             let y = (b as f64 + 0.5) * bin;
-            let (u, k, e) = gas_at(ctx, y);
+            let (u, k, e) = gas_at(inputs, y);
             a.gas_u[b] += u.unwrap_or(0.0);
             a.gas_k[b] += k.unwrap_or(0.0);
             a.gas_eps[b] += e.unwrap_or(0.0);
         }
     }
 
-    fn rows(&mut self, end_s: f64, ctx: &SampleContext) -> Result<Option<RecordBatch>, ArrowError> {
-        if self.acc.samples == 0 {
-            return Ok(None);
+    /// The window's rows ending at `end_s` (none for an empty window), and a fresh window.
+    fn close(&self, st: &mut ProfilesState, end_s: f64, inputs: &ProfileInputs) -> Option<Vec<ArrayRef>> {
+        if st.window.samples == 0 {
+            return None;
         }
-        let (tau_fluid, tau_grain, tau_contact) = self.close_stress(ctx);
-        let a = &self.acc;
+        let (tau_fluid, tau_grain, tau_contact) = self.close_stress(st, inputs.stress.as_deref());
+        let a = std::mem::replace(&mut st.window, ProfileSums::zeroed(self.bins));
         let (n, ns) = (self.bins, a.samples as f64);
         let bed = a.bed_sum_m / ns;
-        let vol = ctx.params.width_m * self.bin_m * self.depth_m;
+        let vol = inputs.dem.width_m * self.bin_m * self.depth_m;
         let y: Vec<f64> = (0..n).map(|b| (b as f64 + 0.5) * self.bin_m).collect();
         let has_gas = self.model != GasModel::None;
         let has_turb = self.model == GasModel::SimplecKEpsilon;
         let mean = |v: &[f64], on: bool| -> Vec<Option<f64>> { v.iter().map(|x| on.then_some(x / ns)).collect() };
-        let cols = vec![
+        Some(vec![
             f64_col(vec![end_s; n]),
             f64_col(vec![a.start_s.unwrap_or(end_s); n]),
             u64_col(vec![a.samples; n]),
@@ -504,101 +522,23 @@ impl Profiles {
             opt_col(tau_fluid),
             f64_col(tau_grain),
             f64_col(tau_contact),
-        ];
-        RecordBatch::try_new(self.schema(), cols).map(Some)
+        ])
     }
 }
 
 /// Gas velocity, k and epsilon at height `y`, averaged along x (`None` where the model has no such field).
-fn gas_at(ctx: &SampleContext, y: f64) -> (Option<f64>, Option<f64>, Option<f64>) {
-    if let Some(f) = ctx.gas {
+fn gas_at(inputs: &ProfileInputs, y: f64) -> (Option<f64>, Option<f64>, Option<f64>) {
+    if let Some(f) = inputs.gas.as_deref() {
         let j = ((y / f.dy_m) as usize).min(f.ny - 1);
         let row = j * f.nx..(j + 1) * f.nx;
         let avg = |v: &[f64]| (!v.is_empty()).then(|| v[row.clone()].iter().sum::<f64>() / f.nx as f64);
         return (avg(&f.u), avg(&f.k), avg(&f.eps));
     }
-    match ctx.gas_params {
+    match inputs.gas_params.as_deref() {
         Some(gp) if gp.model == GasModel::LogProfile => {
-            (Some(saltecs_systems::fluid::log_wind(gp, y - ctx.bed.y_m).0), None, None)
+            (Some(saltecs_systems::fluid::log_wind(gp, y - inputs.bed.y_m).0), None, None)
         }
         _ => (None, None, None),
-    }
-}
-
-impl Probe for Profiles {
-    fn table(&self) -> String {
-        "profiles".into()
-    }
-
-    fn schema(&self) -> SchemaRef {
-        let opt = |n: &str| Field::new(n, DataType::Float64, true);
-        Arc::new(Schema::new(vec![
-            f64_field("time_s"),
-            f64_field("window_start_s"),
-            u64_field("samples"),
-            f64_field("y_m"),
-            f64_field("z_above_bed_m"),
-            f64_field("concentration"),
-            f64_field("void_fraction"),
-            opt("grain_u_m_s"),
-            opt("grain_v_m_s"),
-            f64_field("q_kg_m2_s"),
-            f64_field("q_v_up_kg_m2_s"),
-            opt("gas_u_m_s"),
-            opt("k_m2_s2"),
-            opt("epsilon_m2_s3"),
-            opt("tau_fluid_pa"),
-            f64_field("tau_grain_pa"),
-            f64_field("tau_contact_pa"),
-        ]))
-    }
-
-    fn interval_s(&self) -> Option<f64> {
-        None // at the scene's sampling instants (`ctx.sample_due`), with the write-back and the bed surface
-    }
-
-    fn sample(&mut self, ctx: &SampleContext) -> Result<Option<RecordBatch>, ArrowError> {
-        if !ctx.sample_due {
-            return Ok(None);
-        }
-        self.accumulate(ctx);
-        let start = self.acc.start_s.unwrap_or(ctx.time_s);
-        // The window closes at the sample that reaches its length (half a sample of slack).
-        if ctx.time_s - start + 0.5 * self.interval_s >= self.window_s {
-            let out = self.rows(ctx.time_s, ctx);
-            self.reset();
-            return out;
-        }
-        Ok(None)
-    }
-
-    fn finish(&mut self, ctx: &SampleContext) -> Result<Option<RecordBatch>, ArrowError> {
-        let out = self.rows(ctx.time_s, ctx);
-        self.reset();
-        out
-    }
-
-    fn save_state(&self) -> serde_json::Value {
-        serde_json::json!({ "window": self.acc, "stress_at_close": self.stress_at_close })
-    }
-
-    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
-        #[derive(serde::Deserialize)]
-        struct S {
-            window: ProfileSums,
-            stress_at_close: (u64, Vec<f64>, Vec<f64>, Vec<f64>),
-        }
-        let st: S = state_of(state, "profiles")?;
-        if st.window.solid.len() != self.bins || st.stress_at_close.1.len() != self.bins {
-            return Err(format!(
-                "the checkpoint's profiles have {} bins, this scene {}",
-                st.window.solid.len(),
-                self.bins
-            ));
-        }
-        self.acc = st.window;
-        self.stress_at_close = st.stress_at_close;
-        Ok(())
     }
 }
 
@@ -670,11 +610,78 @@ impl SteadyDetector {
 /// the mobile grains, the particle-steps per second of wall time since the
 /// previous row (the one column that differs between identical runs), and
 /// whether the steady state has been reached.
-pub struct TimeSeries {
-    width_m: f64,
-    depth_m: f64,
-    diameter_m: f64,
-    last: Option<(Instant, u64)>,
+pub fn timeseries(s: &Scenario) -> impl FnMut(InMut<Rows>, Grains, Res<StepStats>) + use<> {
+    let d = s.grains.diameter_m;
+    let (width_m, depth_m, diameter_m) = (s.domain.width_m, d, d);
+    let mut last: Option<(Instant, u64)> = None;
+    move |mut rows: InMut<Rows>, g: Grains, stats: Res<StepStats>| {
+        // Airborne: the centre more than one diameter above the bed surface
+        // (a grain of an agitated bed that touches nothing for a moment is not).
+        let mut airborne = 0u64;
+        let mut mom = 0.0;
+        for k in g.mobile() {
+            if g.z_above_bed(k) > diameter_m {
+                airborne += 1;
+            }
+            mom += g.mass_kg(k) * g.vel(k).x;
+        }
+        let flux = mom / (width_m * depth_m);
+        let now = Instant::now();
+        let rate = match last {
+            Some((t, step)) => {
+                (g.step() - step) as f64 * g.len() as f64 / now.duration_since(t).as_secs_f64().max(1e-9)
+            }
+            None => 0.0,
+        };
+        last = Some((now, g.step()));
+        let st = rows.state::<TimeSeriesState>();
+        let steady = st.steady.update(g.time_s(), airborne as f64, flux);
+        st.transport.update(g.time_s(), airborne);
+        rows.push(vec![
+            f64_col(vec![g.time_s()]),
+            u64_col(vec![g.step()]),
+            f64_col(vec![crate::sim::kinetic_energy(g.store())]),
+            f64_col(vec![stats.max_overlap_m / diameter_m]),
+            u64_col(vec![stats.pair_contacts + stats.wall_contacts]),
+            u64_col(vec![airborne]),
+            f64_col(vec![g.bed().y_m]),
+            f64_col(vec![flux]),
+            f64_col(vec![rate]),
+            Arc::new(BooleanArray::from(vec![steady])) as ArrayRef,
+        ]);
+    }
+}
+
+/// The `timeseries` table: its columns, at the scene's samples, and the
+/// steady-state detector and transport watch of scene `s`.
+pub fn timeseries_table(s: &Scenario) -> Table {
+    let d = s.grains.diameter_m;
+    let m = saltecs_components::GrainProps::sphere_mass_kg(s.grains.density_kg_m3, d);
+    let w = s.domain.width_m;
+    let st = &s.output.steady_state;
+    let state = TimeSeriesState {
+        // One grain at 1 m/s: below that, flux changes are noise.
+        steady: SteadyDetector::new(st.window_s, st.tolerance, m * 1.0 / (w * d)),
+        transport: TransportWatch::default(),
+    };
+    let schema = Schema::new(vec![
+        f64_field("time_s"),
+        u64_field("step"),
+        f64_field("kinetic_energy_j"),
+        f64_field("max_overlap_frac_dp"),
+        u64_field("contacts"),
+        u64_field("airborne"),
+        f64_field("bed_surface_m"),
+        f64_field("flux_kg_m_s"),
+        f64_field("particle_steps_per_s"),
+        Field::new("steady", DataType::Boolean, false),
+    ]);
+    Table::new(TIMESERIES, schema, Sampling::AtSamples).with_state(state)
+}
+
+/// What the `timeseries` probe carries: the steady-state detector and whether transport goes on.
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
+pub struct TimeSeriesState {
     pub steady: SteadyDetector,
     pub transport: TransportWatch,
 }
@@ -705,108 +712,5 @@ impl TransportWatch {
     /// sample to the last one [s]; `None` while it goes on (or never began).
     pub fn died_s(&self) -> Option<f64> {
         if self.ever_airborne { self.none_airborne_since_s } else { None }
-    }
-}
-
-impl TimeSeries {
-    pub fn new(s: &Scenario) -> TimeSeries {
-        let d = s.grains.diameter_m;
-        let m = saltecs_components::GrainProps::sphere_mass_kg(s.grains.density_kg_m3, d);
-        let w = s.domain.width_m;
-        let st = &s.output.steady_state;
-        TimeSeries {
-            width_m: w,
-            depth_m: d,
-            diameter_m: d,
-            last: None,
-            // One grain at 1 m/s: below that, flux changes are noise.
-            steady: SteadyDetector::new(st.window_s, st.tolerance, m * 1.0 / (w * d)),
-            transport: TransportWatch::default(),
-        }
-    }
-}
-
-impl Probe for TimeSeries {
-    fn table(&self) -> String {
-        "timeseries".into()
-    }
-
-    fn schema(&self) -> SchemaRef {
-        Arc::new(Schema::new(vec![
-            f64_field("time_s"),
-            u64_field("step"),
-            f64_field("kinetic_energy_j"),
-            f64_field("max_overlap_frac_dp"),
-            u64_field("contacts"),
-            u64_field("airborne"),
-            f64_field("bed_surface_m"),
-            f64_field("flux_kg_m_s"),
-            f64_field("particle_steps_per_s"),
-            Field::new("steady", DataType::Boolean, false),
-        ]))
-    }
-
-    fn interval_s(&self) -> Option<f64> {
-        None // at the scene's sampling instants (`ctx.sample_due`), with the write-back and the bed surface
-    }
-
-    fn sample(&mut self, ctx: &SampleContext) -> Result<Option<RecordBatch>, ArrowError> {
-        if !ctx.sample_due {
-            return Ok(None);
-        }
-        let g = ctx.grains;
-        let stats = ctx.world.resource::<StepStats>();
-        // Airborne: the centre more than one diameter above the bed surface
-        // (a grain of an agitated bed that touches nothing for a moment is not).
-        let mut airborne = 0u64;
-        let mut mom = 0.0;
-        for k in 0..g.len() {
-            if g.is_fixed(k) {
-                continue;
-            }
-            if ctx.z_above_bed(k) > self.diameter_m {
-                airborne += 1;
-            }
-            mom += g.mass[k] * g.vel[k].x;
-        }
-        let flux = mom / (self.width_m * self.depth_m);
-        let now = Instant::now();
-        let rate = match self.last {
-            Some((t, step)) => {
-                (ctx.step - step) as f64 * g.len() as f64 / now.duration_since(t).as_secs_f64().max(1e-9)
-            }
-            None => 0.0,
-        };
-        self.last = Some((now, ctx.step));
-        let steady = self.steady.update(ctx.time_s, airborne as f64, flux);
-        self.transport.update(ctx.time_s, airborne);
-        let cols = vec![
-            f64_col(vec![ctx.time_s]),
-            u64_col(vec![ctx.step]),
-            f64_col(vec![crate::sim::kinetic_energy(g)]),
-            f64_col(vec![stats.max_overlap_m / self.diameter_m]),
-            u64_col(vec![stats.pair_contacts + stats.wall_contacts]),
-            u64_col(vec![airborne]),
-            f64_col(vec![ctx.bed.y_m]),
-            f64_col(vec![flux]),
-            f64_col(vec![rate]),
-            Arc::new(BooleanArray::from(vec![steady])) as ArrayRef,
-        ];
-        RecordBatch::try_new(self.schema(), cols).map(Some)
-    }
-
-    fn save_state(&self) -> serde_json::Value {
-        serde_json::json!({ "steady": self.steady, "transport": self.transport })
-    }
-
-    fn load_state(&mut self, state: &serde_json::Value) -> Result<(), String> {
-        #[derive(serde::Deserialize)]
-        struct S {
-            steady: SteadyDetector,
-            transport: TransportWatch,
-        }
-        let st: S = state_of(state, "timeseries")?;
-        (self.steady, self.transport) = (st.steady, st.transport);
-        Ok(())
     }
 }

@@ -9,7 +9,7 @@ use saltecs_components::*;
 use crate::checkpoint::{Checkpoint, Lineage};
 use crate::output::{RunMetadata, create_run_dir};
 use crate::probe::TableStats;
-use crate::probes::{HeightProbes, ImpactBand, Profiles, TimeSeries};
+use crate::probes::{EVENTS, EventsState, HeightProbesState, PROBES, TIMESERIES, TimeSeriesState};
 use crate::scenario::LoadedScenario;
 use crate::sim::Simulation;
 
@@ -95,7 +95,7 @@ pub fn run_scene(scene: &LoadedScenario, opts: &RunOptions) -> Result<RunSummary
 }
 
 /// Runs a scene like [`run_scene`], after `add_probes` has added the caller's
-/// own probes (`sim.add_probe(...)`, see `examples/custom_probe.rs`) next to the built-in ones.
+/// own probes (`sim.add_table(...)`, see `examples/custom_probe.rs`) next to the built-in ones.
 pub fn run_scene_with(
     scene: &LoadedScenario,
     opts: &RunOptions,
@@ -254,23 +254,25 @@ pub fn resume_run(out: &Path, opts: &ResumeOptions) -> Result<RunSummary, String
     resume_run_with(out, opts, |_, _, _| Ok(()))
 }
 
-fn run_from(
+/// The run's state from its start (a fresh scene, a branch or a resume),
+/// its lineage and the wall time it had already spent [s]; a new run's
+/// folder is made here (a resume writes into its own).
+fn start_run(
     scene: &LoadedScenario,
     opts: &RunOptions,
-    start: Start,
-    add_probes: impl FnOnce(&mut Simulation, &std::path::Path, &RunMetadata) -> Result<(), String>,
-) -> Result<RunSummary, String> {
+    start: &Start,
+    out: &Path,
+) -> Result<(Simulation, Lineage, f64), String> {
     let s = &scene.scenario;
-    let out = opts.out.clone().unwrap_or_else(|| PathBuf::from(&s.output.folder));
-    let (mut sim, lineage, wall_before) = match &start {
+    Ok(match start {
         Start::Fresh => {
             let grains = crate::init::initial_state(s, &scene.base_dir)?;
-            create_run_dir(&out, opts.force)?;
+            create_run_dir(out, opts.force)?;
             (Simulation::new(scene, &grains, opts.threads)?, Lineage::default(), 0.0)
         }
         Start::Branch(ck, origin) => {
             let (sim, gas_start) = Simulation::from_checkpoint(scene, ck, true, opts.threads)?;
-            create_run_dir(&out, opts.force)?;
+            create_run_dir(out, opts.force)?;
             let origin = crate::checkpoint::BranchOrigin { gas_start, ..origin.clone() };
             eprintln!(
                 "branch from {} (t = {:.4} s there): gas from the {}",
@@ -286,7 +288,18 @@ fn run_from(
             lineage.resumes += 1;
             (sim, lineage, ck.manifest.wall_s)
         }
-    };
+    })
+}
+
+fn run_from(
+    scene: &LoadedScenario,
+    opts: &RunOptions,
+    start: Start,
+    add_probes: impl FnOnce(&mut Simulation, &std::path::Path, &RunMetadata) -> Result<(), String>,
+) -> Result<RunSummary, String> {
+    let s = &scene.scenario;
+    let out = opts.out.clone().unwrap_or_else(|| PathBuf::from(&s.output.folder));
+    let (mut sim, lineage, wall_before) = start_run(scene, opts, &start, &out)?;
     crate::output::write_atomic(&out.join("scenario.ron"), scene.text.as_bytes())?;
     let meta = RunMetadata {
         scenario_ron: scene.text.clone(),
@@ -294,11 +307,7 @@ fn run_from(
         branched_from: lineage.branched_from.as_ref().map(|b| b.checkpoint.clone()),
     };
     let o = &s.output;
-    sim.add_probe(TimeSeries::new(s), &out, &meta)?;
-    sim.add_probe(ImpactBand::new(o.impact_band_m), &out, &meta)?;
-    sim.add_probe(HeightProbes::new(&o.probe_heights_m, o.probe_band_m), &out, &meta)?;
-    sim.enable_stress_profile(s);
-    sim.add_probe(Profiles::new(s), &out, &meta)?;
+    crate::probes::add_builtin_probes(&mut sim, s, &out, &meta)?;
     add_probes(&mut sim, &out, &meta)?;
     if let Start::Resume(ck, dir) = &start {
         sim.load_stress(ck.manifest.stress.as_ref())
@@ -330,7 +339,8 @@ fn run_from(
 
     let error = error.or(stopped);
     let times = sim.world.resource::<PhaseTimes>().clone();
-    let steady = sim.probe::<TimeSeries>().and_then(|t| t.steady.detected_s);
+    let series = sim.table_state::<TimeSeriesState>(TIMESERIES).cloned();
+    let steady = series.as_ref().and_then(|t| t.steady.detected_s);
     let steady_branch = match &start {
         Start::Branch(ck, origin) => branch_of_steady_state(ck, origin),
         _ => false,
@@ -342,7 +352,7 @@ fn run_from(
         (None, Some(t)) => (Some(t), "steady_state"),
         (None, None) => (None, "none"),
     };
-    let watch = sim.probe::<TimeSeries>().map(|t| t.transport).unwrap_or_default();
+    let watch = series.map(|t| t.transport).unwrap_or_default();
     let transport = match (watch.ever_airborne, watch.died_s()) {
         (false, _) => "none",
         (true, Some(t)) => {
@@ -386,7 +396,7 @@ fn run_from(
         tables: tables.into_iter().collect(),
         counts: engine_counts(&sim),
         probe_mean_u_m_s: sim
-            .probe::<HeightProbes>()
+            .table_state::<HeightProbesState>(PROBES)
             .map(|p| p.counts.iter().map(|(k, &(n, su))| (k.clone(), su / n.max(1) as f64)).collect())
             .unwrap_or_default(),
         phase_seconds: Phase::ALL.iter().map(|&p| (p.name().to_string(), times.get(p))).collect(),
@@ -408,10 +418,10 @@ fn run_from(
 
 fn engine_counts(sim: &Simulation) -> std::collections::BTreeMap<String, u64> {
     let mut c = std::collections::BTreeMap::new();
-    if let Some(e) = sim.probe::<ImpactBand>() {
+    if let Some(e) = sim.table_state::<EventsState>(EVENTS) {
         c.extend(e.counts.iter().map(|(k, &n)| (format!("events/{k}"), n)));
     }
-    if let Some(p) = sim.probe::<HeightProbes>() {
+    if let Some(p) = sim.table_state::<HeightProbesState>(PROBES) {
         c.extend(p.counts.iter().map(|(k, &(n, _))| (format!("probes/{k}"), n)));
     }
     c
@@ -492,7 +502,7 @@ fn branch_of_steady_state(ck: &Checkpoint, origin: &crate::checkpoint::BranchOri
         .manifest
         .tables
         .iter()
-        .any(|t| t.table == "timeseries" && t.state.pointer("/steady/detected_s").is_some_and(|v| !v.is_null()));
+        .any(|t| t.table == TIMESERIES && t.state.pointer("/steady/detected_s").is_some_and(|v| !v.is_null()));
     let declared = crate::checkpoint::scene_of(ck).ok().and_then(|s| s.output.steady_state.statistics_start_s);
     let steady = detected || declared.is_some_and(|t| t <= ck.manifest.clock.time_s);
     let inert = |c: &String| {
@@ -525,9 +535,9 @@ fn advance_with_progress(
     wall_before_s: f64,
     checkpoint_at_start: bool,
 ) -> Result<Advanced, String> {
-    let dt_gas = s.time.particle_step_s * sim.substeps as f64;
+    let dt_gas = sim.time_steps().gas_step_s();
     let gas_steps = (s.time.duration_s / dt_gas).round().max(1.0) as u64;
-    let mut done = (sim.steps() / sim.substeps as u64).min(gas_steps);
+    let mut done = (sim.steps() / sim.time_steps().substeps_per_gas_step as u64).min(gas_steps);
     let bar = if opts.progress { ProgressBar::new(gas_steps) } else { ProgressBar::hidden() };
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {msg} | eta {eta}")

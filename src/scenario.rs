@@ -104,9 +104,7 @@ pub fn from_scenario(
     let derived = validate(&scenario).map_err(|e| blame_override(&base, sets, e))?;
     // The effective scene names the closure it ran with, so that its
     // `scenario.ron` reruns the same physics whatever a later default is.
-    if matches!(scenario.physics.gas, GasModel::Column | GasModel::SimplecKEpsilon)
-        && scenario.gas.turbulence_origin.is_none()
-    {
+    if scenario.physics.gas.is_gridded() && scenario.gas.turbulence_origin.is_none() {
         scenario.gas.turbulence_origin = Some(turbulence_origin(&scenario));
     }
     let text = to_ron(&scenario);

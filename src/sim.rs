@@ -1,7 +1,8 @@
 //! A run: the World (grains as entities, resources), its schedules and its
-//! thread pools. The data flow of one gas step is `GasStep` (the gas solve
-//! and the coupling it freezes for the step), then `Substep` x
-//! substeps_per_gas_step, then `Outer` (write-back, measure, probes, output).
+//! thread pools. One gas step is the `Step` schedule (`systems::schedule`,
+//! which reads top to bottom): the gas solve and the coupling it freezes,
+//! the particle substeps, then write-back, measure, probes, output. Which
+//! features a scene has is [`plugins`].
 
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::ScheduleLabel;
@@ -17,17 +18,13 @@ struct WritebackNow;
 
 pub struct Simulation {
     pub world: World,
-    /// The gas solve, run before each gas step's substeps (absent when the scene has no gas equations).
-    gas: Option<Schedule>,
-    substep: Schedule,
-    outer: Schedule,
+    /// One gas step (the particle-step schedule is the `SubstepSchedule` resource it runs).
+    step: Schedule,
     writeback: Schedule,
     pool: rayon::ThreadPool,
     /// A one-thread pool beside `pool` when that has more, and which of the
     /// two the steps run on (results are the same on either, bit for bit).
     solo: Option<(rayon::ThreadPool, ThreadChooser)>,
-    /// Particle steps per gas step.
-    pub substeps: u32,
     /// Grain count.
     pub n_grains: usize,
 }
@@ -40,7 +37,6 @@ pub fn dem_params(s: &Scenario, d: &Derived) -> DemParams {
         eta_t_n_s_m: d.eta_t_n_s_m,
         mu: s.contact.friction_coefficient,
         gravity_m_s2: DVec2::new(0.0, -s.physics.gravity_m_s2),
-        dt_s: s.time.particle_step_s,
         width_m: s.domain.width_m,
         height_m: s.domain.height_m,
         skin_m: s.neighbour.skin_fraction * s.grains.diameter_m,
@@ -48,6 +44,38 @@ pub fn dem_params(s: &Scenario, d: &Derived) -> DemParams {
         adaptive_skin_steps: s.neighbour.adaptive_skin_steps as f64,
         law: d.law,
     }
+}
+
+/// The features of a scene, as plugins of the step: the granular core and
+/// sampling always, then the wall kind, the gas model, its coupling and
+/// closure, and the Magnus force and fluid torque when they are on. A
+/// feature the scene does not use is not here, and schedules nothing.
+pub fn plugins(s: &Scenario) -> Vec<Box<dyn sys::Plugin>> {
+    use saltecs_components::scenario::{BottomWall, TurbulenceOrigin};
+    let mut p: Vec<Box<dyn sys::Plugin>> = vec![Box::new(sys::Dem), Box::new(sys::SampleInstants)];
+    if s.bottom_wall == BottomWall::Rough {
+        p.push(Box::new(sys::RoughWall));
+    }
+    match s.physics.gas {
+        GasModel::None => {}
+        // Magnus and the torque are switches inside its one per-grain force system.
+        GasModel::LogProfile => p.push(Box::new(sys::LogProfileWind)),
+        GasModel::Column => p.push(Box::new(sys::ColumnGas)),
+        GasModel::SimplecKEpsilon => p.push(Box::new(sys::SimplecGas)),
+    }
+    if s.physics.gas.is_gridded() {
+        p.push(Box::new(sys::Coupling));
+        if crate::scenario::turbulence_origin(s) == TurbulenceOrigin::BedSurface {
+            p.push(Box::new(sys::BedSurfaceClosure));
+        }
+        if s.physics.magnus {
+            p.push(Box::new(sys::Magnus));
+        }
+        if s.physics.fluid_torque {
+            p.push(Box::new(sys::FluidTorque));
+        }
+    }
+    p
 }
 
 impl Simulation {
@@ -89,15 +117,17 @@ impl Simulation {
         // The bed surface at t = 0: the initial wind's log law starts there.
         let bed = sys::measure::measure_bed(world.resource::<GrainStore>(), &params, 0.0);
         world.insert_resource(bed);
-        if sys::gas_schedule(s.physics.gas, false, false, crate::scenario::turbulence_origin(s)).is_some() {
+        if s.physics.gas.is_gridded() {
             world.insert_resource(initial_gas(scene, world.resource::<GrainStore>(), bed.y_m));
             world.insert_resource(CouplingLedger::default());
         }
         let mut sim = Simulation::assemble(world, scene, threads)?;
-        let mut setup = sys::setup_schedule();
-        sys::add_wall_kind(&mut setup, s.bottom_wall);
+        // The force sets of one particle step without its drift and kick, fluid forces included.
         let Simulation { world, pool, .. } = &mut sim;
-        pool.install(|| setup.run(world));
+        world.insert_resource(sys::SetupPass);
+        world.insert_resource(sys::PhaseClock(std::time::Instant::now()));
+        pool.install(|| world.resource_scope(|world, mut sub: Mut<sys::SubstepSchedule>| sub.0.run(world)));
+        world.remove_resource::<sys::SetupPass>();
         // After the set-up, so that its wall force (counted by the first kick) is not counted twice.
         sim.world.insert_resource(WallLedger::default());
         Ok(sim)
@@ -113,33 +143,36 @@ impl Simulation {
             .map_err(|e| format!("cannot start {threads} threads: {e}"))?;
         world.insert_resource(sys::check::Health::default());
         world.insert_resource(PhaseTimes::default());
+        world.insert_resource(TimeSteps {
+            particle_step_s: s.time.particle_step_s,
+            substeps_per_gas_step: s.time.substeps_per_gas_step,
+        });
+        world.insert_resource(sys::PhaseClock(std::time::Instant::now()));
         let model = s.physics.gas;
         if model != GasModel::None {
             world.insert_resource(gas_params(scene));
         }
-        let gas =
-            sys::gas_schedule(model, s.physics.magnus, s.physics.fluid_torque, crate::scenario::turbulence_origin(s));
-        if gas.is_some() {
+        if model.is_gridded() {
             world.insert_resource(sys::fluid::DragLinearisation::default());
         }
-        let mut substep = sys::substep_schedule();
-        sys::add_wall_kind(&mut substep, s.bottom_wall);
-        sys::add_fluid_forces(&mut substep, model);
+        let mut schedules = sys::schedules();
+        for p in plugins(s) {
+            p.build(&mut schedules);
+        }
+        let sys::Schedules { step, substep } = schedules;
+        world.insert_resource(sys::SubstepSchedule(substep));
         let mut writeback = Schedule::new(WritebackNow);
         writeback.add_systems(sys::writeback::write_back);
         let n_grains = world.resource::<GrainStore>().len();
         Ok(Simulation {
             world,
-            gas,
-            substep,
-            outer: sys::outer_schedule(),
+            step,
             writeback,
             solo: (threads > 1).then(|| {
                 let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("one thread starts");
                 (one, ThreadChooser::default())
             }),
             pool,
-            substeps: s.time.substeps_per_gas_step,
             n_grains,
         })
     }
@@ -166,7 +199,7 @@ impl Simulation {
         let params = dem_params(s, &scene.derived);
         let mut store = ck.store.clone();
         store.entity = vec![Entity::PLACEHOLDER; store.len()];
-        let gridded = sys::gas_schedule(s.physics.gas, false, false, crate::scenario::turbulence_origin(s)).is_some();
+        let gridded = s.physics.gas.is_gridded();
         // The fluid force arrays exist exactly when a gridded gas model runs.
         let n = store.len();
         if gridded && store.fluid_force.len() != n {
@@ -300,20 +333,30 @@ impl Simulation {
         }
         let planes = (s.domain.height_m / s.output.profile_bin_m).ceil() as usize;
         self.world.insert_resource(StressSums::new(s.output.profile_bin_m, planes));
-        sys::add_stress_profile(&mut self.outer);
+        self.add_plugin(&sys::StressProfile);
     }
 
-    /// Adds systems to the gas-step schedule (probes and output sinks).
-    pub fn outer_mut(&mut self) -> &mut Schedule {
-        &mut self.outer
+    /// Adds a feature's systems to the step (see [`plugins`] for the scene's own).
+    pub fn add_plugin(&mut self, plugin: &dyn sys::Plugin) {
+        let substep = self.world.remove_resource::<sys::SubstepSchedule>().expect("the run has its particle step");
+        let mut s =
+            sys::Schedules { step: std::mem::replace(&mut self.step, Schedule::new(sys::Step)), substep: substep.0 };
+        plugin.build(&mut s);
+        self.step = s.step;
+        self.world.insert_resource(sys::SubstepSchedule(s.substep));
     }
 
-    /// Adds systems to the particle-step schedule.
+    /// The gas-step schedule, to add systems to its sets (`systems::StepSet`).
+    pub fn step_mut(&mut self) -> &mut Schedule {
+        &mut self.step
+    }
+
+    /// The particle-step schedule, to add systems to its sets (`systems::SubstepSet`).
     pub fn substep_mut(&mut self) -> &mut Schedule {
-        &mut self.substep
+        &mut self.world.resource_mut::<sys::SubstepSchedule>().into_inner().0
     }
 
-    /// One gas step: the gas solve, `substeps` particle steps, then the outer schedule.
+    /// One gas step: the gas solve, `substeps` particle steps, then write-back, measure, probes, output.
     pub fn step(&mut self) {
         self.advance(1);
     }
@@ -333,7 +376,8 @@ impl Simulation {
     /// rest of its gas step is not: no gas solve, probe or sample sees the
     /// bad state). Once failed, it takes no more steps and returns the same failure.
     pub fn try_advance(&mut self, n: u64) -> Result<(), sys::check::NonFinite> {
-        let Simulation { world, gas, substep, outer, pool, solo, substeps, .. } = self;
+        let substeps = self.world.resource::<TimeSteps>().substeps_per_gas_step;
+        let Simulation { world, step: gas_step, pool, solo, .. } = self;
         // With a one-thread pool beside it, the chooser picks the pool for this call.
         let all = solo.as_ref().is_none_or(|(_, chooser)| chooser.use_all());
         let run_on = match solo {
@@ -345,7 +389,7 @@ impl Simulation {
             let failed = |world: &World| world.resource::<sys::check::Health>().failure.clone();
             // State put into the store from outside since the last call: found before any system sees it.
             let step = world.resource::<Clock>().step;
-            let dt = world.resource::<DemParams>().dt_s;
+            let dt = world.resource::<TimeSteps>().particle_step_s;
             world.resource_scope(|world, mut health: Mut<sys::check::Health>| {
                 let store = world.resource::<GrainStore>();
                 if let Some(k) = sys::check::scan(store) {
@@ -355,24 +399,20 @@ impl Simulation {
             if let Some(f) = failed(world) {
                 return Err(f);
             }
+            // The time between calls is no phase's.
+            world.insert_resource(sys::PhaseClock(std::time::Instant::now()));
             with_workers_awake(|| {
                 for _ in 0..n {
-                    if let Some(gas) = gas.as_mut() {
-                        gas.run(world);
+                    gas_step.run(world);
+                    if let Some(f) = failed(world) {
+                        return Err(f);
                     }
-                    for _ in 0..*substeps {
-                        substep.run(world);
-                        if let Some(f) = failed(world) {
-                            return Err(f);
-                        }
-                    }
-                    outer.run(world);
                 }
                 Ok(())
             })
         });
         if let Some((_, chooser)) = solo {
-            chooser.record(all, t0.elapsed().as_secs_f64() / (n.max(1) * *substeps as u64) as f64);
+            chooser.record(all, t0.elapsed().as_secs_f64() / (n.max(1) * substeps as u64) as f64);
         }
         result
     }
@@ -380,6 +420,11 @@ impl Simulation {
     /// The first non-finite value the run met, if any (the run stopped there).
     pub fn health(&self) -> Option<&sys::check::NonFinite> {
         self.world.resource::<sys::check::Health>().failure.as_ref()
+    }
+
+    /// The run's time steps (particle step, substeps, gas step).
+    pub fn time_steps(&self) -> TimeSteps {
+        *self.world.resource::<TimeSteps>()
     }
 
     /// Simulated time [s].
@@ -412,18 +457,24 @@ impl Simulation {
         out
     }
 
-    /// The names of every scheduled system: the gas solve, the particle step
-    /// and the rest of the gas step, in that order.
+    /// The names of every scheduled system in the order they run: the gas
+    /// solve, the particle step (run `substeps` times in its place) and the
+    /// rest of the gas step; then each table's probe, which the probe set runs.
     pub fn scheduled_systems(&mut self) -> Vec<String> {
+        self.step.initialize(&mut self.world).expect("the step schedule builds");
+        let substep = self.world.resource_scope(|world, mut sub: Mut<sys::SubstepSchedule>| {
+            sub.0.initialize(world).expect("the particle-step schedule builds");
+            sys::system_names(&sub.0)
+        });
         let mut names = Vec::new();
-        if let Some(g) = &mut self.gas {
-            g.initialize(&mut self.world).expect("gas schedule builds");
-            names.extend(sys::system_names(g));
+        for n in sys::system_names(&self.step) {
+            if n.ends_with("run_substeps") {
+                names.extend(substep.iter().cloned());
+            } else if !n.ends_with("run_probes") {
+                names.push(n);
+            }
         }
-        self.substep.initialize(&mut self.world).expect("particle-step schedule builds");
-        self.outer.initialize(&mut self.world).expect("gas-step schedule builds");
-        names.extend(sys::system_names(&self.substep));
-        names.extend(sys::system_names(&self.outer));
+        names.extend(self.probe_systems().into_iter().map(|(_, n)| n));
         names
     }
 
@@ -484,7 +535,6 @@ pub fn gas_params(scene: &LoadedScenario) -> GasParams {
         y0_m: crate::scenario::roughness_length(s),
         magnus: s.physics.magnus,
         fluid_torque: s.physics.fluid_torque,
-        dt_s: s.time.gas_step_s(),
         depth_m: s.grains.diameter_m,
         grain_diameter_m: s.grains.diameter_m,
         solver: s.gas.solver,

@@ -1,6 +1,7 @@
-//! The example probe (`examples/custom_probe.rs`) runs next to the built-in
-//! ones and writes its own table: the same grains, times and spins as the
-//! built-in probe at the same height and band.
+//! The example probe (`examples/custom_probe.rs`), a bevy system, runs next
+//! to the built-in ones in two instances, each writing its own table: the
+//! same grains, times and spins as the built-in probe at the same height and
+//! band (a different code path over the same grains).
 
 #[path = "../examples/custom_probe.rs"]
 mod example;
@@ -54,17 +55,18 @@ fn the_example_probe_writes_its_own_table_matching_the_built_in_probe() {
     .map(|s| s.to_string())
     .collect();
     let scene = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/quick.ron");
-    let summary = example::run(scene.to_str().unwrap(), &sets, 0.004, &out).unwrap();
-    assert!(summary.tables.contains_key("spin"), "{:?}", summary.tables.keys());
-    let spin = read(&out.join("spin"));
-    let custom = rows(&spin, |_, _| true);
-    assert!(!custom.is_empty(), "grains pass 4 mm above the bed within 60 ms of wind");
+    let summary = example::run(scene.to_str().unwrap(), &sets, &[("spin", 0.004), ("spin_20mm", 0.020)], &out).unwrap();
     let probes = read(&out.join("probes"));
-    let builtin = rows(&probes, |b, i| {
-        let z = b.column_by_name("z_probe_m").unwrap().as_primitive::<Float64Type>();
-        z.value(i) == 0.004
-    });
-    assert_eq!(custom, builtin, "same samples as the built-in 4 mm probe");
-    assert_eq!(summary.tables["spin"].rows as usize, custom.len());
+    for (table, z_probe) in [("spin", 0.004), ("spin_20mm", 0.020)] {
+        assert!(summary.tables.contains_key(table), "{:?}", summary.tables.keys());
+        let custom = rows(&read(&out.join(table)), |_, _| true);
+        assert!(!custom.is_empty(), "grains pass {z_probe} m above the bed within 60 ms of wind");
+        let builtin = rows(&probes, |b, i| {
+            let z = b.column_by_name("z_probe_m").unwrap().as_primitive::<Float64Type>();
+            z.value(i) == z_probe
+        });
+        assert_eq!(custom, builtin, "same samples as the built-in probe at {z_probe} m");
+        assert_eq!(summary.tables[table].rows as usize, custom.len());
+    }
     std::fs::remove_dir_all(&out).unwrap();
 }

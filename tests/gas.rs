@@ -228,8 +228,9 @@ fn implicit_drag_keeps_the_column_stable_inside_the_packed_bed() {
 fn check_bed_gas(sim: &mut saltecs::sim::Simulation, min_stiffness: f64) {
     let f = sim.world.resource::<GasField>().clone();
     let g = sim.world.resource::<GasParams>().clone();
-    let stiffness = f.drag_coef[0] * g.dt_s / (f.alpha[0] * g.rho_kg_m3);
-    assert!(stiffness > min_stiffness, "drag stiffness in the bed cell {stiffness} (dt_f {})", g.dt_s);
+    let dt_f = sim.world.resource::<saltecs::components::TimeSteps>().gas_step_s();
+    let stiffness = f.drag_coef[0] * dt_f / (f.alpha[0] * g.rho_kg_m3);
+    assert!(stiffness > min_stiffness, "drag stiffness in the bed cell {stiffness} (dt_f {dt_f})");
     assert!(f.u.iter().all(|u| u.is_finite() && u.abs() < 200.0), "{:?}", f.u);
     assert!(f.u[0].abs() < 0.2 * f.u[f.ny - 1], "bed {} vs top {}", f.u[0], f.u[f.ny - 1]);
     for gr in sim.snapshot() {
@@ -319,7 +320,7 @@ fn column_fluid_and_grain_borne_stress_add_up_to_the_top_stress_above_the_bed() 
     let s1 = sim.world.resource::<saltecs::components::StressSums>().clone();
     let (pg1, pf1) = momentum_above(&sim);
     let n = (s1.steps - s0.steps) as f64;
-    let t = n * g.dt_s;
+    let t = n * sim.world.resource::<saltecs::components::TimeSteps>().gas_step_s();
     let mut checked = 0;
     for b in 0..s1.planes {
         let y = s1.plane_y_m(b);

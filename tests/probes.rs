@@ -13,7 +13,7 @@ use saltecs::components::scenario::Domain;
 use saltecs::components::{BedSurface, GrainState};
 use saltecs::init::{Rng, generate_bed};
 use saltecs::output::RunMetadata;
-use saltecs::probes::{HeightProbes, ImpactBand, Profiles, SteadyDetector, TimeSeries};
+use saltecs::probes::{SteadyDetector, add_builtin_probes};
 
 fn temp_out(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("saltecs-probes-{}-{name}", std::process::id()));
@@ -119,11 +119,7 @@ fn probe_sim(
 ) -> saltecs::sim::Simulation {
     let mut sim = sim(s.clone(), grains, 1);
     let meta = RunMetadata { scenario_ron: "test".into(), seed: 1, branched_from: None };
-    let o = &s.output;
-    sim.add_probe(TimeSeries::new(&s), out, &meta).unwrap();
-    sim.add_probe(ImpactBand::new(o.impact_band_m), out, &meta).unwrap();
-    sim.add_probe(HeightProbes::new(&o.probe_heights_m, o.probe_band_m), out, &meta).unwrap();
-    sim.add_probe(Profiles::new(&s), out, &meta).unwrap();
+    add_builtin_probes(&mut sim, &s, out, &meta).unwrap();
     sim
 }
 

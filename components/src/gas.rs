@@ -26,8 +26,6 @@ pub struct GasParams {
     pub magnus: bool,
     /// Fluid torque Eq. (15) on.
     pub fluid_torque: bool,
-    /// Gas step dt_f [s].
-    pub dt_s: f64,
     /// Depth of a gas cell, the grain diameter (Sec. 2.1: dV = dx dy d_p) [m].
     pub depth_m: f64,
     /// Grain diameter for the drag law [m].

@@ -4,6 +4,26 @@
 use bevy_ecs::prelude::*;
 use glam::DVec2;
 
+/// The time steps of a run, the one place every system reads them from.
+#[derive(Resource, Clone, Copy, Debug, PartialEq)]
+pub struct TimeSteps {
+    /// Particle step dt_p [s].
+    pub particle_step_s: f64,
+    /// Particle steps per gas step.
+    pub substeps_per_gas_step: u32,
+}
+
+impl TimeSteps {
+    /// The paper's particle step [s], for kernel tests.
+    pub const PAPER_PARTICLE_STEP_S: f64 = 2e-6;
+
+    /// The gas step dt_f = substeps x dt_p [s] (the same expression as
+    /// `TimeParams::gas_step_s`, so that both give the same bits).
+    pub fn gas_step_s(&self) -> f64 {
+        self.particle_step_s * self.substeps_per_gas_step as f64
+    }
+}
+
 /// Contact and boundary parameters in the form the kernels use (derived from the scenario).
 #[derive(Resource, Clone, Debug, PartialEq)]
 pub struct DemParams {
@@ -17,8 +37,6 @@ pub struct DemParams {
     pub mu: f64,
     /// Gravity vector [m/s^2].
     pub gravity_m_s2: DVec2,
-    /// Particle step [s].
-    pub dt_s: f64,
     /// Periodic width [m].
     pub width_m: f64,
     /// Height of the reflective top [m].
@@ -59,8 +77,9 @@ pub struct HertzMindlin {
 
 impl DemParams {
     /// The paper's contact law (k = 1500 N/m, eta = eta_t = 0.002 N s/m,
-    /// mu = 0.4, dt = 2e-6 s, skin 0.2 d for d = 0.33 mm) in a `width_m` x
-    /// `height_m` box without gravity: a starting point for kernel tests.
+    /// mu = 0.4, skin 0.2 d for d = 0.33 mm) in a `width_m` x `height_m` box
+    /// without gravity: a starting point for kernel tests, at the paper's
+    /// particle step [`TimeSteps::PAPER_PARTICLE_STEP_S`].
     pub fn paper(width_m: f64, height_m: f64) -> DemParams {
         DemParams {
             k_n_m: 1500.0,
@@ -68,7 +87,6 @@ impl DemParams {
             eta_t_n_s_m: 0.002,
             mu: 0.4,
             gravity_m_s2: DVec2::ZERO,
-            dt_s: 2e-6,
             width_m,
             height_m,
             skin_m: 6.6e-5,
@@ -355,6 +373,13 @@ impl SampleClock {
     /// ```
     pub fn due(&self, clock: &Clock, dt_s: f64) -> bool {
         clock.time_s + 0.5 * dt_s >= self.next_s
+    }
+
+    /// Moves the next sample time past the clock, once this instant's sample is taken.
+    pub fn advance(&mut self, clock: &Clock, dt_s: f64) {
+        while self.due(clock, dt_s) {
+            self.next_s += self.interval_s;
+        }
     }
 }
 

@@ -220,6 +220,14 @@ pub enum GasModel {
     SimplecKEpsilon,
 }
 
+impl GasModel {
+    /// A model with gas equations on a grid and two-way coupling (`Column`,
+    /// `SimplecKEpsilon`): the one definition the schedule, the checkpoint and the probes read.
+    pub fn is_gridded(self) -> bool {
+        matches!(self, GasModel::Column | GasModel::SimplecKEpsilon)
+    }
+}
+
 /// The gas: properties, forcing and grid.
 #[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
 #[serde(deny_unknown_fields)]

@@ -2,9 +2,9 @@
 //! without a World), the systems that call them on the ECS resources, and the
 //! system sets the schedules are built from.
 //!
-//! One particle step (the `Substep` schedule) runs, in this order:
-//! `Drift -> Bin -> Contacts -> Walls -> FluidForces -> Kick`
-//! (see [`schedule::SubstepSet`]). The integrator is velocity Verlet, split into
+//! One gas step is the `Step` schedule and one particle step the `Substep`
+//! schedule, both laid out in [`schedule`]: a particle step runs
+//! `Drift -> Bin -> Contacts -> Walls -> WallKind -> FluidForces -> Kick`. The integrator is velocity Verlet, split into
 //! a first half kick + drift and a second half kick around the force
 //! evaluation: it is second order for the springs, symplectic for an undamped
 //! contact (so eta = 0 returns the energy), needs one force evaluation per step,

@@ -1,32 +1,77 @@
-//! System sets and the two schedules of a run.
+//! One step of a run, top to bottom.
 //!
-//! One gas step: `GasStep` (the gas solve and the coupling forces it
-//! freezes, absent without a gridded gas), then `Substep` (one particle
-//! step) `substeps_per_gas_step` times, then `Outer` (write-back, shared
-//! measurements, probes, output). A feature adds its systems into these sets and
-//! never orders itself against another feature's systems; a feature the scene
-//! does not use adds nothing.
+//! The `Step` schedule is one gas step:
+//!
+//! 1. `Gas`: the gas solve and the coupling forces it freezes for the step,
+//!    in `GasSet` order `Surface -> Prepare -> Lift -> Solve -> Finish -> Torque`
+//!    (empty without a gridded gas);
+//! 2. `Particles`: one exclusive system, [`run_substeps`], runs the
+//!    `Substep` schedule `substeps_per_gas_step` times (one particle step each,
+//!    `Drift -> Bin -> Contacts -> Walls -> WallKind -> FluidForces -> Kick`)
+//!    and stops at the first particle step that leaves a non-finite state;
+//! 3. `Writeback -> Measure -> Accumulate -> Probe -> Output`: components,
+//!    the bed surface, the stress sums, the probes and the sample clock,
+//!    skipped after a failure.
+//!
+//! Features are [`Plugin`]s: each adds its systems into these named sets and
+//! never orders itself against another feature; a feature the scene does not
+//! use is not added, and adds nothing. Wall time is booked per phase by lap
+//! systems between the sets ([`phase_of`]), not by the systems themselves.
+//! Every schedule runs on a single-threaded executor: the parallelism is
+//! inside the kernels (rayon), and a fixed system order keeps runs reproducible.
 
 use bevy_ecs::prelude::*;
-use bevy_ecs::schedule::{ScheduleLabel, SingleThreadedExecutor};
+use bevy_ecs::schedule::{InternedSystemSet, ScheduleLabel, SingleThreadedExecutor};
+use saltecs_components::{Phase, PhaseTimes, TimeSteps};
 
-use saltecs_components::scenario::{BottomWall, GasModel, TurbulenceOrigin};
-
+use crate::dem::check::Health;
 use crate::dem::{contact, integrate, neighbour};
 use crate::gas::{column as gas_column, fluid, simplec as gas_simplec};
 use crate::sample::{measure, stress, writeback};
 
-/// Label of the particle-step schedule.
+/// Label of the gas-step schedule: one gas step of the run.
+#[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
+pub struct Step;
+
+/// Label of the particle-step schedule (run by [`run_substeps`]).
 #[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
 pub struct Substep;
 
-/// Label of the gas solve, run before each gas step's particle substeps.
-#[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
-pub struct GasStep;
+/// Phases of one gas step, chained in this order.
+#[derive(SystemSet, Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum StepSet {
+    /// The gas solve and the forces it freezes (see [`GasSet`]).
+    Gas,
+    /// The particle steps ([`run_substeps`]).
+    Particles,
+    /// Store -> ECS components, when a sample is due.
+    Writeback,
+    /// Measurements the probes share (the bed surface), when a sample is due.
+    Measure,
+    /// Sums kept every gas step (the stress profile).
+    Accumulate,
+    /// Probes sample the run.
+    Probe,
+    /// Output sinks and the sample clock.
+    Output,
+}
 
-/// Label of the gas-step schedule, run after its particle substeps.
-#[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
-pub struct Outer;
+/// Parts of the gas solve, chained in this order inside [`StepSet::Gas`].
+#[derive(SystemSet, Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum GasSet {
+    /// The bed surface the turbulence closure starts from.
+    Surface,
+    /// Void fraction and drag linearisation from the grains.
+    Prepare,
+    /// Lift forces that join the gas's momentum sources (Magnus).
+    Lift,
+    /// The gas equations.
+    Solve,
+    /// The fluid forces on the grains, frozen for the gas step.
+    Finish,
+    /// The fluid torque on the grains.
+    Torque,
+}
 
 /// Phases of one particle step, chained in this order.
 #[derive(SystemSet, Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -37,8 +82,10 @@ pub enum SubstepSet {
     Bin,
     /// Grain-grain contact forces.
     Contacts,
-    /// Bottom-wall contacts, then (rough wall only) holding the grains that touch it.
+    /// Bottom-wall contacts.
     Walls,
+    /// What a wall kind does beyond its contacts (the rough wall holds the grains that touch it).
+    WallKind,
     /// Drag, Magnus and fluid torque computed per particle step (the log
     /// profile's system; a gridded gas's frozen forces are added in `Kick`).
     FluidForces,
@@ -46,142 +93,272 @@ pub enum SubstepSet {
     Kick,
 }
 
-/// Phases of one gas step, chained in this order.
-#[derive(SystemSet, Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum OuterSet {
-    /// Store -> ECS components, when a sample is due.
-    Writeback,
-    /// Measurements the probes share (the bed surface), when a sample is due.
-    Measure,
-    /// Probes sample the components.
-    Probe,
-    /// Output sinks and the sample clock.
-    Output,
+/// The phase each set's wall time is booked to, in the order the sets run.
+pub fn phase_of(set: impl Into<AnySet>) -> Phase {
+    match set.into() {
+        AnySet::Step(StepSet::Gas) | AnySet::Step(StepSet::Particles) => Phase::Gas,
+        AnySet::Step(StepSet::Writeback) => Phase::Writeback,
+        AnySet::Step(StepSet::Measure | StepSet::Accumulate | StepSet::Probe) => Phase::Probes,
+        AnySet::Step(StepSet::Output) => Phase::Output,
+        AnySet::Gas(GasSet::Surface | GasSet::Solve) => Phase::Gas,
+        AnySet::Gas(GasSet::Prepare | GasSet::Lift | GasSet::Finish | GasSet::Torque) => Phase::Coupling,
+        AnySet::Substep(SubstepSet::Drift | SubstepSet::Kick) => Phase::Integrate,
+        AnySet::Substep(SubstepSet::Bin) => Phase::Bin,
+        AnySet::Substep(SubstepSet::Contacts) => Phase::Contacts,
+        AnySet::Substep(SubstepSet::Walls | SubstepSet::WallKind) => Phase::Walls,
+        AnySet::Substep(SubstepSet::FluidForces) => Phase::Coupling,
+    }
 }
 
-/// The particle-step schedule with the granular core. Single-threaded
-/// executor: the parallelism is inside the kernels (rayon), and a fixed
-/// system order keeps runs reproducible.
-pub fn substep_schedule() -> Schedule {
-    let mut s = Schedule::new(Substep);
-    s.set_executor(SingleThreadedExecutor::new());
-    s.configure_sets(
+/// Any of the three kinds of set, for [`phase_of`].
+#[derive(Clone, Copy, Debug)]
+pub enum AnySet {
+    Step(StepSet),
+    Gas(GasSet),
+    Substep(SubstepSet),
+}
+impl From<StepSet> for AnySet {
+    fn from(s: StepSet) -> AnySet {
+        AnySet::Step(s)
+    }
+}
+impl From<GasSet> for AnySet {
+    fn from(s: GasSet) -> AnySet {
+        AnySet::Gas(s)
+    }
+}
+impl From<SubstepSet> for AnySet {
+    fn from(s: SubstepSet) -> AnySet {
+        AnySet::Substep(s)
+    }
+}
+
+/// The two schedules a run is built from; plugins add systems to them.
+pub struct Schedules {
+    pub step: Schedule,
+    pub substep: Schedule,
+}
+
+/// A feature of a scene: adds its systems into the named sets of the
+/// schedules, and nothing else (no ordering against other features).
+pub trait Plugin {
+    fn build(&self, s: &mut Schedules);
+}
+
+/// The particle-step schedule, held as a resource so that [`run_substeps`]
+/// runs it without a schedule-map lookup per particle step.
+#[derive(Resource)]
+pub struct SubstepSchedule(pub Schedule);
+
+/// True while the state is finite (the rest of a gas step is skipped after a failure).
+pub fn healthy(health: Res<Health>) -> bool {
+    health.failure.is_none()
+}
+
+/// True outside the set-up pass.
+fn stepping(setup: Option<Res<SetupPass>>) -> bool {
+    setup.is_none()
+}
+
+/// Present while the set-up pass runs: the force sets of one particle step
+/// without its drift and kick, so that the first half kick uses the forces at t = 0.
+#[derive(Resource)]
+pub struct SetupPass;
+
+/// The moment the last lap ended, for the phase laps.
+#[derive(Resource, Clone, Copy, Debug)]
+pub struct PhaseClock(pub std::time::Instant);
+
+/// A system that books the time since the last lap to `phase`.
+fn lap(phase: Phase) -> impl FnMut(ResMut<PhaseTimes>, ResMut<PhaseClock>) {
+    move |mut times: ResMut<PhaseTimes>, mut clock: ResMut<PhaseClock>| {
+        let now = std::time::Instant::now();
+        times.seconds[phase as usize] += now.duration_since(clock.0).as_secs_f64();
+        clock.0 = now;
+    }
+}
+
+/// System of `StepSet::Particles`: the particle steps of one gas step,
+/// stopping at the first that leaves a non-finite state.
+pub fn run_substeps(world: &mut World) {
+    let n = world.resource::<TimeSteps>().substeps_per_gas_step;
+    world.resource_scope(|world, mut substep: Mut<SubstepSchedule>| {
+        for _ in 0..n {
+            substep.0.run(world);
+            if world.resource::<Health>().failure.is_some() {
+                return;
+            }
+        }
+    });
+}
+
+/// The empty schedules of a run: the sets in their order with a lap after
+/// each, and `run_substeps` in `Particles`. Plugins fill them.
+pub fn schedules() -> Schedules {
+    let mut step = Schedule::new(Step);
+    step.set_executor(SingleThreadedExecutor::new());
+    let gas = [GasSet::Surface, GasSet::Prepare, GasSet::Lift, GasSet::Solve, GasSet::Finish, GasSet::Torque];
+    step.configure_sets(
         (
-            SubstepSet::Drift,
-            SubstepSet::Bin,
-            SubstepSet::Contacts,
-            SubstepSet::Walls,
-            SubstepSet::FluidForces,
-            SubstepSet::Kick,
+            StepSet::Gas,
+            StepSet::Particles,
+            StepSet::Writeback,
+            StepSet::Measure,
+            StepSet::Accumulate,
+            StepSet::Probe,
+            StepSet::Output,
         )
             .chain(),
     );
-    s.add_systems((
-        integrate::kick_drift.in_set(SubstepSet::Drift),
-        neighbour::rebuild_neighbours.in_set(SubstepSet::Bin),
-        (contact::pair_contacts, contact::sum_pair_forces).chain().in_set(SubstepSet::Contacts),
-        contact::wall_contacts.in_set(SubstepSet::Walls),
-        integrate::kick.in_set(SubstepSet::Kick),
-    ));
-    s
-}
-
-/// The gas-step schedule with the core's write-back; probes and sinks are
-/// added by the caller.
-pub fn outer_schedule() -> Schedule {
-    let mut s = Schedule::new(Outer);
-    s.set_executor(SingleThreadedExecutor::new());
-    s.configure_sets((OuterSet::Writeback, OuterSet::Measure, OuterSet::Probe, OuterSet::Output).chain());
-    s.add_systems((
-        writeback::write_back.in_set(OuterSet::Writeback).run_if(writeback::sample_due),
-        measure::measure_bed_surface.in_set(OuterSet::Measure).run_if(writeback::sample_due),
-        // Last in the gas step, after every probe and sink has seen the sample.
-        writeback::advance_sample_clock.in_set(OuterSet::Output).run_if(writeback::sample_due),
-    ));
-    s
-}
-
-/// Adds the stress profile's sums (`systems::stress`) to the gas-step
-/// schedule: every gas step, after the bed surface (the crossings need each
-/// gas step). Only runs that write the profiles table, or ask for it, pay for it.
-pub fn add_stress_profile(outer: &mut Schedule) {
-    outer.add_systems(stress::accumulate_stress.in_set(OuterSet::Measure).after(measure::measure_bed_surface));
-}
-
-/// Computes the forces of the current state without moving anything (run once
-/// before the first step, so that the first half kick uses the forces at t = 0).
-pub fn setup_schedule() -> Schedule {
-    let mut s = Schedule::new(Substep);
-    s.set_executor(SingleThreadedExecutor::new());
-    s.add_systems(
-        (neighbour::rebuild_neighbours, contact::pair_contacts, contact::sum_pair_forces, contact::wall_contacts)
-            .chain(),
+    // Nothing after the particle steps sees a state that went non-finite.
+    step.configure_sets(
+        (StepSet::Writeback, StepSet::Measure, StepSet::Accumulate, StepSet::Probe, StepSet::Output).run_if(healthy),
     );
-    s
+    step.configure_sets((gas[0], gas[1], gas[2], gas[3], gas[4], gas[5]).chain().in_set(StepSet::Gas));
+    add_laps(&mut step, &gas.map(|g| (g.intern(), phase_of(g))), Some(StepSet::Particles.intern()));
+    step.add_systems(run_substeps.in_set(StepSet::Particles));
+    let after = [StepSet::Writeback, StepSet::Measure, StepSet::Accumulate, StepSet::Probe, StepSet::Output];
+    add_laps(&mut step, &after.map(|g| (g.intern(), phase_of(g))), None);
+
+    let mut substep = Schedule::new(Substep);
+    substep.set_executor(SingleThreadedExecutor::new());
+    let sets = [
+        SubstepSet::Drift,
+        SubstepSet::Bin,
+        SubstepSet::Contacts,
+        SubstepSet::Walls,
+        SubstepSet::WallKind,
+        SubstepSet::FluidForces,
+        SubstepSet::Kick,
+    ];
+    substep.configure_sets((sets[0], sets[1], sets[2], sets[3], sets[4], sets[5], sets[6]).chain());
+    substep.configure_sets((SubstepSet::Drift, SubstepSet::Kick).run_if(stepping));
+    add_laps(&mut substep, &sets.map(|g| (g.intern(), phase_of(g))), None);
+    Schedules { step, substep }
+}
+
+/// A lap after each of `sets` (chained sets, in their order) and before the
+/// next one (or before `then` after the last), booking its set's time to its phase.
+fn add_laps(schedule: &mut Schedule, sets: &[(InternedSystemSet, Phase)], then: Option<InternedSystemSet>) {
+    for (i, &(set, phase)) in sets.iter().enumerate() {
+        let next = sets.get(i + 1).map(|n| n.0).or(then);
+        match next {
+            Some(next) => schedule.add_systems(lap(phase).after(set).before(next)),
+            None => schedule.add_systems(lap(phase).after(set)),
+        };
+    }
 }
 
 /// Names of the systems in a schedule, in execution order (the schedule must
-/// have been initialised or run).
+/// have been initialised or run), without the phase laps.
 pub fn system_names(schedule: &Schedule) -> Vec<String> {
     match schedule.systems() {
-        Ok(it) => it.map(|(_, s)| s.name().to_string()).collect(),
+        Ok(it) => it.map(|(_, s)| s.name().to_string()).filter(|n| !n.contains("schedule::lap")).collect(),
         Err(_) => Vec::new(),
     }
 }
 
-/// The gas solve of a gridded gas model (couple, solve, couple), with the
-/// Magnus force and the fluid torque as systems of their own only when they
-/// are on, or `None` when the model has no gas equations (`None`,
-/// `LogProfile`): then no gas system exists at all.
-pub fn gas_schedule(model: GasModel, magnus: bool, fluid_torque: bool, origin: TurbulenceOrigin) -> Option<Schedule> {
-    let mut s = Schedule::new(GasStep);
-    s.set_executor(SingleThreadedExecutor::new());
-    // Each arm names its solver (a shared fn-pointer variable would lose the system's name).
-    match model {
-        GasModel::None | GasModel::LogProfile => return None,
-        GasModel::Column => {
-            s.add_systems((fluid::couple_prepare, gas_column::column_solve, fluid::couple_finish).chain());
-            if magnus {
-                s.add_systems(fluid::magnus_prepare.after(fluid::couple_prepare).before(gas_column::column_solve));
-            }
-        }
-        GasModel::SimplecKEpsilon => {
-            s.add_systems((fluid::couple_prepare, gas_simplec::simplec_solve, fluid::couple_finish).chain());
-            if magnus {
-                s.add_systems(fluid::magnus_prepare.after(fluid::couple_prepare).before(gas_simplec::simplec_solve));
-            }
-        }
-    }
-    if fluid_torque {
-        s.add_systems(fluid::fluid_torque_finish.after(fluid::couple_finish));
-    }
-    if origin == TurbulenceOrigin::BedSurface {
-        s.add_systems(measure::follow_bed_surface.before(fluid::couple_prepare));
-    }
-    Some(s)
-}
+// ---------------------------------------------------------------- plugins
 
-/// Adds what a rough bottom wall does beyond the smooth one (holding every
-/// grain that touches it) to a particle-step or setup schedule, after the wall
-/// contacts; a smooth wall adds nothing.
-pub fn add_wall_kind(schedule: &mut Schedule, wall: BottomWall) {
-    match wall {
-        BottomWall::Smooth => {}
-        BottomWall::Rough => {
-            schedule.add_systems(integrate::hold_on_rough_wall.in_set(SubstepSet::Walls).after(contact::wall_contacts));
-        }
+/// The granular core: drift, binning, pair and wall contacts, kick.
+pub struct Dem;
+impl Plugin for Dem {
+    fn build(&self, s: &mut Schedules) {
+        s.substep.add_systems((
+            integrate::kick_drift.in_set(SubstepSet::Drift),
+            neighbour::rebuild_neighbours.in_set(SubstepSet::Bin),
+            (contact::pair_contacts, contact::sum_pair_forces).chain().in_set(SubstepSet::Contacts),
+            contact::wall_contacts.in_set(SubstepSet::Walls),
+            integrate::kick.in_set(SubstepSet::Kick),
+        ));
     }
 }
 
-/// Adds the fluid forces of a gas model to the particle step: the log
-/// profile's per-grain forces; nothing for `None`, and nothing for a gridded
-/// gas, whose forces are frozen for the gas step (`couple_finish`) and added by
-/// the second half kick.
-pub fn add_fluid_forces(substep: &mut Schedule, model: GasModel) {
-    match model {
-        GasModel::None | GasModel::Column | GasModel::SimplecKEpsilon => {}
-        GasModel::LogProfile => {
-            substep.add_systems(fluid::log_profile_forces.in_set(SubstepSet::FluidForces));
-        }
+/// What every run samples with: the write-back and the bed surface at the
+/// scene's samples, and the sample clock after the probes.
+pub struct SampleInstants;
+impl Plugin for SampleInstants {
+    fn build(&self, s: &mut Schedules) {
+        s.step.add_systems((
+            writeback::write_back.in_set(StepSet::Writeback).run_if(writeback::sample_due),
+            measure::measure_bed_surface.in_set(StepSet::Measure).run_if(writeback::sample_due),
+            // Last in the gas step, after every probe and sink has seen the sample.
+            writeback::advance_sample_clock.in_set(StepSet::Output).run_if(writeback::sample_due),
+        ));
+    }
+}
+
+/// A rough bottom wall: every grain that touches it is held from then on.
+pub struct RoughWall;
+impl Plugin for RoughWall {
+    fn build(&self, s: &mut Schedules) {
+        s.substep.add_systems(integrate::hold_on_rough_wall.in_set(SubstepSet::WallKind));
+    }
+}
+
+/// The prescribed log-law wind: its drag (and lift, torque) every particle step.
+pub struct LogProfileWind;
+impl Plugin for LogProfileWind {
+    fn build(&self, s: &mut Schedules) {
+        s.substep.add_systems(fluid::log_profile_forces.in_set(SubstepSet::FluidForces));
+    }
+}
+
+/// The two-way coupling of a gridded gas: void fraction and drag
+/// linearisation before the solve, the frozen fluid forces after it.
+pub struct Coupling;
+impl Plugin for Coupling {
+    fn build(&self, s: &mut Schedules) {
+        s.step
+            .add_systems((fluid::couple_prepare.in_set(GasSet::Prepare), fluid::couple_finish.in_set(GasSet::Finish)));
+    }
+}
+
+/// The horizontally averaged column gas (mixing length).
+pub struct ColumnGas;
+impl Plugin for ColumnGas {
+    fn build(&self, s: &mut Schedules) {
+        s.step.add_systems(gas_column::column_solve.in_set(GasSet::Solve));
+    }
+}
+
+/// The 2D SIMPLEC k-epsilon gas.
+pub struct SimplecGas;
+impl Plugin for SimplecGas {
+    fn build(&self, s: &mut Schedules) {
+        s.step.add_systems(gas_simplec::simplec_solve.in_set(GasSet::Solve));
+    }
+}
+
+/// The turbulence closure that starts at the measured bed surface, every gas step.
+pub struct BedSurfaceClosure;
+impl Plugin for BedSurfaceClosure {
+    fn build(&self, s: &mut Schedules) {
+        s.step.add_systems(measure::follow_bed_surface.in_set(GasSet::Surface));
+    }
+}
+
+/// The Magnus lift of a gridded gas, a momentum source of the solve.
+pub struct Magnus;
+impl Plugin for Magnus {
+    fn build(&self, s: &mut Schedules) {
+        s.step.add_systems(fluid::magnus_prepare.in_set(GasSet::Lift));
+    }
+}
+
+/// The fluid torque of a gridded gas on the grains.
+pub struct FluidTorque;
+impl Plugin for FluidTorque {
+    fn build(&self, s: &mut Schedules) {
+        s.step.add_systems(fluid::fluid_torque_finish.in_set(GasSet::Torque));
+    }
+}
+
+/// The shear-stress profile's sums (`systems::stress`), every gas step
+/// after the bed surface: only runs that write the profiles table pay for it.
+pub struct StressProfile;
+impl Plugin for StressProfile {
+    fn build(&self, s: &mut Schedules) {
+        s.step.add_systems(stress::accumulate_stress.in_set(StepSet::Accumulate));
     }
 }

@@ -244,7 +244,8 @@ fn grain_momentum_x(sim: &Simulation, dt_p: f64) -> f64 {
 pub fn momentum_budget(sim: &mut Simulation, steps: usize) -> MomentumBudget {
     use saltecs::components::{BedSurface, GasField, GasParams, WallLedger};
     let g = sim.world.resource::<GasParams>().clone();
-    let dt_p = sim.world.resource::<saltecs::components::DemParams>().dt_s;
+    let steps_of = *sim.world.resource::<saltecs::components::TimeSteps>();
+    let (dt_p, dt_f) = (steps_of.particle_step_s, steps_of.gas_step_s());
     let mut b = MomentumBudget { min_airborne: usize::MAX, ..Default::default() };
     let p0 = grain_momentum_x(sim, dt_p);
     let w0 = sim.world.resource::<WallLedger>().impulse_n_s.x;
@@ -256,7 +257,7 @@ pub fn momentum_budget(sim: &mut Simulation, steps: usize) -> MomentumBudget {
         let dv = f.cell_volume(g.depth_m);
         let width = f.dx_m * nx as f64;
         b.field_change_n_s += (0..nx * ny).map(|c| f.alpha[c] * g.rho_kg_m3 * dv * (f.u[c] - before.u[c])).sum::<f64>();
-        b.top_n_s += g.tau_top_pa * width * g.depth_m * g.dt_s;
+        b.top_n_s += g.tau_top_pa * width * g.depth_m * dt_f;
         // The wall stress on the first row of cells, as each model writes it
         // (implicit in u, its coefficient from the values the step started from).
         let wall: f64 = match g.model {
@@ -273,7 +274,7 @@ pub fn momentum_budget(sim: &mut Simulation, steps: usize) -> MomentumBudget {
             // functions act at the bed surface instead), from the new field.
             _ => saltecs::systems::gas_simplec::face_stress(&g, f)[0] * width,
         };
-        b.gas_wall_n_s += wall * g.depth_m * g.dt_s;
+        b.gas_wall_n_s += wall * g.depth_m * dt_f;
         // The pressure's force on the gas, -alpha dp/dx dV summed (central
         // differences, periodic in x, as the momentum equation has it); it is
         // not zero where alpha varies along x, and the model gives the grains no
@@ -286,7 +287,7 @@ pub fn momentum_budget(sim: &mut Simulation, steps: usize) -> MomentumBudget {
                     -f.alpha[c] * 0.5 * (f.p[e] - f.p[w]) * f.dy_m
                 })
                 .sum();
-            b.pressure_n_s += px * g.depth_m * g.dt_s;
+            b.pressure_n_s += px * g.depth_m * dt_f;
         }
         let bed = sim.world.resource::<BedSurface>().y_m;
         let s = sim.world.resource::<saltecs::components::GrainStore>();

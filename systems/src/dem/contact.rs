@@ -57,14 +57,14 @@ pub struct ContactForce {
 /// use saltecs_systems::contact::contact_law;
 /// let p = DemParams::paper(0.1, 0.1);
 /// // 1 um overlap, sliding fast: the tangential force sits on the Coulomb limit.
-/// let c = contact_law(&p, 1e-6, 0.0, 1.0, 0.0);
+/// let c = contact_law(&p, 2e-6, 1e-6, 0.0, 1.0, 0.0);
 /// assert!((c.fn_n - 1.5e-3).abs() < 1e-12);
 /// assert!((c.ft_n + 0.4 * 1.5e-3).abs() < 1e-12);
 /// ```
 #[inline(always)]
-pub fn contact_law(p: &DemParams, delta: f64, vn: f64, vt: f64, shear: f64) -> ContactForce {
+pub fn contact_law(p: &DemParams, dt_s: f64, delta: f64, vn: f64, vt: f64, shear: f64) -> ContactForce {
     let fn_n = p.k_n_m * delta + p.eta_n_s_m * vn;
-    let shear = shear + vt * p.dt_s;
+    let shear = shear + vt * dt_s;
     let trial = -p.k_n_m * shear - p.eta_t_n_s_m * vt;
     // The capped shear multiplies by 1/k (hoisted out of the pair loop): the
     // division, now done for every contact, was a third of the law's time.
@@ -101,6 +101,7 @@ pub trait ContactModel: Copy + Send + Sync {
     fn pair(
         &self,
         p: &DemParams,
+        dt_s: f64,
         ra: f64,
         rb: f64,
         ma: f64,
@@ -112,7 +113,7 @@ pub trait ContactModel: Copy + Send + Sync {
     ) -> ContactForce;
     /// A grain of radius `r` and mass `m` on the wall, as [`ContactModel::pair`].
     #[allow(clippy::too_many_arguments)]
-    fn wall(&self, p: &DemParams, r: f64, m: f64, delta: f64, vn: f64, vt: f64, shear: f64) -> ContactForce;
+    fn wall(&self, p: &DemParams, dt_s: f64, r: f64, m: f64, delta: f64, vn: f64, vt: f64, shear: f64) -> ContactForce;
 }
 
 /// The linear spring-dashpot, [`contact_law`]: neither radius nor mass enters.
@@ -125,6 +126,7 @@ impl ContactModel for Linear {
     fn pair(
         &self,
         p: &DemParams,
+        dt_s: f64,
         _: f64,
         _: f64,
         _: f64,
@@ -134,11 +136,11 @@ impl ContactModel for Linear {
         vt: f64,
         shear: f64,
     ) -> ContactForce {
-        contact_law(p, delta, vn, vt, shear)
+        contact_law(p, dt_s, delta, vn, vt, shear)
     }
     #[inline(always)]
-    fn wall(&self, p: &DemParams, _: f64, _: f64, delta: f64, vn: f64, vt: f64, shear: f64) -> ContactForce {
-        contact_law(p, delta, vn, vt, shear)
+    fn wall(&self, p: &DemParams, dt_s: f64, _: f64, _: f64, delta: f64, vn: f64, vt: f64, shear: f64) -> ContactForce {
+        contact_law(p, dt_s, delta, vn, vt, shear)
     }
 }
 
@@ -148,6 +150,7 @@ impl ContactModel for HertzMindlin {
     fn pair(
         &self,
         p: &DemParams,
+        dt_s: f64,
         ra: f64,
         rb: f64,
         ma: f64,
@@ -157,11 +160,11 @@ impl ContactModel for HertzMindlin {
         vt: f64,
         shear: f64,
     ) -> ContactForce {
-        hertz_mindlin_law(self, p, ra * rb / (ra + rb), ma * mb / (ma + mb), delta, vn, vt, shear)
+        hertz_mindlin_law(self, p, dt_s, ra * rb / (ra + rb), ma * mb / (ma + mb), delta, vn, vt, shear)
     }
     #[inline(always)]
-    fn wall(&self, p: &DemParams, r: f64, m: f64, delta: f64, vn: f64, vt: f64, shear: f64) -> ContactForce {
-        hertz_mindlin_law(self, p, r, m, delta, vn, vt, shear)
+    fn wall(&self, p: &DemParams, dt_s: f64, r: f64, m: f64, delta: f64, vn: f64, vt: f64, shear: f64) -> ContactForce {
+        hertz_mindlin_law(self, p, dt_s, r, m, delta, vn, vt, shear)
     }
 }
 
@@ -177,6 +180,7 @@ impl ContactModel for HertzMindlin {
 pub fn hertz_mindlin_law(
     h: &HertzMindlin,
     p: &DemParams,
+    dt_s: f64,
     r_eff: f64,
     m_eff: f64,
     delta: f64,
@@ -192,7 +196,7 @@ pub fn hertz_mindlin_law(
     let eta_n = h.alpha * (m_eff * kn_hat).sqrt() * quarter;
     let eta_t = h.alpha * (m_eff * kt_hat).sqrt() * quarter;
     let fn_n = kn * delta + eta_n * vn;
-    let shear = shear + vt * p.dt_s;
+    let shear = shear + vt * dt_s;
     let trial = -kt * shear - eta_t * vt;
     let (ft_n, shear_m) = coulomb_cap(trial, p.mu * fn_n.abs(), shear, eta_t * vt, 1.0 / kt);
     ContactForce { fn_n, ft_n, shear_m }
@@ -258,10 +262,10 @@ pub fn hertz_contact_time_s(normal_pa: f64, r_eff: f64, m_eff: f64, v: f64) -> f
 }
 
 /// Evaluates every pair of the list with the scene's law, [`pair_kernel_with`].
-pub fn pair_kernel(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) -> (u64, f64) {
+pub fn pair_kernel(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams, dt_s: f64) -> (u64, f64) {
     match p.law {
-        ContactLaw::Linear => pair_kernel_with(store, pairs, p, Linear),
-        ContactLaw::HertzMindlin(h) => pair_kernel_with(store, pairs, p, h),
+        ContactLaw::Linear => pair_kernel_with(store, pairs, p, dt_s, Linear),
+        ContactLaw::HertzMindlin(h) => pair_kernel_with(store, pairs, p, dt_s, h),
     }
 }
 
@@ -277,6 +281,7 @@ pub fn pair_kernel_with<L: ContactModel>(
     store: &mut GrainStore,
     pairs: &mut PairList,
     p: &DemParams,
+    dt_s: f64,
     law: L,
 ) -> (u64, f64) {
     // The pair list keeps one scalar of history per pair (`shear`).
@@ -390,7 +395,7 @@ pub fn pair_kernel_with<L: ContactModel>(
                     let vt = dv.dot(t) + wa * ra + wb * rb;
                     // SAFETY: as above. The linear law reads no mass: the loads go with it.
                     let (ma, mb) = unsafe { (*mass.get_unchecked(a), *mass.get_unchecked(b)) };
-                    let c = law.pair(p, ra, rb, ma, mb, delta, vn, vt, h);
+                    let c = law.pair(p, dt_s, ra, rb, ma, mb, delta, vn, vt, h);
                     let pf = PairForce { f: -c.fn_n * n + c.ft_n * t, ft: c.ft_n };
                     // SAFETY: l < np, as above.
                     unsafe {
@@ -465,15 +470,20 @@ pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
 /// grains that touch it is `integrate::hold_on_rough_wall`, after it). Returns (wall contacts, largest overlap
 /// [m], the summed wall force on the grains [N]); the force is summed per chunk
 /// and the chunks in order, the same sum for any thread count.
-pub fn wall_kernel(store: &mut GrainStore, p: &DemParams) -> (u64, f64, DVec2) {
+pub fn wall_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> (u64, f64, DVec2) {
     match p.law {
-        ContactLaw::Linear => wall_kernel_with(store, p, Linear),
-        ContactLaw::HertzMindlin(h) => wall_kernel_with(store, p, h),
+        ContactLaw::Linear => wall_kernel_with(store, p, dt_s, Linear),
+        ContactLaw::HertzMindlin(h) => wall_kernel_with(store, p, dt_s, h),
     }
 }
 
 /// [`wall_kernel`] for one law.
-pub fn wall_kernel_with<L: ContactModel>(store: &mut GrainStore, p: &DemParams, law: L) -> (u64, f64, DVec2) {
+pub fn wall_kernel_with<L: ContactModel>(
+    store: &mut GrainStore,
+    p: &DemParams,
+    dt_s: f64,
+    law: L,
+) -> (u64, f64, DVec2) {
     // The store keeps one scalar of wall history per grain (`wall_shear`).
     const { assert!(L::HISTORY == 1, "the store keeps one wall history scalar per grain") };
     let GrainStore { pos, vel, omega, radius, mass, force, torque, wall_shear, .. } = store;
@@ -500,7 +510,7 @@ pub fn wall_kernel_with<L: ContactModel>(store: &mut GrainStore, p: &DemParams, 
                 // n = (0, -1), t = (1, 0); the wall is at rest with R_wall = 0.
                 let vn = -vel[k].y;
                 let vt = vel[k].x + omega[k] * radius[k];
-                let c = law.wall(p, radius[k], mass[k], delta, vn, vt, wall_shear[k]);
+                let c = law.wall(p, dt_s, radius[k], mass[k], delta, vn, vt, wall_shear[k]);
                 wall_shear[k] = c.shear_m;
                 let f = DVec2::new(c.ft_n, c.fn_n);
                 force[k] += f;
@@ -521,44 +531,40 @@ pub fn pair_contacts(
     mut store: ResMut<GrainStore>,
     mut pairs: ResMut<PairList>,
     params: Res<DemParams>,
+    steps: Res<TimeSteps>,
     mut stats: ResMut<StepStats>,
-    mut times: ResMut<PhaseTimes>,
 ) {
-    let t0 = std::time::Instant::now();
-    let (n, ov) = pair_kernel(&mut store, &mut pairs, &params);
+    let (n, ov) = pair_kernel(&mut store, &mut pairs, &params, steps.particle_step_s);
     stats.pair_contacts = n;
     stats.max_overlap_m = ov;
-    times.add(Phase::Contacts, t0);
 }
 
 /// System: pair forces summed onto grains.
-pub fn sum_pair_forces(mut store: ResMut<GrainStore>, pairs: Res<PairList>, mut times: ResMut<PhaseTimes>) {
-    let t0 = std::time::Instant::now();
+pub fn sum_pair_forces(mut store: ResMut<GrainStore>, pairs: Res<PairList>) {
     sum_pair_forces_kernel(&mut store, &pairs);
-    times.add(Phase::Contacts, t0);
 }
 
 /// System: the bottom wall; adds its impulse to the [`WallLedger`] when there is one.
 pub fn wall_contacts(
     mut store: ResMut<GrainStore>,
     params: Res<DemParams>,
+    steps: Res<TimeSteps>,
     mut stats: ResMut<StepStats>,
     ledger: Option<ResMut<WallLedger>>,
-    mut times: ResMut<PhaseTimes>,
 ) {
-    let t0 = std::time::Instant::now();
-    let (n, ov, f) = wall_kernel(&mut store, &params);
+    let (n, ov, f) = wall_kernel(&mut store, &params, steps.particle_step_s);
     if let Some(mut ledger) = ledger {
-        ledger.impulse_n_s += f * params.dt_s;
+        ledger.impulse_n_s += f * steps.particle_step_s;
     }
     stats.wall_contacts = n;
     stats.max_overlap_m = stats.max_overlap_m.max(ov);
-    times.add(Phase::Walls, t0);
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const DT: f64 = TimeSteps::PAPER_PARTICLE_STEP_S;
 
     fn params() -> DemParams {
         DemParams::paper(0.01, 0.01)
@@ -596,12 +602,12 @@ mod tests {
         let p = params();
         let h = HertzMindlin { normal_pa: 7e6, tangential_pa: 9e6, alpha: 0.25 };
         let (r, m, delta, vn) = (8.25e-5, 2.5e-8, 1e-6, 0.1);
-        let c = hertz_mindlin_law(&h, &p, r, m, delta, vn, 0.0, 0.0);
+        let c = hertz_mindlin_law(&h, &p, DT, r, m, delta, vn, 0.0, 0.0);
         let elastic = 7e6 * r.sqrt() * delta.powf(1.5);
         let dashpot = 0.25 * (m * 7e6 * r.sqrt()).sqrt() * delta.powf(0.25) * vn;
         assert!((c.fn_n / (elastic + dashpot) - 1.0).abs() < 1e-12);
         // Sliding fast: on the Coulomb limit, the stored displacement brought back onto it.
-        let c = hertz_mindlin_law(&h, &p, r, m, delta, 0.0, 1.0, 0.0);
+        let c = hertz_mindlin_law(&h, &p, DT, r, m, delta, 0.0, 1.0, 0.0);
         assert!((c.ft_n + 0.4 * c.fn_n).abs() < 1e-15 * c.fn_n.abs().max(1.0));
         let kt = 9e6 * (r * delta).sqrt();
         let eta_t = 0.25 * (m * 9e6 * r.sqrt()).sqrt() * delta.powf(0.25);
@@ -611,7 +617,7 @@ mod tests {
     #[test]
     fn sticking_contact_is_spring_plus_dashpot() {
         let p = params();
-        let c = contact_law(&p, 1e-6, 0.01, 1e-3, 1e-7);
+        let c = contact_law(&p, DT, 1e-6, 0.01, 1e-3, 1e-7);
         assert_eq!(c.fn_n, 1500.0 * 1e-6 + 0.002 * 0.01);
         let shear = 1e-7 + 1e-3 * 2e-6;
         assert_eq!(c.shear_m, shear);
@@ -621,7 +627,7 @@ mod tests {
     #[test]
     fn sliding_contact_is_capped_and_the_spring_brought_back_onto_the_limit() {
         let p = params();
-        let c = contact_law(&p, 1e-6, 0.0, 0.5, 1e-5);
+        let c = contact_law(&p, DT, 1e-6, 0.0, 0.5, 1e-5);
         let limit = 0.4 * 1500.0 * 1e-6;
         assert!((c.ft_n + limit).abs() < 1e-18, "ft {} vs -{limit}", c.ft_n);
         // The stored spring alone reproduces the capped force with this step's dashpot.
@@ -633,7 +639,7 @@ mod tests {
         let p = params();
         let mut s =
             GrainStore { vel: vec![DVec2::new(0.1, -0.1)], ..crate::test_store(&[DVec2::new(0.005, 1.6e-4)], 1.65e-4) };
-        let (n, ov, sum) = wall_kernel(&mut s, &p);
+        let (n, ov, sum) = wall_kernel(&mut s, &p, DT);
         assert_eq!(n, 1);
         assert_eq!(sum, s.force[0], "the summed wall force is the one grain's");
         assert!((ov - 5e-6).abs() < 1e-12);
@@ -682,8 +688,8 @@ mod tests {
         let omega: Vec<f64> = (0..n).map(|_| 200.0 * rnd()).collect();
         let mut store = GrainStore { vel, omega, ..crate::test_store(&pos, r) };
         let mut pairs = PairList::default();
-        crate::dem::neighbour::rebuild(&mut store, &mut pairs, &p);
-        let (contacts, _) = pair_kernel(&mut store, &mut pairs, &p);
+        crate::dem::neighbour::rebuild(&mut store, &mut pairs, &p, DT);
+        let (contacts, _) = pair_kernel(&mut store, &mut pairs, &p, DT);
         sum_pair_forces_kernel(&mut store, &pairs);
 
         // Brute force on the (re-sorted) store: a fresh list has no history.
@@ -700,7 +706,7 @@ mod tests {
                 touching += 1;
                 let (nn, delta, dv) = (d / dist, 2.0 * r - dist, s.vel[a] - s.vel[b]);
                 let t = DVec2::new(-nn.y, nn.x);
-                let c = contact_law(&p, delta, dv.dot(nn), dv.dot(t) + s.omega[a] * r + s.omega[b] * r, 0.0);
+                let c = contact_law(&p, DT, delta, dv.dot(nn), dv.dot(t) + s.omega[a] * r + s.omega[b] * r, 0.0);
                 let fa = -c.fn_n * nn + c.ft_n * t;
                 (f[a], f[b]) = (f[a] + fa, f[b] - fa);
                 (tq[a], tq[b]) = (tq[a] + c.ft_n, tq[b] + c.ft_n);

@@ -14,9 +14,9 @@ pub const GRAIN_CHUNK: usize = 512;
 /// wrap x into `[0, width)` and reflect at the top. Returns the largest
 /// (displacement since the last neighbour build / the grain's reach)^2,
 /// dimensionless (see `neighbour`). Fixed grains do not move.
-pub fn kick_drift_kernel(store: &mut GrainStore, p: &DemParams) -> f64 {
-    let half = 0.5 * p.dt_s;
-    let (w, h, dt, g) = (p.width_m, p.height_m, p.dt_s, p.gravity_m_s2);
+pub fn kick_drift_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> f64 {
+    let half = 0.5 * dt_s;
+    let (w, h, dt, g) = (p.width_m, p.height_m, dt_s, p.gravity_m_s2);
     let GrainStore { pos, vel, omega, radius, inv_mass, inv_inertia, force, torque, pos_at_build, inv_reach2, .. } =
         store;
     pos.par_chunks_mut(GRAIN_CHUNK)
@@ -121,8 +121,8 @@ fn kick_chunk(
 /// a step shows here, in that step. The check is a probe, `sum (u + v +
 /// omega) * 0`: 0 while every value is finite, NaN from the first NaN or
 /// infinity on; two adds and a multiply-add per grain, on values in registers.
-pub fn kick_kernel(store: &mut GrainStore, p: &DemParams) -> KickOutcome {
-    let half = 0.5 * p.dt_s;
+pub fn kick_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> KickOutcome {
+    let half = 0.5 * dt_s;
     let g = p.gravity_m_s2;
     let GrainStore { vel, omega, inv_mass, inv_inertia, force, torque, fluid_force, fluid_torque, .. } = store;
     let n = vel.len();
@@ -175,13 +175,11 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams) -> KickOutcome {
 pub fn kick_drift(
     mut store: ResMut<GrainStore>,
     params: Res<DemParams>,
+    steps: Res<TimeSteps>,
     mut nb: ResMut<NeighbourState>,
-    mut times: ResMut<PhaseTimes>,
 ) {
-    let t0 = std::time::Instant::now();
-    let d2 = kick_drift_kernel(&mut store, &params);
+    let d2 = kick_drift_kernel(&mut store, &params, steps.particle_step_s);
     nb.max_reach_frac2 = d2;
-    times.add(Phase::Integrate, t0);
 }
 
 /// System: second half kick (with a gridded gas's frozen fluid forces),
@@ -191,24 +189,23 @@ pub fn kick_drift(
 pub fn kick(
     mut store: ResMut<GrainStore>,
     params: Res<DemParams>,
+    steps: Res<TimeSteps>,
     mut clock: ResMut<Clock>,
     mut health: ResMut<Health>,
     ledger: Option<ResMut<CouplingLedger>>,
-    mut times: ResMut<PhaseTimes>,
 ) {
-    let t0 = std::time::Instant::now();
-    let KickOutcome { non_finite, fluid_force_n } = kick_kernel(&mut store, &params);
+    let dt = steps.particle_step_s;
+    let KickOutcome { non_finite, fluid_force_n } = kick_kernel(&mut store, &params, dt);
     // The impulse the grains received from the gas (only a gridded gas keeps a ledger).
     if let Some(mut ledger) = ledger {
-        ledger.grain_gain_n_s += fluid_force_n * params.dt_s;
+        ledger.grain_gain_n_s += fluid_force_n * dt;
     }
     clock.step += 1;
     // Multiply rather than accumulate, so that time carries no round-off drift.
-    clock.time_s = clock.step as f64 * params.dt_s;
+    clock.time_s = clock.step as f64 * dt;
     if non_finite && let Some(k) = check::origin(&store) {
-        check::record(&mut health, &store, k, clock.step, params.dt_s);
+        check::record(&mut health, &store, k, clock.step, dt);
     }
-    times.add(Phase::Integrate, t0);
 }
 
 /// A rough bottom wall (Case 2): every grain that touches the wall is held
@@ -229,12 +226,10 @@ pub fn hold_on_rough_wall_kernel(store: &mut GrainStore) -> usize {
     held
 }
 
-/// System (Walls, after the wall contacts, only with `bottom_wall: Rough`):
+/// System (`SubstepSet::WallKind`, after the wall contacts, only with `bottom_wall: Rough`):
 /// holds the grains that touch the wall.
-pub fn hold_on_rough_wall(mut store: ResMut<GrainStore>, mut times: ResMut<PhaseTimes>) {
-    let t0 = std::time::Instant::now();
+pub fn hold_on_rough_wall(mut store: ResMut<GrainStore>) {
     hold_on_rough_wall_kernel(&mut store);
-    times.add(Phase::Walls, t0);
 }
 
 #[cfg(test)]
@@ -265,8 +260,9 @@ mod tests {
             ..Default::default()
         };
         let p = DemParams { gravity_m_s2: DVec2::ZERO, ..DemParams::paper(0.01, 0.01) };
-        let out = kick_kernel(&mut s, &p);
-        let half = 0.5 * p.dt_s;
+        let dt = TimeSteps::PAPER_PARTICLE_STEP_S;
+        let out = kick_kernel(&mut s, &p, dt);
+        let half = 0.5 * dt;
         assert!(!out.non_finite);
         for k in 0..n {
             assert_eq!(s.force[k], ff[k], "grain {k}: the fluid force is kept for the next kick");
@@ -285,7 +281,7 @@ mod tests {
         let mut dry = GrainStore { fluid_force: Vec::new(), fluid_torque: Vec::new(), ..s.clone() };
         dry.force.iter_mut().for_each(|f| *f = DVec2::ZERO);
         let v0 = dry.vel.clone();
-        assert_eq!(kick_kernel(&mut dry, &p).fluid_force_n, DVec2::ZERO);
+        assert_eq!(kick_kernel(&mut dry, &p, dt).fluid_force_n, DVec2::ZERO);
         assert_eq!(dry.vel, v0);
     }
 }

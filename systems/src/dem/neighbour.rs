@@ -183,14 +183,14 @@ impl CellTables {
 /// Sorts the grains by cell and rebuilds the half pair list, carrying the
 /// tangential history of pairs that survive. Deterministic: the sort is stable
 /// and pairs are generated in a fixed order.
-pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams) {
+pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams, dt_s: f64) {
     let n = store.len();
     let r_max = store.radius.iter().cloned().fold(0.0, f64::max);
     let grid = CellGrid::new(p.width_m, p.height_m, r_max, p.skin_m);
     // Reach of each grain (module docs); fixed grains never move.
     let s0 = 0.5 * p.skin_m;
     let s_cap = 4.0 * r_max;
-    let reach_of = |v: DVec2| (v.length() * p.dt_s * p.adaptive_skin_steps).clamp(s0, s_cap.max(s0));
+    let reach_of = |v: DVec2| (v.length() * dt_s * p.adaptive_skin_steps).clamp(s0, s_cap.max(s0));
     let reach: Vec<f64> = store.vel.iter().map(|&v| reach_of(v)).collect();
     let (perm, tables) = sort_by_cell(store, &grid, &reach, s0);
 
@@ -519,16 +519,14 @@ pub fn rebuild_neighbours(
     mut store: ResMut<GrainStore>,
     mut pairs: ResMut<PairList>,
     params: Res<DemParams>,
+    steps: Res<TimeSteps>,
     mut nb: ResMut<NeighbourState>,
-    mut times: ResMut<PhaseTimes>,
 ) {
-    let t0 = std::time::Instant::now();
     if nb.force_rebuild || params.rebuild_every_step || nb.max_reach_frac2 > 1.0 {
-        rebuild(&mut store, &mut pairs, &params);
+        rebuild(&mut store, &mut pairs, &params, steps.particle_step_s);
         nb.force_rebuild = false;
         nb.max_reach_frac2 = 0.0;
     }
-    times.add(Phase::Bin, t0);
 }
 
 #[cfg(test)]
@@ -583,7 +581,7 @@ mod tests {
         ];
         let mut s = store(&pos);
         let mut p = PairList::default();
-        rebuild(&mut s, &mut p, &params());
+        rebuild(&mut s, &mut p, &params(), TimeSteps::PAPER_PARTICLE_STEP_S);
         let got: Vec<(u32, u32)> = pairs_by_id(&s, &p).iter().map(|x| (x.0, x.1)).collect();
         // Brute force with the minimum image.
         let mut want = Vec::new();
@@ -605,7 +603,7 @@ mod tests {
         let pos = [DVec2::new(0.0002, 0.005), DVec2::new(0.0005, 0.005), DVec2::new(0.003, 0.002)];
         let mut s = store(&pos);
         let mut p = PairList::default();
-        rebuild(&mut s, &mut p, &params());
+        rebuild(&mut s, &mut p, &params(), TimeSteps::PAPER_PARTICLE_STEP_S);
         assert_eq!(p.len(), 1);
         p.state_mut().shear[0] = 1.25e-7;
         // Move the pair into other cells (reversing their order) and rebuild.
@@ -616,7 +614,7 @@ mod tests {
                 s.pos[k] = DVec2::new(0.0080, 0.008);
             }
         }
-        rebuild(&mut s, &mut p, &params());
+        rebuild(&mut s, &mut p, &params(), TimeSteps::PAPER_PARTICLE_STEP_S);
         assert_eq!(pairs_by_id(&s, &p), vec![(0, 1, 1.25e-7)]);
     }
 }

@@ -144,10 +144,10 @@ pub fn face_stress(g: &GasParams, f: &GasField) -> Vec<f64> {
     out
 }
 
-/// One implicit gas step of the column.
-pub fn column_step(g: &GasParams, f: &mut GasField) {
+/// One implicit gas step of the column, `dt_s` [s] long.
+pub fn column_step(g: &GasParams, f: &mut GasField, dt_s: f64) {
     let ny = f.ny;
-    let (dy, dt, rho) = (f.dy_m, g.dt_s, g.rho_kg_m3);
+    let (dy, dt, rho) = (f.dy_m, dt_s, g.rho_kg_m3);
     let mut a = vec![0.0; ny];
     let mut b = vec![0.0; ny];
     let mut c = vec![0.0; ny];
@@ -176,11 +176,9 @@ pub fn column_step(g: &GasParams, f: &mut GasField) {
     }
 }
 
-/// System (Gas): the column's step.
-pub fn column_solve(gas: Res<GasParams>, mut field: ResMut<GasField>, mut times: ResMut<PhaseTimes>) {
-    let t0 = std::time::Instant::now();
-    column_step(&gas, &mut field);
-    times.add(Phase::Gas, t0);
+/// System (`GasSet::Solve`): the column's step.
+pub fn column_solve(gas: Res<GasParams>, steps: Res<TimeSteps>, mut field: ResMut<GasField>) {
+    column_step(&gas, &mut field, steps.gas_step_s());
 }
 
 #[cfg(test)]

@@ -66,16 +66,10 @@ pub fn log_wind(g: &GasParams, y: f64) -> (f64, f64) {
     }
 }
 
-/// System (FluidForces, `LogProfile`): drag, Magnus and torque from the
+/// System (`SubstepSet::FluidForces`, `LogProfile`): drag, Magnus and torque from the
 /// prescribed wind at each grain's exact height above the bed surface (still
 /// air below it), every particle step. One-way: nothing goes back to the gas.
-pub fn log_profile_forces(
-    mut store: ResMut<GrainStore>,
-    gas: Res<GasParams>,
-    bed: Res<BedSurface>,
-    mut times: ResMut<PhaseTimes>,
-) {
-    let t0 = std::time::Instant::now();
+pub fn log_profile_forces(mut store: ResMut<GrainStore>, gas: Res<GasParams>, bed: Res<BedSurface>) {
     let d = gas.grain_diameter_m;
     let GrainStore { pos, vel, omega, inv_mass, force, torque, .. } = &mut *store;
     for k in 0..pos.len() {
@@ -93,7 +87,6 @@ pub fn log_profile_forces(
             torque[k] += fluid_torque(d, gas.mu_pa_s, curl, omega[k]);
         }
     }
-    times.add(Phase::Coupling, t0);
 }
 
 /// Per-grain drag linearisation of one gas step.
@@ -107,7 +100,7 @@ pub struct DragLinearisation {
     pub magnus: Vec<DVec2>,
 }
 
-/// System (Gas, before the solve): void fraction Eq. (4) per cell, each
+/// System (`GasSet::Prepare`): void fraction Eq. (4) per cell, each
 /// grain's drag coefficient from its slip against its cell's gas, and their
 /// sums per cell for the implicit solve. The Magnus force is
 /// [`magnus_prepare`]'s, scheduled only when it is on.
@@ -116,9 +109,7 @@ pub fn couple_prepare(
     gas: Res<GasParams>,
     mut field: ResMut<GasField>,
     mut lin: ResMut<DragLinearisation>,
-    mut times: ResMut<PhaseTimes>,
 ) {
-    let t0 = std::time::Instant::now();
     let f = &mut *field;
     let n = store.len();
     let dv = f.cell_volume(gas.depth_m);
@@ -157,10 +148,9 @@ pub fn couple_prepare(
         f.drag_coef[c] += beta[k] / dv;
         f.drag_coef_up[c] += beta[k] * vel[k] / dv;
     }
-    times.add(Phase::Coupling, t0);
 }
 
-/// System (Gas, after [`couple_prepare`], before the solve; only with
+/// System (`GasSet::Lift`, after [`couple_prepare`], before the solve; only with
 /// `physics.magnus`): each grain's Magnus force Eq. (10) from its slip and
 /// spin against its cell's gas, explicit and frozen for the gas step, and its
 /// reaction on the gas per cell.
@@ -169,9 +159,7 @@ pub fn magnus_prepare(
     gas: Res<GasParams>,
     mut field: ResMut<GasField>,
     mut lin: ResMut<DragLinearisation>,
-    mut times: ResMut<PhaseTimes>,
 ) {
-    let t0 = std::time::Instant::now();
     let f = &mut *field;
     let dv = f.cell_volume(gas.depth_m);
     let d = gas.grain_diameter_m;
@@ -185,7 +173,6 @@ pub fn magnus_prepare(
         lin.magnus[k] = magnus_force(d, gas.rho_kg_m3, curl[c], store.omega[k], slip);
         f.magnus_reaction[c] -= lin.magnus[k] / dv;
     }
-    times.add(Phase::Coupling, t0);
 }
 
 /// Gas volume fraction Eq. (4) of every cell, each grain's volume counted in
@@ -233,18 +220,17 @@ pub fn curl_field(f: &GasField) -> Vec<f64> {
     out
 }
 
-/// System (Gas, after the solve): each grain's fluid force from the new gas
+/// System (`GasSet::Finish`, after the solve): each grain's fluid force from the new gas
 /// velocity of its cell, frozen for this gas step, and the momentum the gas
 /// lost, for the ledger.
 pub fn couple_finish(
     mut store: ResMut<GrainStore>,
     gas: Res<GasParams>,
+    steps: Res<TimeSteps>,
     field: Res<GasField>,
     lin: Res<DragLinearisation>,
     mut ledger: ResMut<CouplingLedger>,
-    mut times: ResMut<PhaseTimes>,
 ) {
-    let t0 = std::time::Instant::now();
     let n = store.len();
     let GrainStore { vel, fluid_force, fluid_torque: ftq, .. } = &mut *store;
     fluid_force.resize(n, DVec2::ZERO);
@@ -261,13 +247,12 @@ pub fn couple_finish(
     let mut loss = DVec2::ZERO;
     for c in 0..field.u.len() {
         let uf = DVec2::new(field.u[c], field.v[c]);
-        loss += (field.drag_coef[c] * uf - field.drag_coef_up[c] - field.magnus_reaction[c]) * dv * gas.dt_s;
+        loss += (field.drag_coef[c] * uf - field.drag_coef_up[c] - field.magnus_reaction[c]) * dv * steps.gas_step_s();
     }
     *ledger = CouplingLedger { gas_loss_n_s: loss, grain_gain_n_s: DVec2::ZERO };
-    times.add(Phase::Coupling, t0);
 }
 
-/// System (Gas, after [`couple_finish`]; only with `physics.fluid_torque`):
+/// System (`GasSet::Torque`, after [`couple_finish`]; only with `physics.fluid_torque`):
 /// each grain's fluid torque Eq. (15) from the new gas's curl in its cell,
 /// frozen for the gas step.
 pub fn fluid_torque_finish(
@@ -275,9 +260,7 @@ pub fn fluid_torque_finish(
     gas: Res<GasParams>,
     field: Res<GasField>,
     lin: Res<DragLinearisation>,
-    mut times: ResMut<PhaseTimes>,
 ) {
-    let t0 = std::time::Instant::now();
     let d = gas.grain_diameter_m;
     let curl = curl_field(&field);
     let GrainStore { omega, inv_mass, fluid_torque: ftq, .. } = &mut *store;
@@ -286,7 +269,6 @@ pub fn fluid_torque_finish(
             ftq[k] = fluid_torque(d, gas.mu_pa_s, curl[lin.cell[k] as usize], omega[k]);
         }
     }
-    times.add(Phase::Coupling, t0);
 }
 
 #[cfg(test)]

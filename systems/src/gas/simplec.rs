@@ -948,9 +948,9 @@ struct Grid<'a> {
 }
 
 impl<'a> Grid<'a> {
-    fn new(g: &'a GasParams, f: &GasField, east: &'a [usize], west: &'a [usize]) -> Grid<'a> {
+    fn new(g: &'a GasParams, f: &GasField, dt_s: f64, east: &'a [usize], west: &'a [usize]) -> Grid<'a> {
         let (nx, ny) = (f.nx, f.ny);
-        let (dx, dy, dt, rho) = (f.dx_m, f.dy_m, g.dt_s, g.rho_kg_m3);
+        let (dx, dy, dt, rho) = (f.dx_m, f.dy_m, dt_s, g.rho_kg_m3);
         let vol = dx * dy;
         let (jw, y_w) = wall_row(g, f.bed_surface_m, dy, ny);
         Grid {
@@ -1034,7 +1034,7 @@ impl<'a> Grid<'a> {
 /// then `correct` beside `k_epsilon`, then `mu_t`. The
 /// loops over cells run over grid rows in parallel; every cell's arithmetic
 /// is the same whatever the number of threads, so the result is too.
-pub fn simplec_step(g: &GasParams, f: &mut GasField, w: &mut SimplecWork) {
+pub fn simplec_step(g: &GasParams, f: &mut GasField, w: &mut SimplecWork, dt_s: f64) {
     assert!((w.nx, w.ny) == (f.nx, f.ny), "SimplecWork made for another grid");
     let SimplecWork {
         east,
@@ -1066,7 +1066,7 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField, w: &mut SimplecWork) {
         pressure,
         ..
     } = w;
-    let grid = Grid::new(g, f, east, west);
+    let grid = Grid::new(g, f, dt_s, east, west);
     let Grid { nx, ny, rho, jw, .. } = grid;
     let GasField {
         u,
@@ -1603,19 +1603,17 @@ pub fn face_stress(g: &GasParams, f: &GasField) -> Vec<f64> {
     out
 }
 
-/// System (Gas): one SIMPLEC k-epsilon step. Its work arrays live with the
+/// System (`GasSet::Solve`): one SIMPLEC k-epsilon step. Its work arrays live with the
 /// system and are made on the first step.
 pub fn simplec_solve(
     gas: Res<GasParams>,
+    steps: Res<TimeSteps>,
     mut field: ResMut<GasField>,
     mut work: Local<Option<SimplecWork>>,
-    mut times: ResMut<PhaseTimes>,
 ) {
-    let t0 = std::time::Instant::now();
     let f = &mut *field;
     let w = work.get_or_insert_with(|| SimplecWork::new(f.nx, f.ny));
-    simplec_step(&gas, f, w);
-    times.add(Phase::Gas, t0);
+    simplec_step(&gas, f, w, steps.gas_step_s());
 }
 
 /// Initial turbulence: `k = 1.5 (I u)^2` from the turbulence intensity I, and

@@ -87,7 +87,7 @@ pub fn measure_bed(store: &GrainStore, params: &DemParams, time_s: f64) -> BedSu
     }
 }
 
-/// System (Gas, before the coupling; `TurbulenceOrigin::BedSurface` only): the
+/// System (`GasSet::Surface`; `TurbulenceOrigin::BedSurface` only): the
 /// bed surface the turbulence starts from, measured from the grains at the
 /// start of every gas step, so that the closure follows erosion and
 /// deposition. Every gas step, not less often: measured every 1 ms instead
@@ -95,28 +95,18 @@ pub fn measure_bed(store: &GrainStore, params: &DemParams, time_s: f64) -> BedSu
 /// air kept its grains moving at 7e-6 m/s (kinetic energy 4e-18 J, growing)
 /// where it comes to rest (1e-28 J): the wall function under a stale surface
 /// passes momentum from the cell above into a cell that is still moving.
-pub fn follow_bed_surface(
-    store: Res<GrainStore>,
-    params: Res<DemParams>,
-    mut field: ResMut<GasField>,
-    mut times: ResMut<PhaseTimes>,
-) {
-    let t0 = std::time::Instant::now();
+pub fn follow_bed_surface(store: Res<GrainStore>, params: Res<DemParams>, mut field: ResMut<GasField>) {
     field.bed_surface_m = measure_bed(&store, &params, 0.0).y_m;
-    times.add(Phase::Gas, t0);
 }
 
-/// System (Outer, `Measure`, when a sample is due): the bed surface.
+/// System (`StepSet::Measure`, when a sample is due): the bed surface.
 pub fn measure_bed_surface(
     store: Res<GrainStore>,
     params: Res<DemParams>,
     clock: Res<Clock>,
     mut bed: ResMut<BedSurface>,
-    mut times: ResMut<PhaseTimes>,
 ) {
-    let t0 = std::time::Instant::now();
     *bed = measure_bed(&store, &params, clock.time_s);
-    times.add(Phase::Probes, t0);
 }
 
 #[cfg(test)]

@@ -43,7 +43,7 @@ fn at_height(faces: &[f64], dy: f64, y: f64) -> f64 {
     faces[j] * (1.0 - t) + faces[(j + 1).min(n)] * t
 }
 
-/// System (Measure, every gas step): adds this gas step's crossings,
+/// System (`StepSet::Accumulate`, every gas step): adds this gas step's crossings,
 /// contact forces and fluid stress to the [`StressSums`].
 pub fn accumulate_stress(
     store: Res<GrainStore>,
@@ -51,9 +51,7 @@ pub fn accumulate_stress(
     gas: Option<Res<GasParams>>,
     field: Option<Res<GasField>>,
     mut sums: ResMut<StressSums>,
-    mut times: ResMut<PhaseTimes>,
 ) {
-    let t0 = std::time::Instant::now();
     let s = &mut *sums;
     for k in 0..store.len() {
         let (id, y) = (store.id[k] as usize, store.pos[k].y);
@@ -97,7 +95,6 @@ pub fn accumulate_stress(
         }
     }
     s.steps += 1;
-    times.add(Phase::Probes, t0);
 }
 
 #[cfg(test)]

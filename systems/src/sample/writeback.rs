@@ -4,8 +4,8 @@ use bevy_ecs::prelude::*;
 use saltecs_components::*;
 
 /// Run condition: a sample is due at this gas step.
-pub fn sample_due(clock: Res<Clock>, sample: Res<SampleClock>, params: Res<DemParams>) -> bool {
-    sample.due(&clock, params.dt_s)
+pub fn sample_due(clock: Res<Clock>, sample: Res<SampleClock>, steps: Res<TimeSteps>) -> bool {
+    sample.due(&clock, steps.particle_step_s)
 }
 
 /// Counts each grain's contacts (overlapping pairs and the wall) from the pair
@@ -35,9 +35,7 @@ pub fn write_back(
     params: Res<DemParams>,
     mut grains: Query<(&mut Position, &mut Velocity, &mut Spin, &mut Contact, Has<Fixed>)>,
     mut commands: Commands,
-    mut times: ResMut<PhaseTimes>,
 ) {
-    let t0 = std::time::Instant::now();
     count_contacts(&mut store, &pairs, params.width_m);
     for k in 0..store.len() {
         let e = store.entity[k];
@@ -53,12 +51,9 @@ pub fn write_back(
             commands.entity(e).insert(Fixed);
         }
     }
-    times.add(Phase::Writeback, t0);
 }
 
 /// System: moves the sample clock on once this gas step's sample is taken.
-pub fn advance_sample_clock(mut sample: ResMut<SampleClock>, clock: Res<Clock>, params: Res<DemParams>) {
-    while sample.due(&clock, params.dt_s) {
-        sample.next_s += sample.interval_s;
-    }
+pub fn advance_sample_clock(mut sample: ResMut<SampleClock>, clock: Res<Clock>, steps: Res<TimeSteps>) {
+    sample.advance(&clock, steps.particle_step_s);
 }

@@ -1,0 +1,655 @@
+//! The `saltecs` command line, as a library: [`App`] runs it, with the
+//! probes of a user's own crate added to every run it makes.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use crate::bench::{self, PeerBed};
+use crate::components::scenario::{GasModel, Rebuild};
+use crate::output::RunMetadata;
+use crate::probe::{ProbeSystem, Rows, Table};
+use crate::run::{RunOptions, phase_table};
+use crate::scenario::{self, LoadedScenario};
+use crate::sim::Simulation;
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "saltecs", version, about = "Discrete-particle simulation of wind-blown sand")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(clap::Args, Clone)]
+struct SceneArgs {
+    /// Scenario file, or a bare name under `scenarios/` (e.g. `quick`).
+    scene: String,
+    /// Override any scenario field: `--set path.to.field=value` (repeatable).
+    #[arg(long = "set", value_name = "PATH=VALUE")]
+    sets: Vec<String>,
+    /// Run with a particle step above the Eq. (19) limit (sets time.allow_above_tsuji_limit).
+    #[arg(long)]
+    allow_large_step: bool,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a scene.
+    Scenario {
+        #[command(flatten)]
+        scene: SceneArgs,
+        /// Output folder (default: the scene's output.folder).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Replace an existing output folder.
+        #[arg(long)]
+        force: bool,
+        /// Worker threads (default: the machine's cores; results are the same for any count, and a
+        /// busy machine falls back to one thread by itself; `--threads 1` for timing comparisons).
+        #[arg(long, default_value_t = cores())]
+        threads: usize,
+        /// Simulated time [s] (overrides time.duration_s).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Start from a checkpoint's state instead of the scene's initial state: a checkpoint folder,
+        /// or a run folder (its newest checkpoint). The grains and box must match; physics, gas,
+        /// time, contact law and output may change.
+        #[arg(long = "from", value_name = "CHECKPOINT")]
+        from: Option<PathBuf>,
+        /// With --from: a perturbed copy, every grain's velocity components scaled by 1 + 1e-6 r
+        /// (r uniform in [-1, 1) from this seed), so that copies of one state become independent runs.
+        #[arg(long, value_name = "SEED", requires = "from")]
+        perturb: Option<u64>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Continue a run that was killed or that ended, from its newest checkpoint.
+    Resume {
+        /// The run's output folder.
+        out: PathBuf,
+        /// Simulated time to run to [s] (default: the run's time.duration_s).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Resume from this checkpoint folder instead of the newest.
+        #[arg(long)]
+        checkpoint: Option<PathBuf>,
+        /// Worker threads (default: the machine's cores; results are the same for any count).
+        #[arg(long, default_value_t = cores())]
+        threads: usize,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Pour the scene's bed grains in at random, let them come to rest under gravity, write the bed CSV.
+    Settle {
+        #[command(flatten)]
+        scene: SceneArgs,
+        /// The bed CSV to write (default: out/<scene name>_settled.csv).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Replace an existing file.
+        #[arg(long)]
+        force: bool,
+        /// Worker threads (default: the machine's cores; results are the same for any count, and a
+        /// busy machine falls back to one thread by itself; `--threads 1` for timing comparisons).
+        #[arg(long, default_value_t = cores())]
+        threads: usize,
+        /// Most simulated time [s]; fails if the bed is not at rest by then.
+        #[arg(long, default_value_t = 3.0)]
+        max_time: f64,
+        /// No progress lines.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Validate a scene and print the numbers that follow from it.
+    Check {
+        #[command(flatten)]
+        scene: SceneArgs,
+    },
+    /// Fit the paper's distributions to a run's output; writes OUT/report/.
+    Report {
+        /// The run's output folder.
+        out: PathBuf,
+        /// Use samples from this time on [s] (default: run.json statistics_start_s, else 0).
+        #[arg(long = "from", value_name = "SECONDS")]
+        from: Option<f64>,
+    },
+    /// Two-sample KS distance of each distribution between a run and a reference run.
+    Compare {
+        /// The run's output folder.
+        out: PathBuf,
+        /// The reference run's output folder.
+        reference: PathBuf,
+        /// The run's samples from this time on [s] (default: its statistics_start_s).
+        #[arg(long = "from", value_name = "SECONDS")]
+        from: Option<f64>,
+        /// The run's samples before this time [s] (default: all).
+        #[arg(long, value_name = "SECONDS")]
+        until: Option<f64>,
+        /// The reference's samples from this time on [s] (default: its statistics_start_s).
+        #[arg(long = "ref-from", value_name = "SECONDS")]
+        ref_from: Option<f64>,
+        /// The reference's samples before this time [s] (default: all).
+        #[arg(long = "ref-until", value_name = "SECONDS")]
+        ref_until: Option<f64>,
+    },
+    /// Run variants of a scene (the product of the --vary lists) and tabulate cost against accuracy.
+    Sweep {
+        #[command(flatten)]
+        scene: SceneArgs,
+        /// `field=v1,v2,...`; `a=1,2;b=3,4` varies a and b together (repeatable; variants are the product).
+        #[arg(long = "vary", value_name = "FIELD=V1,V2,...", required = true)]
+        vary: Vec<String>,
+        /// The reference variant (index, label or folder; default: the one with the largest CPU time).
+        #[arg(long)]
+        reference: Option<String>,
+        /// Sweep folder (default: out/sweep_<scene name>).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Replace an existing sweep folder.
+        #[arg(long)]
+        force: bool,
+        /// Worker threads per variant.
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Variants run at once (default: cores / threads).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Simulated time of every variant [s] (overrides time.duration_s).
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Run nothing; measure again the variant folders an earlier sweep left in --out.
+        #[arg(long)]
+        analyse_only: bool,
+        /// Every variant starts from this checkpoint (a checkpoint folder or a run folder), as
+        /// `saltecs scenario --from` does.
+        #[arg(long = "from", value_name = "CHECKPOINT")]
+        from: Option<PathBuf>,
+        /// With --from: N perturbed copies of every variant (`--perturb 1..N`); the tables give each
+        /// measure's mean and spread over them, and the reference's copies the noise floor.
+        #[arg(long = "seeds", value_name = "N", default_value_t = 1, requires = "from")]
+        seeds: usize,
+        /// Measure every variant from this time on [s] instead of its run.json statistics_start_s
+        /// (with --analyse-only: the same runs over another window).
+        #[arg(long, value_name = "SECONDS")]
+        statistics_from: Option<f64>,
+    },
+    /// Benchmarks that print figures.
+    Bench {
+        #[command(subcommand)]
+        which: BenchKind,
+    },
+}
+
+#[derive(Subcommand)]
+enum BenchKind {
+    /// The granular core on the LAMMPS peer's 8000-grain bed.
+    Dem {
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        #[arg(long, value_enum, default_value_t = PeerBed::Settled)]
+        bed: PeerBed,
+        /// Particle steps (the peer runs 20000).
+        #[arg(long, default_value_t = 20000)]
+        steps: u64,
+        /// Rebuild the pair list every step instead of when grains moved half the skin.
+        #[arg(long)]
+        rebuild_every_step: bool,
+        /// Folder with the peer's beds (default: ../shared/peer).
+        #[arg(long)]
+        peer: Option<PathBuf>,
+    },
+    /// A paper-like coupled step (grains, gas, probes writing Parquet): particle-steps per second.
+    Coupled {
+        /// The scene (default: case1).
+        #[arg(long, default_value = "case1")]
+        scene: String,
+        /// Gas model (default: the scene's).
+        #[arg(long, value_enum)]
+        gas: Option<GasArg>,
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Make the box this many times wider, with grains and gas columns to match (1e5 grains: 12.5).
+        #[arg(long, default_value_t = 1.0)]
+        scale: f64,
+        /// Gas steps before timing (the splash gets going).
+        #[arg(long, default_value_t = 500)]
+        warmup: u64,
+        /// Gas steps to time (10 particle steps each).
+        #[arg(long, default_value_t = 200)]
+        steps: u64,
+    },
+    /// The gas solve of the gridded models on the paper's 75 x 100 grid, alone and coupled.
+    Gas {
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Gas steps to time (each 10 particle steps when coupled).
+        #[arg(long, default_value_t = 200)]
+        steps: u64,
+        /// Folder with the peer's beds (default: ../shared/peer).
+        #[arg(long)]
+        peer: Option<PathBuf>,
+    },
+}
+
+/// Gas model names for the command line.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum GasArg {
+    Column,
+    SimplecKEpsilon,
+    LogProfile,
+    None,
+}
+
+impl From<GasArg> for GasModel {
+    fn from(g: GasArg) -> GasModel {
+        match g {
+            GasArg::Column => GasModel::Column,
+            GasArg::SimplecKEpsilon => GasModel::SimplecKEpsilon,
+            GasArg::LogProfile => GasModel::LogProfile,
+            GasArg::None => GasModel::None,
+        }
+    }
+}
+
+fn load(args: &SceneArgs, extra: &[String]) -> Result<LoadedScenario, String> {
+    let path = scenario::resolve_path(&args.scene);
+    let mut sets = args.sets.clone();
+    if args.allow_large_step {
+        sets.push("time.allow_above_tsuji_limit=true".into());
+    }
+    sets.extend_from_slice(extra);
+    let scene = scenario::load(&path, &sets).map_err(|e| e.to_string())?;
+    if scene.scenario.time.allow_above_tsuji_limit && scene.scenario.time.particle_step_s > scene.derived.step_limit_s {
+        eprintln!(
+            "warning: time.particle_step_s = {:e} s exceeds the {} {:.4e} s; contacts are under-resolved",
+            scene.scenario.time.particle_step_s,
+            scene.derived.step_limit_name(),
+            scene.derived.step_limit_s
+        );
+    }
+    Ok(scene)
+}
+
+/// The machine's cores (at least 1).
+fn cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+fn print_check(scene: &LoadedScenario) {
+    let s = &scene.scenario;
+    let d = &scene.derived;
+    let dt = s.time.particle_step_s;
+    println!("scene `{}` is valid", s.name);
+    println!("grain mass m_p                     {:.4e} kg", d.mass_kg);
+    println!("moment of inertia I_p              {:.4e} kg m^2", d.inertia_kg_m2);
+    match d.law {
+        crate::components::ContactLaw::Linear => {
+            println!("contact law                        linear spring-dashpot, k = {} N/m", s.contact.stiffness_n_m);
+            println!("normal damping eta                 {:.4e} N s/m", d.eta_n_s_m);
+            println!("tangential damping                 {:.4e} N s/m", d.eta_t_n_s_m);
+        }
+        crate::components::ContactLaw::HertzMindlin(h) => {
+            println!(
+                "contact law                        Hertz-Mindlin, (4/3) E* = {:.4e} Pa, 8 G* = {:.4e} Pa",
+                h.normal_pa, h.tangential_pa
+            );
+            println!("Tsuji's damping alpha              {:.4}", h.alpha);
+            println!(
+                "contact durations below            at {} m/s (contact.reference_impact_speed_m_s)",
+                s.contact.reference_impact_speed_m_s.unwrap_or(10.0)
+            );
+        }
+    }
+    println!("restitution particle-wall (m_p)    {:.4}", d.restitution_wall);
+    println!("restitution particle-pair (m_p/2)  {:.4}", d.restitution_pair);
+    println!(
+        "contact duration particle-wall     {:.4e} s ({:.1} steps)",
+        d.contact_time_wall_s,
+        d.steps_per_wall_contact(dt)
+    );
+    println!(
+        "contact duration particle-pair     {:.4e} s ({:.1} steps)",
+        d.contact_time_pair_s,
+        d.steps_per_pair_contact(dt)
+    );
+    if d.law == crate::components::ContactLaw::Linear {
+        println!("Eq. (19) limit (pi/5) sqrt(m_p/k)  {:.4e} s (particle step {:e} s)", d.tsuji_limit_s, dt);
+    } else {
+        println!("step limit (wall contact / 5)      {:.4e} s (particle step {:e} s)", d.step_limit_s, dt);
+    }
+    println!(
+        "gas step                           {:.4e} s ({} particle steps)",
+        s.time.gas_step_s(),
+        s.time.substeps_per_gas_step
+    );
+    if s.physics.gas != GasModel::None {
+        let g = &s.gas;
+        println!("gas model                          {:?}", s.physics.gas);
+        println!("friction velocity sqrt(tau/rho)    {:.4} m/s", (g.top_shear_stress_pa / g.density_kg_m3).sqrt());
+        println!("roughness length y0                {:.4e} m", scenario::roughness_length(s));
+        if s.physics.gas != GasModel::LogProfile {
+            let nx = if s.physics.gas == GasModel::Column { 1 } else { g.nx };
+            println!(
+                "gas grid                           {nx} x {} cells of {:.4e} m x {:.4e} m",
+                g.ny,
+                s.domain.width_m / nx as f64,
+                s.domain.height_m / g.ny as f64
+            );
+        }
+    }
+}
+
+fn print_run(sum: &crate::run::RunSummary) {
+    println!(
+        "{}: {} grains, {} particle steps, {:.4} s simulated in {:.2} s wall, {:.3e} particle-steps/s ({} thread{})",
+        sum.name,
+        sum.grains,
+        sum.particle_steps,
+        sum.simulated_s,
+        sum.wall_s,
+        sum.particle_steps_per_s,
+        sum.threads,
+        if sum.threads == 1 { "" } else { "s" }
+    );
+    print!("{}", phase_table(sum));
+    println!("output: {}", sum.output_folder);
+}
+
+/// A user's probes, added to every run the command line makes.
+type AddProbes = Box<dyn FnOnce(&mut Simulation, &Path, &RunMetadata) -> Result<(), String>>;
+
+/// The `saltecs` command line with a user's own probes: a `main` of a few
+/// lines in the user's crate gets `scenario`, `resume`, `sweep` (its
+/// variants are runs of the same binary), `report`, `check` and the rest,
+/// every run writing the user's tables beside the built-in ones.
+///
+/// ```no_run
+/// use std::sync::Arc;
+/// use saltecs::arrow::array::{Float64Array, UInt64Array};
+/// use saltecs::arrow::datatypes::{DataType, Field, Schema};
+/// use saltecs::bevy_ecs::system::InMut;
+/// use saltecs::probe::{Grains, Rows, Sampling, Table};
+///
+/// /// How many mobile grains are more than 1 cm above the bed, at each sample.
+/// fn high(mut rows: InMut<Rows>, g: Grains) {
+///     let n = g.mobile().filter(|&k| g.z_above_bed(k) > 0.01).count() as u64;
+///     rows.push(vec![Arc::new(Float64Array::from(vec![g.time_s()])), Arc::new(UInt64Array::from(vec![n]))]);
+/// }
+///
+/// fn main() -> std::process::ExitCode {
+///     let cols = Schema::new(vec![
+///         Field::new("time_s", DataType::Float64, false),
+///         Field::new("grains", DataType::UInt64, false),
+///     ]);
+///     saltecs::App::new().probe(Table::new("high", cols, Sampling::AtSamples), high).run()
+/// }
+/// ```
+#[derive(Default)]
+pub struct App {
+    probes: Vec<(Table, ProbeSystem)>,
+}
+
+impl App {
+    pub fn new() -> App {
+        App::default()
+    }
+
+    /// Adds a probe: its table and its system (see [`crate::probe`]).
+    pub fn probe<M>(
+        mut self,
+        table: Table,
+        system: impl bevy_ecs::system::IntoSystem<bevy_ecs::system::InMut<'static, Rows>, (), M>,
+    ) -> App {
+        self.probes.push((table, Box::new(bevy_ecs::system::IntoSystem::into_system(system))));
+        self
+    }
+
+    /// Parses the command line and runs it; errors go to stderr and a failure exit code.
+    pub fn run(self) -> ExitCode {
+        match self.run_with(Cli::parse()) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::FAILURE
+            }
+        }
+    }
+
+    /// The user's tables (name and columns), as `check` prints them.
+    fn describe_tables(&self) {
+        for (t, _) in &self.probes {
+            let cols: Vec<&str> = t.schema().fields().iter().map(|f| f.name().as_str()).collect();
+            println!("user table `{}` ({:?}): {}", t.name(), t.sampling(), cols.join(", "));
+        }
+    }
+
+    /// The closure that adds the user's probes to a run.
+    fn add_probes(self) -> AddProbes {
+        Box::new(move |sim: &mut Simulation, out: &Path, meta: &RunMetadata| {
+            self.probes.into_iter().try_for_each(|(table, system)| sim.add_table_boxed(table, system, out, meta))
+        })
+    }
+
+    fn run_with(self, cli: Cli) -> Result<(), String> {
+        match cli.command {
+            Command::Check { scene } => {
+                let scene = load(&scene, &[])?;
+                // The initial state too (bed CSV, overlaps): `check` passes
+                // exactly what `scenario` would start.
+                let grains = crate::init::initial_state(&scene.scenario, &scene.base_dir)?;
+                print_check(&scene);
+                let source = scene.scenario.grains.bed_csv.as_deref().unwrap_or("generated lattice");
+                println!("initial state                      {} grains ({source})", grains.len());
+                self.describe_tables();
+            }
+            Command::Scenario { scene, out, force, threads, duration, from, perturb, quiet } => {
+                let extra: Vec<String> = duration.map(|d| format!("time.duration_s={d}")).into_iter().collect();
+                let scene = load(&scene, &extra)?;
+                let opts = RunOptions { out, force, threads, progress: !quiet };
+                // A run stopped by SIGTERM or Ctrl-C writes a checkpoint first (only runs: elsewhere a signal stops at once).
+                crate::run::catch_stop_signals();
+                let add = self.add_probes();
+                let sum = match from {
+                    Some(ck) => crate::run::branch_scene_with(&scene, &ck, perturb, &opts, add)?,
+                    None => crate::run::run_scene_with(&scene, &opts, add)?,
+                };
+                print_run(&sum);
+            }
+            Command::Resume { out, duration, checkpoint, threads, quiet } => {
+                let opts = crate::run::ResumeOptions { duration_s: duration, checkpoint, threads, progress: !quiet };
+                crate::run::catch_stop_signals();
+                let sum = crate::run::resume_run_with(&out, &opts, self.add_probes())?;
+                print_run(&sum);
+            }
+            Command::Settle { scene, out, force, threads, max_time, quiet } => {
+                run_settle(&scene, out, force, threads, max_time, quiet)?
+            }
+            Command::Sweep {
+                scene,
+                vary,
+                reference,
+                out,
+                force,
+                threads,
+                jobs,
+                duration,
+                analyse_only,
+                from,
+                seeds,
+                statistics_from,
+            } => {
+                let exe = std::env::current_exe().map_err(|e| format!("cannot find the saltecs binary: {e}"))?;
+                let axes = vary.iter().map(|v| crate::sweep::parse_vary(v)).collect::<Result<Vec<_>, _>>()?;
+                let mut sets = scene.sets.clone();
+                if scene.allow_large_step {
+                    sets.push("time.allow_above_tsuji_limit=true".into());
+                }
+                sets.extend(duration.map(|d| format!("time.duration_s={d}")));
+                let path = scenario::resolve_path(&scene.scene);
+                let base = scenario::load(&path, &sets).map_err(|e| e.to_string())?;
+                let out = out.unwrap_or_else(|| PathBuf::from(format!("out/sweep_{}", base.scenario.name)));
+                let opts = crate::sweep::SweepOptions {
+                    scene: path,
+                    sets,
+                    axes,
+                    reference,
+                    out,
+                    force,
+                    threads,
+                    jobs,
+                    exe,
+                    analyse_only,
+                    from,
+                    copies: seeds,
+                    statistics_from_s: statistics_from,
+                };
+                let summary = crate::sweep::run_sweep(&opts)?;
+                print!("{}", crate::sweep::markdown(&summary));
+                println!("\nwritten to {} (sweep.parquet, sweep.json, summary.md)", opts.out.display());
+            }
+            Command::Report { out, .. } if out.join("sweep.json").exists() => {
+                let r = crate::report::pareto::sweep_report(&out)?;
+                println!("sweep report: {} variants; written to {}", r.variants, r.report_dir.display());
+            }
+            Command::Report { out, from } => {
+                let r = crate::report::run_report(&out, from)?;
+                println!(
+                    "report `{}`: {} fits, {} without samples, from t >= {} s ({:?}); written to {}",
+                    r.name,
+                    r.fits.len(),
+                    r.no_samples.len(),
+                    r.start_s,
+                    r.start_source,
+                    r.report_dir.display()
+                );
+            }
+            Command::Compare { out, reference, from, until, ref_from, ref_until } => {
+                use crate::report::compare::{Window, compare};
+                let rows =
+                    compare(&out, Window { from, until }, &reference, Window { from: ref_from, until: ref_until })?;
+                let name =
+                    |p: &std::path::Path| p.file_name().map_or("run".into(), |n| n.to_string_lossy().into_owned());
+                print!("{}", crate::report::compare::markdown(&rows, &name(&out), &name(&reference)));
+            }
+            Command::Bench { which } => run_bench(which)?,
+        }
+        Ok(())
+    }
+}
+
+/// `saltecs settle`: pours the bed, lets it come to rest, writes the CSV and says what it measured.
+fn run_settle(
+    scene: &SceneArgs,
+    out: Option<PathBuf>,
+    force: bool,
+    threads: usize,
+    max_time: f64,
+    quiet: bool,
+) -> Result<(), String> {
+    let scene = load(scene, &[])?;
+    let out = out.unwrap_or_else(|| PathBuf::from(format!("out/{}_settled.csv", scene.scenario.name)));
+    let mut opts = crate::settle::SettleOptions::new(out);
+    opts.force = force;
+    opts.threads = threads;
+    opts.max_time_s = max_time;
+    opts.progress = !quiet;
+    let sum = crate::settle::settle_scene(&scene, &opts)?;
+    let d = scene.scenario.grains.diameter_m;
+    println!(
+        "{}: {} grains poured up to y = {:.4e} m, at rest from {:.4} s (stopped at {:.4} s, {} particle steps, \
+             {:.2} s wall)",
+        scene.scenario.name, sum.grains, sum.pour_top_m, sum.rest_s, sum.simulated_s, sum.particle_steps, sum.wall_s
+    );
+    println!("rest criterion            {}", sum.criterion.describe());
+    println!("fastest grain             {:.3e} m/s", sum.max_speed_m_s);
+    println!("kinetic energy            {:.3e} of its peak {:.3e} J", sum.ke_fraction, sum.peak_ke_j);
+    println!("bed surface               {:.4e} m ({:.2} d)", sum.bed_surface_m, sum.bed_surface_m / d);
+    println!("solid fraction            {:.4}", sum.solid_fraction);
+    println!("contacts per grain        {:.3} (grain-grain)", sum.contacts_per_grain);
+    println!("grains on the wall        {}", sum.wall_grains);
+    println!("deepest overlap           {:.3e} d", sum.deepest_overlap_frac);
+    println!("written to {}", sum.out.display());
+    let rel = crate::settle::relative_to(&sum.out, &scene.base_dir);
+    println!("use it in the scene: grains: (bed_csv: Some(\"{}\"), ...)", rel.display());
+    Ok(())
+}
+
+/// `saltecs bench ...`: runs the benchmark and prints its figures.
+fn run_bench(which: BenchKind) -> Result<(), String> {
+    match which {
+        BenchKind::Dem { threads, bed, steps, rebuild_every_step, peer } => {
+            let peer = bench::find_peer_dir(peer.as_deref())?;
+            let rebuild = if rebuild_every_step { Rebuild::EveryStep } else { Rebuild::WhenMoved };
+            let b = bench::dem(&peer, bed, threads, steps, rebuild)?;
+            println!(
+                "bench dem: bed {bed:?}, {} grains, {} steps, {threads} thread(s), rebuild {rebuild:?}",
+                b.grains, b.steps
+            );
+            println!("wall time                 {:.3} s", b.wall_s);
+            println!(
+                "mean contacts per grain   {:.3} (grain-grain, as LAMMPS contact/atom)",
+                b.mean_pair_contacts_per_grain
+            );
+            println!("pair-list builds          {}", b.pair_list_builds);
+            println!("pairs in the list         {} ({:.2} per grain)", b.pairs, b.pairs as f64 / b.grains as f64);
+            for (name, secs) in &b.phase_seconds {
+                println!("  {name:<10} {secs:>8.3} s  {:>5.1}%", 100.0 * secs / b.wall_s);
+            }
+            match b.peak_memory_bytes {
+                Some(m) => println!(
+                    "peak memory               {:.1} MiB ({:.0} B per grain)",
+                    m as f64 / 1048576.0,
+                    m as f64 / b.grains as f64
+                ),
+                None => println!("peak memory               unknown"),
+            }
+            println!("particle_steps_per_s={:.4e}", b.particle_steps_per_s);
+        }
+        BenchKind::Coupled { scene, gas, threads, scale, warmup, steps } => {
+            let scene = scenario::load(&scenario::resolve_path(&scene), &[]).map_err(|e| e.to_string())?;
+            let model = gas.map(GasModel::from).unwrap_or(scene.scenario.physics.gas);
+            let b = bench::coupled(&scene, model, threads, scale, warmup, steps)?;
+            println!(
+                "bench coupled: {} ({model:?}), {} grains, {} gas cells, {} gas steps after {warmup}, {threads} thread(s)",
+                scene.scenario.name, b.grains, b.cells, b.gas_steps
+            );
+            println!("airborne at start         {}", b.airborne_at_start);
+            println!("wall time                 {:.3} s", b.wall_s);
+            println!(
+                "pair-list builds          {} ({:.3} per particle step)",
+                b.pair_list_builds,
+                b.pair_list_builds as f64 / (10 * b.gas_steps) as f64
+            );
+            for (name, secs) in &b.phase_seconds {
+                println!("  {name:<10} {secs:>8.3} s  {:>5.1}%", 100.0 * secs / b.wall_s);
+            }
+            if let Some(m) = b.peak_memory_bytes {
+                println!(
+                    "peak memory               {:.1} MiB ({:.0} B per grain)",
+                    m as f64 / 1048576.0,
+                    m as f64 / b.grains as f64
+                );
+            }
+            println!("particle_steps_per_s={:.4e}", b.particle_steps_per_s);
+        }
+        BenchKind::Gas { threads, steps, peer } => {
+            let peer = bench::find_peer_dir(peer.as_deref())?;
+            for model in [GasModel::Column, GasModel::SimplecKEpsilon] {
+                let b = bench::gas(&peer, model, threads, steps)?;
+                println!("bench gas: {model:?}, {} cells, {steps} gas steps, {threads} thread(s)", b.cells);
+                println!(
+                    "  gas alone        {:.3e} s per gas step per cell ({:.3e} s per step)",
+                    b.seconds_per_step_per_cell,
+                    b.seconds_per_step_per_cell * b.cells as f64
+                );
+                println!("  coupled bed      {:.3e} particle-steps/s", b.coupled_particle_steps_per_s);
+                for (name, share) in &b.coupled_phase_share {
+                    println!("    {name:<10} {:>5.1}%", 100.0 * share);
+                }
+            }
+        }
+    }
+    Ok(())
+}
