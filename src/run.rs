@@ -119,7 +119,8 @@ enum Start {
 /// and the gas (when the gas model and grid are the same; else the log law
 /// above the measured bed) are the checkpoint's, the clock starts at 0. The
 /// grains and the box must be the checkpoint's: `domain`, `grains.diameter_m`,
-/// `grains.density_kg_m3`, `bottom_wall` and `top` may not change; physics,
+/// `grains.density_kg_m3` and `top` may not change, and `bottom_wall` only
+/// from smooth to rough (the grains touching it are then held from the start); physics,
 /// gas, time, contact law, neighbour search and output may. With `perturb`,
 /// a copy: every mobile grain's velocity components are scaled by
 /// `1 + 1e-6 r`, r uniform in [-1, 1) from that seed ([`PERTURBATION`]).
@@ -184,12 +185,20 @@ pub fn branch_changes(
 ) -> Result<Vec<(String, String, String)>, String> {
     let old = crate::checkpoint::scene_of(ck)?;
     let changed = crate::checkpoint::differences(&old, &scene.scenario);
-    const FIXED: [&str; 5] = ["domain.", "grains.diameter_m", "grains.density_kg_m3", "bottom_wall", "top"];
+    use saltecs_components::scenario::BottomWall;
+    if old.bottom_wall == BottomWall::Rough && scene.scenario.bottom_wall == BottomWall::Smooth {
+        return Err(format!(
+            "cannot branch from `{}`: bottom_wall is Rough there and Smooth in this scene; the grains a rough wall \
+             holds cannot be let go (a branch may make a smooth wall rough, not the reverse)",
+            dir.display()
+        ));
+    }
+    const FIXED: [&str; 4] = ["domain.", "grains.diameter_m", "grains.density_kg_m3", "top"];
     if let Some((path, a, b)) = changed.iter().find(|(p, _, _)| FIXED.iter().any(|f| p.starts_with(f))) {
         return Err(format!(
             "cannot branch from `{}`: {path} is {a} there and {b} in this scene; a branch keeps the checkpoint's \
-             grains and box (domain, grains.diameter_m, grains.density_kg_m3, bottom_wall, top) and may change \
-             physics, gas, time, contact, neighbour and output",
+             grains and box (domain, grains.diameter_m, grains.density_kg_m3, top; a smooth bottom_wall may \
+             become rough) and may change physics, gas, time, contact, neighbour and output",
             dir.display()
         ));
     }

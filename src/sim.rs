@@ -6,7 +6,7 @@
 
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::ScheduleLabel;
-use saltecs_components::scenario::{GasModel, Rebuild, Scenario};
+use saltecs_components::scenario::{BottomWall, GasModel, Rebuild, Scenario};
 use saltecs_components::*;
 use saltecs_systems as sys;
 
@@ -51,7 +51,7 @@ pub fn dem_params(s: &Scenario, d: &Derived) -> DemParams {
 /// closure, and the Magnus force and fluid torque when they are on. A
 /// feature the scene does not use is not here, and schedules nothing.
 pub fn plugins(s: &Scenario) -> Vec<Box<dyn sys::Plugin>> {
-    use saltecs_components::scenario::{BottomWall, TurbulenceOrigin};
+    use saltecs_components::scenario::TurbulenceOrigin;
     let mut p: Vec<Box<dyn sys::Plugin>> = vec![Box::new(sys::Dem), Box::new(sys::SampleInstants)];
     if s.bottom_wall == BottomWall::Rough {
         p.push(Box::new(sys::RoughWall));
@@ -206,6 +206,14 @@ impl Simulation {
             (store.fluid_force, store.fluid_torque) = (vec![DVec2::ZERO; n], vec![0.0; n]);
         } else if !gridded {
             (store.fluid_force, store.fluid_torque) = (Vec::new(), Vec::new());
+        }
+        if branch && s.bottom_wall == BottomWall::Rough {
+            // A smooth wall made rough holds the grains that touch it from the
+            // start, as a run's set-up does (a rough checkpoint holds them already).
+            let held = sys::integrate::hold_on_rough_wall_kernel(&mut store);
+            if held > 0 {
+                eprintln!("branch to a rough wall: the {held} grains touching it are held from the start");
+            }
         }
         spawn_entities(&mut world, &mut store, s.grains.density_kg_m3);
         let pairs = PairList::from_parts(ck.pairs.clone(), if branch { 0 } else { m.pair_list_builds })?;

@@ -343,6 +343,43 @@ fn a_branch_keeps_the_grains_says_where_it_came_from_and_refuses_another_box() {
     }
 }
 
+/// A branch may make a smooth wall rough: the grains that touch the wall in
+/// the checkpoint are held from the branch's start (at their checkpointed
+/// positions, at rest, to the end: held before the first drift, or they
+/// would have moved); the reverse, letting held grains go, is refused.
+#[test]
+fn a_branch_makes_a_smooth_wall_rough_holding_the_grains_on_it_and_refuses_the_reverse() {
+    let base = small_run("rough-base", 0.004);
+    let (_, ck) = saltecs::checkpoint::read(&base).unwrap();
+    let s0 = &ck.store;
+    let touching: Vec<u32> = (0..s0.len()).filter(|&k| s0.radius[k] - s0.pos[k].y > 0.0).map(|k| s0.id[k]).collect();
+    assert!(!touching.is_empty() && touching.len() < s0.len() / 2, "{} of {} on the wall", touching.len(), s0.len());
+    assert!((0..s0.len()).all(|k| !s0.is_fixed(k)), "a smooth wall holds nothing");
+    let rough = temp_out("rough-branch");
+    let small = ["--set", "grains.bed_count=300", "--set", "grains.bed_csv=none", "--set", "bottom_wall=Rough"];
+    let mut c = quick(&rough, 0.004, &small);
+    c.arg("--from").arg(&base);
+    run_ok(c);
+    let (_, end) = saltecs::checkpoint::read(&rough).unwrap();
+    let at = |store: &saltecs::components::GrainStore, id: u32| store.id.iter().position(|&i| i == id).unwrap();
+    for &id in &touching {
+        let (k0, k1) = (at(s0, id), at(&end.store, id));
+        assert!(end.store.is_fixed(k1), "grain {id} on the wall is held");
+        assert_eq!(end.store.pos[k1], s0.pos[k0], "grain {id} never moved");
+        assert_eq!(end.store.vel[k1], saltecs::components::DVec2::ZERO);
+    }
+    // The reverse: a branch of the rough run back to a smooth wall.
+    let smooth = temp_out("rough-to-smooth");
+    let mut c = quick(&smooth, 0.004, &small[..4]);
+    c.arg("--from").arg(&rough);
+    let err = run_err(c);
+    assert!(err.contains("bottom_wall is Rough there and Smooth in this scene"), "{err}");
+    assert!(!smooth.join("timeseries").exists(), "a refused branch made its output folder");
+    for d in [base, rough] {
+        let _ = std::fs::remove_dir_all(d);
+    }
+}
+
 /// The committed warm start of the wind scene: a branch that changes only its
 /// duration takes its statistics from its first sample, and its grains move
 /// (saltation goes on from the checkpoint instead of starting from a bed at rest).
