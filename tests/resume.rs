@@ -398,6 +398,32 @@ fn the_wind_warm_start_gives_statistics_from_its_start() {
     let _ = std::fs::remove_dir_all(&out);
 }
 
+/// The committed warm start of Case 1 (SIMPLEC, smooth wall, at its steady
+/// state): Case 1 from it takes its statistics from its first sample with
+/// saltation going on, and Case 2 (the rough wall) starts from it with the
+/// grains on the wall held and the same saltation at its first sample.
+#[test]
+fn the_case1_warm_start_starts_case1_and_case2_in_saltation() {
+    for scene in ["case1", "case2"] {
+        let out = temp_out(&format!("warm-{scene}"));
+        let mut c = saltecs();
+        c.args(["scenario", scene, "--quiet", "--duration", "0.004", "--from", "scenarios/warm/case1", "--out"]);
+        c.arg(&out);
+        run_ok(c);
+        let sum = json(&out.join("run.json"));
+        assert_eq!(sum["branched_from"]["gas_start"], "checkpoint", "{scene}");
+        if scene == "case1" {
+            assert_eq!(sum["statistics_start_source"], "branch_of_steady_state");
+            assert_eq!(sum["statistics_start_s"], 0.0);
+        }
+        let series = common::read_table_parts(&out.join("timeseries"));
+        let flux = common::f64s(&series, "flux_kg_m_s");
+        // Case 1's steady flux is about 10 kg/(m s); a bed at rest would give about 0.
+        assert!(flux[0] > 2.0, "{scene}: saltation goes on from the first sample: flux {} kg/(m s)", flux[0]);
+        let _ = std::fs::remove_dir_all(&out);
+    }
+}
+
 /// SIGTERM (a batch system's time limit) or Ctrl-C: the run writes a
 /// checkpoint at the step it reached, its tables and run.json, says how to
 /// go on, and exits with an error; the checkpoint resumes.
