@@ -143,10 +143,7 @@ impl Simulation {
             .map_err(|e| format!("cannot start {threads} threads: {e}"))?;
         world.insert_resource(sys::check::Health::default());
         world.insert_resource(PhaseTimes::default());
-        world.insert_resource(TimeSteps {
-            particle_step_s: s.time.particle_step_s,
-            substeps_per_gas_step: s.time.substeps_per_gas_step,
-        });
+        world.insert_resource(TimeSteps::of(&s.time));
         world.insert_resource(sys::PhaseClock(std::time::Instant::now()));
         let model = s.physics.gas;
         if model != GasModel::None {
@@ -352,11 +349,6 @@ impl Simulation {
         plugin.build(&mut s);
         self.step = s.step;
         self.world.insert_resource(sys::SubstepSchedule(s.substep));
-    }
-
-    /// The gas-step schedule, to add systems to its sets (`systems::StepSet`).
-    pub fn step_mut(&mut self) -> &mut Schedule {
-        &mut self.step
     }
 
     /// The particle-step schedule, to add systems to its sets (`systems::SubstepSet`).

@@ -17,8 +17,13 @@ impl TimeSteps {
     /// The paper's particle step [s], for kernel tests.
     pub const PAPER_PARTICLE_STEP_S: f64 = 2e-6;
 
-    /// The gas step dt_f = substeps x dt_p [s] (the same expression as
-    /// `TimeParams::gas_step_s`, so that both give the same bits).
+    /// The steps of a scene.
+    pub fn of(t: &crate::scenario::TimeParams) -> TimeSteps {
+        TimeSteps { particle_step_s: t.particle_step_s, substeps_per_gas_step: t.substeps_per_gas_step }
+    }
+
+    /// The gas step dt_f = substeps x dt_p [s]: the one definition
+    /// (`TimeParams::gas_step_s` is this of the scene's steps).
     pub fn gas_step_s(&self) -> f64 {
         self.particle_step_s * self.substeps_per_gas_step as f64
     }

@@ -167,7 +167,7 @@ impl TimeParams {
     /// The gas step dt_f = substeps x dt_p [s]: the one definition every
     /// part of saltecs reads.
     pub fn gas_step_s(&self) -> f64 {
-        self.particle_step_s * self.substeps_per_gas_step as f64
+        crate::TimeSteps::of(self).gas_step_s()
     }
 }
 

@@ -16,7 +16,8 @@
 //! Features are [`Plugin`]s: each adds its systems into these named sets and
 //! never orders itself against another feature; a feature the scene does not
 //! use is not added, and adds nothing. Wall time is booked per phase by lap
-//! systems between the sets ([`phase_of`]), not by the systems themselves.
+//! systems between the sets (the phase of each set is named where the sets
+//! are chained, in [`schedules`]), not by the systems themselves.
 //! Every schedule runs on a single-threaded executor: the parallelism is
 //! inside the kernels (rayon), and a fixed system order keeps runs reproducible.
 
@@ -93,46 +94,6 @@ pub enum SubstepSet {
     Kick,
 }
 
-/// The phase each set's wall time is booked to, in the order the sets run.
-pub fn phase_of(set: impl Into<AnySet>) -> Phase {
-    match set.into() {
-        AnySet::Step(StepSet::Gas) | AnySet::Step(StepSet::Particles) => Phase::Gas,
-        AnySet::Step(StepSet::Writeback) => Phase::Writeback,
-        AnySet::Step(StepSet::Measure | StepSet::Accumulate | StepSet::Probe) => Phase::Probes,
-        AnySet::Step(StepSet::Output) => Phase::Output,
-        AnySet::Gas(GasSet::Surface | GasSet::Solve) => Phase::Gas,
-        AnySet::Gas(GasSet::Prepare | GasSet::Lift | GasSet::Finish | GasSet::Torque) => Phase::Coupling,
-        AnySet::Substep(SubstepSet::Drift | SubstepSet::Kick) => Phase::Integrate,
-        AnySet::Substep(SubstepSet::Bin) => Phase::Bin,
-        AnySet::Substep(SubstepSet::Contacts) => Phase::Contacts,
-        AnySet::Substep(SubstepSet::Walls | SubstepSet::WallKind) => Phase::Walls,
-        AnySet::Substep(SubstepSet::FluidForces) => Phase::Coupling,
-    }
-}
-
-/// Any of the three kinds of set, for [`phase_of`].
-#[derive(Clone, Copy, Debug)]
-pub enum AnySet {
-    Step(StepSet),
-    Gas(GasSet),
-    Substep(SubstepSet),
-}
-impl From<StepSet> for AnySet {
-    fn from(s: StepSet) -> AnySet {
-        AnySet::Step(s)
-    }
-}
-impl From<GasSet> for AnySet {
-    fn from(s: GasSet) -> AnySet {
-        AnySet::Gas(s)
-    }
-}
-impl From<SubstepSet> for AnySet {
-    fn from(s: SubstepSet) -> AnySet {
-        AnySet::Substep(s)
-    }
-}
-
 /// The two schedules a run is built from; plugins add systems to them.
 pub struct Schedules {
     pub step: Schedule,
@@ -197,7 +158,6 @@ pub fn run_substeps(world: &mut World) {
 pub fn schedules() -> Schedules {
     let mut step = Schedule::new(Step);
     step.set_executor(SingleThreadedExecutor::new());
-    let gas = [GasSet::Surface, GasSet::Prepare, GasSet::Lift, GasSet::Solve, GasSet::Finish, GasSet::Torque];
     step.configure_sets(
         (
             StepSet::Gas,
@@ -214,26 +174,46 @@ pub fn schedules() -> Schedules {
     step.configure_sets(
         (StepSet::Writeback, StepSet::Measure, StepSet::Accumulate, StepSet::Probe, StepSet::Output).run_if(healthy),
     );
-    step.configure_sets((gas[0], gas[1], gas[2], gas[3], gas[4], gas[5]).chain().in_set(StepSet::Gas));
-    add_laps(&mut step, &gas.map(|g| (g.intern(), phase_of(g))), Some(StepSet::Particles.intern()));
+    step.configure_sets(
+        (GasSet::Surface, GasSet::Prepare, GasSet::Lift, GasSet::Solve, GasSet::Finish, GasSet::Torque)
+            .chain()
+            .in_set(StepSet::Gas),
+    );
+    // Each set's wall time goes to its phase (the particle steps' to theirs, in Substep).
+    let gas = [
+        (GasSet::Surface.intern(), Phase::Gas),
+        (GasSet::Prepare.intern(), Phase::Coupling),
+        (GasSet::Lift.intern(), Phase::Coupling),
+        (GasSet::Solve.intern(), Phase::Gas),
+        (GasSet::Finish.intern(), Phase::Coupling),
+        (GasSet::Torque.intern(), Phase::Coupling),
+    ];
+    add_laps(&mut step, &gas, Some(StepSet::Particles.intern()));
     step.add_systems(run_substeps.in_set(StepSet::Particles));
-    let after = [StepSet::Writeback, StepSet::Measure, StepSet::Accumulate, StepSet::Probe, StepSet::Output];
-    add_laps(&mut step, &after.map(|g| (g.intern(), phase_of(g))), None);
+    let after = [
+        (StepSet::Writeback.intern(), Phase::Writeback),
+        (StepSet::Measure.intern(), Phase::Probes),
+        (StepSet::Accumulate.intern(), Phase::Probes),
+        (StepSet::Probe.intern(), Phase::Probes),
+        (StepSet::Output.intern(), Phase::Output),
+    ];
+    add_laps(&mut step, &after, None);
 
     let mut substep = Schedule::new(Substep);
     substep.set_executor(SingleThreadedExecutor::new());
+    use SubstepSet::*;
+    substep.configure_sets((Drift, Bin, Contacts, Walls, WallKind, FluidForces, Kick).chain());
+    substep.configure_sets((Drift, Kick).run_if(stepping));
     let sets = [
-        SubstepSet::Drift,
-        SubstepSet::Bin,
-        SubstepSet::Contacts,
-        SubstepSet::Walls,
-        SubstepSet::WallKind,
-        SubstepSet::FluidForces,
-        SubstepSet::Kick,
+        (Drift.intern(), Phase::Integrate),
+        (Bin.intern(), Phase::Bin),
+        (Contacts.intern(), Phase::Contacts),
+        (Walls.intern(), Phase::Walls),
+        (WallKind.intern(), Phase::Walls),
+        (FluidForces.intern(), Phase::Coupling),
+        (Kick.intern(), Phase::Integrate),
     ];
-    substep.configure_sets((sets[0], sets[1], sets[2], sets[3], sets[4], sets[5], sets[6]).chain());
-    substep.configure_sets((SubstepSet::Drift, SubstepSet::Kick).run_if(stepping));
-    add_laps(&mut substep, &sets.map(|g| (g.intern(), phase_of(g))), None);
+    add_laps(&mut substep, &sets, None);
     Schedules { step, substep }
 }
 
