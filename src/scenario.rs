@@ -167,15 +167,29 @@ pub fn apply_overrides(s: &Scenario, sets: &[String]) -> Result<Scenario, Scenar
             }
             node = map.get_mut(*key).unwrap();
         }
-        *node = parse_value(raw.trim());
+        let value = parse_value(raw.trim());
+        let cleared = value.is_null();
+        *node = value;
         // Deserialised after each override, so that a type error names the
         // one `--set` at fault rather than every one of the command.
-        serde_json::from_value::<Scenario>(tree.clone()).map_err(|e| err(e.to_string()))?;
+        if let Err(e) = serde_json::from_value::<Scenario>(tree.clone()) {
+            // `none` clears an optional field, but it is also a variant's
+            // name (`physics.gas=None`, still air): tried as that next.
+            let pointer = format!("/{}", keys.join("/"));
+            let retried = cleared && {
+                *tree.pointer_mut(&pointer).expect("the path was walked above") = Value::String("None".into());
+                serde_json::from_value::<Scenario>(tree.clone()).is_ok()
+            };
+            if !retried {
+                return Err(err(e.to_string()));
+            }
+        }
     }
     Ok(serde_json::from_value::<Scenario>(tree).expect("checked after the last override"))
 }
 
-/// An override's value: `none` or `null` clears an optional field; JSON
+/// An override's value: `none` or `null` clears an optional field (or, where
+/// the field is an enum, names its `None` variant: `apply_overrides`); JSON
 /// literals (numbers, booleans, quoted strings, `[a, b]`) and RON tuples
 /// `(a, b)` are read as such; anything else is a string (enum variants, paths).
 fn parse_value(raw: &str) -> Value {

@@ -65,6 +65,16 @@ fn overrides_are_validated_like_the_file() {
     // Switching from eta to a restitution clears the other field.
     let r = load(&["contact.restitution=none", "contact.damping_n_s_m=0.002"]).unwrap();
     assert!((r.derived.restitution_wall - 0.6937).abs() < 1e-4);
+    // `none` clears an optional field, and names the still-air gas model
+    // (a variant called `None`), whichever the field is.
+    use saltecs::components::scenario::GasModel;
+    for word in ["None", "none"] {
+        let still = load(&[&format!("physics.gas={word}"), "grains.bed_csv=none"]).unwrap();
+        assert_eq!(still.scenario.physics.gas, GasModel::None);
+        assert_eq!(still.scenario.grains.bed_csv, None);
+    }
+    let e = load(&["physics.gas=Nothing"]).unwrap_err();
+    assert!(e.contains("physics.gas") && e.contains("Nothing"), "{e}");
 }
 
 /// Each refusal names the field the user touched, with its value as they
