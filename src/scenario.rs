@@ -402,6 +402,13 @@ fn validate_gas(s: &Scenario) -> Result<(), ScenarioError> {
         g.turbulence_intensity,
         "must be in [0, 1]",
     )?;
+    if g.solve_beside_particles && !s.physics.gas.is_gridded() {
+        return Err(invalid(
+            "gas.solve_beside_particles",
+            true,
+            format!("needs a gridded gas (Column or SimplecKEpsilon); physics.gas is {:?}", s.physics.gas),
+        ));
+    }
     let sv = &g.solver;
     if sv.outer_iterations == 0 || sv.outer_iterations > 50 {
         return Err(invalid("gas.solver.outer_iterations", sv.outer_iterations, "must be in [1, 50]"));

@@ -60,6 +60,9 @@ pub fn plugins(s: &Scenario) -> Vec<Box<dyn sys::Plugin>> {
         GasModel::None => {}
         // Magnus and the torque are switches inside its one per-grain force system.
         GasModel::LogProfile => p.push(Box::new(sys::LogProfileWind)),
+        // Solved beside the particle steps, by `sys::run_substeps`: no
+        // system in `GasSet::Solve`.
+        GasModel::Column | GasModel::SimplecKEpsilon if s.gas.solve_beside_particles => {}
         GasModel::Column => p.push(Box::new(sys::ColumnGas)),
         GasModel::SimplecKEpsilon => p.push(Box::new(sys::SimplecGas)),
     }
@@ -539,6 +542,7 @@ pub fn gas_params(scene: &LoadedScenario) -> GasParams {
         grain_diameter_m: s.grains.diameter_m,
         solver: s.gas.solver,
         turbulence_origin: crate::scenario::turbulence_origin(s),
+        solve_beside_particles: s.gas.solve_beside_particles,
     }
 }
 

@@ -207,6 +207,58 @@ fn column_gas_field_loses_the_momentum_the_grains_gain_over_a_saltating_bed() {
 }
 
 #[test]
+fn a_gas_solved_beside_the_particles_gives_the_grains_its_loss_one_step_late() {
+    // `gas.solve_beside_particles`: the grains feel the gas of the step
+    // before, so the momentum the gas loses in a step (measured from its
+    // field) reaches the grains (measured from their velocities) with the
+    // gas velocity one step old. Over 1000 gas steps of saltation the two
+    // then differ by more than the paper's order's round-off (1e-9, the test
+    // above) but by little: measured 2.0e-4 and 1.7e-4 of the exchange with
+    // the column gas (both closures, 0.02 s of the paper's gas steps in the
+    // 4 cm box; the lag's error in the drag, beta (u^(n+1) - u^n), summed
+    // over the steps, the grains getting slightly more than the gas lost).
+    // The bound, 1e-3, is five times that; a gas left out of the exchange
+    // or a lag of many steps would miss by far more.
+    for origin in ["BedSurface", "Wall"] {
+        let set = format!("gas.turbulence_origin={origin}");
+        let extra = ["gas.solve_beside_particles=true", &set];
+        let mut sim = saltating_quick("Column", &extra, 0.1);
+        let b = momentum_budget(&mut sim, 1000);
+        let miss = (b.gas_loss_n_s - b.grain_gain_n_s) / b.grain_gain_n_s;
+        println!("lagged Column {origin}: {b:?}; relative mismatch {miss:.3e}");
+        assert!(b.min_airborne >= 20, "{origin}: saltation ({b:?})");
+        assert!(miss.abs() > 1e-9 && miss.abs() < 1e-3, "{origin}: mismatch {miss:.3e} ({b:?})");
+    }
+}
+
+/// The gas solved beside the particle steps gives the same numbers on one
+/// thread and on two (the two halves share no data), and not those of the
+/// paper's order (the lag is real).
+#[test]
+fn a_gas_solved_beside_the_particles_is_the_same_on_one_thread_and_two() {
+    let run = |threads: usize, lagged: bool| {
+        let path = saltecs::scenario::resolve_path("quick");
+        let sets = vec![format!("gas.solve_beside_particles={lagged}")];
+        let scene = saltecs::scenario::load(&path, &sets).unwrap();
+        let grains = saltecs::init::initial_state(&scene.scenario, &scene.base_dir).unwrap();
+        let mut sim = saltecs::sim::Simulation::new(&scene, &grains, threads).unwrap();
+        sim.advance(200); // 0.004 s of SIMPLEC steps, the splash under way
+        let f = sim.world.resource::<GasField>();
+        let gas: Vec<u64> = f.u.iter().chain(&f.v).chain(&f.k).chain(&f.eps).map(|x| x.to_bits()).collect();
+        let grains: Vec<u64> = sim
+            .snapshot()
+            .iter()
+            .flat_map(|g| [g.pos.x, g.pos.y, g.vel.x, g.vel.y, g.omega])
+            .map(f64::to_bits)
+            .collect();
+        (gas, grains)
+    };
+    let one = run(1, true);
+    assert!(one == run(2, true), "lagged: one thread and two differ");
+    assert!(one != run(1, false), "the lag changes nothing: is the gas still solved first?");
+}
+
+#[test]
 fn implicit_drag_keeps_the_column_stable_inside_the_packed_bed() {
     // The 2000-grain quick bed under 14.7 Pa. The drag's stiffness in a bed
     // cell, S = beta_sum dt_f / (alpha rho), is measured: about 0.4 at the

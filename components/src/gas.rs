@@ -34,6 +34,9 @@ pub struct GasParams {
     pub solver: SimplecSolver,
     /// Where turbulent mixing starts (the scene's choice, or the bed surface).
     pub turbulence_origin: TurbulenceOrigin,
+    /// The gas solved beside the particle steps, the coupling lagged by one
+    /// gas step (`gas.solve_beside_particles`).
+    pub solve_beside_particles: bool,
 }
 
 /// The gas on a cell-centred grid, row-major: cell (i, j) is `j * nx + i`,

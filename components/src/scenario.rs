@@ -260,6 +260,15 @@ pub struct Gas {
     /// [`TurbulenceOrigin`]).
     #[serde(default)]
     pub turbulence_origin: Option<TurbulenceOrigin>,
+    /// `true`: a gridded gas is solved on its own thread while the particle
+    /// steps of the same gas step run, and the grains feel the gas of the
+    /// step before (the coupling lagged by one gas step, 2e-5 s in the
+    /// paper's cases). Faster on two or more threads, the same work on one;
+    /// it changes the numbers (what it costs and changes:
+    /// `results/tradeoff/lagged/`). Default `false`: the paper's order, the
+    /// gas solved first and the grains feeling the new gas.
+    #[serde(default)]
+    pub solve_beside_particles: bool,
 }
 
 /// Where a gridded gas's turbulent mixing starts.
@@ -344,6 +353,7 @@ impl Default for Gas {
             turbulence_intensity: default_ti(),
             solver: SimplecSolver::default(),
             turbulence_origin: None,
+            solve_beside_particles: false,
         }
     }
 }

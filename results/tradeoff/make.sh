@@ -25,7 +25,7 @@ run() {
     cp "out/tradeoff/$knob"/{summary.md,sweep.parquet,sweep.json} "results/tradeoff/$knob/"
     cp "out/tradeoff/$knob"/report/{report.md,pareto_ks.png,pareto_flux.png,pareto_restitution.png} "results/tradeoff/$knob/"
 }
-knobs=${*:-"step stiffness grid gas substeps switches solver seed"}
+knobs=${*:-"step stiffness grid gas substeps switches solver lagged seed"}
 for k in $knobs; do
     case $k in
     # The gas step stays at ~20 us (the paper's) while the particle step varies:
@@ -49,6 +49,9 @@ for k in $knobs; do
     solver) run solver --set gas.solver.pressure_max_iterations=400 \
         --vary "gas.solver.outer_iterations=2,1,4,2,2,2,2,4;gas.solver.momentum_sweeps=2,2,2,1,4,2,2,4;gas.solver.turbulence_sweeps=2,2,2,1,4,2,2,4;gas.solver.pressure_tolerance=1e-3,1e-3,1e-3,1e-3,1e-3,1e-2,1e-5,1e-5" \
         --reference 7 ;;
+    # The gas solved beside the particle steps (coupling lagged one gas step),
+    # two seeds each, against the paper's order with seed 7.
+    lagged) run lagged --vary gas.solve_beside_particles=false,true --vary grains.seed=7,8 --reference 0 ;;
     # The noise floor: the paper's settings with other seeds, against seed 7.
     seed) run seed --vary grains.seed=7,8,9 --reference 0 ;;
     *) echo "unknown knob $k" >&2; exit 2 ;;

@@ -23,7 +23,8 @@
 
 use bevy_ecs::prelude::*;
 use bevy_ecs::schedule::{InternedSystemSet, ScheduleLabel, SingleThreadedExecutor};
-use saltecs_components::{Phase, PhaseTimes, TimeSteps};
+use saltecs_components::scenario::GasModel;
+use saltecs_components::{GasField, GasParams, Phase, PhaseTimes, TimeSteps};
 
 use crate::dem::check::Health;
 use crate::dem::{contact, integrate, neighbour};
@@ -140,17 +141,57 @@ fn lap(phase: Phase) -> impl FnMut(ResMut<PhaseTimes>, ResMut<PhaseClock>) {
 }
 
 /// System of `StepSet::Particles`: the particle steps of one gas step,
-/// stopping at the first that leaves a non-finite state.
-pub fn run_substeps(world: &mut World) {
+/// stopping at the first that leaves a non-finite state. With
+/// `gas.solve_beside_particles` it also solves the gridded gas, on the
+/// pool's other thread while the particle steps run (rayon's `join`: the
+/// two halves take whichever thread is free, so the gas's and the steps'
+/// own parallel loops fill both cores). The steps use the fluid forces that
+/// `GasSet::Finish` froze from the gas of the step before, so the two
+/// share no data: the result is the same on any number of threads.
+pub fn run_substeps(world: &mut World, mut beside: Local<Option<GasBeside>>) {
     let n = world.resource::<TimeSteps>().substeps_per_gas_step;
+    let lagged =
+        world.get_resource::<GasParams>().filter(|g| g.solve_beside_particles && g.model.is_gridded()).cloned();
+    let gas = lagged.and_then(|g| Some((g, world.remove_resource::<GasField>()?)));
+    let dt_gas = world.resource::<TimeSteps>().gas_step_s();
     world.resource_scope(|world, mut substep: Mut<SubstepSchedule>| {
-        for _ in 0..n {
-            substep.0.run(world);
-            if world.resource::<Health>().failure.is_some() {
-                return;
+        let mut particles = |world: &mut World| {
+            for _ in 0..n {
+                substep.0.run(world);
+                if world.resource::<Health>().failure.is_some() {
+                    return;
+                }
             }
+        };
+        match gas {
+            Some((g, mut field)) => {
+                let solver = beside.get_or_insert_with(GasBeside::default);
+                rayon::join(|| solver.step(&g, &mut field, dt_gas), || particles(world));
+                world.insert_resource(field);
+            }
+            None => particles(world),
         }
     });
+}
+
+/// The work arrays of a gas solved beside the particle steps (see [`run_substeps`]).
+#[derive(Default)]
+pub struct GasBeside {
+    simplec: Option<gas_simplec::SimplecWork>,
+}
+
+impl GasBeside {
+    /// One gas step of the scene's gridded model (as `GasSet::Solve` would run it).
+    fn step(&mut self, g: &GasParams, f: &mut GasField, dt_s: f64) {
+        match g.model {
+            GasModel::Column => gas_column::column_step(g, f, dt_s),
+            GasModel::SimplecKEpsilon => {
+                let w = self.simplec.get_or_insert_with(|| gas_simplec::SimplecWork::new(f.nx, f.ny));
+                gas_simplec::simplec_step(g, f, w, dt_s);
+            }
+            GasModel::None | GasModel::LogProfile => unreachable!("only a gridded gas is solved beside the particles"),
+        }
+    }
 }
 
 /// The empty schedules of a run: the sets in their order with a lap after
