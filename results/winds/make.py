@@ -74,7 +74,9 @@ def one_run(run: Path, window: str = "half") -> dict:
     end = info["simulated_s"]
     start = end / 2
     if window == "steady":
-        steady = info.get("statistics_start_s") or info.get("steady_state_s")
+        # (A statistics start of 0, a branch of a steady state, is a start.)
+        steady = info.get("statistics_start_s")
+        steady = info.get("steady_state_s") if steady is None else steady
         start = steady if steady is not None and steady < end else end / 2
     ts = table(run, "timeseries")
     ts = ts[ts.time_s >= start]
