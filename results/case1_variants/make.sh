@@ -18,8 +18,8 @@ dest=results/case1_variants
 # label, threads, then the arguments after `scenario case1`.
 variants=(
   "settled_bedsurface 2 --duration 5"
-  "settled_wall 1 --duration 6 --set gas.turbulence_origin=Wall"
-  "lattice_bedsurface 1 --duration 6 --set grains.bed_csv=none"
+  "settled_wall 1 --duration 5 --set gas.turbulence_origin=Wall"
+  "lattice_bedsurface 1 --duration 5 --set grains.bed_csv=none"
   "settled_bedsurface_warm 2 --duration 2 --from scenarios/warm/case1"
 )
 if [[ "${1:-}" != --tables ]]; then
