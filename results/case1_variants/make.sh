@@ -34,7 +34,8 @@ fi
 for v in "${variants[@]}"; do
   read -r label _ <<<"$v"
   $bin report "$runs/$label" > /dev/null
-  cp "$runs/$label/report/report.md" "$dest/report_$label.md"
+  # The figures stay in the run folder: their links are left out.
+  grep -v "^!\[" "$runs/$label/report/report.md" > "$dest/report_$label.md"
   cp "$runs/$label/run.json" "$dest/run_$label.json"
   [[ $label == settled_bedsurface ]] && continue
   $bin compare "$runs/$label" "$runs/settled_bedsurface" > "$dest/ks_${label}_vs_settled_bedsurface.md"
