@@ -133,11 +133,14 @@ pub struct PhaseClock(pub std::time::Instant);
 
 /// A system that books the time since the last lap to `phase`.
 fn lap(phase: Phase) -> impl FnMut(ResMut<PhaseTimes>, ResMut<PhaseClock>) {
-    move |mut times: ResMut<PhaseTimes>, mut clock: ResMut<PhaseClock>| {
-        let now = std::time::Instant::now();
-        times.seconds[phase as usize] += now.duration_since(clock.0).as_secs_f64();
-        clock.0 = now;
-    }
+    move |mut times: ResMut<PhaseTimes>, mut clock: ResMut<PhaseClock>| book_lap(&mut times, &mut clock, phase)
+}
+
+/// Books the time since the last lap to `phase` and starts the next lap.
+fn book_lap(times: &mut PhaseTimes, clock: &mut PhaseClock, phase: Phase) {
+    let now = std::time::Instant::now();
+    times.seconds[phase as usize] += now.duration_since(clock.0).as_secs_f64();
+    clock.0 = now;
 }
 
 /// System of `StepSet::Particles`: the particle steps of one gas step,
@@ -168,6 +171,12 @@ pub fn run_substeps(world: &mut World, mut beside: Local<Option<GasBeside>>) {
                 let solver = beside.get_or_insert_with(GasBeside::default);
                 rayon::join(|| solver.step(&g, &mut field, dt_gas), || particles(world));
                 world.insert_resource(field);
+                // The particle steps booked their own laps; what the join
+                // waited beyond them is the gas's (else the next set's lap
+                // would book it as write-back).
+                world.resource_scope(|world, mut clock: Mut<PhaseClock>| {
+                    book_lap(&mut world.resource_mut::<PhaseTimes>(), &mut clock, Phase::Gas)
+                });
             }
             None => particles(world),
         }
