@@ -535,6 +535,7 @@ fn store_from(b: &RecordBatch) -> Result<(GrainStore, Vec<u32>, Vec<u32>), Strin
         inv_reach2: col_f64(b, "inv_reach2_1_m2")?,
         fluid_force: if has("fluid_force_x_n") { xy("fluid_force_x_n", "fluid_force_y_n")? } else { Vec::new() },
         fluid_torque: if has("fluid_torque_n_m") { col_f64(b, "fluid_torque_n_m")? } else { Vec::new() },
+        ghost: Vec::new(),
     };
     let (first, second) =
         if has("pair_first") { (col_u32(b, "pair_first")?, col_u32(b, "pair_second")?) } else { (vec![], vec![]) };

@@ -9,6 +9,8 @@ pub mod bench;
 pub mod checkpoint;
 pub mod cli;
 pub mod init;
+#[cfg(feature = "mpi")]
+pub mod mpi;
 pub mod output;
 pub mod probe;
 pub mod probes;

@@ -84,6 +84,20 @@ pub fn plugins(s: &Scenario) -> Vec<Box<dyn sys::Plugin>> {
 impl Simulation {
     /// Spawns the grains and builds the schedules; computes the forces at t = 0.
     pub fn new(scene: &LoadedScenario, grains: &[GrainState], threads: usize) -> Result<Simulation, String> {
+        Simulation::new_with(scene, grains, threads, &[], |_| {})
+    }
+
+    /// [`Simulation::new`] with features beyond the scene's (`extra`, added
+    /// after its own plugins) and `init`, which sees the world once the
+    /// grains are in it, before the schedules are built and the forces at
+    /// t = 0 computed (an MPI rank's decomposition starts there).
+    pub fn new_with(
+        scene: &LoadedScenario,
+        grains: &[GrainState],
+        threads: usize,
+        extra: &[&dyn sys::Plugin],
+        init: impl FnOnce(&mut World),
+    ) -> Result<Simulation, String> {
         let s = &scene.scenario;
         let mut world = World::new();
         let params = dem_params(s, &scene.derived);
@@ -114,7 +128,7 @@ impl Simulation {
         world.insert_resource(params.clone());
         world.insert_resource(Clock::default());
         world.insert_resource(StepStats::default());
-        world.insert_resource(NeighbourState { max_reach_frac2: 0.0, force_rebuild: true });
+        world.insert_resource(NeighbourState { max_reach_frac2: 0.0, force_rebuild: true, ..Default::default() });
         world.insert_resource(SampleClock { interval_s: s.output.sample_interval_s, next_s: 0.0 });
 
         // The bed surface at t = 0: the initial wind's log law starts there.
@@ -124,7 +138,8 @@ impl Simulation {
             world.insert_resource(initial_gas(scene, world.resource::<GrainStore>(), bed.y_m));
             world.insert_resource(CouplingLedger::default());
         }
-        let mut sim = Simulation::assemble(world, scene, threads)?;
+        init(&mut world);
+        let mut sim = Simulation::assemble(world, scene, threads, extra)?;
         // The force sets of one particle step without its drift and kick, fluid forces included.
         let Simulation { world, pool, .. } = &mut sim;
         world.insert_resource(sys::SetupPass);
@@ -138,7 +153,12 @@ impl Simulation {
 
     /// The parts every run has, whatever its state came from: the resources
     /// that follow from the scene alone, the schedules and the thread pools.
-    fn assemble(mut world: World, scene: &LoadedScenario, threads: usize) -> Result<Simulation, String> {
+    fn assemble(
+        mut world: World,
+        scene: &LoadedScenario,
+        threads: usize,
+        extra: &[&dyn sys::Plugin],
+    ) -> Result<Simulation, String> {
         let s = &scene.scenario;
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(threads.max(1))
@@ -157,6 +177,9 @@ impl Simulation {
         }
         let mut schedules = sys::schedules();
         for p in plugins(s) {
+            p.build(&mut schedules);
+        }
+        for p in extra {
             p.build(&mut schedules);
         }
         let sys::Schedules { step, substep } = schedules;
@@ -265,7 +288,7 @@ impl Simulation {
         world.insert_resource(pairs);
         world.insert_resource(params);
         world.insert_resource(neighbour);
-        let mut sim = Simulation::assemble(world, scene, threads)?;
+        let mut sim = Simulation::assemble(world, scene, threads, &[])?;
         if !branch {
             sim.world.insert_resource(m.phase_times.clone());
         }
@@ -491,20 +514,25 @@ impl Simulation {
 /// components, and records the entities in the store.
 fn spawn_entities(world: &mut World, store: &mut GrainStore, density_kg_m3: f64) {
     for k in 0..store.len() {
-        let props = GrainProps::sphere(density_kg_m3, 2.0 * store.radius[k]);
-        let mut e = world.spawn((
-            GrainId(store.id[k]),
-            Position(store.pos[k]),
-            Velocity(store.vel[k]),
-            Spin(store.omega[k]),
-            Contact { count: store.contacts[k], on_wall: store.wall_shear[k] != 0.0, force_n: store.force[k] },
-            props,
-        ));
-        if store.is_fixed(k) {
-            e.insert(Fixed);
-        }
-        store.entity[k] = e.id();
+        spawn_grain(world, store, k, density_kg_m3);
     }
+}
+
+/// Spawns the entity of store grain `k` with its components, and notes it in the store.
+pub(crate) fn spawn_grain(world: &mut World, store: &mut GrainStore, k: usize, density_kg_m3: f64) {
+    let props = GrainProps::sphere(density_kg_m3, 2.0 * store.radius[k]);
+    let mut e = world.spawn((
+        GrainId(store.id[k]),
+        Position(store.pos[k]),
+        Velocity(store.vel[k]),
+        Spin(store.omega[k]),
+        Contact { count: store.contacts[k], on_wall: store.wall_shear[k] != 0.0, force_n: store.force[k] },
+        props,
+    ));
+    if store.is_fixed(k) {
+        e.insert(Fixed);
+    }
+    store.entity[k] = e.id();
 }
 
 /// The gas of a gridded model at the start: the log law above the bed

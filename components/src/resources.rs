@@ -154,6 +154,10 @@ pub struct GrainStore {
     pub fluid_force: Vec<DVec2>,
     /// Fluid torque Eq. (15), frozen over a gas step [N m] (empty without a gridded gas model).
     pub fluid_torque: Vec<f64>,
+    /// True for a ghost: a copy of a grain that another MPI rank owns, kept
+    /// for the contacts of this rank's grains and refreshed every step
+    /// (empty when the run is not decomposed: every grain is this process's).
+    pub ghost: Vec<bool>,
 }
 
 impl GrainStore {
@@ -396,6 +400,25 @@ pub struct NeighbourState {
     pub max_reach_frac2: f64,
     /// Force a rebuild at the next step (set after the state was changed from outside).
     pub force_rebuild: bool,
+    /// How the builds order and size things when the grains are split over
+    /// MPI ranks (default: a single process). Not in checkpoints: the
+    /// decomposition sets it when it starts.
+    #[serde(skip)]
+    pub build: BuildOptions,
+}
+
+/// What a pair-list build takes from outside the store when the store holds
+/// only part of the bed (an MPI rank's grains and its ghosts).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct BuildOptions {
+    /// Order the grains of a cell by id, not by their order before the build.
+    /// Then any subset of the bed is sorted as a subsequence of the whole bed
+    /// in the same cells, so that each grain's pairs, and the order its forces
+    /// are summed in, do not depend on how the bed is split.
+    pub ties_by_id: bool,
+    /// The largest radius of the whole bed [m] (0: the store's own), so that
+    /// every rank bins on the same cells and caps the reach alike.
+    pub r_max_m: f64,
 }
 
 /// Phases whose wall time a run accounts for (as LAMMPS's timing breakdown).

@@ -7,7 +7,8 @@
 //!    (empty without a gridded gas);
 //! 2. `Particles`: one exclusive system, [`run_substeps`], runs the
 //!    `Substep` schedule `substeps_per_gas_step` times (one particle step each,
-//!    `Drift -> Bin -> Contacts -> Walls -> WallKind -> FluidForces -> Kick`)
+//!    `Drift -> Exchange -> Bin -> Adopt -> Contacts -> Walls -> WallKind ->
+//!    FluidForces -> Kick`; `Exchange` and `Adopt` only under MPI)
 //!    and stops at the first particle step that leaves a non-finite state;
 //! 3. `Writeback -> Measure -> Accumulate -> Probe -> Output`: components,
 //!    the bed surface, the stress sums, the probes and the sample clock,
@@ -80,8 +81,14 @@ pub enum GasSet {
 pub enum SubstepSet {
     /// First half kick, drift, periodic wrap, reflective top.
     Drift,
+    /// Grains split over MPI ranks: ghosts refreshed, or at a build, grains
+    /// moved to their new ranks and the ghosts chosen anew (empty otherwise).
+    Exchange,
     /// Neighbour binning and pair-list rebuild.
     Bin,
+    /// Grains split over MPI ranks: after a build, the new list takes its
+    /// history by grain ids and the ghosts' slots are mapped (empty otherwise).
+    Adopt,
     /// Grain-grain contact forces.
     Contacts,
     /// Bottom-wall contacts.
@@ -252,11 +259,13 @@ pub fn schedules() -> Schedules {
     let mut substep = Schedule::new(Substep);
     substep.set_executor(SingleThreadedExecutor::new());
     use SubstepSet::*;
-    substep.configure_sets((Drift, Bin, Contacts, Walls, WallKind, FluidForces, Kick).chain());
+    substep.configure_sets((Drift, Exchange, Bin, Adopt, Contacts, Walls, WallKind, FluidForces, Kick).chain());
     substep.configure_sets((Drift, Kick).run_if(stepping));
     let sets = [
         (Drift.intern(), Phase::Integrate),
+        (Exchange.intern(), Phase::Bin),
         (Bin.intern(), Phase::Bin),
+        (Adopt.intern(), Phase::Bin),
         (Contacts.intern(), Phase::Contacts),
         (Walls.intern(), Phase::Walls),
         (WallKind.intern(), Phase::Walls),

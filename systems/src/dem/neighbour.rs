@@ -83,11 +83,16 @@ fn permute<T: Copy>(v: &mut Vec<T>, perm: &[u32]) {
 /// it replaced: a comparison sort of the packed pairs was the largest serial
 /// part of a build (137 us of ~730 for the agitated bed's 8030 grains).
 fn radix_sort_by_key(keys: &[u32]) -> Vec<u32> {
+    radix_sort_from(keys, (0..keys.len() as u32).collect())
+}
+
+/// The stable sort of `perm` (indices into `keys`) by key: ties keep their
+/// order in `perm`.
+fn radix_sort_from(keys: &[u32], mut perm: Vec<u32>) -> Vec<u32> {
     const BITS: u32 = 11;
-    let n = keys.len();
+    let n = perm.len();
     let top = keys.iter().copied().max().unwrap_or(0);
     let bits = u32::BITS - top.leading_zeros();
-    let mut perm: Vec<u32> = (0..n as u32).collect();
     let mut next = vec![0u32; n];
     let mut shift = 0;
     while shift < bits {
@@ -184,15 +189,21 @@ impl CellTables {
 /// tangential history of pairs that survive. Deterministic: the sort is stable
 /// and pairs are generated in a fixed order.
 pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams, dt_s: f64) {
+    rebuild_with(store, pairs, p, dt_s, BuildOptions::default())
+}
+
+/// [`rebuild`] with the options of a store that holds part of the bed
+/// ([`BuildOptions`]: the order of a cell's grains, the bed's largest radius).
+pub fn rebuild_with(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams, dt_s: f64, opts: BuildOptions) {
     let n = store.len();
-    let r_max = store.radius.iter().cloned().fold(0.0, f64::max);
+    let r_max = store.radius.iter().cloned().fold(opts.r_max_m, f64::max);
     let grid = CellGrid::new(p.width_m, p.height_m, r_max, p.skin_m);
     // Reach of each grain (module docs); fixed grains never move.
     let s0 = 0.5 * p.skin_m;
     let s_cap = 4.0 * r_max;
     let reach_of = |v: DVec2| (v.length() * dt_s * p.adaptive_skin_steps).clamp(s0, s_cap.max(s0));
     let reach: Vec<f64> = store.vel.iter().map(|&v| reach_of(v)).collect();
-    let (perm, tables) = sort_by_cell(store, &grid, &reach, s0);
+    let (perm, tables) = sort_by_cell(store, &grid, &reach, s0, opts.ties_by_id);
 
     let (old, builds) = std::mem::take(pairs).into_parts();
     let search =
@@ -220,7 +231,13 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams, dt_s
 /// above `s0` [m]). Sets `inv_reach2` [1/m^2] and `pos_at_build` for the
 /// drift check. Returns the permutation (new index -> old index), which
 /// [`carry_history`] maps the new pairs back through.
-fn sort_by_cell(store: &mut GrainStore, grid: &CellGrid, reach: &[f64], s0: f64) -> (Vec<u32>, CellTables) {
+fn sort_by_cell(
+    store: &mut GrainStore,
+    grid: &CellGrid,
+    reach: &[f64],
+    s0: f64,
+    ties_by_id: bool,
+) -> (Vec<u32>, CellTables) {
     let n = store.len();
     // Sort by cell, stable (grains keep their order within a cell, and a bed
     // that barely moved is nearly sorted already, which the sort exploits).
@@ -235,9 +252,20 @@ fn sort_by_cell(store: &mut GrainStore, grid: &CellGrid, reach: &[f64], s0: f64)
             (cx as u32, cy as u32)
         })
         .collect();
-    let perm: Vec<u32> = if ((grid.nx * grid.ny) as u64) < 1 << 32 {
+    let few_cells = ((grid.nx * grid.ny) as u64) < 1 << 32;
+    let perm: Vec<u32> = if few_cells {
         let keys: Vec<u32> = old_cells.iter().map(|&c| grid.key(c) as u32).collect();
-        radix_sort_by_key(&keys)
+        if ties_by_id {
+            // By id, then stably by cell: (cell, id), the same relative
+            // order for any subset of the bed.
+            radix_sort_from(&keys, radix_sort_by_key(&store.id))
+        } else {
+            radix_sort_by_key(&keys)
+        }
+    } else if ties_by_id {
+        let mut perm: Vec<u32> = (0..n as u32).collect();
+        perm.sort_by_key(|&k| (grid.key(old_cells[k as usize]), store.id[k as usize]));
+        perm
     } else {
         // More cells than a u32 counts (a domain of kilometres): the plain stable sort.
         let mut perm: Vec<u32> = (0..n as u32).collect();
@@ -263,6 +291,7 @@ fn sort_by_cell(store: &mut GrainStore, grid: &CellGrid, reach: &[f64], s0: f64)
         fluid_force,
         fluid_torque,
         inv_reach2,
+        ghost,
     } = store;
     // The cell tables (serial scans) on one side of a join, the permutation of
     // the arrays on the other: about the same work each (before, the tables and
@@ -292,6 +321,7 @@ fn sort_by_cell(store: &mut GrainStore, grid: &CellGrid, reach: &[f64], s0: f64)
             permute(contacts, &perm);
             permute(fluid_force, &perm);
             permute(fluid_torque, &perm);
+            permute(ghost, &perm);
             pos_at_build.clone_from(pos);
         },
     );
@@ -523,7 +553,7 @@ pub fn rebuild_neighbours(
     mut nb: ResMut<NeighbourState>,
 ) {
     if nb.force_rebuild || params.rebuild_every_step || nb.max_reach_frac2 > 1.0 {
-        rebuild(&mut store, &mut pairs, &params, steps.particle_step_s);
+        rebuild_with(&mut store, &mut pairs, &params, steps.particle_step_s, nb.build);
         nb.force_rebuild = false;
         nb.max_reach_frac2 = 0.0;
     }
