@@ -97,27 +97,69 @@ pub fn cpu_seconds() -> Option<f64> {
 /// Figures of one DEM benchmark run.
 #[derive(Clone, Debug)]
 pub struct DemBench {
+    /// MPI ranks the bed was split over (1: not split).
+    pub ranks: usize,
+    /// The slowest rank's time in the exchanges between ranks [s] (0: not split).
+    pub exchange_s: f64,
     pub grains: usize,
     pub steps: u64,
     pub wall_s: f64,
     pub particle_steps_per_s: f64,
     pub mean_pair_contacts_per_grain: f64,
     pub pair_list_builds: u64,
-    /// Pairs in the list at the end (within the cut-off plus skin).
+    /// Pairs in the list at the end (within the cut-off plus skin; split
+    /// over ranks, rank 0's, its ghosts' pairs included).
     pub pairs: usize,
+    /// Wall time per phase [s] (split over ranks: rank 0's).
     pub phase_seconds: Vec<(&'static str, f64)>,
     pub peak_memory_bytes: Option<u64>,
 }
 
 /// Runs `steps` particle steps of the peer bed and measures them (setup excluded).
-pub fn dem(peer: &Path, bed: PeerBed, threads: usize, steps: u64, rebuild: Rebuild) -> Result<DemBench, String> {
+/// `copies` > 1 lays that many copies of the bed side by side in a box as
+/// many times wider. Under `mpirun` (a build with the `mpi` feature) the bed
+/// is split over the ranks, and the figures are the whole bed's: every
+/// rank's grains, the slowest rank's wall time.
+pub fn dem(
+    peer: &Path,
+    bed: PeerBed,
+    threads: usize,
+    steps: u64,
+    rebuild: Rebuild,
+    copies: usize,
+) -> Result<DemBench, String> {
     let file = match bed {
         PeerBed::Settled => "bed_settled.csv",
         PeerBed::Agitated => "bed_agitated.csv",
     };
-    let scene = peer_scene(&peer.join(file), rebuild)?;
-    let grains = crate::init::initial_state(&scene.scenario, &scene.base_dir)?;
-    let mut sim = Simulation::new(&scene, &grains, threads)?;
+    let one = peer_scene(&peer.join(file), rebuild)?;
+    let copies = copies.max(1);
+    let w = one.scenario.domain.width_m;
+    let sets = [format!("domain.width_m={}", w * copies as f64), format!("grains.bed_count={}", 8000 * copies)];
+    let scene = from_scenario(one.scenario.clone(), one.base_dir.clone(), &sets).map_err(|e| e.to_string())?;
+    let bed0 = crate::init::initial_state(&one.scenario, &one.base_dir)?;
+    let mut grains = Vec::with_capacity(bed0.len() * copies);
+    for c in 0..copies {
+        grains.extend(bed0.iter().map(|g| GrainState {
+            id: g.id + (c * bed0.len()) as u32,
+            pos: DVec2::new(g.pos.x + c as f64 * w, g.pos.y),
+            ..*g
+        }));
+    }
+    #[cfg(feature = "mpi")]
+    let split = crate::mpi::active();
+    #[cfg(not(feature = "mpi"))]
+    let split = false;
+    let mut sim = if split {
+        #[cfg(feature = "mpi")]
+        {
+            crate::mpi::decomposed(&scene, &grains, threads)?
+        }
+        #[cfg(not(feature = "mpi"))]
+        unreachable!()
+    } else {
+        Simulation::new(&scene, &grains, threads)?
+    };
     sim.world.insert_resource(PhaseTimes::default());
     // Sampled every 10 gas steps: each `advance` call enters the thread pool once.
     let chunks = steps.div_ceil(10 * sim.time_steps().substeps_per_gas_step as u64);
@@ -128,11 +170,28 @@ pub fn dem(peer: &Path, bed: PeerBed, threads: usize, steps: u64, rebuild: Rebui
         sim.advance(10);
         contacts += sim.world.resource::<StepStats>().pair_contacts as f64;
     }
-    let wall = start.elapsed().as_secs_f64();
-    let n = sim.n_grains;
+    let mut wall = start.elapsed().as_secs_f64();
+    let (mut n, mut exchange_s, mut ranks) = (sim.n_grains, 0.0, 1);
+    #[cfg(feature = "mpi")]
+    if split {
+        use crate::mpi::{max_over_ranks, rank_and_size, stats, sum_over_ranks};
+        n = grains.len();
+        wall = max_over_ranks(wall);
+        contacts = sum_over_ranks(contacts);
+        exchange_s = max_over_ranks(stats(&sim).seconds);
+        ranks = rank_and_size().1;
+    }
+    // Every rank's peak, added up (the per-grain figure is the bed's).
+    let mut peak = peak_memory_bytes();
+    #[cfg(feature = "mpi")]
+    if split {
+        peak = peak.map(|m| crate::mpi::sum_over_ranks(m as f64) as u64);
+    }
     let done = sim.steps();
     let times = sim.world.resource::<PhaseTimes>();
     Ok(DemBench {
+        ranks,
+        exchange_s,
         grains: n,
         steps: done,
         wall_s: wall,
@@ -142,7 +201,7 @@ pub fn dem(peer: &Path, bed: PeerBed, threads: usize, steps: u64, rebuild: Rebui
         pair_list_builds: sim.world.resource::<PairList>().builds - builds0,
         pairs: sim.world.resource::<PairList>().len(),
         phase_seconds: Phase::ALL.iter().map(|&p| (p.name(), times.get(p))).filter(|p| p.1 > 0.0).collect(),
-        peak_memory_bytes: peak_memory_bytes(),
+        peak_memory_bytes: peak,
     })
 }
 

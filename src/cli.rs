@@ -199,6 +199,9 @@ enum BenchKind {
         /// Folder with the peer's beds (default: ../shared/peer).
         #[arg(long)]
         peer: Option<PathBuf>,
+        /// Copies of the bed side by side, in a box as many times wider (13: 104 000 grains).
+        #[arg(long, default_value_t = 1)]
+        copies: usize,
     },
     /// A paper-like coupled step (grains, gas, probes writing Parquet): particle-steps per second.
     Coupled {
@@ -408,6 +411,15 @@ impl App {
 
     /// Parses the command line and runs it; errors go to stderr and a failure exit code.
     pub fn run(self) -> ExitCode {
+        // Started by mpirun: the run is split over its ranks (see `crate::mpi`).
+        #[cfg(feature = "mpi")]
+        let _mpi = match crate::mpi::launched().then(crate::mpi::init).transpose() {
+            Ok(u) => u,
+            Err(e) => {
+                eprintln!("error: {e}");
+                return ExitCode::FAILURE;
+            }
+        };
         match self.run_with(Cli::parse()) {
             Ok(()) => ExitCode::SUCCESS,
             Err(e) => {
@@ -579,14 +591,26 @@ fn run_settle(
 /// `saltecs bench ...`: runs the benchmark and prints its figures.
 fn run_bench(which: BenchKind) -> Result<(), String> {
     match which {
-        BenchKind::Dem { threads, bed, steps, rebuild_every_step, peer } => {
+        BenchKind::Dem { threads, bed, steps, rebuild_every_step, peer, copies } => {
             let peer = bench::find_peer_dir(peer.as_deref())?;
             let rebuild = if rebuild_every_step { Rebuild::EveryStep } else { Rebuild::WhenMoved };
-            let b = bench::dem(&peer, bed, threads, steps, rebuild)?;
+            let b = bench::dem(&peer, bed, threads, steps, rebuild, copies)?;
+            #[cfg(feature = "mpi")]
+            if crate::mpi::active() && crate::mpi::rank_and_size().0 != 0 {
+                return Ok(()); // rank 0 prints the whole bed's figures
+            }
             println!(
-                "bench dem: bed {bed:?}, {} grains, {} steps, {threads} thread(s), rebuild {rebuild:?}",
+                "bench dem: bed {bed:?} x {copies}, {} grains, {} steps, {threads} thread(s), rebuild {rebuild:?}",
                 b.grains, b.steps
             );
+            if b.ranks > 1 || b.exchange_s > 0.0 {
+                println!(
+                    "MPI ranks                 {} (exchanges {:.3} s, {:.1}% of the slowest rank's wall time)",
+                    b.ranks,
+                    b.exchange_s,
+                    100.0 * b.exchange_s / b.wall_s
+                );
+            }
             println!("wall time                 {:.3} s", b.wall_s);
             println!(
                 "mean contacts per grain   {:.3} (grain-grain, as LAMMPS contact/atom)",

@@ -170,6 +170,37 @@ pub fn init() -> Result<mpi::environment::Universe, String> {
     Ok(universe)
 }
 
+/// Whether `mpirun` (Open MPI, MPICH or a PMIx launcher) started this
+/// process: then the run is split over the ranks it started, one or more.
+/// Started any other way, a build with MPI runs as one without it.
+pub fn launched() -> bool {
+    ["OMPI_COMM_WORLD_SIZE", "PMI_SIZE", "PMIX_RANK"].iter().any(|v| std::env::var_os(v).is_some())
+}
+
+/// Whether this process runs split over MPI ranks ([`init`] was called).
+pub fn active() -> bool {
+    mpi::environment::is_initialized()
+}
+
+/// Waits for every rank.
+pub fn barrier() {
+    world().barrier();
+}
+
+/// The sum of `x` over the ranks, on every rank.
+pub fn sum_over_ranks(x: f64) -> f64 {
+    let mut all = 0.0;
+    world().all_reduce_into(&x, &mut all, SystemOperation::sum());
+    all
+}
+
+/// The largest `x` of any rank, on every rank.
+pub fn max_over_ranks(x: f64) -> f64 {
+    let mut all = 0.0;
+    world().all_reduce_into(&x, &mut all, SystemOperation::max());
+    all
+}
+
 /// This process's rank and the number of ranks.
 pub fn rank_and_size() -> (usize, usize) {
     let w = world();
