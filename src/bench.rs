@@ -170,7 +170,9 @@ pub fn dem(
         sim.advance(10);
         contacts += sim.world.resource::<StepStats>().pair_contacts as f64;
     }
+    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
     let mut wall = start.elapsed().as_secs_f64();
+    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
     let (mut n, mut exchange_s, mut ranks) = (sim.n_grains, 0.0, 1);
     #[cfg(feature = "mpi")]
     if split {
@@ -182,10 +184,11 @@ pub fn dem(
         ranks = rank_and_size().1;
     }
     // Every rank's peak, added up (the per-grain figure is the bed's).
+    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
     let mut peak = peak_memory_bytes();
     #[cfg(feature = "mpi")]
     if split {
-        peak = peak.map(|m| crate::mpi::sum_over_ranks(m as f64) as u64);
+        peak = Some(crate::mpi::sum_over_ranks(peak.unwrap_or(0) as f64) as u64).filter(|&m| m > 0);
     }
     let done = sim.steps();
     let times = sim.world.resource::<PhaseTimes>();
@@ -266,6 +269,10 @@ pub fn gas(peer: &Path, model: GasModel, threads: usize, gas_steps: u64) -> Resu
 /// Figures of the coupled benchmark.
 #[derive(Clone, Debug)]
 pub struct CoupledBench {
+    /// MPI ranks the bed was split over (1: not split; split, no probes run).
+    pub ranks: usize,
+    /// The slowest rank's time in the exchanges between ranks [s].
+    pub exchange_s: f64,
     pub grains: usize,
     pub cells: usize,
     pub gas_steps: u64,
@@ -308,41 +315,74 @@ pub fn coupled(
     }
     let scene = from_scenario(s0.clone(), scene.base_dir.clone(), &sets).map_err(|e| e.to_string())?;
     let grains = crate::init::initial_state(&scene.scenario, &scene.base_dir)?;
-    let mut sim = Simulation::new(&scene, &grains, threads)?;
-    let out = std::env::temp_dir().join(format!("saltecs-bench-coupled-{}", std::process::id()));
-    crate::output::create_run_dir(&out, true)?;
-    let meta = crate::output::RunMetadata {
-        scenario_ron: scene.text.clone(),
-        seed: scene.scenario.grains.seed,
-        branched_from: None,
+    #[cfg(feature = "mpi")]
+    let split = crate::mpi::active();
+    #[cfg(not(feature = "mpi"))]
+    let split = false;
+    let mut sim = if split {
+        #[cfg(feature = "mpi")]
+        {
+            crate::mpi::decomposed(&scene, &grains, threads)?
+        }
+        #[cfg(not(feature = "mpi"))]
+        unreachable!()
+    } else {
+        Simulation::new(&scene, &grains, threads)?
     };
-    // The tables a run writes, and so the stress sums its profiles read.
-    crate::probes::add_builtin_probes(&mut sim, &scene.scenario, &out, &meta)?;
+    let out = std::env::temp_dir().join(format!("saltecs-bench-coupled-{}", std::process::id()));
+    if !split {
+        // The tables a run writes, and so the stress sums its profiles read
+        // (split over MPI ranks the probes do not run yet).
+        crate::output::create_run_dir(&out, true)?;
+        let meta = crate::output::RunMetadata {
+            scenario_ron: scene.text.clone(),
+            seed: scene.scenario.grains.seed,
+            branched_from: None,
+        };
+        crate::probes::add_builtin_probes(&mut sim, &scene.scenario, &out, &meta)?;
+    }
     sim.advance(warmup);
-    let airborne = {
+    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
+    let mut airborne = {
         let bed = sim.world.resource::<BedSurface>().y_m;
         let st = sim.world.resource::<GrainStore>();
-        st.pos.iter().filter(|p| p.y > bed + scene.scenario.grains.diameter_m).count()
+        (0..st.len()).filter(|&k| st.is_own(k) && st.pos[k].y > bed + scene.scenario.grains.diameter_m).count()
     };
     sim.world.insert_resource(PhaseTimes::default());
     let builds0 = sim.world.resource::<PairList>().builds;
     let start = Instant::now();
     sim.advance(gas_steps);
     sim.flush_probes()?;
-    let wall = start.elapsed().as_secs_f64();
+    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
+    let mut wall = start.elapsed().as_secs_f64();
     let _ = std::fs::remove_dir_all(&out);
+    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
+    let (mut n, mut ranks, mut exchange_s) = (sim.n_grains, 1, 0.0);
+    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
+    let mut peak = peak_memory_bytes();
+    #[cfg(feature = "mpi")]
+    if split {
+        use crate::mpi::{max_over_ranks, rank_and_size, stats, sum_over_ranks};
+        n = grains.len();
+        wall = max_over_ranks(wall);
+        airborne = sum_over_ranks(airborne as f64) as usize;
+        exchange_s = max_over_ranks(stats(&sim).seconds);
+        ranks = rank_and_size().1;
+        peak = Some(sum_over_ranks(peak.unwrap_or(0) as f64) as u64).filter(|&m| m > 0);
+    }
     let times = sim.world.resource::<PhaseTimes>();
     let cells = sim.world.get_resource::<GasField>().map_or(0, |f| f.nx * f.ny);
     Ok(CoupledBench {
-        grains: sim.n_grains,
+        ranks,
+        exchange_s,
+        grains: n,
         cells,
         gas_steps,
         wall_s: wall,
-        particle_steps_per_s: (gas_steps * sim.time_steps().substeps_per_gas_step as u64) as f64 * sim.n_grains as f64
-            / wall,
+        particle_steps_per_s: (gas_steps * sim.time_steps().substeps_per_gas_step as u64) as f64 * n as f64 / wall,
         pair_list_builds: sim.world.resource::<PairList>().builds - builds0,
         phase_seconds: Phase::ALL.iter().map(|&p| (p.name(), times.get(p))).filter(|p| p.1 > 0.0).collect(),
-        peak_memory_bytes: peak_memory_bytes(),
+        peak_memory_bytes: peak,
         airborne_at_start: airborne,
     })
 }

@@ -76,6 +76,10 @@ pub struct Manifest {
     pub lineage: Lineage,
     /// Why no random generator state is stored.
     pub random_generators: String,
+    /// An MPI rank's part of a split run: the rank, the number of ranks and
+    /// who sends whom which ghosts (`crate::mpi`); absent for a whole run.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub decomposition: Option<serde_json::Value>,
 }
 
 /// Where a run's state came from.
@@ -207,6 +211,10 @@ fn grain_columns(s: &GrainStore, p: &PairParts) -> Vec<(&'static str, ArrayRef)>
         cols.push(("fluid_force_x_n", x(&s.fluid_force)));
         cols.push(("fluid_force_y_n", y(&s.fluid_force)));
         cols.push(("fluid_torque_n_m", f64s(s.fluid_torque.iter().copied())));
+    }
+    // An MPI rank's store: which entries are its ghosts.
+    if !s.ghost.is_empty() {
+        cols.push(("ghost", u32s(s.ghost.iter().map(|&g| g as u32))));
     }
     // The pair list's offsets (n + 1 of them, the last the pair count) per grain.
     if p.first.len() == n + 1 {
@@ -424,6 +432,11 @@ fn locate(path: &Path) -> Result<PathBuf, String> {
     }
     match listed(&root).pop() {
         Some(newest) => Ok(newest),
+        None if path.join("rank-000").is_dir() => Err(format!(
+            "`{}` is a run split over MPI ranks (its checkpoints are in rank-NNN/checkpoints/): resume it under \
+             mpirun with as many ranks as wrote it, from a build with the `mpi` feature",
+            path.display()
+        )),
         None => Err(format!(
             "no checkpoint in `{}`: give a run folder with a `checkpoints/` folder, or a checkpoint folder \
              (one holding manifest.json)",
@@ -535,7 +548,7 @@ fn store_from(b: &RecordBatch) -> Result<(GrainStore, Vec<u32>, Vec<u32>), Strin
         inv_reach2: col_f64(b, "inv_reach2_1_m2")?,
         fluid_force: if has("fluid_force_x_n") { xy("fluid_force_x_n", "fluid_force_y_n")? } else { Vec::new() },
         fluid_torque: if has("fluid_torque_n_m") { col_f64(b, "fluid_torque_n_m")? } else { Vec::new() },
-        ghost: Vec::new(),
+        ghost: if has("ghost") { col_u32(b, "ghost")?.into_iter().map(|g| g != 0).collect() } else { Vec::new() },
     };
     let (first, second) =
         if has("pair_first") { (col_u32(b, "pair_first")?, col_u32(b, "pair_second")?) } else { (vec![], vec![]) };

@@ -445,6 +445,20 @@ impl App {
     }
 
     fn run_with(self, cli: Cli) -> Result<(), String> {
+        // Under mpirun with more than one rank only the benchmark splits the
+        // bed: any other command would run whole on every rank, each writing
+        // the same output.
+        #[cfg(feature = "mpi")]
+        if crate::mpi::active()
+            && crate::mpi::rank_and_size().1 > 1
+            && !matches!(cli.command, Command::Bench { .. } | Command::Scenario { .. } | Command::Resume { .. })
+        {
+            return Err(format!(
+                "under mpirun with {} ranks only `saltecs scenario`, `resume` and `bench` are split over the \
+                 ranks; run this command without mpirun (or with -np 1)",
+                crate::mpi::rank_and_size().1
+            ));
+        }
         match cli.command {
             Command::Check { scene } => {
                 let scene = load(&scene, &[])?;
@@ -467,13 +481,17 @@ impl App {
                     Some(ck) => crate::run::branch_scene_with(&scene, &ck, perturb, &opts, add)?,
                     None => crate::run::run_scene_with(&scene, &opts, add)?,
                 };
-                print_run(&sum);
+                if rank_zero() {
+                    print_run(&sum);
+                }
             }
             Command::Resume { out, duration, checkpoint, threads, quiet } => {
                 let opts = crate::run::ResumeOptions { duration_s: duration, checkpoint, threads, progress: !quiet };
                 crate::run::catch_stop_signals();
                 let sum = crate::run::resume_run_with(&out, &opts, self.add_probes())?;
-                print_run(&sum);
+                if rank_zero() {
+                    print_run(&sum);
+                }
             }
             Command::Settle { scene, out, force, threads, max_time, quiet } => {
                 run_settle(&scene, out, force, threads, max_time, quiet)?
@@ -588,6 +606,15 @@ fn run_settle(
     Ok(())
 }
 
+/// True except on the MPI ranks other than 0 of a split run (which print nothing).
+fn rank_zero() -> bool {
+    #[cfg(feature = "mpi")]
+    if crate::mpi::active() {
+        return crate::mpi::rank_and_size().0 == 0;
+    }
+    true
+}
+
 /// `saltecs bench ...`: runs the benchmark and prints its figures.
 fn run_bench(which: BenchKind) -> Result<(), String> {
     match which {
@@ -635,10 +662,22 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
             let scene = scenario::load(&scenario::resolve_path(&scene), &[]).map_err(|e| e.to_string())?;
             let model = gas.map(GasModel::from).unwrap_or(scene.scenario.physics.gas);
             let b = bench::coupled(&scene, model, threads, scale, warmup, steps)?;
+            #[cfg(feature = "mpi")]
+            if crate::mpi::active() && crate::mpi::rank_and_size().0 != 0 {
+                return Ok(()); // rank 0 prints the whole bed's figures
+            }
             println!(
                 "bench coupled: {} ({model:?}), {} grains, {} gas cells, {} gas steps after {warmup}, {threads} thread(s)",
                 scene.scenario.name, b.grains, b.cells, b.gas_steps
             );
+            if b.ranks > 1 || b.exchange_s > 0.0 {
+                println!(
+                    "MPI ranks                 {} (exchanges {:.3} s, {:.1}% of the slowest rank's wall time; no probes)",
+                    b.ranks,
+                    b.exchange_s,
+                    100.0 * b.exchange_s / b.wall_s
+                );
+            }
             println!("airborne at start         {}", b.airborne_at_start);
             println!("wall time                 {:.3} s", b.wall_s);
             println!(

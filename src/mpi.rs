@@ -4,9 +4,10 @@
 //! Rank r of N owns the grains whose centre lies in its slab
 //! `[r W/N, (r+1) W/N)` of the width W ([`Slabs`]), and holds copies
 //! (*ghosts*) of its neighbours' grains within the ghost width of the
-//! facing edges. Two systems of the particle step do the work
-//! (`SubstepSet::Exchange` before the pair-list build, `SubstepSet::Adopt`
-//! after it):
+//! facing edges. Two systems of the particle step do the work:
+//! `SubstepSet::Exchange` after the drift, and `SubstepSet::Agree` at the
+//! end of the step (the ranks agree whether a state went non-finite, so
+//! that all stop at the same step).
 //!
 //! - Every step the ranks agree, with one allreduce, whether a build is due
 //!   (some grain of any rank moved beyond its reach, or a build was asked for).
@@ -17,18 +18,21 @@
 //!   history of its pairs; then each rank sends its neighbours its grains
 //!   within the ghost width `2 max(r + reach)` of the facing edge, the
 //!   farthest apart two listed grains can be. The build runs over owned
-//!   grains and ghosts, and after it the new pairs take their history by
-//!   grain ids.
+//!   grains and ghosts: the pairs of two grains that were here at the last
+//!   build carry their history as without MPI, the pairs with a grain new
+//!   here take it by grain ids.
 //!
-//! Why the numbers do not depend on the number of ranks: ghosts keep the
+//! Why the grains' numbers do not depend on the number of ranks (without a
+//! gridded gas; with one, see below): ghosts keep the
 //! position their owner has (inside `[0, W)`), so a ghost sits in the cell it
 //! has in the whole bed and the kernels' minimum image takes care of the
 //! seam; the build bins on the whole bed's cells and orders a cell's grains
 //! by id ([`BuildOptions`]), so a rank's store is a subsequence of the whole
 //! bed's, each owned grain has the same pairs in the same order, and its
 //! forces are summed in the same order. A pair that two ranks both evaluate
-//! gets the same numbers on both. So a decomposed run gives the same
-//! trajectories, bit for bit, on any number of ranks (one included); it
+//! gets the same numbers on both. So a decomposed run without a gridded gas
+//! gives the same trajectories, bit for bit, on any number of ranks (one
+//! included); it
 //! differs from a run without MPI only in the order of a cell's grains, at
 //! round-off.
 //!
@@ -39,11 +43,22 @@
 //! the rank that owned it. Pairs of two ghosts are evaluated too (it costs
 //! less than sorting them out) and their forces and history are thrown away.
 //!
+//! The gas: every rank solves the whole gas (the column, or the SIMPLEC
+//! grid) from the per-cell sums of all ranks' grains ([`RankSums`]: void
+//! fraction, drag and Magnus sums, and the bed-surface profile, summed in
+//! rank order), so every rank holds the same field and each gives its own
+//! grains their fluid forces. The gas is not split: its cost per rank does
+//! not fall with more ranks (see the README on when that matters). The sums
+//! over a cell's grains are then added in another order on another number
+//! of ranks, so a coupled run is the same run bit for bit on the same number
+//! of ranks, and the same statistics on another.
+//!
 //! The slabs have equal widths. A bed is uneven along x only as far as the
 //! saltation is, so the grains per rank differ by the airborne share's
 //! unevenness (a few per cent in a steady state); the slowest rank sets the pace.
 
 use std::collections::HashMap;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use bevy_ecs::prelude::*;
@@ -131,25 +146,15 @@ pub struct Decomposition {
     send: Vec<Vec<u32>>,
     /// Store indices of the ghosts from each neighbour, in the order it sends them.
     recv: Vec<Vec<u32>>,
-    /// From a regrouping to the build after it.
-    pending: Option<Pending>,
     pub stats: ExchangeStats,
-}
-
-/// What a regrouping leaves for [`adopt`]: the ids sent to and received from
-/// each neighbour, and the pairs' tangential history [m] by (first, second) grain id.
-#[derive(Debug)]
-struct Pending {
-    sent_ids: Vec<Vec<u32>>,
-    recv_ids: Vec<Vec<u32>>,
-    history: HashMap<(u32, u32), f64>,
 }
 
 /// The decomposition's systems, in the particle step around the build.
 pub struct Decomposed;
 impl sys::Plugin for Decomposed {
     fn build(&self, s: &mut sys::Schedules) {
-        s.substep.add_systems((exchange.in_set(sys::SubstepSet::Exchange), adopt.in_set(sys::SubstepSet::Adopt)));
+        s.substep
+            .add_systems((exchange.in_set(sys::SubstepSet::Exchange), agree_health.in_set(sys::SubstepSet::Agree)));
     }
 }
 
@@ -194,6 +199,23 @@ pub fn sum_over_ranks(x: f64) -> f64 {
     all
 }
 
+/// Replaces each entry of `v` by its sum over the ranks, added in rank order
+/// (an allgather, not MPI's reduction, whose order may vary between runs),
+/// so that every rank has the same numbers, run after run.
+pub fn sum_over_ranks_in_place(v: &mut [f64]) {
+    let comm = world();
+    let n = comm.size() as usize;
+    if n == 1 || v.is_empty() {
+        return;
+    }
+    let mut all = vec![0.0; v.len() * n];
+    comm.all_gather_into(&v[..], &mut all[..]);
+    let m = v.len();
+    for (i, x) in v.iter_mut().enumerate() {
+        *x = (0..n).fold(0.0, |acc, r| acc + all[r * m + i]);
+    }
+}
+
 /// The largest `x` of any rank, on every rank.
 pub fn max_over_ranks(x: f64) -> f64 {
     let mut all = 0.0;
@@ -220,12 +242,6 @@ pub fn max_ghost_width_m(r_max_m: f64, skin_m: f64) -> f64 {
 pub fn decomposed(scene: &LoadedScenario, grains: &[GrainState], threads: usize) -> Result<Simulation, String> {
     let s = &scene.scenario;
     let (rank, ranks) = rank_and_size();
-    if s.physics.gas.is_gridded() {
-        return Err(format!(
-            "physics.gas = {:?} is not split over MPI ranks yet: run it on one rank, or use None or LogProfile",
-            s.physics.gas
-        ));
-    }
     let slabs = Slabs { ranks, rank, width_m: s.domain.width_m };
     let r_max = grains.iter().map(|g| 0.5 * g.diameter_m).fold(0.0, f64::max);
     let skin = s.neighbour.skin_fraction * s.grains.diameter_m;
@@ -243,6 +259,7 @@ pub fn decomposed(scene: &LoadedScenario, grains: &[GrainState], threads: usize)
         grains.iter().filter(|g| slabs.owner_of(g.pos.x.rem_euclid(s.domain.width_m)) == rank).cloned().collect();
     let density = s.grains.density_kg_m3;
     Simulation::new_with(scene, &mine, threads, &[&Decomposed], |world| {
+        world.insert_resource(RankSums { rank, ranks, sum: sum_over_ranks_in_place, max: max_over_ranks });
         let n = world.resource::<GrainStore>().len();
         world.resource_mut::<GrainStore>().ghost = vec![false; n];
         world.resource_mut::<NeighbourState>().build = BuildOptions { ties_by_id: true, r_max_m: r_max };
@@ -253,8 +270,128 @@ pub fn decomposed(scene: &LoadedScenario, grains: &[GrainState], threads: usize)
             fluid_columns: s.physics.gas.is_gridded(),
             send: Vec::new(),
             recv: Vec::new(),
-            pending: None,
             stats: ExchangeStats::default(),
+        });
+    })
+}
+
+/// What a checkpoint keeps of this rank's decomposition (`Manifest::decomposition`).
+pub fn save(sim: &Simulation) -> serde_json::Value {
+    let d = sim.world.resource::<Decomposition>();
+    serde_json::json!({
+        "rank": d.slabs.rank,
+        "ranks": d.slabs.ranks,
+        "send": d.send,
+        "recv": d.recv,
+        "regroups": d.stats.regroups,
+        "arrived": d.stats.arrived,
+    })
+}
+
+/// This rank's checkpoint folder root in a run folder: `<out>/rank-<r>/`
+/// (its checkpoints in `checkpoints/` there, as a whole run's are in `<out>/checkpoints/`).
+pub fn rank_dir(out: &Path) -> PathBuf {
+    out.join(format!("rank-{:03}", rank_and_size().0))
+}
+
+/// The newest checkpoint that every rank of a split run wrote (a run killed
+/// while writing one may have it on some ranks only).
+pub fn agreed_checkpoint(out: &Path) -> Result<PathBuf, String> {
+    let root = rank_dir(out).join("checkpoints");
+    let steps: Vec<u64> = std::fs::read_dir(&root)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter_map(|e| e.file_name().to_string_lossy().strip_prefix("step-").and_then(|n| n.parse().ok()))
+        .collect();
+    let newest = steps.iter().copied().max().map_or(-1.0, |s| s as f64);
+    let mut common = 0.0;
+    world().all_reduce_into(&newest, &mut common, SystemOperation::min());
+    if common < 0.0 {
+        let (_, ranks) = rank_and_size();
+        return Err(format!(
+            "no checkpoint of a run split over {ranks} MPI ranks in `{}` (each rank's are in rank-NNN/checkpoints/; \
+             a run is resumed on as many ranks as wrote it)",
+            out.display()
+        ));
+    }
+    let common = common as u64;
+    if !steps.contains(&common) {
+        return Err(format!("rank {}: no checkpoint of step {common} in `{}`", rank_and_size().0, root.display()));
+    }
+    Ok(root.join(format!("step-{common:012}")))
+}
+
+/// This rank's part of a run from a checkpoint (as
+/// [`Simulation::from_checkpoint`]): a split run's own checkpoint on as many
+/// ranks as wrote it (bit for bit), or a whole run's, which every rank reads
+/// whole, keeping the grains of its slab (the others become ghosts, dropped
+/// at the first step, when the ranks regroup: the contacts' history is kept).
+pub fn from_checkpoint(
+    scene: &LoadedScenario,
+    ck: &crate::checkpoint::Checkpoint,
+    branch: bool,
+    threads: usize,
+) -> Result<(Simulation, String), String> {
+    let s = &scene.scenario;
+    let (rank, ranks) = rank_and_size();
+    let slabs = Slabs { ranks, rank, width_m: s.domain.width_m };
+    let mut ck = ck.clone();
+    let (mut send, mut recv, mut stats) = (Vec::new(), Vec::new(), ExchangeStats::default());
+    let regroup = match &ck.manifest.decomposition {
+        Some(v) => {
+            let (r, n) = (v["rank"].as_u64().unwrap_or(0) as usize, v["ranks"].as_u64().unwrap_or(0) as usize);
+            if (r, n) != (rank, ranks) {
+                return Err(format!(
+                    "this checkpoint is rank {r}'s of a run split over {n} ranks; resume it with mpirun -np {n}"
+                ));
+            }
+            let lists = |k: &str| -> Vec<Vec<u32>> { serde_json::from_value(v[k].clone()).unwrap_or_default() };
+            (send, recv) = (lists("send"), lists("recv"));
+            stats.regroups = v["regroups"].as_u64().unwrap_or(0);
+            stats.arrived = v["arrived"].as_u64().unwrap_or(0);
+            stats.ghosts = recv.iter().map(|l| l.len() as u64).sum();
+            false
+        }
+        None => {
+            let st = &mut ck.store;
+            st.ghost = (0..st.len()).map(|k| slabs.owner_of(st.pos[k].x) != rank).collect();
+            true
+        }
+    };
+    let r_max = ck.store.radius.iter().copied().fold(0.0, f64::max);
+    let r_max = max_over_ranks(r_max);
+    let need = max_ghost_width_m(r_max, s.neighbour.skin_fraction * s.grains.diameter_m);
+    if ranks > 1 && s.domain.width_m / (ranks as f64) < need {
+        return Err(format!(
+            "domain.width_m = {} m over {ranks} ranks gives slabs narrower than the ghost width {need:.3e} m",
+            s.domain.width_m
+        ));
+    }
+    let density = s.grains.density_kg_m3;
+    let fluid = s.physics.gas.is_gridded();
+    Simulation::from_checkpoint_with(scene, &ck, branch, threads, &[&Decomposed], |world| {
+        world.insert_resource(RankSums { rank, ranks, sum: sum_over_ranks_in_place, max: max_over_ranks });
+        let mut nb = world.resource_mut::<NeighbourState>();
+        nb.build = BuildOptions { ties_by_id: true, r_max_m: r_max };
+        nb.force_rebuild |= regroup;
+        // Ghosts have no entities.
+        world.resource_scope(|world, mut store: Mut<GrainStore>| {
+            for k in 0..store.len() {
+                if store.ghost[k] {
+                    world.despawn(store.entity[k]);
+                    store.entity[k] = Entity::PLACEHOLDER;
+                }
+            }
+        });
+        world.insert_resource(Decomposition {
+            slabs,
+            r_max_m: r_max,
+            density_kg_m3: density,
+            fluid_columns: fluid,
+            send,
+            recv,
+            stats,
         });
     })
 }
@@ -289,7 +426,6 @@ pub fn exchange(world: &mut World) {
     comm.all_reduce_into(&[nb.max_reach_frac2, asked as u8 as f64][..], &mut agreed[..], SystemOperation::max());
     if agreed[1] > 0.0 || agreed[0] > 1.0 {
         regroup(world, &comm);
-        world.resource_mut::<NeighbourState>().force_rebuild = true;
     } else {
         refresh_ghosts(world, &comm);
     }
@@ -375,6 +511,8 @@ fn push_grain(s: &mut GrainStore, c: &[f64], ghost: bool, with_fluid: bool) {
         fluid_torque,
         ghost: is_ghost,
     } = s;
+    // The fluid columns exist once the first gas step filled them.
+    let with_fluid = with_fluid && fluid_force.len() == id.len();
     entity.push(Entity::PLACEHOLDER);
     id.push(c[0] as u32);
     pos.push(DVec2::new(c[1], c[2]));
@@ -450,43 +588,73 @@ fn retain_grains(s: &mut GrainStore, keep: &[bool]) {
     retain(ghost, keep);
 }
 
+/// A hasher for pairs of grain ids (a multiply and a fold: the map is
+/// rebuilt at every regrouping, and SipHash was most of its cost).
+#[derive(Default)]
+struct PairHasher(u64);
+impl std::hash::Hasher for PairHasher {
+    fn finish(&self) -> u64 {
+        self.0
+    }
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(b as u64);
+        }
+    }
+    fn write_u32(&mut self, x: u32) {
+        self.write_u64(x as u64);
+    }
+    fn write_u64(&mut self, x: u64) {
+        self.0 = (self.0.rotate_left(29) ^ x).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+    }
+}
+type PairMap = HashMap<(u32, u32), f64, std::hash::BuildHasherDefault<PairHasher>>;
+
 /// At a build: drops the ghosts, sends the grains that left the slab to
-/// their new ranks (with their pairs' history), and exchanges the new ghosts.
+/// their new ranks (with their pairs' history), exchanges the new ghosts and
+/// builds the pair list. Pairs of two grains that stay take their history
+/// from the last list as in a run without MPI; pairs with a grain new to the
+/// store (an arrival or a ghost) take it by grain ids from `history`: the
+/// pairs this rank had with its ghosts and leaving grains, and those the
+/// arrivals brought.
 fn regroup(world: &mut World, comm: &SimpleCommunicator) {
     let mut d = world.remove_resource::<Decomposition>().expect("a decomposed run has its Decomposition");
     let mut store = world.remove_resource::<GrainStore>().expect("the run has its store");
+    let mut pairs = world.remove_resource::<PairList>().expect("the run has its pair list");
     let nbrs = d.slabs.neighbours();
     let slot_of = |r: usize| nbrs.iter().position(|&q| q == r);
+    let n = store.len();
+    // Where each own grain goes (None: it stays).
+    let dest: Vec<Option<usize>> = (0..n)
+        .map(|k| {
+            let to = d.slabs.owner_of(store.pos[k].x);
+            (!store.ghost[k] && to != d.slabs.rank).then_some(to)
+        })
+        .collect();
 
-    // The history of the pairs with a grain of this rank's, by grain ids
-    // (right for those, module docs); the new list takes it in `adopt`.
-    let mut history = HashMap::new();
+    // The history of the pairs with a ghost or a leaving grain and at least
+    // one grain of this rank's (right for those, module docs).
+    let mut history = PairMap::default();
     {
-        let mut pairs = world.resource_mut::<PairList>();
         let p = pairs.parts();
         for q in 0..p.i.len() {
             let (a, b) = (p.i[q] as usize, p.j[q] as usize);
-            if p.shear[q] != 0.0 && !(store.ghost[a] && store.ghost[b]) {
+            let (ga, gb) = (store.ghost[a], store.ghost[b]);
+            let moves = ga || gb || dest[a].is_some() || dest[b].is_some();
+            if p.shear[q] != 0.0 && moves && !(ga && gb) {
                 history.insert((store.id[a], store.id[b]), p.shear[q]);
             }
         }
-        let builds = pairs.builds;
-        *pairs = PairList::default();
-        pairs.builds = builds;
     }
 
     // Grains that left: packed for their new rank, their entities gone.
-    let n = store.len();
     let mut out: Vec<Vec<f64>> = vec![vec![0.0]; nbrs.len()];
     let mut leaving: HashMap<u32, usize> = HashMap::new();
     let mut keep = vec![true; n];
     for (k, kept) in keep.iter_mut().enumerate() {
         if store.ghost[k] {
             *kept = false;
-            continue;
-        }
-        let to = d.slabs.owner_of(store.pos[k].x);
-        if to != d.slabs.rank {
+        } else if let Some(to) = dest[k] {
             let slot = slot_of(to).unwrap_or_else(|| {
                 panic!(
                     "grain {} at x = {} m moved from rank {} to rank {to}, past a neighbour, within one build",
@@ -507,12 +675,15 @@ fn regroup(world: &mut World, comm: &SimpleCommunicator) {
             out[slot].extend_from_slice(&[a as f64, b as f64, s]);
         }
     }
+    // Each remaining entry's index at the last build; arrivals and ghosts are new.
+    let mut origin: Vec<u32> = (0..n as u32).filter(|&k| keep[k as usize]).collect();
     retain_grains(&mut store, &keep);
     for buf in swap(comm, &nbrs, &out) {
         let m = buf[0] as usize;
         let (grains, triples) = buf[1..].split_at(m * REC);
         for c in grains.chunks_exact(REC) {
             push_grain(&mut store, c, false, d.fluid_columns);
+            origin.push(sys::neighbour::NEW_ENTRY);
             let k = store.len() - 1;
             crate::sim::spawn_grain(world, &mut store, k, d.density_kg_m3);
         }
@@ -537,66 +708,108 @@ fn regroup(world: &mut World, comm: &SimpleCommunicator) {
     // The new ghosts: this rank's grains near each edge, to the rank across it.
     let (lo, hi) = d.slabs.edges();
     let (left, right) = ((d.slabs.rank + d.slabs.ranks - 1) % d.slabs.ranks, (d.slabs.rank + 1) % d.slabs.ranks);
-    let mut sent_ids = vec![Vec::new(); nbrs.len()];
+    let mut sent = vec![Vec::new(); nbrs.len()];
     let mut out: Vec<Vec<f64>> = vec![Vec::new(); nbrs.len()];
     for (slot, &r) in nbrs.iter().enumerate() {
         for k in 0..store.len() {
             let x = store.pos[k].x;
             if (r == left && x - lo < width) || (r == right && hi - x < width) {
                 pack_grain(&store, k, &mut out[slot]);
-                sent_ids[slot].push(store.id[k]);
+                sent[slot].push(k as u32);
             }
         }
     }
-    let mut recv_ids = Vec::with_capacity(nbrs.len());
-    let mut ghosts = 0;
+    let mut received = Vec::with_capacity(nbrs.len());
     for buf in swap(comm, &nbrs, &out) {
-        let mut ids = Vec::with_capacity(buf.len() / REC);
+        let mut at = Vec::with_capacity(buf.len() / REC);
         for c in buf.chunks_exact(REC) {
+            at.push(store.len() as u32);
             push_grain(&mut store, c, true, d.fluid_columns);
-            ids.push(c[0] as u32);
+            origin.push(sys::neighbour::NEW_ENTRY);
         }
-        ghosts += ids.len() as u64;
-        recv_ids.push(ids);
+        received.push(at);
     }
-    d.stats.ghosts = ghosts;
+
+    // The build, then the history of the pairs with a new entry, by ids.
+    let opts = world.resource::<NeighbourState>().build;
+    let perm = sys::neighbour::rebuild_from(&mut store, &mut pairs, &params, dt, opts, Some(&origin));
+    {
+        let st = pairs.state_mut();
+        for q in 0..st.i.len() {
+            let (a, b) = (st.i[q] as usize, st.j[q] as usize);
+            if origin[perm[a] as usize] == sys::neighbour::NEW_ENTRY
+                || origin[perm[b] as usize] == sys::neighbour::NEW_ENTRY
+            {
+                let (ia, ib) = (store.id[a], store.id[b]);
+                st.shear[q] = history.get(&(ia, ib)).or_else(|| history.get(&(ib, ia))).copied().unwrap_or(0.0);
+            }
+        }
+    }
+    // Ghosts are left out of the drift's rebuild test: their owners test them.
+    let GrainStore { inv_reach2, ghost, .. } = &mut store;
+    for (r, &g) in inv_reach2.iter_mut().zip(ghost.iter()) {
+        if g {
+            *r = 0.0;
+        }
+    }
+    // The ghost lists in the new order.
+    let mut inv = vec![0u32; perm.len()];
+    for (k, &o) in perm.iter().enumerate() {
+        inv[o as usize] = k as u32;
+    }
+    let map = |v: &Vec<u32>| v.iter().map(|&k| inv[k as usize]).collect::<Vec<u32>>();
+    d.send = sent.iter().map(map).collect();
+    d.recv = received.iter().map(map).collect();
+    d.stats.ghosts = d.recv.iter().map(|l| l.len() as u64).sum();
     d.stats.regroups += 1;
-    d.pending = Some(Pending { sent_ids, recv_ids, history });
+    // Built: the Bin set's build has nothing to do.
+    let mut nb = world.resource_mut::<NeighbourState>();
+    (nb.force_rebuild, nb.max_reach_frac2) = (false, 0.0);
     world.insert_resource(store);
+    world.insert_resource(pairs);
     world.insert_resource(d);
 }
 
-/// System of `SubstepSet::Adopt`: after a regrouping's build, the new pairs
-/// take their history by grain ids, the ghosts are left out of the
-/// drift's rebuild test (their owners test them), and the ghost lists are
-/// mapped to the new store order.
-pub fn adopt(world: &mut World) {
-    let t0 = Instant::now();
-    let Some(p) = world.resource_mut::<Decomposition>().pending.take() else {
-        return;
-    };
-    world.resource_scope(|world, mut store: Mut<GrainStore>| {
-        let index: HashMap<u32, u32> = store.id.iter().enumerate().map(|(k, &id)| (id, k as u32)).collect();
-        {
-            let mut pairs = world.resource_mut::<PairList>();
-            let st = pairs.state_mut();
-            for q in 0..st.i.len() {
-                let (a, b) = (store.id[st.i[q] as usize], store.id[st.j[q] as usize]);
-                st.shear[q] = p.history.get(&(a, b)).or_else(|| p.history.get(&(b, a))).copied().unwrap_or(0.0);
-            }
-        }
-        let GrainStore { inv_reach2, ghost, .. } = &mut *store;
-        for (r, &g) in inv_reach2.iter_mut().zip(ghost.iter()) {
-            if g {
-                *r = 0.0;
-            }
-        }
-        let map = |ids: &[u32]| ids.iter().map(|id| index[id]).collect::<Vec<u32>>();
-        let mut d = world.resource_mut::<Decomposition>();
-        d.send = p.sent_ids.iter().map(|v| map(v)).collect();
-        d.recv = p.recv_ids.iter().map(|v| map(v)).collect();
-        d.stats.seconds += t0.elapsed().as_secs_f64();
-    });
+/// System of `SubstepSet::Agree`: when a state went non-finite on any rank,
+/// every rank records a failure at this step (the others' names that rank),
+/// so that all stop together instead of waiting for each other.
+pub fn agree_health(world: &mut World) {
+    let clock = *world.resource::<Clock>();
+    let mut health = world.resource_mut::<sys::check::Health>();
+    let mine = health.failure.is_some() as u8 as f64;
+    let mut any = 0.0;
+    self::world().all_reduce_into(&mine, &mut any, SystemOperation::max());
+    if any > 0.0 && health.failure.is_none() {
+        health.failure = Some(sys::check::NonFinite {
+            step: clock.step,
+            time_s: clock.time_s,
+            grain_id: u32::MAX,
+            quantity: "state",
+            value: f64::NAN,
+            detail: "a grain of another MPI rank went non-finite in this step (that rank's error names it)".into(),
+        });
+    }
+}
+
+/// True on every rank when `flag` is true on any (a decision all ranks must take together).
+pub fn any_rank(flag: bool) -> bool {
+    max_over_ranks(flag as u8 as f64) > 0.0
+}
+
+/// Each rank's `value`, in rank order, on rank 0 (`None` on the others).
+pub fn gather_json(value: &serde_json::Value) -> Option<Vec<serde_json::Value>> {
+    let comm = world();
+    let bytes = serde_json::to_vec(value).expect("a JSON value serialises");
+    if comm.rank() != 0 {
+        comm.process_at_rank(0).send_with_tag(&bytes[..], TAG + 2);
+        return None;
+    }
+    let mut all = vec![value.clone()];
+    for r in 1..comm.size() {
+        let (buf, _) = comm.process_at_rank(r).receive_vec_with_tag::<u8>(TAG + 2);
+        all.push(serde_json::from_slice(&buf).expect("a rank sent JSON"));
+    }
+    Some(all)
 }
 
 /// The state of every grain of the bed, by id, on rank 0 (`None` on the

@@ -62,12 +62,22 @@ pub struct TableWriter {
     dir: PathBuf,
     schema: SchemaRef,
     props: WriterProperties,
+    /// `part-`, or `part-r<rank>-` for an MPI rank's parts.
+    prefix: String,
     next_part: u32,
     rows: u64,
 }
 
 impl TableWriter {
-    pub fn new(dir: PathBuf, schema: SchemaRef, meta: &RunMetadata) -> Result<TableWriter, String> {
+    /// A writer into `dir`; `rank`: the MPI rank whose parts these are
+    /// (`part-r003-00012.parquet`), so that the ranks of a split run write
+    /// one dataset; `None`: `part-00012.parquet`.
+    pub fn new(
+        dir: PathBuf,
+        schema: SchemaRef,
+        meta: &RunMetadata,
+        rank: Option<usize>,
+    ) -> Result<TableWriter, String> {
         fs::create_dir_all(&dir).map_err(|e| format!("cannot create `{}`: {e}", dir.display()))?;
         let props = WriterProperties::builder()
             .set_compression(Compression::ZSTD(ZstdLevel::try_new(3).expect("zstd level 3 exists")))
@@ -79,7 +89,8 @@ impl TableWriter {
                 KeyValue::new("saltecs.branched_from".into(), meta.branched_from.clone().unwrap_or_default()),
             ]))
             .build();
-        Ok(TableWriter { dir, schema, props, next_part: 0, rows: 0 })
+        let prefix = rank.map_or("part-".to_string(), |r| format!("part-r{r:03}-"));
+        Ok(TableWriter { dir, schema, props, prefix, next_part: 0, rows: 0 })
     }
 
     pub fn schema(&self) -> SchemaRef {
@@ -91,7 +102,7 @@ impl TableWriter {
         if batch.num_rows() == 0 {
             return Ok(());
         }
-        let name = format!("part-{:05}.parquet", self.next_part);
+        let name = format!("{}{:05}.parquet", self.prefix, self.next_part);
         let tmp = self.dir.join(format!(".{name}.tmp"));
         let fin = self.dir.join(&name);
         let err = |e: &dyn std::fmt::Display| format!("writing `{}`: {e}", fin.display());
@@ -124,11 +135,11 @@ impl TableWriter {
         for e in fs::read_dir(&self.dir).into_iter().flatten().flatten() {
             let n = e.file_name().to_string_lossy().into_owned();
             let later = n
-                .strip_prefix("part-")
+                .strip_prefix(&self.prefix)
                 .and_then(|r| r.strip_suffix(".parquet"))
                 .and_then(|k| k.parse::<u32>().ok())
                 .is_some_and(|k| k >= next_part);
-            if later || (n.starts_with(".part-") && n.ends_with(".tmp")) {
+            if later || (n.starts_with(&format!(".{}", self.prefix)) && n.ends_with(".tmp")) {
                 let _ = fs::remove_file(e.path());
             }
         }

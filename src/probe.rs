@@ -78,10 +78,16 @@ pub struct Grains<'w> {
     clock: Res<'w, Clock>,
     samples: Res<'w, SampleClock>,
     steps: Res<'w, TimeSteps>,
+    ranks: Option<Res<'w, RankSums>>,
 }
 
+/// Split over MPI ranks, a probe runs on every rank and sees that rank's
+/// grains ([`Grains::mobile`], [`Grains::own`]); its rows go to parts of
+/// the same table folder, one set per rank. A sum over the whole bed is
+/// [`Grains::sum_over_ranks`] of each rank's sum.
 impl Grains<'_> {
-    /// Number of grains (fixed ones included).
+    /// Number of entries in the store (fixed ones included; split over
+    /// MPI ranks, this rank's grains and its ghosts).
     pub fn len(&self) -> usize {
         self.store.len()
     }
@@ -89,9 +95,40 @@ impl Grains<'_> {
     pub fn is_empty(&self) -> bool {
         self.store.len() == 0
     }
-    /// The entries of the mobile grains (fixed ones skipped), in store order.
+    /// The entries of the mobile grains (fixed ones skipped), in store order;
+    /// split over MPI ranks, this rank's own (no ghosts).
     pub fn mobile(&self) -> impl Iterator<Item = usize> + '_ {
+        (0..self.store.len()).filter(|&k| !self.store.is_fixed(k) && self.store.is_own(k))
+    }
+    /// The entries of this process's grains, fixed ones included (all of
+    /// them, unless the bed is split over MPI ranks: then no ghosts).
+    pub fn own(&self) -> impl Iterator<Item = usize> + '_ {
+        (0..self.store.len()).filter(|&k| self.store.is_own(k))
+    }
+    /// False for a ghost, a copy of a grain another MPI rank owns, here for
+    /// the contacts. A probe that keeps a grain's last state across gas
+    /// steps (a crossing) should keep it for ghosts too: a grain that moves
+    /// to this rank was one of its ghosts before.
+    pub fn is_own(&self, k: usize) -> bool {
+        self.store.is_own(k)
+    }
+    /// Every entry, ghosts included, mobile ones only.
+    pub fn mobile_and_ghosts(&self) -> impl Iterator<Item = usize> + '_ {
         (0..self.store.len()).filter(|&k| !self.store.is_fixed(k))
+    }
+    /// Whether the bed is split over MPI ranks (every rank runs the probe).
+    pub fn split(&self) -> bool {
+        self.ranks.is_some()
+    }
+    /// Each entry's sum over the MPI ranks (unchanged when not split).
+    pub fn sum_over_ranks(&self, v: &mut [f64]) {
+        if let Some(r) = &self.ranks {
+            (r.sum)(v);
+        }
+    }
+    /// The largest value of any rank (`x` when not split).
+    pub fn max_over_ranks(&self, x: f64) -> f64 {
+        self.ranks.as_ref().map_or(x, |r| (r.max)(x))
     }
     /// The grain's stable id (its row in the initial state).
     pub fn id(&self, k: usize) -> u32 {
@@ -249,11 +286,19 @@ pub struct Table {
     sampling: Sampling,
     state: Option<Box<dyn ProbeState>>,
     on_finish: Option<ProbeSystem>,
+    whole_bed: bool,
 }
 
 impl Table {
     pub fn new(name: impl Into<String>, schema: impl Into<SchemaRef>, sampling: Sampling) -> Table {
-        Table { name: name.into(), schema: schema.into(), sampling, state: None, on_finish: None }
+        Table { name: name.into(), schema: schema.into(), sampling, state: None, on_finish: None, whole_bed: false }
+    }
+    /// Rows about the whole bed (sums over the MPI ranks, the same on every
+    /// rank: a time series, profiles), written by rank 0 alone. Without it
+    /// every rank writes the rows of its own grains.
+    pub fn whole_bed(mut self) -> Table {
+        self.whole_bed = true;
+        self
     }
     /// The probe's state, reached in the probe with [`Rows::state`] and kept in checkpoints.
     pub fn with_state(mut self, state: impl ProbeState) -> Table {
@@ -288,6 +333,8 @@ struct Driver {
     writer: TableWriter,
     system: ProbeSystem,
     on_finish: Option<ProbeSystem>,
+    /// A whole-bed table on an MPI rank other than 0: its rows are rank 0's too, and not written here.
+    discard: bool,
 }
 
 /// Rows buffered before a part is written: big enough for fast scans, small
@@ -317,6 +364,11 @@ impl Driver {
             return Err(e);
         }
         if self.rows.buffer.is_empty() {
+            return Ok(());
+        }
+        if self.discard {
+            self.rows.buffer.clear();
+            self.rows.buffered_rows = 0;
             return Ok(());
         }
         let batch =
@@ -397,7 +449,9 @@ impl Simulation {
         out: &Path,
         meta: &RunMetadata,
     ) -> Result<(), String> {
-        let Table { name, schema, sampling, state, on_finish } = table;
+        let Table { name, schema, sampling, state, on_finish, whole_bed } = table;
+        // Split over MPI ranks: each rank's parts carry its rank in their names.
+        let rank = self.world.get_resource::<RankSums>().map(|r| r.rank);
         if !self.world.contains_resource::<ProbeTables>() {
             // The probes' plugin, added with the first table: a run without tables schedules nothing for them.
             self.world.insert_resource(ProbeTables::default());
@@ -415,14 +469,15 @@ impl Simulation {
         {
             return Err(format!("probe table `{name}`: Sampling::Every({iv:e}) needs a positive interval [s]"));
         }
-        let writer = TableWriter::new(out.join(&name), schema.clone(), meta)?;
+        let writer = TableWriter::new(out.join(&name), schema.clone(), meta, rank)?;
         system.initialize(&mut self.world);
         let on_finish = on_finish.map(|mut f| {
             f.initialize(&mut self.world);
             f
         });
         let rows = Rows { table: name, schema, buffer: Vec::new(), buffered_rows: 0, error: None, state };
-        let driver = Driver { sampling, next_s: 0.0, rows, writer, system, on_finish };
+        let discard = whole_bed && rank.is_some_and(|r| r != 0);
+        let driver = Driver { sampling, next_s: 0.0, rows, writer, system, on_finish, discard };
         self.world.resource_mut::<ProbeTables>().list.push(driver);
         Ok(())
     }

@@ -114,9 +114,18 @@ pub fn events(band_m: f64) -> impl FnMut(InMut<Rows>, Grains) {
             let max_id = g.store().id.iter().copied().max().map_or(0, |m| m as usize + 1);
             st.prev_y_m = vec![f64::NAN; max_id];
         }
-        for k in g.mobile() {
+        // Ghosts' heights are kept too (a grain that comes to this MPI rank
+        // was its ghost before); only this rank's own grains give rows.
+        for k in g.mobile_and_ghosts() {
             let y = g.pos(k).y;
-            let prev = std::mem::replace(&mut st.prev_y_m[g.id(k) as usize], y);
+            let id = g.id(k) as usize;
+            if id >= st.prev_y_m.len() {
+                st.prev_y_m.resize(id + 1, f64::NAN);
+            }
+            let prev = std::mem::replace(&mut st.prev_y_m[id], y);
+            if !g.is_own(k) {
+                continue;
+            }
             let down = prev >= plane && y < plane;
             let up = prev < plane && y >= plane;
             if down || up {
@@ -225,7 +234,7 @@ pub fn height_probes(heights_m: &[f64], band_m: f64) -> impl FnMut(InMut<Rows>, 
         let (mut probe, mut zp, mut id, mut z, mut u, mut v, mut spin) =
             (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for (h, label) in heights_m.iter().zip(&labels) {
-            for k in 0..g.len() {
+            for k in g.own() {
                 let zk = g.z_above_bed(k);
                 if (zk - h).abs() <= 0.5 * band_m && !g.is_fixed(k) {
                     probe.push(label.as_str());
@@ -309,7 +318,7 @@ pub fn profiles(p: ProfileSetup) -> impl FnMut(InMut<Rows>, Grains, ProfileInput
         let start = st.window.start_s.unwrap_or(g.time_s());
         // The window closes at the sample that reaches its length (half a sample of slack).
         if g.time_s() - start + 0.5 * p.interval_s >= p.window_s {
-            let cols = p.close(st, g.time_s(), &inputs);
+            let cols = p.close(st, g.time_s(), &inputs, &g);
             if let Some(cols) = cols {
                 rows.push(cols);
             }
@@ -318,9 +327,9 @@ pub fn profiles(p: ProfileSetup) -> impl FnMut(InMut<Rows>, Grains, ProfileInput
 }
 
 /// The `profiles` table's last, partly filled window, at the end of the run.
-pub fn profiles_finish(p: ProfileSetup) -> impl FnMut(InMut<Rows>, Res<Clock>, ProfileInputs) {
-    move |mut rows: InMut<Rows>, clock: Res<Clock>, inputs: ProfileInputs| {
-        if let Some(cols) = p.close(rows.state::<ProfilesState>(), clock.time_s, &inputs) {
+pub fn profiles_finish(p: ProfileSetup) -> impl FnMut(InMut<Rows>, Grains, ProfileInputs) {
+    move |mut rows: InMut<Rows>, g: Grains, inputs: ProfileInputs| {
+        if let Some(cols) = p.close(rows.state::<ProfilesState>(), g.time_s(), &inputs, &g) {
             rows.push(cols);
         }
     }
@@ -353,7 +362,7 @@ pub fn profiles_table(bins: usize) -> Table {
         window: ProfileSums::zeroed(bins),
         stress_at_close: (0, vec![0.0; bins], vec![0.0; bins], vec![0.0; bins]),
     };
-    Table::new(PROFILES, schema, Sampling::AtSamples).with_state(state)
+    Table::new(PROFILES, schema, Sampling::AtSamples).with_state(state).whole_bed()
 }
 
 /// What the profiles read besides the grains: the box, the gas and the stress sums.
@@ -445,6 +454,7 @@ impl ProfileSetup {
         &self,
         st: &mut ProfilesState,
         sums: Option<&StressSums>,
+        g: &Grains,
     ) -> (Vec<Option<f64>>, Vec<f64>, Vec<f64>) {
         let n = self.bins;
         let Some(sums) = sums else {
@@ -454,10 +464,14 @@ impl ProfileSetup {
         let steps = (sums.steps - steps0).max(1) as f64;
         let gridded = self.model.is_gridded();
         let fluid = (0..n).map(|b| gridded.then(|| (sums.fluid_pa[b] - fluid0[b]) / steps)).collect();
-        let contact: Vec<f64> = (0..n).map(|b| (sums.contact_n[b] - contact0[b]) / (steps * self.area_m2)).collect();
-        let grain = (0..n)
-            .map(|b| (sums.crossing_n_s[b] - cross0[b]) / (steps * self.gas_step_s * self.area_m2) + contact[b])
-            .collect();
+        // The window's grain sums of this rank, then of the bed (the fluid's
+        // is the gas's, the same on every rank).
+        let mut d_contact: Vec<f64> = (0..n).map(|b| sums.contact_n[b] - contact0[b]).collect();
+        let mut d_cross: Vec<f64> = (0..n).map(|b| sums.crossing_n_s[b] - cross0[b]).collect();
+        g.sum_over_ranks(&mut d_contact);
+        g.sum_over_ranks(&mut d_cross);
+        let contact: Vec<f64> = d_contact.iter().map(|c| c / (steps * self.area_m2)).collect();
+        let grain = (0..n).map(|b| d_cross[b] / (steps * self.gas_step_s * self.area_m2) + contact[b]).collect();
         st.stress_at_close = (sums.steps, sums.crossing_n_s.clone(), sums.contact_n.clone(), sums.fluid_pa.clone());
         (fluid, grain, contact)
     }
@@ -469,7 +483,10 @@ impl ProfileSetup {
         a.start_s.get_or_insert(g.time_s());
         a.samples += 1;
         a.bed_sum_m += g.bed().y_m;
-        let phi = saltecs_systems::measure::solid_fraction_profile(store, inputs.dem.width_m, self.depth_m, bin, n);
+        let phi =
+            saltecs_systems::measure::solid_fraction_profile_of(store, inputs.dem.width_m, self.depth_m, bin, n, |k| {
+                store.is_own(k)
+            });
         a.solid.iter_mut().zip(&phi).for_each(|(s, p)| *s += p);
         for k in g.mobile() {
             let b = ((store.pos[k].y / bin) as usize).min(n - 1);
@@ -491,12 +508,16 @@ impl ProfileSetup {
     }
 
     /// The window's rows ending at `end_s` (none for an empty window), and a fresh window.
-    fn close(&self, st: &mut ProfilesState, end_s: f64, inputs: &ProfileInputs) -> Option<Vec<ArrayRef>> {
+    fn close(&self, st: &mut ProfilesState, end_s: f64, inputs: &ProfileInputs, g: &Grains) -> Option<Vec<ArrayRef>> {
         if st.window.samples == 0 {
             return None;
         }
-        let (tau_fluid, tau_grain, tau_contact) = self.close_stress(st, inputs.stress.as_deref());
-        let a = std::mem::replace(&mut st.window, ProfileSums::zeroed(self.bins));
+        let (tau_fluid, tau_grain, tau_contact) = self.close_stress(st, inputs.stress.as_deref(), g);
+        let mut a = std::mem::replace(&mut st.window, ProfileSums::zeroed(self.bins));
+        // The grains' sums of every rank (the bed and the gas are the same on each).
+        for v in [&mut a.solid, &mut a.mass, &mut a.mom_u, &mut a.mom_v, &mut a.mom_v_up] {
+            g.sum_over_ranks(v);
+        }
         let (n, ns) = (self.bins, a.samples as f64);
         let bed = a.bed_sum_m / ns;
         let vol = inputs.dem.width_m * self.bin_m * self.depth_m;
@@ -610,11 +631,11 @@ impl SteadyDetector {
 /// the mobile grains, the particle-steps per second of wall time since the
 /// previous row (the one column that differs between identical runs), and
 /// whether the steady state has been reached.
-pub fn timeseries(s: &Scenario) -> impl FnMut(InMut<Rows>, Grains, Res<StepStats>) + use<> {
+pub fn timeseries(s: &Scenario) -> impl FnMut(InMut<Rows>, Grains, Res<StepStats>, Res<PairList>) + use<> {
     let d = s.grains.diameter_m;
     let (width_m, depth_m, diameter_m) = (s.domain.width_m, d, d);
     let mut last: Option<(Instant, u64)> = None;
-    move |mut rows: InMut<Rows>, g: Grains, stats: Res<StepStats>| {
+    move |mut rows: InMut<Rows>, g: Grains, stats: Res<StepStats>, pairs: Res<PairList>| {
         // Airborne: the centre more than one diameter above the bed surface
         // (a grain of an agitated bed that touches nothing for a moment is not).
         let mut airborne = 0u64;
@@ -625,12 +646,30 @@ pub fn timeseries(s: &Scenario) -> impl FnMut(InMut<Rows>, Grains, Res<StepStats
             }
             mom += g.mass_kg(k) * g.vel(k).x;
         }
+        let own: Vec<usize> = g.own().collect();
+        let mut ke = crate::sim::kinetic_energy_of(g.store(), own.iter().copied());
+        let mut contacts = (stats.pair_contacts + stats.wall_contacts) as f64;
+        let mut grains = own.len() as f64;
+        // Split over MPI ranks: the whole bed's. A pair with a ghost is on
+        // two ranks: the rank that owns its lower-id grain counts it.
+        if g.split() {
+            let (st, p) = (g.store(), pairs.parts());
+            let lower = |q: usize| {
+                let (i, j) = (p.i[q] as usize, p.j[q] as usize);
+                if st.id[i] < st.id[j] { i } else { j }
+            };
+            let touching = (0..p.i.len()).filter(|&q| p.force[q].f != DVec2::ZERO && st.is_own(lower(q))).count();
+            let on_wall = own.iter().filter(|&&k| st.radius[k] - st.pos[k].y > 0.0).count();
+            contacts = (touching + on_wall) as f64;
+            let mut v = [airborne as f64, mom, ke, contacts, grains];
+            g.sum_over_ranks(&mut v);
+            (airborne, mom, ke, contacts, grains) = (v[0] as u64, v[1], v[2], v[3], v[4]);
+        }
+        let max_overlap = g.max_over_ranks(stats.max_overlap_m);
         let flux = mom / (width_m * depth_m);
         let now = Instant::now();
         let rate = match last {
-            Some((t, step)) => {
-                (g.step() - step) as f64 * g.len() as f64 / now.duration_since(t).as_secs_f64().max(1e-9)
-            }
+            Some((t, step)) => (g.step() - step) as f64 * grains / now.duration_since(t).as_secs_f64().max(1e-9),
             None => 0.0,
         };
         last = Some((now, g.step()));
@@ -640,9 +679,9 @@ pub fn timeseries(s: &Scenario) -> impl FnMut(InMut<Rows>, Grains, Res<StepStats
         rows.push(vec![
             f64_col(vec![g.time_s()]),
             u64_col(vec![g.step()]),
-            f64_col(vec![crate::sim::kinetic_energy(g.store())]),
-            f64_col(vec![stats.max_overlap_m / diameter_m]),
-            u64_col(vec![stats.pair_contacts + stats.wall_contacts]),
+            f64_col(vec![ke]),
+            f64_col(vec![max_overlap / diameter_m]),
+            u64_col(vec![contacts as u64]),
             u64_col(vec![airborne]),
             f64_col(vec![g.bed().y_m]),
             f64_col(vec![flux]),
@@ -676,7 +715,7 @@ pub fn timeseries_table(s: &Scenario) -> Table {
         f64_field("particle_steps_per_s"),
         Field::new("steady", DataType::Boolean, false),
     ]);
-    Table::new(TIMESERIES, schema, Sampling::AtSamples).with_state(state)
+    Table::new(TIMESERIES, schema, Sampling::AtSamples).with_state(state).whole_bed()
 }
 
 /// What the `timeseries` probe carries: the steady-state detector and whether transport goes on.

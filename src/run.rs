@@ -1,5 +1,6 @@
 //! Running a scene to its end: output folder, time series, progress, summary.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -233,7 +234,14 @@ pub fn resume_run_with(
     }
     let sets: Vec<String> = opts.duration_s.map(|d| format!("time.duration_s={d}")).into_iter().collect();
     let scene = crate::scenario::load(&scene_path, &sets).map_err(|e| e.to_string())?;
-    let (dir, ck) = crate::checkpoint::read(opts.checkpoint.as_deref().unwrap_or(out))?;
+    #[allow(unused_mut)]
+    let mut from = opts.checkpoint.clone().unwrap_or_else(|| out.to_path_buf());
+    #[cfg(feature = "mpi")]
+    if crate::mpi::active() && opts.checkpoint.is_none() {
+        // Split over MPI ranks: each rank its own, the newest all ranks wrote.
+        from = crate::mpi::agreed_checkpoint(out)?;
+    }
+    let (dir, ck) = crate::checkpoint::read(&from)?;
     let old = crate::checkpoint::scene_of(&ck)?;
     let changed: Vec<_> = crate::checkpoint::differences(&old, &scene.scenario)
         .into_iter()
@@ -276,12 +284,12 @@ fn start_run(
     Ok(match start {
         Start::Fresh => {
             let grains = crate::init::initial_state(s, &scene.base_dir)?;
-            create_run_dir(out, opts.force)?;
-            (Simulation::new(scene, &grains, opts.threads)?, Lineage::default(), 0.0)
+            make_run_dir(out, opts.force)?;
+            (new_simulation(scene, &grains, opts.threads)?, Lineage::default(), 0.0)
         }
         Start::Branch(ck, origin) => {
-            let (sim, gas_start) = Simulation::from_checkpoint(scene, ck, true, opts.threads)?;
-            create_run_dir(out, opts.force)?;
+            let (sim, gas_start) = simulation_from_checkpoint(scene, ck, true, opts.threads)?;
+            make_run_dir(out, opts.force)?;
             let origin = crate::checkpoint::BranchOrigin { gas_start, ..origin.clone() };
             eprintln!(
                 "branch from {} (t = {:.4} s there): gas from the {}",
@@ -290,14 +298,86 @@ fn start_run(
             (sim, Lineage { branched_from: Some(origin), resumes: 0 }, 0.0)
         }
         Start::Resume(ck, dir) => {
-            let (sim, _) = Simulation::from_checkpoint(scene, ck, false, opts.threads)?;
+            let (sim, _) = simulation_from_checkpoint(scene, ck, false, opts.threads)?;
             let c = ck.manifest.clock;
-            eprintln!("resume from {} (t = {:.4} s, particle step {})", dir.display(), c.time_s, c.step);
+            if writes_run_files() {
+                eprintln!("resume from {} (t = {:.4} s, particle step {})", dir.display(), c.time_s, c.step);
+            }
             let mut lineage = ck.manifest.lineage.clone();
             lineage.resumes += 1;
             (sim, lineage, ck.manifest.wall_s)
         }
     })
+}
+
+/// The number of MPI ranks the run is split over (1 when not split).
+fn ranks() -> usize {
+    #[cfg(feature = "mpi")]
+    if crate::mpi::active() {
+        return crate::mpi::rank_and_size().1;
+    }
+    1
+}
+
+/// The run of `scene` from `grains`: split over the MPI ranks when mpirun
+/// started this process (a build with the `mpi` feature), else whole.
+fn new_simulation(scene: &LoadedScenario, grains: &[GrainState], threads: usize) -> Result<Simulation, String> {
+    #[cfg(feature = "mpi")]
+    if crate::mpi::active() {
+        return crate::mpi::decomposed(scene, grains, threads);
+    }
+    Simulation::new(scene, grains, threads)
+}
+
+/// [`Simulation::from_checkpoint`], split over the MPI ranks when mpirun
+/// started this process (see `crate::mpi::from_checkpoint`).
+fn simulation_from_checkpoint(
+    scene: &LoadedScenario,
+    ck: &Checkpoint,
+    branch: bool,
+    threads: usize,
+) -> Result<(Simulation, String), String> {
+    #[cfg(feature = "mpi")]
+    if crate::mpi::active() {
+        return crate::mpi::from_checkpoint(scene, ck, branch, threads);
+    }
+    if ck.manifest.decomposition.is_some() {
+        return Err(
+            "this checkpoint is one MPI rank's of a split run: resume it under mpirun with as many ranks".into()
+        );
+    }
+    Simulation::from_checkpoint(scene, ck, branch, threads)
+}
+
+/// Whether this process writes the files of the whole run (`scenario.ron`,
+/// `run.json`, the whole-bed tables): always, except on MPI ranks other than 0.
+fn writes_run_files() -> bool {
+    #[cfg(feature = "mpi")]
+    if crate::mpi::active() {
+        return crate::mpi::rank_and_size().0 == 0;
+    }
+    true
+}
+
+/// True on every rank when `flag` is true on any (split over MPI ranks), else `flag`.
+fn on_any_rank(flag: bool) -> bool {
+    #[cfg(feature = "mpi")]
+    if crate::mpi::active() {
+        return crate::mpi::any_rank(flag);
+    }
+    flag
+}
+
+/// The run's folder ([`create_run_dir`]); split over MPI ranks, rank 0
+/// makes it, and every rank fails if it could not.
+fn make_run_dir(out: &Path, force: bool) -> Result<(), String> {
+    let made = if writes_run_files() { create_run_dir(out, force) } else { Ok(()) };
+    if on_any_rank(made.is_err()) {
+        return Err(made
+            .err()
+            .unwrap_or_else(|| format!("rank 0 could not make the output folder `{}`", out.display())));
+    }
+    Ok(())
 }
 
 fn run_from(
@@ -309,7 +389,9 @@ fn run_from(
     let s = &scene.scenario;
     let out = opts.out.clone().unwrap_or_else(|| PathBuf::from(&s.output.folder));
     let (mut sim, lineage, wall_before) = start_run(scene, opts, &start, &out)?;
-    crate::output::write_atomic(&out.join("scenario.ron"), scene.text.as_bytes())?;
+    if writes_run_files() {
+        crate::output::write_atomic(&out.join("scenario.ron"), scene.text.as_bytes())?;
+    }
     let meta = RunMetadata {
         scenario_ron: scene.text.clone(),
         seed: s.grains.seed,
@@ -374,12 +456,49 @@ fn run_from(
         }
         (true, None) => "sustained",
     };
-    let n = sim.n_grains as f64;
+    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
+    let mut grains = sim.n_grains;
+    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
+    let mut counts = engine_counts(&sim);
+    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
+    let mut probe_counts: BTreeMap<String, (u64, f64)> = sim
+        .table_state::<HeightProbesState>(PROBES)
+        .map(|p| p.counts.clone().into_iter().collect())
+        .unwrap_or_default();
+    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
+    let mut peak = crate::bench::peak_memory_bytes();
+    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
+    let mut cpu = crate::bench::cpu_seconds();
+    #[cfg(feature = "mpi")]
+    if crate::mpi::active() {
+        // The whole bed's counts, memory and CPU time, on rank 0, which writes run.json.
+        grains = crate::mpi::total_grains(&sim) as usize;
+        // (Every rank takes part in every sum, whatever it could read.)
+        peak = Some(crate::mpi::sum_over_ranks(peak.unwrap_or(0) as f64) as u64).filter(|&m| m > 0);
+        cpu = Some(crate::mpi::sum_over_ranks(cpu.unwrap_or(0.0))).filter(|&c| c > 0.0);
+        let mine = serde_json::json!({ "counts": counts, "probes": probe_counts });
+        if let Some(all) = crate::mpi::gather_json(&mine) {
+            counts.clear();
+            probe_counts.clear();
+            for r in all {
+                let c: BTreeMap<String, u64> = serde_json::from_value(r["counts"].clone()).unwrap_or_default();
+                for (k, v) in c {
+                    *counts.entry(k).or_default() += v;
+                }
+                let p: BTreeMap<String, (u64, f64)> = serde_json::from_value(r["probes"].clone()).unwrap_or_default();
+                for (k, (n, su)) in p {
+                    let e = probe_counts.entry(k).or_default();
+                    (e.0, e.1) = (e.0 + n, e.1 + su);
+                }
+            }
+        }
+    }
+    let n = grains as f64;
     let summary = RunSummary {
         name: s.name.clone(),
         saltecs_version: env!("CARGO_PKG_VERSION").to_string(),
         seed: s.grains.seed,
-        grains: sim.n_grains,
+        grains,
         threads: opts.threads,
         particle_steps: sim.steps(),
         simulated_s: sim.time_s(),
@@ -403,22 +522,21 @@ fn run_from(
         transport_died_s: watch.died_s(),
         airborne_final: watch.airborne_last,
         tables: tables.into_iter().collect(),
-        counts: engine_counts(&sim),
-        probe_mean_u_m_s: sim
-            .table_state::<HeightProbesState>(PROBES)
-            .map(|p| p.counts.iter().map(|(k, &(n, su))| (k.clone(), su / n.max(1) as f64)).collect())
-            .unwrap_or_default(),
+        counts,
+        probe_mean_u_m_s: probe_counts.iter().map(|(k, &(n, su))| (k.clone(), su / n.max(1) as f64)).collect(),
         phase_seconds: Phase::ALL.iter().map(|&p| (p.name().to_string(), times.get(p))).collect(),
         error: error.clone(),
-        peak_memory_bytes: crate::bench::peak_memory_bytes(),
-        cpu_s: crate::bench::cpu_seconds(),
+        peak_memory_bytes: peak,
+        cpu_s: cpu,
         output_folder: out.display().to_string(),
         checkpoint: checkpoint.map(|p| p.display().to_string()),
         branched_from: lineage.branched_from.clone(),
         resumes: lineage.resumes,
     };
-    let json = serde_json::to_string_pretty(&summary).expect("summary serialises");
-    crate::output::write_atomic(&out.join("run.json"), json.as_bytes())?;
+    if writes_run_files() {
+        let json = serde_json::to_string_pretty(&summary).expect("summary serialises");
+        crate::output::write_atomic(&out.join("run.json"), json.as_bytes())?;
+    }
     match error {
         Some(e) => Err(e),
         None => Ok(summary),
@@ -498,7 +616,15 @@ struct CheckpointKeeper {
 impl CheckpointKeeper {
     fn write(&self, sim: &mut Simulation, wall_s: f64) -> Result<PathBuf, String> {
         sim.flush_probes()?;
-        crate::checkpoint::write(&self.out, &sim.checkpoint(&self.scenario_ron, wall_s, &self.lineage))
+        #[allow(unused_mut)]
+        let mut ck = sim.checkpoint(&self.scenario_ron, wall_s, &self.lineage);
+        #[cfg(feature = "mpi")]
+        if crate::mpi::active() {
+            // Each rank its own, in `rank-<r>/checkpoints/`.
+            ck.manifest.decomposition = Some(crate::mpi::save(sim));
+            return crate::checkpoint::write(&crate::mpi::rank_dir(&self.out), &ck);
+        }
+        crate::checkpoint::write(&self.out, &ck)
     }
 }
 
@@ -547,14 +673,14 @@ fn advance_with_progress(
     let dt_gas = sim.time_steps().gas_step_s();
     let gas_steps = (s.time.duration_s / dt_gas).round().max(1.0) as u64;
     let mut done = (sim.steps() / sim.time_steps().substeps_per_gas_step as u64).min(gas_steps);
-    let bar = if opts.progress { ProgressBar::new(gas_steps) } else { ProgressBar::hidden() };
+    let bar = if opts.progress && writes_run_files() { ProgressBar::new(gas_steps) } else { ProgressBar::hidden() };
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {msg} | eta {eta}")
             .expect("valid progress template")
             .progress_chars("=> "),
     );
     bar.set_position(done);
-    let n = sim.n_grains as f64;
+    let n = sim.n_grains as f64 * ranks() as f64;
     let start = Instant::now();
     let wall = |start: Instant| wall_before_s + start.elapsed().as_secs_f64();
     let (steps0, mut last_flush, mut last_ck) = (sim.steps(), Instant::now(), Instant::now());
@@ -581,13 +707,17 @@ fn advance_with_progress(
             s.time.duration_s,
             rate
         ));
-        if let Some(sig) = stop_signal() {
+        // Split over MPI ranks the ranks decide together (a signal or a
+        // clock reaches them at different gas steps).
+        let sig = stop_signal();
+        if on_any_rank(sig.is_some()) {
+            let sig = sig.unwrap_or("a signal to another rank");
             checkpoint = Some(keeper.write(sim, wall(start))?);
             bar.finish_and_clear();
             let tables = sim.flush_probes()?;
             return Ok(Advanced { tables, wall_s: wall(start), failure: None, checkpoint, stopped_by: Some(sig) });
         }
-        if done < gas_steps && last_ck.elapsed().as_secs_f64() >= s.output.checkpoint_interval_s {
+        if on_any_rank(done < gas_steps && last_ck.elapsed().as_secs_f64() >= s.output.checkpoint_interval_s) {
             checkpoint = Some(keeper.write(sim, wall(start))?);
             (last_ck, last_flush) = (Instant::now(), Instant::now());
         } else if last_flush.elapsed().as_secs_f64() >= s.output.flush_interval_s {

@@ -131,14 +131,15 @@ impl Simulation {
         world.insert_resource(NeighbourState { max_reach_frac2: 0.0, force_rebuild: true, ..Default::default() });
         world.insert_resource(SampleClock { interval_s: s.output.sample_interval_s, next_s: 0.0 });
 
+        init(&mut world);
         // The bed surface at t = 0: the initial wind's log law starts there.
-        let bed = sys::measure::measure_bed(world.resource::<GrainStore>(), &params, 0.0);
+        let ranks = world.get_resource::<RankSums>().copied();
+        let bed = sys::measure::measure_bed_over(world.resource::<GrainStore>(), &params, 0.0, ranks.as_ref());
         world.insert_resource(bed);
         if s.physics.gas.is_gridded() {
-            world.insert_resource(initial_gas(scene, world.resource::<GrainStore>(), bed.y_m));
+            world.insert_resource(initial_gas(scene, world.resource::<GrainStore>(), bed.y_m, ranks.as_ref()));
             world.insert_resource(CouplingLedger::default());
         }
-        init(&mut world);
         let mut sim = Simulation::assemble(world, scene, threads, extra)?;
         // The force sets of one particle step without its drift and kick, fluid forces included.
         let Simulation { world, pool, .. } = &mut sim;
@@ -216,6 +217,20 @@ impl Simulation {
         branch: bool,
         threads: usize,
     ) -> Result<(Simulation, String), String> {
+        Simulation::from_checkpoint_with(scene, ck, branch, threads, &[], |_| {})
+    }
+
+    /// [`Simulation::from_checkpoint`] with features beyond the scene's and
+    /// an `init` that sees the world before the schedules are built (as
+    /// [`Simulation::new_with`]).
+    pub fn from_checkpoint_with(
+        scene: &LoadedScenario,
+        ck: &crate::checkpoint::Checkpoint,
+        branch: bool,
+        threads: usize,
+        extra: &[&dyn sys::Plugin],
+        init: impl FnOnce(&mut World),
+    ) -> Result<(Simulation, String), String> {
         let s = &scene.scenario;
         let m = &ck.manifest;
         let mut world = World::new();
@@ -262,7 +277,7 @@ impl Simulation {
         // The bed as last measured (the prescribed wind of `LogProfile` stands on it), at its time in the branch's clock.
         let bed = if branch { BedSurface { time_s: m.bed.time_s - m.clock.time_s, ..m.bed } } else { m.bed };
         if gridded {
-            let fresh = initial_gas(scene, &store, bed.y_m);
+            let fresh = initial_gas(scene, &store, bed.y_m, None);
             let same = ck.gas.as_ref().is_some_and(|g| {
                 crate::checkpoint::gas_shape(g) == crate::checkpoint::gas_shape(&fresh)
                     && ck_model(ck) == Some(s.physics.gas)
@@ -288,7 +303,8 @@ impl Simulation {
         world.insert_resource(pairs);
         world.insert_resource(params);
         world.insert_resource(neighbour);
-        let mut sim = Simulation::assemble(world, scene, threads, &[])?;
+        init(&mut world);
+        let mut sim = Simulation::assemble(world, scene, threads, extra)?;
         if !branch {
             sim.world.insert_resource(m.phase_times.clone());
         }
@@ -336,6 +352,7 @@ impl Simulation {
             wall_s,
             lineage: lineage.clone(),
             random_generators: "none: no random generator is drawn from after the initial state".into(),
+            decomposition: None,
         };
         Checkpoint { manifest, store, pairs: pairs.parts().clone(), gas }
     }
@@ -538,11 +555,11 @@ pub(crate) fn spawn_grain(world: &mut World, store: &mut GrainStore, k: usize, d
 /// The gas of a gridded model at the start: the log law above the bed
 /// ([`gas_field`]), with the void fraction of the grains, so that the first
 /// step sees no d(alpha)/dt from nothing.
-fn initial_gas(scene: &LoadedScenario, store: &GrainStore, bed_y_m: f64) -> GasField {
+fn initial_gas(scene: &LoadedScenario, store: &GrainStore, bed_y_m: f64, ranks: Option<&RankSums>) -> GasField {
     let s = &scene.scenario;
     let mut field = gas_field(scene, bed_y_m);
     let mut cells = vec![0u32; store.len()];
-    sys::fluid::void_fraction(store, &mut field, s.grains.diameter_m, &mut cells);
+    sys::fluid::void_fraction_over(store, &mut field, s.grains.diameter_m, &mut cells, ranks);
     if !field.alpha_prev.is_empty() {
         field.alpha_prev.clone_from(&field.alpha);
     }
@@ -620,8 +637,13 @@ pub fn gas_field(scene: &LoadedScenario, bed_y_m: f64) -> GasField {
 
 /// Total kinetic energy of the store, translational and rotational [J].
 pub fn kinetic_energy(s: &GrainStore) -> f64 {
+    kinetic_energy_of(s, 0..s.len())
+}
+
+/// [`kinetic_energy`] of the entries `grains` [J].
+pub fn kinetic_energy_of(s: &GrainStore, grains: impl Iterator<Item = usize>) -> f64 {
     let mut e = 0.0;
-    for k in 0..s.len() {
+    for k in grains {
         let m = s.mass[k];
         let r = s.radius[k];
         e += 0.5 * m * s.vel[k].length_squared() + 0.5 * (0.4 * m * r * r) * s.omega[k] * s.omega[k];

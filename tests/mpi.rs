@@ -285,3 +285,259 @@ fn no_grain_is_lost_or_doubled_over_1e5_steps_of_migration() {
         assert_eq!((a.pos, a.vel, a.omega), (b.pos, b.vel, b.omega), "grain {} on 2 and 3 ranks", a.id);
     }
 }
+
+/// The quick scene in saltation with the column gas (its 14.7 Pa), from its
+/// settled bed: `$SALTECS_MPI_SEED` its seed (where the 30 dropped grains start).
+fn coupled_scene(seed: u64) -> (saltecs::scenario::LoadedScenario, Vec<GrainState>) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/quick.ron");
+    let sets: Vec<String> = ["physics.gas=Column".to_string(), format!("grains.seed={seed}")].into_iter().collect();
+    let scene = saltecs::scenario::load(&path, &sets).unwrap();
+    let grains = saltecs::init::initial_state(&scene.scenario, &scene.base_dir).unwrap();
+    (scene, grains)
+}
+
+/// Gas steps of the coupled runs (0.15 s) and the sampling: the horizontal
+/// velocity of every grain more than 2 mm above the bed, every 1 ms from 50 ms on.
+const COUPLED_GAS_STEPS: u64 = 7500;
+const COUPLED_FROM: u64 = 2500;
+const COUPLED_EVERY: u64 = 50;
+
+#[test]
+#[ignore = "run by a_coupled_run_gives_the_same_distributions_on_one_and_two_ranks under mpirun"]
+fn inner_coupled() {
+    let Ok(path) = std::env::var(OUT) else {
+        return;
+    };
+    let seed: u64 = std::env::var("SALTECS_MPI_SEED").unwrap().parse().unwrap();
+    let (scene, grains) = coupled_scene(seed);
+    let _universe = saltecs::mpi::init().unwrap();
+    let mut sim = saltecs::mpi::decomposed(&scene, &grains, 1).unwrap();
+    let mut u = Vec::new();
+    sim.advance(COUPLED_FROM);
+    for _ in 0..(COUPLED_GAS_STEPS - COUPLED_FROM) / COUPLED_EVERY {
+        sim.advance(COUPLED_EVERY);
+        assert!(sim.health().is_none(), "{:?}", sim.health());
+        let bed = sim.world.resource::<saltecs::components::BedSurface>().y_m;
+        if let Some(all) = saltecs::mpi::gather_snapshot(&mut sim) {
+            u.extend(all.iter().filter(|g| g.pos.y > bed + 0.002).map(|g| g.vel.x));
+        }
+    }
+    if saltecs::mpi::rank_and_size().0 == 0 {
+        let text: Vec<String> = u.iter().map(|x| format!("{:016x}", x.to_bits())).collect();
+        std::fs::write(&path, text.join("\n")).unwrap();
+    }
+}
+
+fn coupled_u(np: usize, seed: u64, dir: &Path) -> Vec<f64> {
+    let file = dir.join(format!("coupled_{np}_{seed}.txt"));
+    let exe = std::env::current_exe().unwrap();
+    let out = Command::new("mpirun")
+        .args(["--allow-run-as-root", "--oversubscribe", "-np", &np.to_string()])
+        .arg(&exe)
+        .args(["inner_coupled", "--exact", "--ignored", "--nocapture", "--test-threads=1"])
+        .env(OUT, &file)
+        .env("SALTECS_MPI_SEED", seed.to_string())
+        .output()
+        .expect("mpirun runs");
+    assert!(out.status.success(), "coupled on {np} ranks: {}", String::from_utf8_lossy(&out.stderr));
+    let text = std::fs::read_to_string(&file).unwrap();
+    text.lines().map(|l| f64::from_bits(u64::from_str_radix(l, 16).unwrap())).collect()
+}
+
+#[test]
+fn a_coupled_run_gives_the_same_distributions_on_one_and_two_ranks() {
+    // Split over ranks, the gas's cell sums add in another order, so the
+    // runs part at round-off and then as two seeds do: the two-rank run
+    // must be as close to the one-rank run as another seed is.
+    // The seed noise floor: the largest KS D between one-rank runs of three
+    // seeds (the samples are of the same grains again and again, so D of
+    // independent runs is well above the classical critical value).
+    let dir = out_dir("coupled");
+    let one = coupled_u(1, 7, &dir);
+    let two = coupled_u(2, 7, &dir);
+    let seeds = [coupled_u(1, 8, &dir), coupled_u(1, 9, &dir)];
+    for u in [&one, &two, &seeds[0], &seeds[1]] {
+        assert!(u.len() > 5000, "{} samples", u.len());
+    }
+    let ks = |a: &[f64], b: &[f64]| saltecs::report::compare::ks_two_sample(a, b).unwrap().0;
+    let d_ranks = ks(&one, &two);
+    let floor = [ks(&one, &seeds[0]), ks(&one, &seeds[1]), ks(&seeds[0], &seeds[1])];
+    let top = floor.iter().copied().fold(0.0, f64::max);
+    eprintln!("u above 2 mm: KS D one against two ranks {d_ranks:.3}; between seeds {floor:.3?}");
+    // A quarter above the floor's largest: three pairs of seeds give a noisy floor.
+    assert!(d_ranks <= 1.25 * top, "KS D {d_ranks:.3} between 1 and 2 ranks, seed floor {floor:.3?}");
+}
+
+/// `saltecs ARGS` under mpirun on `np` ranks.
+fn saltecs_mpirun(np: usize, args: &[&str]) {
+    let mut cmd = Command::new("mpirun");
+    cmd.args(["--allow-run-as-root", "--oversubscribe", "-np", &np.to_string()]).arg(env!("CARGO_BIN_EXE_saltecs"));
+    cmd.args(args);
+    run(&mut cmd, &format!("saltecs {} on {np} ranks", args.join(" ")));
+}
+
+/// The Parquet parts of a table folder, by name.
+fn parts(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".parquet"))
+        .collect();
+    v.sort();
+    v
+}
+
+/// Every row of a table (all its parts), each column as text (floats as bits),
+/// leaving out `skip` (columns that hold the bed surface, which the ranks sum in another order).
+fn table_rows(dir: &Path, skip: &[&str]) -> std::collections::BTreeSet<Vec<String>> {
+    use saltecs::arrow::array::{Array, AsArray};
+    use saltecs::arrow::datatypes::{DataType, Float64Type, UInt64Type};
+    let mut out = std::collections::BTreeSet::new();
+    for p in parts(dir) {
+        let f = std::fs::File::open(dir.join(&p)).unwrap();
+        let reader =
+            parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(f).unwrap().build().unwrap();
+        for b in reader {
+            let b = b.unwrap();
+            let schema = b.schema();
+            for i in 0..b.num_rows() {
+                let mut row = Vec::new();
+                for (c, field) in schema.fields().iter().enumerate() {
+                    if skip.contains(&field.name().as_str()) {
+                        continue;
+                    }
+                    let col = b.column(c);
+                    row.push(match field.data_type() {
+                        DataType::Float64 if col.is_null(i) => "null".into(),
+                        DataType::Float64 => format!("{:x}", col.as_primitive::<Float64Type>().value(i).to_bits()),
+                        DataType::UInt64 => col.as_primitive::<UInt64Type>().value(i).to_string(),
+                        _ => saltecs::arrow::util::display::array_value_to_string(col, i).unwrap(),
+                    });
+                }
+                out.insert(row);
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn a_scene_under_mpirun_writes_one_dataset_and_resumes_bit_for_bit() {
+    // The quick scene without gas: its 30 grains fall onto the bed and
+    // splash it, so events and probes have rows. Split over ranks its grains
+    // move exactly as on one (module docs of saltecs::mpi), so each rank's
+    // rows together are the one-rank run's rows.
+    let dir = out_dir("scene");
+    let (one, two, resumed) = (dir.join("one"), dir.join("two"), dir.join("resumed"));
+    let scene = |out: &Path, duration: &str| -> Vec<String> {
+        ["scenario", "quick", "--set", "physics.gas=None", "--quiet", "--duration", duration, "--out"]
+            .iter()
+            .map(|s| s.to_string())
+            .chain([out.display().to_string()])
+            .collect()
+    };
+    for (np, out, d) in [(1, &one, "0.04"), (2, &two, "0.04"), (2, &resumed, "0.02")] {
+        let args = scene(out, d);
+        saltecs_mpirun(np, &args.iter().map(String::as_str).collect::<Vec<_>>());
+    }
+    let r = resumed.display().to_string();
+    saltecs_mpirun(2, &["resume", &r, "--duration", "0.04", "--quiet"]);
+
+    // Per-grain tables: one set of parts per rank; whole-bed tables: rank 0's.
+    for t in ["events", "probes"] {
+        let p = parts(&two.join(t));
+        assert!(
+            p.iter().any(|n| n.starts_with("part-r000-")) && p.iter().any(|n| n.starts_with("part-r001-")),
+            "{t}: {p:?}"
+        );
+    }
+    for t in ["timeseries", "profiles"] {
+        let p = parts(&two.join(t));
+        assert!(!p.is_empty() && p.iter().all(|n| n.starts_with("part-r000-")), "{t}: {p:?}");
+    }
+    assert!(two.join("rank-000/checkpoints").is_dir() && two.join("rank-001/checkpoints").is_dir());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(two.join("run.json")).unwrap()).unwrap();
+    assert_eq!(summary["grains"], 2030, "run.json counts every rank's grains");
+
+    let skip = ["z_above_bed_m", "z_m"];
+    for t in ["events", "probes"] {
+        let (a, b, c) =
+            (table_rows(&one.join(t), &skip), table_rows(&two.join(t), &skip), table_rows(&resumed.join(t), &skip));
+        assert!(a.len() > 20, "{t}: {} rows", a.len());
+        assert_eq!(a, b, "{t}: one rank and two");
+        assert_eq!(b, c, "{t}: two ranks straight and resumed");
+    }
+    // The time series' counts (its sums are added in another order on two ranks).
+    let col = |out: &Path| {
+        table_rows(
+            &out.join("timeseries"),
+            &["kinetic_energy_j", "bed_surface_m", "flux_kg_m_s", "particle_steps_per_s", "max_overlap_frac_dp"],
+        )
+    };
+    assert_eq!(col(&one), col(&two));
+
+    // DuckDB and pandas read each table folder as one dataset.
+    let python = venv_python(&Path::new(env!("CARGO_TARGET_TMPDIR")).join("python-venv"));
+    let events = two.join("events").display().to_string();
+    let want = table_rows(&two.join("events"), &[]).len();
+    let code = format!(
+        "import duckdb, pandas as pd\n\
+         n = duckdb.sql(\"select count(*) from read_parquet('{events}/*.parquet')\").fetchall()[0][0]\n\
+         m = len(pd.read_parquet('{events}'))\n\
+         assert n == m == {want}, (n, m)\n\
+         print(n)"
+    );
+    run(Command::new(python).args(["-c", &code]), "DuckDB and pandas on the split run's events");
+}
+
+#[test]
+fn a_whole_run_branches_onto_any_number_of_ranks() {
+    // A checkpoint of a run without MPI, branched onto one and onto three
+    // ranks: each rank takes its slab's grains with their contacts' history,
+    // and the two branches are the same run.
+    let dir = out_dir("branch");
+    let (whole, b1, b3) = (dir.join("whole"), dir.join("b1"), dir.join("b3"));
+    let w = whole.display().to_string();
+    run(
+        Command::new(env!("CARGO_BIN_EXE_saltecs")).args([
+            "scenario",
+            "quick",
+            "--set",
+            "physics.gas=None",
+            "--quiet",
+            "--duration",
+            "0.025",
+            "--out",
+            &w,
+        ]),
+        "the whole run",
+    );
+    for (np, out) in [(1, &b1), (3, &b3)] {
+        let o = out.display().to_string();
+        saltecs_mpirun(
+            np,
+            &[
+                "scenario",
+                "quick",
+                "--set",
+                "physics.gas=None",
+                "--quiet",
+                "--duration",
+                "0.015",
+                "--from",
+                &w,
+                "--out",
+                &o,
+            ],
+        );
+    }
+    let skip = ["z_above_bed_m", "z_m"];
+    let (a, b) = (table_rows(&b1.join("events"), &skip), table_rows(&b3.join("events"), &skip));
+    assert!(a.len() > 100, "{} rows", a.len());
+    assert_eq!(a, b, "the branch on one rank and on three");
+    // Resuming a split run without mpirun is refused, and says how.
+    let o = Command::new(env!("CARGO_BIN_EXE_saltecs")).args(["resume", &b3.display().to_string()]).output().unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("mpirun"), "{err}");
+}

@@ -392,6 +392,41 @@ impl SampleClock {
     }
 }
 
+/// How sums over this process's grains become the whole bed's when the bed
+/// is split over MPI ranks: the gas cells' void fraction and drag sums and
+/// the bed-surface profile are summed over the ranks, so that every rank
+/// solves the same gas and measures the same bed. Absent: this process has
+/// every grain. Plain function pointers, so that the systems need no MPI.
+#[derive(Resource, Clone, Copy, Debug)]
+pub struct RankSums {
+    /// This process's rank and the number of ranks.
+    pub rank: usize,
+    pub ranks: usize,
+    /// Replaces each entry by its sum over the ranks (the same numbers on every rank).
+    pub sum: fn(&mut [f64]),
+    /// The largest value of any rank.
+    pub max: fn(f64) -> f64,
+}
+
+impl RankSums {
+    /// Sums an array of vectors over the ranks.
+    pub fn sum_vec2(&self, v: &mut [DVec2]) {
+        let mut flat: Vec<f64> = v.iter().flat_map(|p| [p.x, p.y]).collect();
+        (self.sum)(&mut flat);
+        for (p, c) in v.iter_mut().zip(flat.chunks_exact(2)) {
+            *p = DVec2::new(c[0], c[1]);
+        }
+    }
+}
+
+impl GrainStore {
+    /// False for a ghost (a copy of another rank's grain, see `ghost`).
+    #[inline]
+    pub fn is_own(&self, k: usize) -> bool {
+        self.ghost.is_empty() || !self.ghost[k]
+    }
+}
+
 /// Neighbour-search bookkeeping.
 #[derive(Resource, Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct NeighbourState {

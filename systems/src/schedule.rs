@@ -7,8 +7,8 @@
 //!    (empty without a gridded gas);
 //! 2. `Particles`: one exclusive system, [`run_substeps`], runs the
 //!    `Substep` schedule `substeps_per_gas_step` times (one particle step each,
-//!    `Drift -> Exchange -> Bin -> Adopt -> Contacts -> Walls -> WallKind ->
-//!    FluidForces -> Kick`; `Exchange` and `Adopt` only under MPI)
+//!    `Drift -> Exchange -> Bin -> Contacts -> Walls -> WallKind ->
+//!    FluidForces -> Kick -> Agree`; `Exchange` and `Agree` only under MPI)
 //!    and stops at the first particle step that leaves a non-finite state;
 //! 3. `Writeback -> Measure -> Accumulate -> Probe -> Output`: components,
 //!    the bed surface, the stress sums, the probes and the sample clock,
@@ -81,14 +81,12 @@ pub enum GasSet {
 pub enum SubstepSet {
     /// First half kick, drift, periodic wrap, reflective top.
     Drift,
-    /// Grains split over MPI ranks: ghosts refreshed, or at a build, grains
-    /// moved to their new ranks and the ghosts chosen anew (empty otherwise).
+    /// Grains split over MPI ranks: ghosts refreshed, or when a build is
+    /// due, grains moved to their new ranks, the ghosts chosen anew and the
+    /// pair list built (empty otherwise).
     Exchange,
     /// Neighbour binning and pair-list rebuild.
     Bin,
-    /// Grains split over MPI ranks: after a build, the new list takes its
-    /// history by grain ids and the ghosts' slots are mapped (empty otherwise).
-    Adopt,
     /// Grain-grain contact forces.
     Contacts,
     /// Bottom-wall contacts.
@@ -100,6 +98,9 @@ pub enum SubstepSet {
     FluidForces,
     /// Second half kick (with a gridded gas's frozen fluid forces) and clock.
     Kick,
+    /// Grains split over MPI ranks: the ranks agree whether any state went
+    /// non-finite, so that all stop at the same step (empty otherwise).
+    Agree,
 }
 
 /// The two schedules a run is built from; plugins add systems to them.
@@ -259,18 +260,18 @@ pub fn schedules() -> Schedules {
     let mut substep = Schedule::new(Substep);
     substep.set_executor(SingleThreadedExecutor::new());
     use SubstepSet::*;
-    substep.configure_sets((Drift, Exchange, Bin, Adopt, Contacts, Walls, WallKind, FluidForces, Kick).chain());
+    substep.configure_sets((Drift, Exchange, Bin, Contacts, Walls, WallKind, FluidForces, Kick, Agree).chain());
     substep.configure_sets((Drift, Kick).run_if(stepping));
     let sets = [
         (Drift.intern(), Phase::Integrate),
         (Exchange.intern(), Phase::Bin),
         (Bin.intern(), Phase::Bin),
-        (Adopt.intern(), Phase::Bin),
         (Contacts.intern(), Phase::Contacts),
         (Walls.intern(), Phase::Walls),
         (WallKind.intern(), Phase::Walls),
         (FluidForces.intern(), Phase::Coupling),
         (Kick.intern(), Phase::Integrate),
+        (Agree.intern(), Phase::Integrate),
     ];
     add_laps(&mut substep, &sets, None);
     Schedules { step, substep }

@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
+use std::process::Command;
 
 use saltecs::components::scenario::*;
 use saltecs::components::{DVec2, GrainState};
@@ -524,4 +525,55 @@ pub fn assert_stuck_and_spun(g: &GrainState, vt: f64) {
     let dvt = vt - g.vel.x;
     assert!(dvt > 0.0 && dvt < 0.5 * vt, "tangential speed lost {dvt} m/s");
     assert!((-g.omega * R / (2.5 * dvt) - 1.0).abs() < 1e-9, "angular impulse is r times the tangential impulse");
+}
+
+/// The repository root.
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Runs `cmd`, panicking with `what` and the command's output unless it succeeds.
+pub fn run(cmd: &mut Command, what: &str) -> std::process::Output {
+    let o = cmd.output().unwrap_or_else(|e| panic!("{what}: cannot start {cmd:?}: {e}"));
+    if !o.status.success() {
+        panic!(
+            "{what}: {cmd:?} failed ({})\n--- stdout\n{}\n--- stderr\n{}",
+            o.status,
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+    o
+}
+
+/// The venv's interpreter, made (and the requirements installed) if needed.
+/// The requirements it was last installed with are kept beside it, so that a
+/// later run needs no network unless they change.
+pub fn venv_python(venv: &Path) -> PathBuf {
+    let python = venv.join("bin/python");
+    let reqs_path = root().join("tests/python/requirements.txt");
+    let reqs = std::fs::read_to_string(&reqs_path).unwrap();
+    let stamp = venv.join("saltecs-requirements.txt");
+    if python.exists() && std::fs::read_to_string(&stamp).is_ok_and(|s| s == reqs) {
+        return python;
+    }
+    if !python.exists() {
+        let found = Command::new("python3").arg("--version").output();
+        assert!(
+            found.is_ok_and(|o| o.status.success()),
+            "python3 not found: the output tests (tests/python) need Python >= 3.11 with its venv module"
+        );
+        run(
+            Command::new("python3").arg("-m").arg("venv").arg(venv),
+            "making the venv for tests/python (Debian/Ubuntu: apt install python3-venv)",
+        );
+    }
+    run(
+        Command::new(&python)
+            .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check", "-r"])
+            .arg(&reqs_path),
+        "installing tests/python/requirements.txt (the first run needs the package index)",
+    );
+    std::fs::write(&stamp, reqs).unwrap();
+    python
 }

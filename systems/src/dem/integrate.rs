@@ -195,9 +195,14 @@ pub fn kick(
     ledger: Option<ResMut<CouplingLedger>>,
 ) {
     let dt = steps.particle_step_s;
-    let KickOutcome { non_finite, fluid_force_n } = kick_kernel(&mut store, &params, dt);
+    let KickOutcome { non_finite, mut fluid_force_n } = kick_kernel(&mut store, &params, dt);
     // The impulse the grains received from the gas (only a gridded gas keeps a ledger).
     if let Some(mut ledger) = ledger {
+        if !store.ghost.is_empty() {
+            // Split over MPI ranks: this rank's own grains' (ghosts are their owners').
+            let own = (0..store.len()).filter(|&k| store.is_own(k) && store.inv_mass[k] != 0.0);
+            fluid_force_n = own.map(|k| store.fluid_force[k]).sum();
+        }
         ledger.grain_gain_n_s += fluid_force_n * dt;
     }
     clock.step += 1;

@@ -195,6 +195,25 @@ pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams, dt_s
 /// [`rebuild`] with the options of a store that holds part of the bed
 /// ([`BuildOptions`]: the order of a cell's grains, the bed's largest radius).
 pub fn rebuild_with(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams, dt_s: f64, opts: BuildOptions) {
+    rebuild_from(store, pairs, p, dt_s, opts, None);
+}
+
+/// Entry of a store that the last build did not see (see [`rebuild_from`]).
+pub const NEW_ENTRY: u32 = u32::MAX;
+
+/// [`rebuild_with`] for a store whose entries changed since the last build
+/// (an MPI rank's, after grains left and arrived): `origin[k]` is entry k's
+/// index at the last build, or [`NEW_ENTRY`]; the pairs of new entries
+/// start without history (the caller gives them theirs). Returns the
+/// build's permutation (new index -> index before the build).
+pub fn rebuild_from(
+    store: &mut GrainStore,
+    pairs: &mut PairList,
+    p: &DemParams,
+    dt_s: f64,
+    opts: BuildOptions,
+    origin: Option<&[u32]>,
+) -> Vec<u32> {
     let n = store.len();
     let r_max = store.radius.iter().cloned().fold(opts.r_max_m, f64::max);
     let grid = CellGrid::new(p.width_m, p.height_m, r_max, p.skin_m);
@@ -210,8 +229,16 @@ pub fn rebuild_with(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams,
         PairSearch { grid, tables: &tables, pos: &store.pos, radius: &store.radius, width_m: p.width_m, r_max };
     let mut new = list_pairs(&search);
     // The history (parallel) and the CSR by second grain (serial) side by side.
+    let back: Vec<u32>;
+    let to_old = match origin {
+        None => &perm,
+        Some(o) => {
+            back = perm.iter().map(|&k| o[k as usize]).collect();
+            &back
+        }
+    };
     let (shear, (second, second_pairs)) =
-        rayon::join(|| carry_history(&old, &perm, &new.i, &new.j), || by_second_grain(&new.j, n));
+        rayon::join(|| carry_history(&old, to_old, &new.i, &new.j), || by_second_grain(&new.j, n));
     (new.shear, new.second, new.second_pairs) = (shear, second, second_pairs);
     // The old list's force array, resized: the pair kernel writes every entry
     // before anything reads one, and a fresh zeroed array was 6% of a build.
@@ -223,6 +250,7 @@ pub fn rebuild_with(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams,
     // as `j`; `second` and `second_pairs` count and list every pair once by
     // its `j`; every per-pair array has `np` entries (checked in debug builds).
     *pairs = unsafe { PairList::from_parts_unchecked(new, builds + 1) };
+    perm
 }
 
 /// Sorts every array of the store by cell (stable), so that a pair's grains
@@ -498,7 +526,7 @@ fn list_pairs(search: &PairSearch) -> PairParts {
 
 /// The tangential history [m] of each new pair (`ni`, `nj`, new store
 /// indices): its two grains mapped back to their indices at the last build
-/// through `perm` (new index -> old index), and the pair looked up among the
+/// through `perm` (new index -> old index, [`NEW_ENTRY`]: none), and the pair looked up among the
 /// old pairs of those two grains (a handful each); 0 for a pair that is new.
 /// The scalar needs no sign change when the pair's orientation flips: n, t
 /// and the relative velocity all flip, so the displacement along t is the
@@ -511,7 +539,11 @@ fn carry_history(old: &PairParts, perm: &[u32], ni: &[u32], nj: &[u32]) -> Vec<f
     (0..np)
         .into_par_iter()
         .map(|q| {
-            let (oa, ob) = (perm[ni[q] as usize] as usize, perm[nj[q] as usize] as usize);
+            let (oa, ob) = (perm[ni[q] as usize], perm[nj[q] as usize]);
+            if oa == NEW_ENTRY || ob == NEW_ENTRY {
+                return 0.0; // an entry the last build did not see
+            }
+            let (oa, ob) = (oa as usize, ob as usize);
             let find = |from: usize, to: usize| {
                 (old.first[from] as usize..old.first[from + 1] as usize)
                     .find(|&r| old.j[r] as usize == to)

@@ -109,6 +109,7 @@ pub fn couple_prepare(
     gas: Res<GasParams>,
     mut field: ResMut<GasField>,
     mut lin: ResMut<DragLinearisation>,
+    ranks: Option<Res<RankSums>>,
 ) {
     let f = &mut *field;
     let n = store.len();
@@ -117,7 +118,7 @@ pub fn couple_prepare(
     lin.cell.resize(n, 0);
     lin.beta.resize(n, 0.0);
     lin.magnus.resize(n, DVec2::ZERO);
-    void_fraction(&store, f, gas.depth_m, &mut lin.cell);
+    void_fraction_over(&store, f, gas.depth_m, &mut lin.cell, ranks.as_deref());
     f.drag_coef.iter_mut().for_each(|x| *x = 0.0);
     f.drag_coef_up.iter_mut().for_each(|x| *x = DVec2::ZERO);
     f.magnus_reaction.iter_mut().for_each(|x| *x = DVec2::ZERO);
@@ -141,12 +142,16 @@ pub fn couple_prepare(
         }
     });
     for k in 0..n {
-        if inv_mass[k] == 0.0 {
+        if inv_mass[k] == 0.0 || !store.is_own(k) {
             continue;
         }
         let c = cell[k] as usize;
         f.drag_coef[c] += beta[k] / dv;
         f.drag_coef_up[c] += beta[k] * vel[k] / dv;
+    }
+    if let Some(r) = ranks {
+        (r.sum)(&mut f.drag_coef);
+        r.sum_vec2(&mut f.drag_coef_up);
     }
 }
 
@@ -159,6 +164,7 @@ pub fn magnus_prepare(
     gas: Res<GasParams>,
     mut field: ResMut<GasField>,
     mut lin: ResMut<DragLinearisation>,
+    ranks: Option<Res<RankSums>>,
 ) {
     let f = &mut *field;
     let dv = f.cell_volume(gas.depth_m);
@@ -171,7 +177,41 @@ pub fn magnus_prepare(
         let c = lin.cell[k] as usize;
         let slip = DVec2::new(f.u[c], f.v[c]) - store.vel[k];
         lin.magnus[k] = magnus_force(d, gas.rho_kg_m3, curl[c], store.omega[k], slip);
-        f.magnus_reaction[c] -= lin.magnus[k] / dv;
+        if store.is_own(k) {
+            f.magnus_reaction[c] -= lin.magnus[k] / dv;
+        }
+    }
+    if let Some(r) = ranks {
+        r.sum_vec2(&mut f.magnus_reaction);
+    }
+}
+
+/// [`void_fraction`] of a bed split over ranks (`ranks`; `None`: every grain
+/// is here): each rank's grains' volumes per cell (ghosts left out), summed
+/// over the ranks.
+pub fn void_fraction_over(
+    store: &GrainStore,
+    f: &mut GasField,
+    depth_m: f64,
+    cell: &mut [u32],
+    ranks: Option<&RankSums>,
+) {
+    let Some(r) = ranks else {
+        return void_fraction(store, f, depth_m, cell);
+    };
+    let dv = f.cell_volume(depth_m);
+    let mut solid = vec![0.0; f.alpha.len()];
+    for k in 0..store.len() {
+        let c = f.cell_of(store.pos[k]);
+        cell[k] = c as u32;
+        if store.is_own(k) {
+            let r = store.radius[k];
+            solid[c] += 4.0 / 3.0 * PI * r * r * r / dv;
+        }
+    }
+    (r.sum)(&mut solid);
+    for (a, s) in f.alpha.iter_mut().zip(&solid) {
+        *a = (1.0 - s).max(0.05);
     }
 }
 

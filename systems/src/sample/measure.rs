@@ -17,9 +17,21 @@ pub fn sphere_slab_volume(yc: f64, r: f64, y0: f64, y1: f64) -> f64 {
 /// in this 2D model), dimensionless. Each grain's volume is shared exactly
 /// between the slabs it cuts, so the profile does not depend on where the bins lie.
 pub fn solid_fraction_profile(store: &GrainStore, width_m: f64, depth_m: f64, bin_m: f64, bins: usize) -> Vec<f64> {
+    solid_fraction_profile_of(store, width_m, depth_m, bin_m, bins, |_| true)
+}
+
+/// [`solid_fraction_profile`] of the grains `k` with `take(k)`.
+pub fn solid_fraction_profile_of(
+    store: &GrainStore,
+    width_m: f64,
+    depth_m: f64,
+    bin_m: f64,
+    bins: usize,
+    take: impl Fn(usize) -> bool,
+) -> Vec<f64> {
     let mut phi = vec![0.0; bins];
     let cell = width_m * depth_m * bin_m;
-    for k in 0..store.len() {
+    for k in (0..store.len()).filter(|&k| take(k)) {
         let (yc, r) = (store.pos[k].y, store.radius[k]);
         let lo = (((yc - r) / bin_m).floor().max(0.0)) as usize;
         let hi = (((yc + r) / bin_m).floor() as usize).min(bins.saturating_sub(1));
@@ -74,13 +86,29 @@ pub fn surface_bin_m(diameter_m: f64) -> f64 {
 
 /// Measures the bed surface of the store into `bed` (see [`BedSurface`]).
 pub fn measure_bed(store: &GrainStore, params: &DemParams, time_s: f64) -> BedSurface {
-    let d = store.radius.iter().copied().fold(0.0, f64::max) * 2.0;
+    measure_bed_over(store, params, time_s, None)
+}
+
+/// [`measure_bed`] of a bed split over ranks (`ranks`; `None`: every grain
+/// is here): the profile of each rank's grains (ghosts left out), summed.
+pub fn measure_bed_over(store: &GrainStore, params: &DemParams, time_s: f64, ranks: Option<&RankSums>) -> BedSurface {
+    let mut d = store.radius.iter().copied().fold(0.0, f64::max) * 2.0;
+    if let Some(r) = ranks {
+        d = (r.max)(d);
+    }
     if d == 0.0 {
         return BedSurface { y_m: 0.0, phi_bed: 0.0, time_s };
     }
     let bin = surface_bin_m(d);
     let bins = (params.height_m / bin).ceil() as usize;
-    let phi = solid_fraction_profile(store, params.width_m, d, bin, bins);
+    let phi = match ranks {
+        None => solid_fraction_profile(store, params.width_m, d, bin, bins),
+        Some(r) => {
+            let mut phi = solid_fraction_profile_of(store, params.width_m, d, bin, bins, |k| store.is_own(k));
+            (r.sum)(&mut phi);
+            phi
+        }
+    };
     match bed_surface(&phi, bin, 2.0 * d) {
         Some((y_m, phi_bed)) => BedSurface { y_m, phi_bed, time_s },
         None => BedSurface { y_m: 0.0, phi_bed: 0.0, time_s },
@@ -95,8 +123,13 @@ pub fn measure_bed(store: &GrainStore, params: &DemParams, time_s: f64) -> BedSu
 /// air kept its grains moving at 7e-6 m/s (kinetic energy 4e-18 J, growing)
 /// where it comes to rest (1e-28 J): the wall function under a stale surface
 /// passes momentum from the cell above into a cell that is still moving.
-pub fn follow_bed_surface(store: Res<GrainStore>, params: Res<DemParams>, mut field: ResMut<GasField>) {
-    field.bed_surface_m = measure_bed(&store, &params, 0.0).y_m;
+pub fn follow_bed_surface(
+    store: Res<GrainStore>,
+    params: Res<DemParams>,
+    mut field: ResMut<GasField>,
+    ranks: Option<Res<RankSums>>,
+) {
+    field.bed_surface_m = measure_bed_over(&store, &params, 0.0, ranks.as_deref()).y_m;
 }
 
 /// System (`StepSet::Measure`, when a sample is due): the bed surface.
@@ -105,8 +138,9 @@ pub fn measure_bed_surface(
     params: Res<DemParams>,
     clock: Res<Clock>,
     mut bed: ResMut<BedSurface>,
+    ranks: Option<Res<RankSums>>,
 ) {
-    *bed = measure_bed(&store, &params, clock.time_s);
+    *bed = measure_bed_over(&store, &params, clock.time_s, ranks.as_deref());
 }
 
 #[cfg(test)]

@@ -60,7 +60,9 @@ pub fn accumulate_stress(
             s.last_y_m.resize(id + 1, f64::NAN);
         }
         let last = std::mem::replace(&mut s.last_y_m[id], y);
-        if store.inv_mass[k] == 0.0 || last.is_nan() {
+        // A ghost's height is kept (its crossing is its owner's, but a grain
+        // that arrives from another rank was a ghost here before).
+        if store.inv_mass[k] == 0.0 || last.is_nan() || !store.is_own(k) {
             continue;
         }
         let mu = store.mass[k] * store.vel[k].x;
@@ -77,6 +79,11 @@ pub fn accumulate_stress(
                 continue;
             }
             let (i, j) = (parts.i[p] as usize, parts.j[p] as usize);
+            // Split over MPI ranks, a pair with a ghost is on two ranks: the
+            // rank that owns its lower-id grain counts it.
+            if !store.is_own(if store.id[i] < store.id[j] { i } else { j }) {
+                continue;
+            }
             let (yi, yj) = (store.pos[i].y, store.pos[j].y);
             // `f` acts on i, `-f` on j: the lower grain gets its force from the upper one.
             let on_lower = if yi < yj { f.x } else { -f.x };
