@@ -120,8 +120,11 @@ impl Slabs {
 /// What a rank sends or receives in an exchange, and what it has counted.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ExchangeStats {
-    /// Wall time in the exchange systems, packing and waiting included [s].
+    /// Wall time in the exchanges between ranks, packing and waiting
+    /// included, the pair-list builds they run not [s].
     pub seconds: f64,
+    /// Wall time of the pair-list builds the regroupings ran [s].
+    pub build_seconds: f64,
     /// Builds with a regrouping (grains moved, ghosts chosen anew).
     pub regroups: u64,
     /// Grains that arrived from another rank.
@@ -419,6 +422,7 @@ fn swap(comm: &SimpleCommunicator, ranks: &[usize], out: &[Vec<f64>]) -> Vec<Vec
 /// due; then either the ghosts are refreshed or the grains regrouped.
 pub fn exchange(world: &mut World) {
     let t0 = Instant::now();
+    let builds_before = world.resource::<Decomposition>().stats.build_seconds;
     let comm = self::world();
     let nb = *world.resource::<NeighbourState>();
     let asked = nb.force_rebuild || world.resource::<DemParams>().rebuild_every_step;
@@ -429,7 +433,9 @@ pub fn exchange(world: &mut World) {
     } else {
         refresh_ghosts(world, &comm);
     }
-    world.resource_mut::<Decomposition>().stats.seconds += t0.elapsed().as_secs_f64();
+    let mut d = world.resource_mut::<Decomposition>();
+    let builds = d.stats.build_seconds;
+    d.stats.seconds += t0.elapsed().as_secs_f64() - (builds - builds_before);
 }
 
 /// The ghosts' positions, velocities and spins from their owners.
@@ -732,7 +738,9 @@ fn regroup(world: &mut World, comm: &SimpleCommunicator) {
 
     // The build, then the history of the pairs with a new entry, by ids.
     let opts = world.resource::<NeighbourState>().build;
+    let t_build = Instant::now();
     let perm = sys::neighbour::rebuild_from(&mut store, &mut pairs, &params, dt, opts, Some(&origin));
+    d.stats.build_seconds += t_build.elapsed().as_secs_f64();
     {
         let st = pairs.state_mut();
         for q in 0..st.i.len() {
