@@ -146,20 +146,9 @@ pub fn dem(
             ..*g
         }));
     }
-    #[cfg(feature = "mpi")]
-    let split = crate::mpi::active();
-    #[cfg(not(feature = "mpi"))]
-    let split = false;
-    let mut sim = if split {
-        #[cfg(feature = "mpi")]
-        {
-            crate::mpi::decomposed(&scene, &grains, threads)?
-        }
-        #[cfg(not(feature = "mpi"))]
-        unreachable!()
-    } else {
-        Simulation::new(&scene, &grains, threads)?
-    };
+    #[cfg_attr(not(feature = "mpi"), allow(unused_variables))]
+    let split = crate::sim::split_over_ranks();
+    let mut sim = Simulation::new_in_process(&scene, &grains, threads)?;
     sim.world.insert_resource(PhaseTimes::default());
     // Sampled every 10 gas steps: each `advance` call enters the thread pool once.
     let chunks = steps.div_ceil(10 * sim.time_steps().substeps_per_gas_step as u64);
@@ -315,20 +304,8 @@ pub fn coupled(
     }
     let scene = from_scenario(s0.clone(), scene.base_dir.clone(), &sets).map_err(|e| e.to_string())?;
     let grains = crate::init::initial_state(&scene.scenario, &scene.base_dir)?;
-    #[cfg(feature = "mpi")]
-    let split = crate::mpi::active();
-    #[cfg(not(feature = "mpi"))]
-    let split = false;
-    let mut sim = if split {
-        #[cfg(feature = "mpi")]
-        {
-            crate::mpi::decomposed(&scene, &grains, threads)?
-        }
-        #[cfg(not(feature = "mpi"))]
-        unreachable!()
-    } else {
-        Simulation::new(&scene, &grains, threads)?
-    };
+    let split = crate::sim::split_over_ranks();
+    let mut sim = Simulation::new_in_process(&scene, &grains, threads)?;
     let out = std::env::temp_dir().join(format!("saltecs-bench-coupled-{}", std::process::id()));
     if !split {
         // The tables a run writes, and so the stress sums its profiles read

@@ -606,13 +606,20 @@ fn run_settle(
     Ok(())
 }
 
+/// A benchmark's MPI line: the ranks and the slowest rank's time in the
+/// exchanges [s] of its wall time [s] (nothing when the bed was not split).
+fn print_ranks(ranks: usize, exchange_s: f64, wall_s: f64, note: &str) {
+    if ranks > 1 || exchange_s > 0.0 {
+        println!(
+            "MPI ranks                 {ranks} (exchanges {exchange_s:.3} s, {:.1}% of the slowest rank's wall time{note})",
+            100.0 * exchange_s / wall_s
+        );
+    }
+}
+
 /// True except on the MPI ranks other than 0 of a split run (which print nothing).
 fn rank_zero() -> bool {
-    #[cfg(feature = "mpi")]
-    if crate::mpi::active() {
-        return crate::mpi::rank_and_size().0 == 0;
-    }
-    true
+    crate::sim::rank_of_ranks().0 == 0
 }
 
 /// `saltecs bench ...`: runs the benchmark and prints its figures.
@@ -622,22 +629,14 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
             let peer = bench::find_peer_dir(peer.as_deref())?;
             let rebuild = if rebuild_every_step { Rebuild::EveryStep } else { Rebuild::WhenMoved };
             let b = bench::dem(&peer, bed, threads, steps, rebuild, copies)?;
-            #[cfg(feature = "mpi")]
-            if crate::mpi::active() && crate::mpi::rank_and_size().0 != 0 {
+            if !rank_zero() {
                 return Ok(()); // rank 0 prints the whole bed's figures
             }
             println!(
                 "bench dem: bed {bed:?} x {copies}, {} grains, {} steps, {threads} thread(s), rebuild {rebuild:?}",
                 b.grains, b.steps
             );
-            if b.ranks > 1 || b.exchange_s > 0.0 {
-                println!(
-                    "MPI ranks                 {} (exchanges {:.3} s, {:.1}% of the slowest rank's wall time)",
-                    b.ranks,
-                    b.exchange_s,
-                    100.0 * b.exchange_s / b.wall_s
-                );
-            }
+            print_ranks(b.ranks, b.exchange_s, b.wall_s, "");
             println!("wall time                 {:.3} s", b.wall_s);
             println!(
                 "mean contacts per grain   {:.3} (grain-grain, as LAMMPS contact/atom)",
@@ -662,22 +661,14 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
             let scene = scenario::load(&scenario::resolve_path(&scene), &[]).map_err(|e| e.to_string())?;
             let model = gas.map(GasModel::from).unwrap_or(scene.scenario.physics.gas);
             let b = bench::coupled(&scene, model, threads, scale, warmup, steps)?;
-            #[cfg(feature = "mpi")]
-            if crate::mpi::active() && crate::mpi::rank_and_size().0 != 0 {
+            if !rank_zero() {
                 return Ok(()); // rank 0 prints the whole bed's figures
             }
             println!(
                 "bench coupled: {} ({model:?}), {} grains, {} gas cells, {} gas steps after {warmup}, {threads} thread(s)",
                 scene.scenario.name, b.grains, b.cells, b.gas_steps
             );
-            if b.ranks > 1 || b.exchange_s > 0.0 {
-                println!(
-                    "MPI ranks                 {} (exchanges {:.3} s, {:.1}% of the slowest rank's wall time; no probes)",
-                    b.ranks,
-                    b.exchange_s,
-                    100.0 * b.exchange_s / b.wall_s
-                );
-            }
+            print_ranks(b.ranks, b.exchange_s, b.wall_s, "; no probes");
             println!("airborne at start         {}", b.airborne_at_start);
             println!("wall time                 {:.3} s", b.wall_s);
             println!(

@@ -285,7 +285,7 @@ fn start_run(
         Start::Fresh => {
             let grains = crate::init::initial_state(s, &scene.base_dir)?;
             make_run_dir(out, opts.force)?;
-            (new_simulation(scene, &grains, opts.threads)?, Lineage::default(), 0.0)
+            (Simulation::new_in_process(scene, &grains, opts.threads)?, Lineage::default(), 0.0)
         }
         Start::Branch(ck, origin) => {
             let (sim, gas_start) = simulation_from_checkpoint(scene, ck, true, opts.threads)?;
@@ -312,21 +312,7 @@ fn start_run(
 
 /// The number of MPI ranks the run is split over (1 when not split).
 fn ranks() -> usize {
-    #[cfg(feature = "mpi")]
-    if crate::mpi::active() {
-        return crate::mpi::rank_and_size().1;
-    }
-    1
-}
-
-/// The run of `scene` from `grains`: split over the MPI ranks when mpirun
-/// started this process (a build with the `mpi` feature), else whole.
-fn new_simulation(scene: &LoadedScenario, grains: &[GrainState], threads: usize) -> Result<Simulation, String> {
-    #[cfg(feature = "mpi")]
-    if crate::mpi::active() {
-        return crate::mpi::decomposed(scene, grains, threads);
-    }
-    Simulation::new(scene, grains, threads)
+    crate::sim::rank_of_ranks().1
 }
 
 /// [`Simulation::from_checkpoint`], split over the MPI ranks when mpirun
@@ -352,11 +338,7 @@ fn simulation_from_checkpoint(
 /// Whether this process writes the files of the whole run (`scenario.ron`,
 /// `run.json`, the whole-bed tables): always, except on MPI ranks other than 0.
 fn writes_run_files() -> bool {
-    #[cfg(feature = "mpi")]
-    if crate::mpi::active() {
-        return crate::mpi::rank_and_size().0 == 0;
-    }
-    true
+    crate::sim::rank_of_ranks().0 == 0
 }
 
 /// True on every rank when `flag` is true on any (split over MPI ranks), else `flag`.

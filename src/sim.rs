@@ -16,6 +16,23 @@ use crate::scenario::{Derived, LoadedScenario};
 #[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
 struct WritebackNow;
 
+/// Whether this process runs one MPI rank's part of a split bed.
+pub fn split_over_ranks() -> bool {
+    #[cfg(feature = "mpi")]
+    return crate::mpi::active();
+    #[cfg(not(feature = "mpi"))]
+    false
+}
+
+/// This process's MPI rank and the number of ranks of a split bed; (0, 1) when not split.
+pub fn rank_of_ranks() -> (usize, usize) {
+    #[cfg(feature = "mpi")]
+    if crate::mpi::active() {
+        return crate::mpi::rank_and_size();
+    }
+    (0, 1)
+}
+
 pub struct Simulation {
     pub world: World,
     /// One gas step (the particle-step schedule is the `SubstepSchedule` resource it runs).
@@ -85,6 +102,16 @@ impl Simulation {
     /// Spawns the grains and builds the schedules; computes the forces at t = 0.
     pub fn new(scene: &LoadedScenario, grains: &[GrainState], threads: usize) -> Result<Simulation, String> {
         Simulation::new_with(scene, grains, threads, &[], |_| {})
+    }
+
+    /// [`Simulation::new`], or this rank's part of it when mpirun started
+    /// this process (a build with the `mpi` feature; see `crate::mpi`).
+    pub fn new_in_process(scene: &LoadedScenario, grains: &[GrainState], threads: usize) -> Result<Simulation, String> {
+        #[cfg(feature = "mpi")]
+        if crate::mpi::active() {
+            return crate::mpi::decomposed(scene, grains, threads);
+        }
+        Simulation::new(scene, grains, threads)
     }
 
     /// [`Simulation::new`] with features beyond the scene's (`extra`, added
