@@ -541,3 +541,29 @@ fn a_whole_run_branches_onto_any_number_of_ranks() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("mpirun"), "{err}");
 }
+
+#[test]
+fn under_mpirun_nothing_is_overwritten_and_other_commands_refuse() {
+    let dir = out_dir("refusals");
+    let out = dir.join("run");
+    let o = out.display().to_string();
+    let args = ["scenario", "quick", "--set", "physics.gas=None", "--quiet", "--duration", "0.002", "--out", &o];
+    saltecs_mpirun(2, &args);
+    let before = std::fs::read(out.join("run.json")).unwrap();
+    let mpirun = |args: &[&str]| {
+        Command::new("mpirun")
+            .args(["--allow-run-as-root", "--oversubscribe", "-np", "2", env!("CARGO_BIN_EXE_saltecs")])
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    // The same folder again without --force: every rank stops, nothing is touched.
+    let again = mpirun(&args);
+    let err = String::from_utf8_lossy(&again.stderr);
+    assert!(!again.status.success() && err.contains("--force"), "{err}");
+    assert_eq!(std::fs::read(out.join("run.json")).unwrap(), before);
+    // A command that is not split over ranks says which are.
+    let check = mpirun(&["check", "quick"]);
+    let err = String::from_utf8_lossy(&check.stderr);
+    assert!(!check.status.success() && err.contains("only `saltecs scenario`, `resume` and `bench`"), "{err}");
+}
