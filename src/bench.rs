@@ -146,8 +146,6 @@ pub fn dem(
             ..*g
         }));
     }
-    #[cfg_attr(not(feature = "mpi"), allow(unused_variables))]
-    let split = crate::sim::split_over_ranks();
     let mut sim = Simulation::new_in_process(&scene, &grains, threads)?;
     sim.world.insert_resource(PhaseTimes::default());
     // Sampled every 10 gas steps: each `advance` call enters the thread pool once.
@@ -157,33 +155,20 @@ pub fn dem(
     let start = Instant::now();
     for _ in 0..chunks {
         sim.advance(10);
-        contacts += sim.world.resource::<StepStats>().pair_contacts as f64;
+        // Each touching pair once, also when it is on two MPI ranks.
+        let (store, pairs) = (sim.world.resource::<GrainStore>(), sim.world.resource::<PairList>());
+        contacts += saltecs_systems::contact::counted_contacts(store, pairs) as f64;
     }
-    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
-    let mut wall = start.elapsed().as_secs_f64();
-    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
-    let (mut n, mut exchange_s, mut ranks) = (sim.n_grains, 0.0, 1);
-    #[cfg(feature = "mpi")]
-    if split {
-        use crate::mpi::{max_over_ranks, rank_and_size, stats, sum_over_ranks};
-        n = grains.len();
-        wall = max_over_ranks(wall);
-        contacts = sum_over_ranks(contacts);
-        exchange_s = max_over_ranks(stats(&sim).seconds);
-        ranks = rank_and_size().1;
-    }
-    // Every rank's peak, added up (the per-grain figure is the bed's).
-    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
-    let mut peak = peak_memory_bytes();
-    #[cfg(feature = "mpi")]
-    if split {
-        peak = Some(crate::mpi::sum_over_ranks(peak.unwrap_or(0) as f64) as u64).filter(|&m| m > 0);
-    }
+    // The whole bed's figures (split over MPI ranks: every rank's grains and
+    // memory, the slowest rank's wall time).
+    let wall = crate::ranks::max(start.elapsed().as_secs_f64());
+    let (n, contacts) = (crate::ranks::total_grains(&sim), crate::ranks::sum(contacts));
+    let peak = crate::ranks::summed_memory(peak_memory_bytes());
     let done = sim.steps();
     let times = sim.world.resource::<PhaseTimes>();
     Ok(DemBench {
-        ranks,
-        exchange_s,
+        ranks: crate::ranks::rank_and_size().1,
+        exchange_s: crate::ranks::exchange_seconds(&sim),
         grains: n,
         steps: done,
         wall_s: wall,
@@ -304,12 +289,12 @@ pub fn coupled(
     }
     let scene = from_scenario(s0.clone(), scene.base_dir.clone(), &sets).map_err(|e| e.to_string())?;
     let grains = crate::init::initial_state(&scene.scenario, &scene.base_dir)?;
-    let split = crate::sim::split_over_ranks();
+    let split = crate::ranks::split();
     let mut sim = Simulation::new_in_process(&scene, &grains, threads)?;
     let out = std::env::temp_dir().join(format!("saltecs-bench-coupled-{}", std::process::id()));
     if !split {
         // The tables a run writes, and so the stress sums its profiles read
-        // (split over MPI ranks the probes do not run yet).
+        // (split over MPI ranks the benchmark runs without them).
         crate::output::create_run_dir(&out, true)?;
         let meta = crate::output::RunMetadata {
             scenario_ron: scene.text.clone(),
@@ -319,39 +304,26 @@ pub fn coupled(
         crate::probes::add_builtin_probes(&mut sim, &scene.scenario, &out, &meta)?;
     }
     sim.advance(warmup);
-    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
-    let mut airborne = {
+    let airborne = {
         let bed = sim.world.resource::<BedSurface>().y_m;
         let st = sim.world.resource::<GrainStore>();
         (0..st.len()).filter(|&k| st.is_own(k) && st.pos[k].y > bed + scene.scenario.grains.diameter_m).count()
     };
+    let airborne = crate::ranks::sum(airborne as f64) as usize;
     sim.world.insert_resource(PhaseTimes::default());
     let builds0 = sim.world.resource::<PairList>().builds;
     let start = Instant::now();
     sim.advance(gas_steps);
     sim.flush_probes()?;
-    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
-    let mut wall = start.elapsed().as_secs_f64();
+    let wall = crate::ranks::max(start.elapsed().as_secs_f64());
     let _ = std::fs::remove_dir_all(&out);
-    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
-    let (mut n, mut ranks, mut exchange_s) = (sim.n_grains, 1, 0.0);
-    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
-    let mut peak = peak_memory_bytes();
-    #[cfg(feature = "mpi")]
-    if split {
-        use crate::mpi::{max_over_ranks, rank_and_size, stats, sum_over_ranks};
-        n = grains.len();
-        wall = max_over_ranks(wall);
-        airborne = sum_over_ranks(airborne as f64) as usize;
-        exchange_s = max_over_ranks(stats(&sim).seconds);
-        ranks = rank_and_size().1;
-        peak = Some(sum_over_ranks(peak.unwrap_or(0) as f64) as u64).filter(|&m| m > 0);
-    }
+    let n = crate::ranks::total_grains(&sim);
+    let peak = crate::ranks::summed_memory(peak_memory_bytes());
     let times = sim.world.resource::<PhaseTimes>();
     let cells = sim.world.get_resource::<GasField>().map_or(0, |f| f.nx * f.ny);
     Ok(CoupledBench {
-        ranks,
-        exchange_s,
+        ranks: crate::ranks::rank_and_size().1,
+        exchange_s: crate::ranks::exchange_seconds(&sim),
         grains: n,
         cells,
         gas_steps,

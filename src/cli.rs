@@ -445,18 +445,15 @@ impl App {
     }
 
     fn run_with(self, cli: Cli) -> Result<(), String> {
-        // Under mpirun with more than one rank only the benchmark splits the
-        // bed: any other command would run whole on every rank, each writing
-        // the same output.
-        #[cfg(feature = "mpi")]
-        if crate::mpi::active()
-            && crate::mpi::rank_and_size().1 > 1
+        // Under mpirun with more than one rank the other commands would run
+        // whole on every rank, each writing the same output.
+        let ranks = crate::ranks::rank_and_size().1;
+        if ranks > 1
             && !matches!(cli.command, Command::Bench { .. } | Command::Scenario { .. } | Command::Resume { .. })
         {
             return Err(format!(
-                "under mpirun with {} ranks only `saltecs scenario`, `resume` and `bench` are split over the \
-                 ranks; run this command without mpirun (or with -np 1)",
-                crate::mpi::rank_and_size().1
+                "under mpirun with {ranks} ranks only `saltecs scenario`, `resume` and `bench` are split over the \
+                 ranks; run this command without mpirun (or with -np 1)"
             ));
         }
         match cli.command {
@@ -481,7 +478,7 @@ impl App {
                     Some(ck) => crate::run::branch_scene_with(&scene, &ck, perturb, &opts, add)?,
                     None => crate::run::run_scene_with(&scene, &opts, add)?,
                 };
-                if rank_zero() {
+                if crate::ranks::is_rank_zero() {
                     print_run(&sum);
                 }
             }
@@ -489,7 +486,7 @@ impl App {
                 let opts = crate::run::ResumeOptions { duration_s: duration, checkpoint, threads, progress: !quiet };
                 crate::run::catch_stop_signals();
                 let sum = crate::run::resume_run_with(&out, &opts, self.add_probes())?;
-                if rank_zero() {
+                if crate::ranks::is_rank_zero() {
                     print_run(&sum);
                 }
             }
@@ -617,11 +614,6 @@ fn print_ranks(ranks: usize, exchange_s: f64, wall_s: f64, note: &str) {
     }
 }
 
-/// True except on the MPI ranks other than 0 of a split run (which print nothing).
-fn rank_zero() -> bool {
-    crate::sim::rank_of_ranks().0 == 0
-}
-
 /// `saltecs bench ...`: runs the benchmark and prints its figures.
 fn run_bench(which: BenchKind) -> Result<(), String> {
     match which {
@@ -629,7 +621,7 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
             let peer = bench::find_peer_dir(peer.as_deref())?;
             let rebuild = if rebuild_every_step { Rebuild::EveryStep } else { Rebuild::WhenMoved };
             let b = bench::dem(&peer, bed, threads, steps, rebuild, copies)?;
-            if !rank_zero() {
+            if !crate::ranks::is_rank_zero() {
                 return Ok(()); // rank 0 prints the whole bed's figures
             }
             println!(
@@ -661,7 +653,7 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
             let scene = scenario::load(&scenario::resolve_path(&scene), &[]).map_err(|e| e.to_string())?;
             let model = gas.map(GasModel::from).unwrap_or(scene.scenario.physics.gas);
             let b = bench::coupled(&scene, model, threads, scale, warmup, steps)?;
-            if !rank_zero() {
+            if !crate::ranks::is_rank_zero() {
                 return Ok(()); // rank 0 prints the whole bed's figures
             }
             println!(

@@ -14,6 +14,7 @@ pub mod mpi;
 pub mod output;
 pub mod probe;
 pub mod probes;
+pub mod ranks;
 pub mod report;
 pub mod run;
 pub mod scenario;

@@ -69,6 +69,8 @@ use mpi::traits::*;
 use saltecs_components::*;
 use saltecs_systems as sys;
 
+use saltecs_components::scenario::Scenario;
+
 use crate::scenario::LoadedScenario;
 use crate::sim::Simulation;
 
@@ -104,12 +106,18 @@ impl Slabs {
         (self.rank as f64 * w, (self.rank + 1) as f64 * w)
     }
 
-    /// The ranks to the left and right across the periodic seam, distinct
-    /// and other than this one: none with one rank, one with two.
-    pub fn neighbours(&self) -> Vec<usize> {
+    /// The ranks to the left and right, across the periodic seam (with one
+    /// rank, this one; with two, the other one both ways).
+    pub fn left_right(&self) -> (usize, usize) {
         let n = self.ranks;
-        let (left, right) = ((self.rank + n - 1) % n, (self.rank + 1) % n);
-        match n {
+        ((self.rank + n - 1) % n, (self.rank + 1) % n)
+    }
+
+    /// The ranks next to this one, distinct and other than this one: none
+    /// with one rank, one with two, else the left and the right.
+    pub fn neighbours(&self) -> Vec<usize> {
+        let (left, right) = self.left_right();
+        match self.ranks {
             1 => vec![],
             2 => vec![left],
             _ => vec![left, right],
@@ -144,12 +152,63 @@ pub struct Decomposition {
     density_kg_m3: f64,
     /// Whether the store has fluid-force columns (a gridded gas).
     fluid_columns: bool,
+    /// [`Slabs::neighbours`], which every exchange goes to.
+    neighbours: Vec<usize>,
     /// Store indices of the grains each neighbour holds as ghosts, in the
-    /// order sent ([`Slabs::neighbours`] order).
+    /// order sent (`neighbours` order).
     send: Vec<Vec<u32>>,
     /// Store indices of the ghosts from each neighbour, in the order it sends them.
     recv: Vec<Vec<u32>>,
+    /// The every-step refresh's buffers, kept from step to step.
+    send_buf: Vec<Vec<f64>>,
+    recv_buf: Vec<Vec<f64>>,
     pub stats: ExchangeStats,
+}
+
+impl Decomposition {
+    /// A rank's decomposition over `slabs` of a scene whose store has fluid
+    /// columns or not, with the ghost lists a checkpoint kept (empty: none yet).
+    fn new(slabs: Slabs, r_max_m: f64, s: &Scenario, send: Vec<Vec<u32>>, recv: Vec<Vec<u32>>) -> Decomposition {
+        let neighbours = slabs.neighbours();
+        let k = neighbours.len();
+        Decomposition {
+            slabs,
+            r_max_m,
+            density_kg_m3: s.grains.density_kg_m3,
+            fluid_columns: s.physics.gas.is_gridded(),
+            neighbours,
+            send,
+            recv,
+            send_buf: vec![Vec::new(); k],
+            recv_buf: vec![Vec::new(); k],
+            stats: ExchangeStats::default(),
+        }
+    }
+
+    /// Puts the decomposition into a rank's world before its schedules are
+    /// built: the rank sums, the build options of a part of the bed, itself.
+    fn install(self, world: &mut World) {
+        let (rank, ranks) = (self.slabs.rank, self.slabs.ranks);
+        world.insert_resource(RankSums { rank, ranks, sum: sum_over_ranks_in_place, max: max_over_ranks });
+        world.resource_mut::<NeighbourState>().build = BuildOptions { part_of_bed: true, r_max_m: self.r_max_m };
+        world.insert_resource(self);
+    }
+}
+
+/// Refuses slabs narrower than the widest ghost layer a scene can need
+/// (ghosts come from the next ranks only), naming the rank count that fits.
+fn check_slab_width(s: &Scenario, r_max_m: f64, ranks: usize) -> Result<(), String> {
+    let need = max_ghost_width_m(r_max_m, s.neighbour.skin_fraction * s.grains.diameter_m);
+    let slab = s.domain.width_m / ranks as f64;
+    if ranks > 1 && slab < need {
+        return Err(format!(
+            "domain.width_m = {} m over {ranks} ranks gives slabs of {slab:.3e} m, below the ghost width {need:.3e} m \
+             (2 x (largest radius + 4 radii)): use at most {} ranks",
+            s.domain.width_m,
+            ((s.domain.width_m / need).floor() as usize).max(1)
+        ));
+    }
+    Ok(())
 }
 
 /// The decomposition's systems, in the particle step around the build.
@@ -188,11 +247,6 @@ pub fn launched() -> bool {
 /// Whether this process runs split over MPI ranks ([`init`] was called).
 pub fn active() -> bool {
     mpi::environment::is_initialized()
-}
-
-/// Waits for every rank.
-pub fn barrier() {
-    world().barrier();
 }
 
 /// The sum of `x` over the ranks, on every rank.
@@ -247,34 +301,13 @@ pub fn decomposed(scene: &LoadedScenario, grains: &[GrainState], threads: usize)
     let (rank, ranks) = rank_and_size();
     let slabs = Slabs { ranks, rank, width_m: s.domain.width_m };
     let r_max = grains.iter().map(|g| 0.5 * g.diameter_m).fold(0.0, f64::max);
-    let skin = s.neighbour.skin_fraction * s.grains.diameter_m;
-    let need = max_ghost_width_m(r_max, skin);
-    let slab = s.domain.width_m / ranks as f64;
-    if ranks > 1 && slab < need {
-        return Err(format!(
-            "domain.width_m = {} m over {ranks} ranks gives slabs of {slab:.3e} m, below the ghost width {need:.3e} m \
-             (2 x (largest radius + 4 radii)): use at most {} ranks",
-            s.domain.width_m,
-            ((s.domain.width_m / need).floor() as usize).max(1)
-        ));
-    }
+    check_slab_width(s, r_max, ranks)?;
     let mine: Vec<GrainState> =
         grains.iter().filter(|g| slabs.owner_of(g.pos.x.rem_euclid(s.domain.width_m)) == rank).cloned().collect();
-    let density = s.grains.density_kg_m3;
     Simulation::new_with(scene, &mine, threads, &[&Decomposed], |world| {
-        world.insert_resource(RankSums { rank, ranks, sum: sum_over_ranks_in_place, max: max_over_ranks });
         let n = world.resource::<GrainStore>().len();
         world.resource_mut::<GrainStore>().ghost = vec![false; n];
-        world.resource_mut::<NeighbourState>().build = BuildOptions { ties_by_id: true, r_max_m: r_max };
-        world.insert_resource(Decomposition {
-            slabs,
-            r_max_m: r_max,
-            density_kg_m3: density,
-            fluid_columns: s.physics.gas.is_gridded(),
-            send: Vec::new(),
-            recv: Vec::new(),
-            stats: ExchangeStats::default(),
-        });
+        Decomposition::new(slabs, r_max, s, Vec::new(), Vec::new()).install(world);
     })
 }
 
@@ -362,22 +395,9 @@ pub fn from_checkpoint(
             true
         }
     };
-    let r_max = ck.store.radius.iter().copied().fold(0.0, f64::max);
-    let r_max = max_over_ranks(r_max);
-    let need = max_ghost_width_m(r_max, s.neighbour.skin_fraction * s.grains.diameter_m);
-    if ranks > 1 && s.domain.width_m / (ranks as f64) < need {
-        return Err(format!(
-            "domain.width_m = {} m over {ranks} ranks gives slabs narrower than the ghost width {need:.3e} m",
-            s.domain.width_m
-        ));
-    }
-    let density = s.grains.density_kg_m3;
-    let fluid = s.physics.gas.is_gridded();
+    let r_max = max_over_ranks(ck.store.radius.iter().copied().fold(0.0, f64::max));
+    check_slab_width(s, r_max, ranks)?;
     Simulation::from_checkpoint_with(scene, &ck, branch, threads, &[&Decomposed], |world| {
-        world.insert_resource(RankSums { rank, ranks, sum: sum_over_ranks_in_place, max: max_over_ranks });
-        let mut nb = world.resource_mut::<NeighbourState>();
-        nb.build = BuildOptions { ties_by_id: true, r_max_m: r_max };
-        nb.force_rebuild |= regroup;
         // Ghosts have no entities.
         world.resource_scope(|world, mut store: Mut<GrainStore>| {
             for k in 0..store.len() {
@@ -387,15 +407,10 @@ pub fn from_checkpoint(
                 }
             }
         });
-        world.insert_resource(Decomposition {
-            slabs,
-            r_max_m: r_max,
-            density_kg_m3: density,
-            fluid_columns: fluid,
-            send,
-            recv,
-            stats,
-        });
+        world.resource_mut::<NeighbourState>().force_rebuild |= regroup;
+        let mut d = Decomposition::new(slabs, r_max, s, send, recv);
+        d.stats = stats;
+        d.install(world);
     })
 }
 
@@ -418,46 +433,64 @@ fn swap(comm: &SimpleCommunicator, ranks: &[usize], out: &[Vec<f64>]) -> Vec<Vec
     })
 }
 
+/// [`swap`] with the sizes known: each of `into` receives exactly its
+/// length from the same neighbour (no probe, no allocation).
+fn swap_into(comm: &SimpleCommunicator, ranks: &[usize], out: &[Vec<f64>], into: &mut [Vec<f64>]) {
+    mpi::request::scope(|scope| {
+        let sends: Vec<_> = ranks
+            .iter()
+            .zip(out)
+            .map(|(&r, b)| comm.process_at_rank(r as i32).immediate_send_with_tag(scope, &b[..], TAG))
+            .collect();
+        for (&r, b) in ranks.iter().zip(into.iter_mut()) {
+            let st = comm.process_at_rank(r as i32).receive_into_with_tag(&mut b[..], TAG);
+            let got = st.count(f64::equivalent_datatype()) as usize;
+            assert_eq!(got, b.len(), "rank {r} sent {got} numbers for {} expected", b.len());
+        }
+        for s in sends {
+            s.wait();
+        }
+    })
+}
+
 /// System of `SubstepSet::Exchange`: the ranks agree whether a build is
 /// due; then either the ghosts are refreshed or the grains regrouped.
 pub fn exchange(world: &mut World) {
     let t0 = Instant::now();
-    let builds_before = world.resource::<Decomposition>().stats.build_seconds;
     let comm = self::world();
     let nb = *world.resource::<NeighbourState>();
     let asked = nb.force_rebuild || world.resource::<DemParams>().rebuild_every_step;
     let mut agreed = [0.0f64; 2];
     comm.all_reduce_into(&[nb.max_reach_frac2, asked as u8 as f64][..], &mut agreed[..], SystemOperation::max());
-    if agreed[1] > 0.0 || agreed[0] > 1.0 {
-        regroup(world, &comm);
+    let build_s = if agreed[1] > 0.0 || agreed[0] > 1.0 {
+        regroup(world, &comm)
     } else {
         refresh_ghosts(world, &comm);
-    }
+        0.0
+    };
     let mut d = world.resource_mut::<Decomposition>();
-    let builds = d.stats.build_seconds;
-    d.stats.seconds += t0.elapsed().as_secs_f64() - (builds - builds_before);
+    d.stats.seconds += t0.elapsed().as_secs_f64() - build_s;
+    d.stats.build_seconds += build_s;
 }
 
 /// The ghosts' positions, velocities and spins from their owners.
 fn refresh_ghosts(world: &mut World, comm: &SimpleCommunicator) {
-    world.resource_scope(|world, d: Mut<Decomposition>| {
+    world.resource_scope(|world, mut d: Mut<Decomposition>| {
         let mut store = world.resource_mut::<GrainStore>();
-        let out: Vec<Vec<f64>> = d
-            .send
-            .iter()
-            .map(|idx| {
-                let mut b = Vec::with_capacity(FWD * idx.len());
-                for &k in idx {
-                    let k = k as usize;
-                    let (p, v) = (store.pos[k], store.vel[k]);
-                    b.extend_from_slice(&[p.x, p.y, v.x, v.y, store.omega[k]]);
-                }
-                b
-            })
-            .collect();
-        let got = swap(comm, &d.slabs.neighbours(), &out);
-        for (buf, idx) in got.iter().zip(&d.recv) {
-            assert_eq!(buf.len(), FWD * idx.len(), "a neighbour sent {} numbers for {} ghosts", buf.len(), idx.len());
+        let Decomposition { neighbours, send, recv, send_buf, recv_buf, .. } = &mut *d;
+        for (b, idx) in send_buf.iter_mut().zip(send.iter()) {
+            b.clear();
+            for &k in idx {
+                let k = k as usize;
+                let (p, v) = (store.pos[k], store.vel[k]);
+                b.extend_from_slice(&[p.x, p.y, v.x, v.y, store.omega[k]]);
+            }
+        }
+        for (b, idx) in recv_buf.iter_mut().zip(recv.iter()) {
+            b.resize(FWD * idx.len(), 0.0);
+        }
+        swap_into(comm, neighbours, send_buf, recv_buf);
+        for (buf, idx) in recv_buf.iter().zip(recv.iter()) {
             for (c, &k) in buf.chunks_exact(FWD).zip(idx) {
                 let k = k as usize;
                 store.pos[k] = DVec2::new(c[0], c[1]);
@@ -622,12 +655,12 @@ type PairMap = HashMap<(u32, u32), f64, std::hash::BuildHasherDefault<PairHasher
 /// from the last list as in a run without MPI; pairs with a grain new to the
 /// store (an arrival or a ghost) take it by grain ids from `history`: the
 /// pairs this rank had with its ghosts and leaving grains, and those the
-/// arrivals brought.
-fn regroup(world: &mut World, comm: &SimpleCommunicator) {
+/// arrivals brought. Returns the build's wall time [s].
+fn regroup(world: &mut World, comm: &SimpleCommunicator) -> f64 {
     let mut d = world.remove_resource::<Decomposition>().expect("a decomposed run has its Decomposition");
     let mut store = world.remove_resource::<GrainStore>().expect("the run has its store");
     let mut pairs = world.remove_resource::<PairList>().expect("the run has its pair list");
-    let nbrs = d.slabs.neighbours();
+    let nbrs = d.neighbours.clone();
     let slot_of = |r: usize| nbrs.iter().position(|&q| q == r);
     let n = store.len();
     // Where each own grain goes (None: it stays).
@@ -713,7 +746,7 @@ fn regroup(world: &mut World, comm: &SimpleCommunicator) {
 
     // The new ghosts: this rank's grains near each edge, to the rank across it.
     let (lo, hi) = d.slabs.edges();
-    let (left, right) = ((d.slabs.rank + d.slabs.ranks - 1) % d.slabs.ranks, (d.slabs.rank + 1) % d.slabs.ranks);
+    let (left, right) = d.slabs.left_right();
     let mut sent = vec![Vec::new(); nbrs.len()];
     let mut out: Vec<Vec<f64>> = vec![Vec::new(); nbrs.len()];
     for (slot, &r) in nbrs.iter().enumerate() {
@@ -740,7 +773,7 @@ fn regroup(world: &mut World, comm: &SimpleCommunicator) {
     let opts = world.resource::<NeighbourState>().build;
     let t_build = Instant::now();
     let perm = sys::neighbour::rebuild_from(&mut store, &mut pairs, &params, dt, opts, Some(&origin));
-    d.stats.build_seconds += t_build.elapsed().as_secs_f64();
+    let build_s = t_build.elapsed().as_secs_f64();
     {
         let st = pairs.state_mut();
         for q in 0..st.i.len() {
@@ -776,6 +809,7 @@ fn regroup(world: &mut World, comm: &SimpleCommunicator) {
     world.insert_resource(store);
     world.insert_resource(pairs);
     world.insert_resource(d);
+    build_s
 }
 
 /// System of `SubstepSet::Agree`: when a state went non-finite on any rank,
@@ -797,11 +831,6 @@ pub fn agree_health(world: &mut World) {
             detail: "a grain of another MPI rank went non-finite in this step (that rank's error names it)".into(),
         });
     }
-}
-
-/// True on every rank when `flag` is true on any (a decision all ranks must take together).
-pub fn any_rank(flag: bool) -> bool {
-    max_over_ranks(flag as u8 as f64) > 0.0
 }
 
 /// Each rank's `value`, in rank order, on rank 0 (`None` on the others).
@@ -847,15 +876,6 @@ pub fn gather_snapshot(sim: &mut Simulation) -> Option<Vec<GrainState>> {
     }
     all.sort_by_key(|g| g.id);
     Some(all)
-}
-
-/// The grains of all ranks together (a sum over ranks).
-pub fn total_grains(sim: &Simulation) -> u64 {
-    let store = sim.world.resource::<GrainStore>();
-    let mine = store.ghost.iter().filter(|&&g| !g).count() as u64;
-    let mut all = 0u64;
-    world().all_reduce_into(&mine, &mut all, SystemOperation::sum());
-    all
 }
 
 /// This rank's exchange counters.

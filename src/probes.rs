@@ -483,10 +483,7 @@ impl ProfileSetup {
         a.start_s.get_or_insert(g.time_s());
         a.samples += 1;
         a.bed_sum_m += g.bed().y_m;
-        let phi =
-            saltecs_systems::measure::solid_fraction_profile_of(store, inputs.dem.width_m, self.depth_m, bin, n, |k| {
-                store.is_own(k)
-            });
+        let phi = saltecs_systems::measure::solid_fraction_profile(store, inputs.dem.width_m, self.depth_m, bin, n);
         a.solid.iter_mut().zip(&phi).for_each(|(s, p)| *s += p);
         for k in g.mobile() {
             let b = ((store.pos[k].y / bin) as usize).min(n - 1);

@@ -300,7 +300,7 @@ fn start_run(
         Start::Resume(ck, dir) => {
             let (sim, _) = simulation_from_checkpoint(scene, ck, false, opts.threads)?;
             let c = ck.manifest.clock;
-            if writes_run_files() {
+            if crate::ranks::is_rank_zero() {
                 eprintln!("resume from {} (t = {:.4} s, particle step {})", dir.display(), c.time_s, c.step);
             }
             let mut lineage = ck.manifest.lineage.clone();
@@ -308,11 +308,6 @@ fn start_run(
             (sim, lineage, ck.manifest.wall_s)
         }
     })
-}
-
-/// The number of MPI ranks the run is split over (1 when not split).
-fn ranks() -> usize {
-    crate::sim::rank_of_ranks().1
 }
 
 /// [`Simulation::from_checkpoint`], split over the MPI ranks when mpirun
@@ -335,26 +330,11 @@ fn simulation_from_checkpoint(
     Simulation::from_checkpoint(scene, ck, branch, threads)
 }
 
-/// Whether this process writes the files of the whole run (`scenario.ron`,
-/// `run.json`, the whole-bed tables): always, except on MPI ranks other than 0.
-fn writes_run_files() -> bool {
-    crate::sim::rank_of_ranks().0 == 0
-}
-
-/// True on every rank when `flag` is true on any (split over MPI ranks), else `flag`.
-fn on_any_rank(flag: bool) -> bool {
-    #[cfg(feature = "mpi")]
-    if crate::mpi::active() {
-        return crate::mpi::any_rank(flag);
-    }
-    flag
-}
-
 /// The run's folder ([`create_run_dir`]); split over MPI ranks, rank 0
 /// makes it, and every rank fails if it could not.
 fn make_run_dir(out: &Path, force: bool) -> Result<(), String> {
-    let made = if writes_run_files() { create_run_dir(out, force) } else { Ok(()) };
-    if on_any_rank(made.is_err()) {
+    let made = if crate::ranks::is_rank_zero() { create_run_dir(out, force) } else { Ok(()) };
+    if crate::ranks::any(made.is_err()) {
         return Err(made
             .err()
             .unwrap_or_else(|| format!("rank 0 could not make the output folder `{}`", out.display())));
@@ -371,7 +351,7 @@ fn run_from(
     let s = &scene.scenario;
     let out = opts.out.clone().unwrap_or_else(|| PathBuf::from(&s.output.folder));
     let (mut sim, lineage, wall_before) = start_run(scene, opts, &start, &out)?;
-    if writes_run_files() {
+    if crate::ranks::is_rank_zero() {
         crate::output::write_atomic(&out.join("scenario.ron"), scene.text.as_bytes())?;
     }
     let meta = RunMetadata {
@@ -438,41 +418,26 @@ fn run_from(
         }
         (true, None) => "sustained",
     };
-    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
-    let mut grains = sim.n_grains;
-    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
-    let mut counts = engine_counts(&sim);
-    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
-    let mut probe_counts: BTreeMap<String, (u64, f64)> = sim
+    // The whole bed's counts, memory and CPU time (split over MPI ranks,
+    // every rank's, on rank 0, which writes run.json).
+    let grains = crate::ranks::total_grains(&sim);
+    let peak = crate::ranks::summed_memory(crate::bench::peak_memory_bytes());
+    let cpu = Some(crate::ranks::sum(crate::bench::cpu_seconds().unwrap_or(0.0))).filter(|&c| c > 0.0);
+    let probes: BTreeMap<String, (u64, f64)> = sim
         .table_state::<HeightProbesState>(PROBES)
         .map(|p| p.counts.clone().into_iter().collect())
         .unwrap_or_default();
-    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
-    let mut peak = crate::bench::peak_memory_bytes();
-    #[cfg_attr(not(feature = "mpi"), allow(unused_mut))]
-    let mut cpu = crate::bench::cpu_seconds();
-    #[cfg(feature = "mpi")]
-    if crate::mpi::active() {
-        // The whole bed's counts, memory and CPU time, on rank 0, which writes run.json.
-        grains = crate::mpi::total_grains(&sim) as usize;
-        // (Every rank takes part in every sum, whatever it could read.)
-        peak = Some(crate::mpi::sum_over_ranks(peak.unwrap_or(0) as f64) as u64).filter(|&m| m > 0);
-        cpu = Some(crate::mpi::sum_over_ranks(cpu.unwrap_or(0.0))).filter(|&c| c > 0.0);
-        let mine = serde_json::json!({ "counts": counts, "probes": probe_counts });
-        if let Some(all) = crate::mpi::gather_json(&mine) {
-            counts.clear();
-            probe_counts.clear();
-            for r in all {
-                let c: BTreeMap<String, u64> = serde_json::from_value(r["counts"].clone()).unwrap_or_default();
-                for (k, v) in c {
-                    *counts.entry(k).or_default() += v;
-                }
-                let p: BTreeMap<String, (u64, f64)> = serde_json::from_value(r["probes"].clone()).unwrap_or_default();
-                for (k, (n, su)) in p {
-                    let e = probe_counts.entry(k).or_default();
-                    (e.0, e.1) = (e.0 + n, e.1 + su);
-                }
-            }
+    let mine = serde_json::json!({ "counts": engine_counts(&sim), "probes": probes });
+    let (mut counts, mut probe_counts) = (BTreeMap::<String, u64>::new(), BTreeMap::<String, (u64, f64)>::new());
+    for r in crate::ranks::gather_json(&mine).unwrap_or_default() {
+        let c: BTreeMap<String, u64> = serde_json::from_value(r["counts"].clone()).unwrap_or_default();
+        for (k, v) in c {
+            *counts.entry(k).or_default() += v;
+        }
+        let p: BTreeMap<String, (u64, f64)> = serde_json::from_value(r["probes"].clone()).unwrap_or_default();
+        for (k, (n, su)) in p {
+            let e = probe_counts.entry(k).or_default();
+            (e.0, e.1) = (e.0 + n, e.1 + su);
         }
     }
     let n = grains as f64;
@@ -515,7 +480,7 @@ fn run_from(
         branched_from: lineage.branched_from.clone(),
         resumes: lineage.resumes,
     };
-    if writes_run_files() {
+    if crate::ranks::is_rank_zero() {
         let json = serde_json::to_string_pretty(&summary).expect("summary serialises");
         crate::output::write_atomic(&out.join("run.json"), json.as_bytes())?;
     }
@@ -655,14 +620,15 @@ fn advance_with_progress(
     let dt_gas = sim.time_steps().gas_step_s();
     let gas_steps = (s.time.duration_s / dt_gas).round().max(1.0) as u64;
     let mut done = (sim.steps() / sim.time_steps().substeps_per_gas_step as u64).min(gas_steps);
-    let bar = if opts.progress && writes_run_files() { ProgressBar::new(gas_steps) } else { ProgressBar::hidden() };
+    let bar =
+        if opts.progress && crate::ranks::is_rank_zero() { ProgressBar::new(gas_steps) } else { ProgressBar::hidden() };
     bar.set_style(
         ProgressStyle::with_template("{bar:30} {msg} | eta {eta}")
             .expect("valid progress template")
             .progress_chars("=> "),
     );
     bar.set_position(done);
-    let n = sim.n_grains as f64 * ranks() as f64;
+    let n = sim.n_grains as f64 * crate::ranks::rank_and_size().1 as f64;
     let start = Instant::now();
     let wall = |start: Instant| wall_before_s + start.elapsed().as_secs_f64();
     let (steps0, mut last_flush, mut last_ck) = (sim.steps(), Instant::now(), Instant::now());
@@ -692,14 +658,14 @@ fn advance_with_progress(
         // Split over MPI ranks the ranks decide together (a signal or a
         // clock reaches them at different gas steps).
         let sig = stop_signal();
-        if on_any_rank(sig.is_some()) {
+        if crate::ranks::any(sig.is_some()) {
             let sig = sig.unwrap_or("a signal to another rank");
             checkpoint = Some(keeper.write(sim, wall(start))?);
             bar.finish_and_clear();
             let tables = sim.flush_probes()?;
             return Ok(Advanced { tables, wall_s: wall(start), failure: None, checkpoint, stopped_by: Some(sig) });
         }
-        if on_any_rank(done < gas_steps && last_ck.elapsed().as_secs_f64() >= s.output.checkpoint_interval_s) {
+        if crate::ranks::any(done < gas_steps && last_ck.elapsed().as_secs_f64() >= s.output.checkpoint_interval_s) {
             checkpoint = Some(keeper.write(sim, wall(start))?);
             (last_ck, last_flush) = (Instant::now(), Instant::now());
         } else if last_flush.elapsed().as_secs_f64() >= s.output.flush_interval_s {

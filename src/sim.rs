@@ -16,23 +16,6 @@ use crate::scenario::{Derived, LoadedScenario};
 #[derive(ScheduleLabel, Clone, Debug, PartialEq, Eq, Hash)]
 struct WritebackNow;
 
-/// Whether this process runs one MPI rank's part of a split bed.
-pub fn split_over_ranks() -> bool {
-    #[cfg(feature = "mpi")]
-    return crate::mpi::active();
-    #[cfg(not(feature = "mpi"))]
-    false
-}
-
-/// This process's MPI rank and the number of ranks of a split bed; (0, 1) when not split.
-pub fn rank_of_ranks() -> (usize, usize) {
-    #[cfg(feature = "mpi")]
-    if crate::mpi::active() {
-        return crate::mpi::rank_and_size();
-    }
-    (0, 1)
-}
-
 pub struct Simulation {
     pub world: World,
     /// One gas step (the particle-step schedule is the `SubstepSchedule` resource it runs).

@@ -425,6 +425,14 @@ impl GrainStore {
     pub fn is_own(&self, k: usize) -> bool {
         self.ghost.is_empty() || !self.ghost[k]
     }
+
+    /// Whether this process counts the pair of entries `i` and `j` in a sum
+    /// over the bed's pairs: split over MPI ranks a pair with a ghost is on
+    /// two ranks, and the rank that owns its lower-id grain counts it.
+    #[inline]
+    pub fn counts_pair(&self, i: usize, j: usize) -> bool {
+        self.is_own(if self.id[i] < self.id[j] { i } else { j })
+    }
 }
 
 /// Neighbour-search bookkeeping.
@@ -446,11 +454,14 @@ pub struct NeighbourState {
 /// only part of the bed (an MPI rank's grains and its ghosts).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct BuildOptions {
-    /// Order the grains of a cell by id, not by their order before the build.
-    /// Then any subset of the bed is sorted as a subsequence of the whole bed
-    /// in the same cells, so that each grain's pairs, and the order its forces
-    /// are summed in, do not depend on how the bed is split.
-    pub ties_by_id: bool,
+    /// The store is an MPI rank's part of the bed. Then the grains of a cell
+    /// are ordered by id, not by their order before the build, so that any
+    /// part of the bed is sorted as a subsequence of the whole bed in the same
+    /// cells (each grain's pairs, and the order its forces are summed in, do
+    /// not depend on how the bed is split); and the builds are the rank
+    /// exchange's, which moves grains between ranks first
+    /// (`SubstepSet::Exchange`), not the `Bin` set's.
+    pub part_of_bed: bool,
     /// The largest radius of the whole bed [m] (0: the store's own), so that
     /// every rank bins on the same cells and caps the reach alike.
     pub r_max_m: f64,

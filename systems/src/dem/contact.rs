@@ -416,6 +416,15 @@ pub fn pair_kernel_with<L: ContactModel>(
         .reduce(|| (0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
 }
 
+/// Touching pairs of the list at its last evaluation (force not zero), each
+/// counted once over all MPI ranks ([`GrainStore::counts_pair`]; every pair
+/// when the bed is not split). A pass over the list: for samples, not steps.
+pub fn counted_contacts(store: &GrainStore, pairs: &PairList) -> u64 {
+    let p = pairs.parts();
+    let touching = |q: usize| p.force[q].f != DVec2::ZERO && store.counts_pair(p.i[q] as usize, p.j[q] as usize);
+    (0..p.i.len()).filter(|&q| touching(q)).count() as u64
+}
+
 /// Completes the grains' force and torque sums that [`pair_kernel`] started
 /// (each grain's pairs as first grain, in pair order): subtracts the forces
 /// of its pairs as second grain, in pair order, and turns the summed

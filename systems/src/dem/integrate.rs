@@ -70,7 +70,8 @@ pub fn kick_drift_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> f6
 pub struct KickOutcome {
     /// Some grain's new velocity or spin is not finite (see `check`).
     pub non_finite: bool,
-    /// Sum of the frozen fluid forces added in this kick [N] (zero without a gridded gas).
+    /// Sum of the frozen fluid forces added in this kick [N] (zero without a
+    /// gridded gas; split over MPI ranks, over this rank's own grains).
     pub fluid_force_n: DVec2,
 }
 
@@ -124,7 +125,7 @@ fn kick_chunk(
 pub fn kick_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> KickOutcome {
     let half = 0.5 * dt_s;
     let g = p.gravity_m_s2;
-    let GrainStore { vel, omega, inv_mass, inv_inertia, force, torque, fluid_force, fluid_torque, .. } = store;
+    let GrainStore { vel, omega, inv_mass, inv_inertia, force, torque, fluid_force, fluid_torque, ghost, .. } = store;
     let n = vel.len();
     let with_fluid = !fluid_force.is_empty();
     assert!(!with_fluid || (fluid_force.len() == n && fluid_torque.len() == n));
@@ -157,10 +158,24 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> KickOutc
             let n = vel.len();
             let (force, torque) = (&mut force[..n], &mut torque[..n]);
             let (ff, ft) = (&fluid_force[base..base + n], &fluid_torque[base..base + n]);
-            for l in 0..n {
-                force[l] += ff[l];
-                torque[l] += ft[l];
-                gain += ff[l];
+            // Split over MPI ranks the gain is this rank's own grains' (ghosts are their owners').
+            match (!ghost.is_empty()).then(|| &ghost[base..base + n]) {
+                None => {
+                    for l in 0..n {
+                        force[l] += ff[l];
+                        torque[l] += ft[l];
+                        gain += ff[l];
+                    }
+                }
+                Some(ghost) => {
+                    for l in 0..n {
+                        force[l] += ff[l];
+                        torque[l] += ft[l];
+                        if !ghost[l] {
+                            gain += ff[l];
+                        }
+                    }
+                }
             }
             (kick_chunk(vel, omega, force, torque, inv_mass, inv_inertia, g, half), gain)
         })
@@ -195,14 +210,9 @@ pub fn kick(
     ledger: Option<ResMut<CouplingLedger>>,
 ) {
     let dt = steps.particle_step_s;
-    let KickOutcome { non_finite, mut fluid_force_n } = kick_kernel(&mut store, &params, dt);
+    let KickOutcome { non_finite, fluid_force_n } = kick_kernel(&mut store, &params, dt);
     // The impulse the grains received from the gas (only a gridded gas keeps a ledger).
     if let Some(mut ledger) = ledger {
-        if !store.ghost.is_empty() {
-            // Split over MPI ranks: this rank's own grains' (ghosts are their owners').
-            let own = (0..store.len()).filter(|&k| store.is_own(k) && store.inv_mass[k] != 0.0);
-            fluid_force_n = own.map(|k| store.fluid_force[k]).sum();
-        }
         ledger.grain_gain_n_s += fluid_force_n * dt;
     }
     clock.step += 1;

@@ -189,23 +189,19 @@ impl CellTables {
 /// tangential history of pairs that survive. Deterministic: the sort is stable
 /// and pairs are generated in a fixed order.
 pub fn rebuild(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams, dt_s: f64) {
-    rebuild_with(store, pairs, p, dt_s, BuildOptions::default())
-}
-
-/// [`rebuild`] with the options of a store that holds part of the bed
-/// ([`BuildOptions`]: the order of a cell's grains, the bed's largest radius).
-pub fn rebuild_with(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams, dt_s: f64, opts: BuildOptions) {
-    rebuild_from(store, pairs, p, dt_s, opts, None);
+    rebuild_from(store, pairs, p, dt_s, BuildOptions::default(), None);
 }
 
 /// Entry of a store that the last build did not see (see [`rebuild_from`]).
 pub const NEW_ENTRY: u32 = u32::MAX;
 
-/// [`rebuild_with`] for a store whose entries changed since the last build
-/// (an MPI rank's, after grains left and arrived): `origin[k]` is entry k's
-/// index at the last build, or [`NEW_ENTRY`]; the pairs of new entries
-/// start without history (the caller gives them theirs). Returns the
-/// build's permutation (new index -> index before the build).
+/// [`rebuild`] with the options of a store that holds part of the bed
+/// ([`BuildOptions`]: the order of a cell's grains, the bed's largest
+/// radius), and, for a store whose entries changed since the last build (an
+/// MPI rank's, after grains left and arrived), `origin[k]`: entry k's index
+/// at the last build, or [`NEW_ENTRY`] (the pairs of new entries start
+/// without history; the caller gives them theirs). Returns the build's
+/// permutation (new index -> index before the build).
 pub fn rebuild_from(
     store: &mut GrainStore,
     pairs: &mut PairList,
@@ -222,7 +218,7 @@ pub fn rebuild_from(
     let s_cap = 4.0 * r_max;
     let reach_of = |v: DVec2| (v.length() * dt_s * p.adaptive_skin_steps).clamp(s0, s_cap.max(s0));
     let reach: Vec<f64> = store.vel.iter().map(|&v| reach_of(v)).collect();
-    let (perm, tables) = sort_by_cell(store, &grid, &reach, s0, opts.ties_by_id);
+    let (perm, tables) = sort_by_cell(store, &grid, &reach, s0, opts.part_of_bed);
 
     let (old, builds) = std::mem::take(pairs).into_parts();
     let search =
@@ -257,14 +253,15 @@ pub fn rebuild_from(
 /// sit close in memory, and makes the cell tables of the sorted grains from
 /// their cells and `reach` [m] (store order before the sort; a grain is fast
 /// above `s0` [m]). Sets `inv_reach2` [1/m^2] and `pos_at_build` for the
-/// drift check. Returns the permutation (new index -> old index), which
+/// drift check. `by_id`: a cell's grains in id order (else in their order
+/// before the sort). Returns the permutation (new index -> old index), which
 /// [`carry_history`] maps the new pairs back through.
 fn sort_by_cell(
     store: &mut GrainStore,
     grid: &CellGrid,
     reach: &[f64],
     s0: f64,
-    ties_by_id: bool,
+    by_id: bool,
 ) -> (Vec<u32>, CellTables) {
     let n = store.len();
     // Sort by cell, stable (grains keep their order within a cell, and a bed
@@ -283,14 +280,14 @@ fn sort_by_cell(
     let few_cells = ((grid.nx * grid.ny) as u64) < 1 << 32;
     let perm: Vec<u32> = if few_cells {
         let keys: Vec<u32> = old_cells.iter().map(|&c| grid.key(c) as u32).collect();
-        if ties_by_id {
+        if by_id {
             // By id, then stably by cell: (cell, id), the same relative
             // order for any subset of the bed.
             radix_sort_from(&keys, radix_sort_by_key(&store.id))
         } else {
             radix_sort_by_key(&keys)
         }
-    } else if ties_by_id {
+    } else if by_id {
         let mut perm: Vec<u32> = (0..n as u32).collect();
         perm.sort_by_key(|&k| (grid.key(old_cells[k as usize]), store.id[k as usize]));
         perm
@@ -576,7 +573,9 @@ fn by_second_grain(nj: &[u32], n: usize) -> (Vec<u32>, Vec<u32>) {
 }
 
 /// System: rebuilds the pair list when any grain has moved more than its reach
-/// since the last build (or every step, or when asked to).
+/// since the last build (or every step, or when asked to). A store that is
+/// an MPI rank's part of the bed is built by the rank exchange instead
+/// ([`BuildOptions::part_of_bed`]).
 pub fn rebuild_neighbours(
     mut store: ResMut<GrainStore>,
     mut pairs: ResMut<PairList>,
@@ -584,8 +583,11 @@ pub fn rebuild_neighbours(
     steps: Res<TimeSteps>,
     mut nb: ResMut<NeighbourState>,
 ) {
+    if nb.build.part_of_bed {
+        return;
+    }
     if nb.force_rebuild || params.rebuild_every_step || nb.max_reach_frac2 > 1.0 {
-        rebuild_with(&mut store, &mut pairs, &params, steps.particle_step_s, nb.build);
+        rebuild_from(&mut store, &mut pairs, &params, steps.particle_step_s, nb.build, None);
         nb.force_rebuild = false;
         nb.max_reach_frac2 = 0.0;
     }

@@ -17,21 +17,10 @@ pub fn sphere_slab_volume(yc: f64, r: f64, y0: f64, y1: f64) -> f64 {
 /// in this 2D model), dimensionless. Each grain's volume is shared exactly
 /// between the slabs it cuts, so the profile does not depend on where the bins lie.
 pub fn solid_fraction_profile(store: &GrainStore, width_m: f64, depth_m: f64, bin_m: f64, bins: usize) -> Vec<f64> {
-    solid_fraction_profile_of(store, width_m, depth_m, bin_m, bins, |_| true)
-}
-
-/// [`solid_fraction_profile`] of the grains `k` with `take(k)`.
-pub fn solid_fraction_profile_of(
-    store: &GrainStore,
-    width_m: f64,
-    depth_m: f64,
-    bin_m: f64,
-    bins: usize,
-    take: impl Fn(usize) -> bool,
-) -> Vec<f64> {
     let mut phi = vec![0.0; bins];
     let cell = width_m * depth_m * bin_m;
-    for k in (0..store.len()).filter(|&k| take(k)) {
+    // Split over MPI ranks: this rank's grains (their owners count the ghosts).
+    for k in (0..store.len()).filter(|&k| store.is_own(k)) {
         let (yc, r) = (store.pos[k].y, store.radius[k]);
         let lo = (((yc - r) / bin_m).floor().max(0.0)) as usize;
         let hi = (((yc + r) / bin_m).floor() as usize).min(bins.saturating_sub(1));
@@ -90,7 +79,7 @@ pub fn measure_bed(store: &GrainStore, params: &DemParams, time_s: f64) -> BedSu
 }
 
 /// [`measure_bed`] of a bed split over ranks (`ranks`; `None`: every grain
-/// is here): the profile of each rank's grains (ghosts left out), summed.
+/// is here): the profile of each rank's grains, summed.
 pub fn measure_bed_over(store: &GrainStore, params: &DemParams, time_s: f64, ranks: Option<&RankSums>) -> BedSurface {
     let mut d = store.radius.iter().copied().fold(0.0, f64::max) * 2.0;
     if let Some(r) = ranks {
@@ -101,14 +90,10 @@ pub fn measure_bed_over(store: &GrainStore, params: &DemParams, time_s: f64, ran
     }
     let bin = surface_bin_m(d);
     let bins = (params.height_m / bin).ceil() as usize;
-    let phi = match ranks {
-        None => solid_fraction_profile(store, params.width_m, d, bin, bins),
-        Some(r) => {
-            let mut phi = solid_fraction_profile_of(store, params.width_m, d, bin, bins, |k| store.is_own(k));
-            (r.sum)(&mut phi);
-            phi
-        }
-    };
+    let mut phi = solid_fraction_profile(store, params.width_m, d, bin, bins);
+    if let Some(r) = ranks {
+        (r.sum)(&mut phi);
+    }
     match bed_surface(&phi, bin, 2.0 * d) {
         Some((y_m, phi_bed)) => BedSurface { y_m, phi_bed, time_s },
         None => BedSurface { y_m: 0.0, phi_bed: 0.0, time_s },
