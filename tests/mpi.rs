@@ -76,14 +76,18 @@ fn read_states(path: &Path) -> Vec<GrainState> {
         .collect()
 }
 
+/// Where an inner part writes; it runs only under mpirun, started by its
+/// outer test (run alone it would check nothing, so it fails).
+fn inner_output() -> String {
+    std::env::var(OUT).unwrap_or_else(|_| panic!("an inner part of an MPI test: its outer test runs it under mpirun"))
+}
+
 /// The inner runs: the decomposed run of `grains` under `scene`, `gas_steps`
 /// gas steps; rank 0 writes the gathered state to `$SALTECS_MPI_OUT`.
 /// `check_every` > 0: every that many gas steps, the ranks' grains must add
 /// up to the bed.
 fn inner_run(scene: &saltecs::scenario::LoadedScenario, grains: &[GrainState], gas_steps: u64, check_every: u64) {
-    let Ok(path) = std::env::var(OUT) else {
-        return; // a plain run of an ignored test: nothing to do outside mpirun
-    };
+    let path = inner_output();
     let _universe = saltecs::mpi::init().unwrap();
     let mut sim = saltecs::mpi::decomposed(scene, grains, 1).unwrap();
     let n = grains.len() as u64;
@@ -93,7 +97,7 @@ fn inner_run(scene: &saltecs::scenario::LoadedScenario, grains: &[GrainState], g
         sim.advance(k);
         done += k;
         assert!(sim.health().is_none(), "{:?}", sim.health());
-        assert_eq!(saltecs::mpi::total_grains(&sim), n, "grains on all ranks after {done} gas steps");
+        assert_eq!(saltecs::ranks::total_grains(&sim) as u64, n, "grains on all ranks after {done} gas steps");
     }
     let st = saltecs::mpi::stats(&sim);
     eprintln!("rank stats: {st:?}");
@@ -305,9 +309,7 @@ const COUPLED_EVERY: u64 = 50;
 #[test]
 #[ignore = "run by a_coupled_run_gives_the_same_distributions_on_one_and_two_ranks under mpirun"]
 fn inner_coupled() {
-    let Ok(path) = std::env::var(OUT) else {
-        return;
-    };
+    let path = inner_output();
     let seed: u64 = std::env::var("SALTECS_MPI_SEED").unwrap().parse().unwrap();
     let (scene, grains) = coupled_scene(seed);
     let _universe = saltecs::mpi::init().unwrap();
@@ -376,6 +378,21 @@ fn saltecs_mpirun(np: usize, args: &[&str]) {
     run(&mut cmd, &format!("saltecs {} on {np} ranks", args.join(" ")));
 }
 
+/// `saltecs scenario quick` without gas (its 30 grains fall onto the bed
+/// and splash it), quietly, for `duration` [s] into `out`, with `extra` arguments.
+fn quick_without_gas(duration: &str, out: &Path, extra: &[&str]) -> Vec<String> {
+    let out = out.display().to_string();
+    ["scenario", "quick", "--set", "physics.gas=None", "--quiet", "--duration", duration, "--out", &out]
+        .iter()
+        .chain(extra)
+        .map(|s| s.to_string())
+        .collect()
+}
+
+fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
 /// The Parquet parts of a table folder, by name.
 fn parts(dir: &Path) -> Vec<String> {
     let mut v: Vec<String> = std::fs::read_dir(dir)
@@ -429,16 +446,8 @@ fn a_scene_under_mpirun_writes_one_dataset_and_resumes_bit_for_bit() {
     // rows together are the one-rank run's rows.
     let dir = out_dir("scene");
     let (one, two, resumed) = (dir.join("one"), dir.join("two"), dir.join("resumed"));
-    let scene = |out: &Path, duration: &str| -> Vec<String> {
-        ["scenario", "quick", "--set", "physics.gas=None", "--quiet", "--duration", duration, "--out"]
-            .iter()
-            .map(|s| s.to_string())
-            .chain([out.display().to_string()])
-            .collect()
-    };
     for (np, out, d) in [(1, &one, "0.04"), (2, &two, "0.04"), (2, &resumed, "0.02")] {
-        let args = scene(out, d);
-        saltecs_mpirun(np, &args.iter().map(String::as_str).collect::<Vec<_>>());
+        saltecs_mpirun(np, &strs(&quick_without_gas(d, out, &[])));
     }
     let r = resumed.display().to_string();
     saltecs_mpirun(2, &["resume", &r, "--duration", "0.04", "--quiet"]);
@@ -498,39 +507,10 @@ fn a_whole_run_branches_onto_any_number_of_ranks() {
     // and the two branches are the same run.
     let dir = out_dir("branch");
     let (whole, b1, b3) = (dir.join("whole"), dir.join("b1"), dir.join("b3"));
+    run(Command::new(env!("CARGO_BIN_EXE_saltecs")).args(quick_without_gas("0.025", &whole, &[])), "the whole run");
     let w = whole.display().to_string();
-    run(
-        Command::new(env!("CARGO_BIN_EXE_saltecs")).args([
-            "scenario",
-            "quick",
-            "--set",
-            "physics.gas=None",
-            "--quiet",
-            "--duration",
-            "0.025",
-            "--out",
-            &w,
-        ]),
-        "the whole run",
-    );
     for (np, out) in [(1, &b1), (3, &b3)] {
-        let o = out.display().to_string();
-        saltecs_mpirun(
-            np,
-            &[
-                "scenario",
-                "quick",
-                "--set",
-                "physics.gas=None",
-                "--quiet",
-                "--duration",
-                "0.015",
-                "--from",
-                &w,
-                "--out",
-                &o,
-            ],
-        );
+        saltecs_mpirun(np, &strs(&quick_without_gas("0.015", out, &["--from", &w])));
     }
     let skip = ["z_above_bed_m", "z_m"];
     let (a, b) = (table_rows(&b1.join("events"), &skip), table_rows(&b3.join("events"), &skip));
@@ -546,8 +526,8 @@ fn a_whole_run_branches_onto_any_number_of_ranks() {
 fn under_mpirun_nothing_is_overwritten_and_other_commands_refuse() {
     let dir = out_dir("refusals");
     let out = dir.join("run");
-    let o = out.display().to_string();
-    let args = ["scenario", "quick", "--set", "physics.gas=None", "--quiet", "--duration", "0.002", "--out", &o];
+    let args = quick_without_gas("0.002", &out, &[]);
+    let args = strs(&args);
     saltecs_mpirun(2, &args);
     let before = std::fs::read(out.join("run.json")).unwrap();
     let mpirun = |args: &[&str]| {
