@@ -26,4 +26,4 @@ for scale in 1 12.5 125; do
   echo "scale=$scale particle_steps_per_s=[${rates[$scale]% }] median=${m[-1]}"
 done
 printf '%s\n' "${m[@]}" | awk '{v[NR]=$1} END {lo=v[1]; hi=v[1]; for (k in v) {if (v[k]<lo) lo=v[k]; if (v[k]>hi) hi=v[k]}
-  printf "medians: slowest %.3e, fastest %.3e: the slowest is %.0f%% below the fastest (bar: 30%%)\n", lo, hi, 100*(1-lo/hi)}'
+  printf "medians: slowest %.3e, fastest %.3e: the slowest is %.0f%% below the fastest (bar: 15%%)\n", lo, hi, 100*(1-lo/hi)}'

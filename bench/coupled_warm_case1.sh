@@ -6,12 +6,14 @@
 # the log law over the same grains), alternating, N rounds of a branch of
 # DURATION simulated seconds each; prints every run's particle-steps/s
 # (wall time of the whole branch, set-up and output included) and the
-# medians, with their ratios to the column gas's.
-#   bench/coupled_warm_case1.sh [N] [THREADS] [DURATION]   (default 3, 2, 0.1)
+# medians, with their ratios to the column gas's. SETS (optional) is added to
+# every variant, e.g. "--set time.substeps_per_gas_step=20".
+#   bench/coupled_warm_case1.sh [N] [THREADS] [DURATION] [SETS]   (default 3, 2, 0.1, none)
 source "$(dirname "$0")/common.sh"
 n=${1:-3}
 threads=${2:-2}
 duration=${3:-0.1}
+extra=${4:-}
 bin=${BIN:-./target/release/saltecs}
 out=$(mktemp -d)
 trap 'rm -rf "$out"' EXIT
@@ -26,7 +28,7 @@ for ((k = 0; k < n; k++)); do
   for v in "${order[@]}"; do
     # shellcheck disable=SC2086
     r=$($bin scenario case1 --from scenarios/warm/case1 --duration "$duration" --threads "$threads" \
-      --out "$out/$v" --force --quiet ${sets[$v]} | sed -n 's/.* \([0-9.e+]*\) particle-steps\/s.*/\1/p')
+      --out "$out/$v" --force --quiet ${sets[$v]} $extra | sed -n 's/.* \([0-9.e+]*\) particle-steps\/s.*/\1/p')
     runs[$v]+="$r "
   done
 done
