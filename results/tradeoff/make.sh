@@ -25,7 +25,7 @@ run() {
     cp "out/tradeoff/$knob"/{summary.md,sweep.parquet,sweep.json} "results/tradeoff/$knob/"
     cp "out/tradeoff/$knob"/report/{report.md,pareto_ks.png,pareto_flux.png,pareto_restitution.png} "results/tradeoff/$knob/"
 }
-knobs=${*:-"step stiffness grid gas substeps switches solver lagged seed"}
+knobs=${*:-"step stiffness grid gas substeps switches solver lagged fast seed"}
 for k in $knobs; do
     case $k in
     # The gas step stays at ~20 us (the paper's) while the particle step varies:
@@ -52,6 +52,11 @@ for k in $knobs; do
     # The gas solved beside the particle steps (coupling lagged one gas step),
     # two seeds each, against the paper's order with seed 7.
     lagged) run lagged --vary gas.solve_beside_particles=false,true --vary grains.seed=7,8 --reference 0 ;;
+    # The two cheap settings together (gas beside the particle steps, 20
+    # particle steps per gas step), two seeds each, against the paper's
+    # settings with seed 7: each alone is inside the noise, this checks both at once.
+    fast) run fast --vary "gas.solve_beside_particles=false,true;time.substeps_per_gas_step=10,20" \
+        --vary grains.seed=7,8 --reference 0 ;;
     # The noise floor: the paper's settings with other seeds, against seed 7.
     seed) run seed --vary grains.seed=7,8,9 --reference 0 ;;
     *) echo "unknown knob $k" >&2; exit 2 ;;
