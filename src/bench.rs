@@ -126,6 +126,7 @@ pub fn dem(
     threads: usize,
     steps: u64,
     rebuild: Rebuild,
+    adaptive_skin_steps: Option<u32>,
     copies: usize,
 ) -> Result<DemBench, String> {
     let file = match bed {
@@ -135,7 +136,8 @@ pub fn dem(
     let one = peer_scene(&peer.join(file), rebuild)?;
     let copies = copies.max(1);
     let w = one.scenario.domain.width_m;
-    let sets = [format!("domain.width_m={}", w * copies as f64), format!("grains.bed_count={}", 8000 * copies)];
+    let mut sets = vec![format!("domain.width_m={}", w * copies as f64), format!("grains.bed_count={}", 8000 * copies)];
+    sets.extend(adaptive_skin_steps.map(|a| format!("neighbour.adaptive_skin_steps={a}")));
     let scene = from_scenario(one.scenario.clone(), one.base_dir.clone(), &sets).map_err(|e| e.to_string())?;
     let bed0 = crate::init::initial_state(&one.scenario, &one.base_dir)?;
     let mut grains = Vec::with_capacity(bed0.len() * copies);

@@ -196,6 +196,10 @@ enum BenchKind {
         /// Rebuild the pair list every step instead of when grains moved half the skin.
         #[arg(long)]
         rebuild_every_step: bool,
+        /// Particle steps of motion at its build speed that a fast grain's
+        /// reach covers (`neighbour.adaptive_skin_steps`; default: the scene default, 10).
+        #[arg(long)]
+        adaptive_skin_steps: Option<u32>,
         /// Folder with the peer's beds (default: ../shared/peer).
         #[arg(long)]
         peer: Option<PathBuf>,
@@ -617,10 +621,10 @@ fn print_ranks(ranks: usize, exchange_s: f64, wall_s: f64, note: &str) {
 /// `saltecs bench ...`: runs the benchmark and prints its figures.
 fn run_bench(which: BenchKind) -> Result<(), String> {
     match which {
-        BenchKind::Dem { threads, bed, steps, rebuild_every_step, peer, copies } => {
+        BenchKind::Dem { threads, bed, steps, rebuild_every_step, adaptive_skin_steps, peer, copies } => {
             let peer = bench::find_peer_dir(peer.as_deref())?;
             let rebuild = if rebuild_every_step { Rebuild::EveryStep } else { Rebuild::WhenMoved };
-            let b = bench::dem(&peer, bed, threads, steps, rebuild, copies)?;
+            let b = bench::dem(&peer, bed, threads, steps, rebuild, adaptive_skin_steps, copies)?;
             if !crate::ranks::is_rank_zero() {
                 return Ok(()); // rank 0 prints the whole bed's figures
             }
