@@ -153,30 +153,21 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> KickOutc
         .enumerate()
         .map(|(c, (((vel, omega), force), torque))| {
             let base = c * GRAIN_CHUNK;
-            let mut gain = DVec2::ZERO;
             let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
             let n = vel.len();
             let (force, torque) = (&mut force[..n], &mut torque[..n]);
             let (ff, ft) = (&fluid_force[base..base + n], &fluid_torque[base..base + n]);
-            // Split over MPI ranks the gain is this rank's own grains' (ghosts are their owners').
-            match (!ghost.is_empty()).then(|| &ghost[base..base + n]) {
-                None => {
-                    for l in 0..n {
-                        force[l] += ff[l];
-                        torque[l] += ft[l];
-                        gain += ff[l];
-                    }
-                }
-                Some(ghost) => {
-                    for l in 0..n {
-                        force[l] += ff[l];
-                        torque[l] += ft[l];
-                        if !ghost[l] {
-                            gain += ff[l];
-                        }
-                    }
-                }
+            for l in 0..n {
+                force[l] += ff[l];
+                torque[l] += ft[l];
             }
+            // Split over MPI ranks the gain is this rank's own grains' (ghosts
+            // are their owners'); a second pass over the chunk's forces, still
+            // in cache, in the same order as the add.
+            let gain: DVec2 = match (!ghost.is_empty()).then(|| &ghost[base..base + n]) {
+                None => ff.iter().fold(DVec2::ZERO, |a, &f| a + f),
+                Some(ghost) => ff.iter().zip(ghost).filter(|(_, g)| !**g).fold(DVec2::ZERO, |a, (&f, _)| a + f),
+            };
             (kick_chunk(vel, omega, force, torque, inv_mass, inv_inertia, g, half), gain)
         })
         .collect();
