@@ -414,43 +414,44 @@ pub fn from_checkpoint(
     })
 }
 
-/// Sends `out[k]` to `ranks[k]` and returns what each of them sent, in the same order.
-fn swap(comm: &SimpleCommunicator, ranks: &[usize], out: &[Vec<f64>]) -> Vec<Vec<f64>> {
+/// Sends `out[k]` to `ranks[k]` (without waiting) and meanwhile calls
+/// `receive(k, ranks[k])` for each in order; returns once every send is done.
+fn swap_with(
+    comm: &SimpleCommunicator,
+    ranks: &[usize],
+    out: &[Vec<f64>],
+    mut receive: impl FnMut(usize, mpi::topology::Process<'_>),
+) {
     mpi::request::scope(|scope| {
         let sends: Vec<_> = ranks
             .iter()
             .zip(out)
             .map(|(&r, b)| comm.process_at_rank(r as i32).immediate_send_with_tag(scope, &b[..], TAG))
             .collect();
-        let got = ranks
-            .iter()
-            .map(|&r| comm.process_at_rank(r as i32).matched_probe_with_tag(TAG).matched_receive_vec::<f64>().0)
-            .collect();
+        for (k, &r) in ranks.iter().enumerate() {
+            receive(k, comm.process_at_rank(r as i32));
+        }
         for s in sends {
             s.wait();
         }
-        got
     })
+}
+
+/// Sends `out[k]` to `ranks[k]` and returns what each of them sent, in the same order.
+fn swap(comm: &SimpleCommunicator, ranks: &[usize], out: &[Vec<f64>]) -> Vec<Vec<f64>> {
+    let mut got = Vec::with_capacity(ranks.len());
+    swap_with(comm, ranks, out, |_, p| got.push(p.matched_probe_with_tag(TAG).matched_receive_vec::<f64>().0));
+    got
 }
 
 /// [`swap`] with the sizes known: each of `into` receives exactly its
 /// length from the same neighbour (no probe, no allocation).
 fn swap_into(comm: &SimpleCommunicator, ranks: &[usize], out: &[Vec<f64>], into: &mut [Vec<f64>]) {
-    mpi::request::scope(|scope| {
-        let sends: Vec<_> = ranks
-            .iter()
-            .zip(out)
-            .map(|(&r, b)| comm.process_at_rank(r as i32).immediate_send_with_tag(scope, &b[..], TAG))
-            .collect();
-        for (&r, b) in ranks.iter().zip(into.iter_mut()) {
-            let st = comm.process_at_rank(r as i32).receive_into_with_tag(&mut b[..], TAG);
-            let got = st.count(f64::equivalent_datatype()) as usize;
-            assert_eq!(got, b.len(), "rank {r} sent {got} numbers for {} expected", b.len());
-        }
-        for s in sends {
-            s.wait();
-        }
-    })
+    swap_with(comm, ranks, out, |k, p| {
+        let b = &mut into[k];
+        let got = p.receive_into_with_tag(&mut b[..], TAG).count(f64::equivalent_datatype()) as usize;
+        assert_eq!(got, b.len(), "rank {} sent {got} numbers for {} expected", ranks[k], b.len());
+    });
 }
 
 /// System of `SubstepSet::Exchange`: the ranks agree whether a build is
