@@ -628,7 +628,9 @@ fn advance_with_progress(
             .progress_chars("=> "),
     );
     bar.set_position(done);
-    let n = sim.n_grains as f64 * crate::ranks::rank_and_size().1 as f64;
+    // The whole bed's grains (split over MPI ranks, every rank's own: the
+    // slabs hold unequal shares).
+    let n = crate::ranks::total_grains(sim) as f64;
     let start = Instant::now();
     let wall = |start: Instant| wall_before_s + start.elapsed().as_secs_f64();
     let (steps0, mut last_flush, mut last_ck) = (sim.steps(), Instant::now(), Instant::now());
