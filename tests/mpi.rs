@@ -27,16 +27,22 @@ fn out_dir(name: &str) -> PathBuf {
     d
 }
 
-/// Runs the inner test `inner` on `np` ranks; returns rank 0's table.
-fn mpirun(np: usize, inner: &str, dir: &Path, env: &[(&str, &str)]) -> Vec<GrainState> {
-    let file = dir.join(format!("{inner}_{np}.txt"));
-    let exe = std::env::current_exe().unwrap();
-    let out = Command::new("mpirun")
+/// `mpirun` on `np` ranks (as root and oversubscribed, as CI runs it), to be
+/// given the program and its arguments.
+fn mpirun_cmd(np: usize) -> Command {
+    let mut cmd = Command::new("mpirun");
+    cmd.args(["--allow-run-as-root", "--oversubscribe", "-np", &np.to_string()]);
+    cmd
+}
+
+/// Runs the inner test `inner` of this file on `np` ranks, writing to `file`
+/// (`$SALTECS_MPI_OUT`), with `env` besides; fails when any rank failed.
+fn run_inner(np: usize, inner: &str, file: &Path, env: &[(&str, &str)]) {
+    let out = mpirun_cmd(np)
         .envs(env.iter().copied())
-        .args(["--allow-run-as-root", "--oversubscribe", "-np", &np.to_string()])
-        .arg(&exe)
+        .arg(std::env::current_exe().unwrap())
         .args([inner, "--exact", "--ignored", "--nocapture", "--test-threads=1"])
-        .env(OUT, &file)
+        .env(OUT, file)
         .output()
         .expect("mpirun runs (Open MPI: apt-get install openmpi-bin libopenmpi-dev)");
     assert!(
@@ -45,6 +51,12 @@ fn mpirun(np: usize, inner: &str, dir: &Path, env: &[(&str, &str)]) -> Vec<Grain
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
+}
+
+/// Runs the inner test `inner` on `np` ranks; returns rank 0's table.
+fn mpirun(np: usize, inner: &str, dir: &Path, env: &[(&str, &str)]) -> Vec<GrainState> {
+    let file = dir.join(format!("{inner}_{np}.txt"));
+    run_inner(np, inner, &file, env);
     read_states(&file)
 }
 
@@ -332,16 +344,7 @@ fn inner_coupled() {
 
 fn coupled_u(np: usize, seed: u64, dir: &Path) -> Vec<f64> {
     let file = dir.join(format!("coupled_{np}_{seed}.txt"));
-    let exe = std::env::current_exe().unwrap();
-    let out = Command::new("mpirun")
-        .args(["--allow-run-as-root", "--oversubscribe", "-np", &np.to_string()])
-        .arg(&exe)
-        .args(["inner_coupled", "--exact", "--ignored", "--nocapture", "--test-threads=1"])
-        .env(OUT, &file)
-        .env("SALTECS_MPI_SEED", seed.to_string())
-        .output()
-        .expect("mpirun runs");
-    assert!(out.status.success(), "coupled on {np} ranks: {}", String::from_utf8_lossy(&out.stderr));
+    run_inner(np, "inner_coupled", &file, &[("SALTECS_MPI_SEED", &seed.to_string())]);
     let text = std::fs::read_to_string(&file).unwrap();
     text.lines().map(|l| f64::from_bits(u64::from_str_radix(l, 16).unwrap())).collect()
 }
@@ -372,9 +375,8 @@ fn a_coupled_run_gives_the_same_distributions_on_one_and_two_ranks() {
 
 /// `saltecs ARGS` under mpirun on `np` ranks.
 fn saltecs_mpirun(np: usize, args: &[&str]) {
-    let mut cmd = Command::new("mpirun");
-    cmd.args(["--allow-run-as-root", "--oversubscribe", "-np", &np.to_string()]).arg(env!("CARGO_BIN_EXE_saltecs"));
-    cmd.args(args);
+    let mut cmd = mpirun_cmd(np);
+    cmd.arg(env!("CARGO_BIN_EXE_saltecs")).args(args);
     run(&mut cmd, &format!("saltecs {} on {np} ranks", args.join(" ")));
 }
 
@@ -530,13 +532,7 @@ fn under_mpirun_nothing_is_overwritten_and_other_commands_refuse() {
     let args = strs(&args);
     saltecs_mpirun(2, &args);
     let before = std::fs::read(out.join("run.json")).unwrap();
-    let mpirun = |args: &[&str]| {
-        Command::new("mpirun")
-            .args(["--allow-run-as-root", "--oversubscribe", "-np", "2", env!("CARGO_BIN_EXE_saltecs")])
-            .args(args)
-            .output()
-            .unwrap()
-    };
+    let mpirun = |args: &[&str]| mpirun_cmd(2).arg(env!("CARGO_BIN_EXE_saltecs")).args(args).output().unwrap();
     // The same folder again without --force: every rank stops, nothing is touched.
     let again = mpirun(&args);
     let err = String::from_utf8_lossy(&again.stderr);
