@@ -17,8 +17,6 @@
 //! `v_t = (v_i - v_j).t + omega_i r_i + omega_j r_j`. The tangential force on i
 //! along t is `ft`; the torque it puts on both grains is `r ft` (the same sign).
 
-use std::mem::MaybeUninit;
-
 use bevy_ecs::prelude::*;
 use glam::DVec2;
 use rayon::prelude::*;
@@ -94,6 +92,9 @@ pub trait ContactModel: Copy + Send + Sync {
     /// Scalars of history per pair contact and per wall contact; the kernels
     /// refuse, when compiled, a law that asks for more than they store.
     const HISTORY: usize;
+    /// Whether [`ContactModel::pair`] reads the grains' radii and masses (the
+    /// pair kernel gathers them only then).
+    const READS_SIZES: bool;
     /// A pair contact: radii [m] and masses [kg] of the two grains, overlap
     /// `delta` [m], normal and tangential relative velocity `vn`, `vt` [m/s]
     /// (`vn > 0` approaching), stored tangential displacement `shear` [m].
@@ -122,6 +123,7 @@ pub struct Linear;
 
 impl ContactModel for Linear {
     const HISTORY: usize = 1;
+    const READS_SIZES: bool = false;
     #[inline(always)]
     fn pair(
         &self,
@@ -146,6 +148,7 @@ impl ContactModel for Linear {
 
 impl ContactModel for HertzMindlin {
     const HISTORY: usize = 1;
+    const READS_SIZES: bool = true;
     #[inline(always)]
     fn pair(
         &self,
@@ -269,6 +272,196 @@ pub fn pair_kernel(store: &mut GrainStore, pairs: &mut PairList, p: &DemParams, 
     }
 }
 
+/// The pair kernel's scratch, one per thread, made once: a chunk's touching
+/// pairs in lanes (structure of arrays). The law then runs as a loop over
+/// contiguous arrays that LLVM vectorises (the square root and the divide of
+/// two contacts in one instruction, and the contacts' chains side by side),
+/// instead of a chain of indirect loads, root, divide and law per contact:
+/// that chain was three quarters of the kernel (perf, settled bed). The
+/// arithmetic of each contact is the same, operation for operation, so the
+/// forces are the same to the bit. Slot q below a chunk's count holds its
+/// q-th touching pair; slots above are stale and never read.
+struct Lanes {
+    /// The pair's index in its chunk.
+    pair: [u16; PAIR_CHUNK],
+    /// Separation `x_j - x_i` [m] (x by minimum image).
+    sep_x: [f64; PAIR_CHUNK],
+    sep_y: [f64; PAIR_CHUNK],
+    /// `r_i + r_j` [m].
+    reach: [f64; PAIR_CHUNK],
+    /// `v_i - v_j` [m/s].
+    dv_x: [f64; PAIR_CHUNK],
+    dv_y: [f64; PAIR_CHUNK],
+    /// `omega_i r_i` and `omega_j r_j` [m/s].
+    spin_i: [f64; PAIR_CHUNK],
+    spin_j: [f64; PAIR_CHUNK],
+    /// Stored tangential displacement [m].
+    history: [f64; PAIR_CHUNK],
+    /// Radii [m] and masses [kg], filled only for laws that read them.
+    r_i: [f64; PAIR_CHUNK],
+    r_j: [f64; PAIR_CHUNK],
+    m_i: [f64; PAIR_CHUNK],
+    m_j: [f64; PAIR_CHUNK],
+    /// The law's results: force on i [N], its tangential part [N], the new
+    /// displacement [m], the overlap [m].
+    fx: [f64; PAIR_CHUNK],
+    fy: [f64; PAIR_CHUNK],
+    ft: [f64; PAIR_CHUNK],
+    shear: [f64; PAIR_CHUNK],
+    delta: [f64; PAIR_CHUNK],
+}
+
+thread_local! {
+    static LANES: std::cell::RefCell<Box<Lanes>> = std::cell::RefCell::new(Lanes::boxed());
+}
+
+impl Lanes {
+    fn boxed() -> Box<Lanes> {
+        let z = [0.0; PAIR_CHUNK];
+        Box::new(Lanes {
+            pair: [0; PAIR_CHUNK],
+            sep_x: z,
+            sep_y: z,
+            reach: z,
+            dv_x: z,
+            dv_y: z,
+            spin_i: z,
+            spin_j: z,
+            history: z,
+            r_i: z,
+            r_j: z,
+            m_i: z,
+            m_j: z,
+            fx: z,
+            fy: z,
+            ft: z,
+            shear: z,
+            delta: z,
+        })
+    }
+
+    /// A chunk's listed pairs (`ii`, `jj`, at most PAIR_CHUNK) into the
+    /// lanes. First which pairs touch, compacted without a branch (whether a
+    /// listed pair touches is close to random in a bed, and a mispredicted
+    /// branch per pair cost more than the law): every pair is written to slot
+    /// m, and m counts it if it touches. Then the touching ones' velocities
+    /// (on the agitated bed one listed pair in eight touches: gathering them
+    /// for every listed pair made the kernel slower). Clears every pair's
+    /// force and history (a pair apart has none). Returns the count.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn gather<L: ContactModel>(
+        &mut self,
+        ii: &[u32],
+        jj: &[u32],
+        shear: &mut [f64],
+        force: &mut [PairForce],
+        pos: &[DVec2],
+        vel: &[DVec2],
+        omega: &[f64],
+        radius: &[f64],
+        mass: &[f64],
+        w: f64,
+    ) -> usize {
+        let np = ii.len().min(PAIR_CHUNK);
+        let (jj, shear, force) = (&jj[..np], &mut shear[..np], &mut force[..np]);
+        let mut m = 0usize;
+        for l in 0..np {
+            let (a, b) = (ii[l] as usize, jj[l] as usize);
+            // SAFETY: a, b < the store's length: the list's invariant, checked
+            // against this store by the caller.
+            let (pa, pb, ra, rb) = unsafe {
+                (*pos.get_unchecked(a), *pos.get_unchecked(b), *radius.get_unchecked(a), *radius.get_unchecked(b))
+            };
+            let mut d = pb - pa;
+            d.x = crate::min_image_x(d.x, w);
+            let rs = ra + rb;
+            // SAFETY: m <= l < np <= PAIR_CHUNK.
+            unsafe {
+                *self.pair.get_unchecked_mut(m) = l as u16;
+                *self.sep_x.get_unchecked_mut(m) = d.x;
+                *self.sep_y.get_unchecked_mut(m) = d.y;
+                *self.reach.get_unchecked_mut(m) = rs;
+                *self.history.get_unchecked_mut(m) = shear[l];
+            }
+            m += (d.length_squared() < rs * rs) as usize;
+            force[l] = PairForce::default();
+            shear[l] = 0.0;
+        }
+        for q in 0..m.min(PAIR_CHUNK) {
+            let l = self.pair[q] as usize;
+            let (a, b) = (ii[l] as usize, jj[l] as usize);
+            // SAFETY: as above.
+            let (ra, rb, va, vb, wa, wb) = unsafe {
+                (
+                    *radius.get_unchecked(a),
+                    *radius.get_unchecked(b),
+                    *vel.get_unchecked(a),
+                    *vel.get_unchecked(b),
+                    *omega.get_unchecked(a),
+                    *omega.get_unchecked(b),
+                )
+            };
+            let dv = va - vb;
+            (self.dv_x[q], self.dv_y[q], self.spin_i[q], self.spin_j[q]) = (dv.x, dv.y, wa * ra, wb * rb);
+            if L::READS_SIZES {
+                // SAFETY: as above.
+                let (ma, mb) = unsafe { (*mass.get_unchecked(a), *mass.get_unchecked(b)) };
+                (self.r_i[q], self.r_j[q], self.m_i[q], self.m_j[q]) = (ra, rb, ma, mb);
+            }
+        }
+        m
+    }
+
+    /// The law on the first `m` lanes: geometry, relative velocity, force.
+    /// No loads but the lanes' and no stores but theirs, so it vectorises.
+    #[inline(always)]
+    fn law<L: ContactModel>(&mut self, law: &L, p: &DemParams, dt_s: f64, m: usize) {
+        let m = m.min(PAIR_CHUNK);
+        let (sx, sy, reach, dvx, dvy) =
+            (&self.sep_x[..m], &self.sep_y[..m], &self.reach[..m], &self.dv_x[..m], &self.dv_y[..m]);
+        let (wi, wj, hist) = (&self.spin_i[..m], &self.spin_j[..m], &self.history[..m]);
+        let (ri, rj, mi, mj) = (&self.r_i[..m], &self.r_j[..m], &self.m_i[..m], &self.m_j[..m]);
+        let (fx, fy, ft) = (&mut self.fx[..m], &mut self.fy[..m], &mut self.ft[..m]);
+        let (sh, dl) = (&mut self.shear[..m], &mut self.delta[..m]);
+        for q in 0..m {
+            let d = DVec2::new(sx[q], sy[q]);
+            let dist = d.length_squared().sqrt();
+            let n = d / dist;
+            let t = DVec2::new(-n.y, n.x);
+            let delta = reach[q] - dist;
+            let dv = DVec2::new(dvx[q], dvy[q]);
+            let vn = dv.dot(n);
+            let vt = dv.dot(t) + wi[q] + wj[q];
+            let (ra, rb, ma, mb) = if L::READS_SIZES { (ri[q], rj[q], mi[q], mj[q]) } else { (0.0, 0.0, 0.0, 0.0) };
+            let c = law.pair(p, dt_s, ra, rb, ma, mb, delta, vn, vt, hist[q]);
+            let f = -c.fn_n * n + c.ft_n * t;
+            (fx[q], fy[q], ft[q], sh[q], dl[q]) = (f.x, f.y, c.ft_n, c.shear_m, delta);
+        }
+    }
+}
+
+/// [`Lanes::law`] in the widest vectors this CPU runs well: four lanes of
+/// AVX2 where the CPU has it (checked at run time; std caches the answer),
+/// else SSE2's two, which every x86-64 has. The build stays generic x86-64.
+/// The same operations in the same order in each lane, and no fused
+/// multiply-add (Rust contracts none), so both give the same bits.
+#[inline(always)]
+fn law_in_lanes<L: ContactModel>(lanes: &mut Lanes, law: &L, p: &DemParams, dt_s: f64, m: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { law_avx2(lanes, law, p, dt_s, m) };
+    }
+    lanes.law(law, p, dt_s, m)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn law_avx2<L: ContactModel>(lanes: &mut Lanes, law: &L, p: &DemParams, dt_s: f64, m: usize) {
+    lanes.law(law, p, dt_s, m)
+}
+
 /// Evaluates every pair of the list: force on i, tangential force, overlap and
 /// updated history per pair. Pairs apart get zero force and lose their
 /// history. Also starts each grain's force and torque sum: the forces of the
@@ -325,92 +518,27 @@ pub fn pair_kernel_with<L: ContactModel>(
             let gt = &mut gt[..gf.len()];
             let q0 = first[g0] as usize;
             let (mut m_all, mut max_ov) = (0u64, 0.0f64);
-            for (s, (force, shear)) in force.chunks_mut(PAIR_CHUNK).zip(shear.chunks_mut(PAIR_CHUNK)).enumerate() {
-                let (base, np) = (q0 + s * PAIR_CHUNK, force.len());
-                let (ii, jj, shear) = (&i[base..base + np], &j[base..base + np], &mut shear[..np]);
-                // Two passes: first which pairs touch (compacted without a branch:
-                // whether a listed pair touches is close to random in a bed, and a
-                // mispredicted branch per pair cost more than the law), then the law
-                // on the touching ones only.
-                // Scratch left uninitialised: slot m is written before m counts
-                // it, so only written slots are read. Zeroing the three arrays
-                // (13 KB per chunk) was a sixth of the kernel's instructions
-                // (callgrind, settled bed).
-                let mut touching = [MaybeUninit::<u16>::uninit(); PAIR_CHUNK];
-                let mut sep = [MaybeUninit::<DVec2>::uninit(); PAIR_CHUNK];
-                let mut history = [MaybeUninit::<f64>::uninit(); PAIR_CHUNK];
-                let mut m = 0usize;
-                for l in 0..np {
-                    let (a, b) = (ii[l] as usize, jj[l] as usize);
-                    // SAFETY: a, b < n: the list's invariant and the length check above.
-                    let (pa, pb, ra, rb) = unsafe {
-                        (
-                            *pos.get_unchecked(a),
-                            *pos.get_unchecked(b),
-                            *radius.get_unchecked(a),
-                            *radius.get_unchecked(b),
-                        )
-                    };
-                    let mut d = pb - pa;
-                    d.x = crate::min_image_x(d.x, w);
-                    let rs = ra + rb;
-                    // SAFETY: m <= l < PAIR_CHUNK.
-                    unsafe {
-                        touching.get_unchecked_mut(m).write(l as u16);
-                        sep.get_unchecked_mut(m).write(d);
-                        history.get_unchecked_mut(m).write(shear[l]);
+            LANES.with_borrow_mut(|lanes| {
+                for (s, (force, shear)) in force.chunks_mut(PAIR_CHUNK).zip(shear.chunks_mut(PAIR_CHUNK)).enumerate() {
+                    let (base, np) = (q0 + s * PAIR_CHUNK, force.len());
+                    let (ii, jj) = (&i[base..base + np], &j[base..base + np]);
+                    let m = lanes.gather::<L>(ii, jj, shear, force, pos, vel, omega, radius, mass, w);
+                    law_in_lanes(lanes, &law, p, dt_s, m);
+                    for q in 0..m {
+                        let (l, f, ft) = (lanes.pair[q] as usize, DVec2::new(lanes.fx[q], lanes.fy[q]), lanes.ft[q]);
+                        force[l] = PairForce { f, ft };
+                        shear[l] = lanes.shear[q];
+                        // a is a grain of this task (`first` agrees with `i`, by the
+                        // list's invariant); indexed checked all the same, as it costs
+                        // one predictable compare per touching pair (not measurable).
+                        let a = ii[l] as usize;
+                        gf[a.wrapping_sub(g0)] += f;
+                        gt[a.wrapping_sub(g0)] += ft;
+                        max_ov = max_ov.max(lanes.delta[q]);
                     }
-                    m += (d.length_squared() < rs * rs) as usize;
-                    force[l] = PairForce::default();
-                    shear[l] = 0.0;
+                    m_all += m as u64;
                 }
-                for q in 0..m {
-                    // SAFETY: slots below m were written in the first pass, each
-                    // with a pair index l < np (so the pair's slots need no check).
-                    let (l, d, h) = unsafe {
-                        (
-                            touching.get_unchecked(q).assume_init() as usize,
-                            sep.get_unchecked(q).assume_init(),
-                            history.get_unchecked(q).assume_init(),
-                        )
-                    };
-                    let (a, b) = unsafe { (*ii.get_unchecked(l) as usize, *jj.get_unchecked(l) as usize) };
-                    // SAFETY: as above.
-                    let (ra, rb, va, vb, wa, wb) = unsafe {
-                        (
-                            *radius.get_unchecked(a),
-                            *radius.get_unchecked(b),
-                            *vel.get_unchecked(a),
-                            *vel.get_unchecked(b),
-                            *omega.get_unchecked(a),
-                            *omega.get_unchecked(b),
-                        )
-                    };
-                    let dist = d.length_squared().sqrt();
-                    let n = d / dist;
-                    let t = DVec2::new(-n.y, n.x);
-                    let delta = (ra + rb) - dist;
-                    let dv = va - vb;
-                    let vn = dv.dot(n);
-                    let vt = dv.dot(t) + wa * ra + wb * rb;
-                    // SAFETY: as above. The linear law reads no mass: the loads go with it.
-                    let (ma, mb) = unsafe { (*mass.get_unchecked(a), *mass.get_unchecked(b)) };
-                    let c = law.pair(p, dt_s, ra, rb, ma, mb, delta, vn, vt, h);
-                    let pf = PairForce { f: -c.fn_n * n + c.ft_n * t, ft: c.ft_n };
-                    // SAFETY: l < np, as above.
-                    unsafe {
-                        *force.get_unchecked_mut(l) = pf;
-                        *shear.get_unchecked_mut(l) = c.shear_m;
-                    }
-                    // a is a grain of this task (`first` agrees with `i`, by the
-                    // list's invariant); indexed checked all the same, as it costs
-                    // one predictable compare per touching pair (not measurable).
-                    gf[a.wrapping_sub(g0)] += pf.f;
-                    gt[a.wrapping_sub(g0)] += pf.ft;
-                    max_ov = max_ov.max(delta);
-                }
-                m_all += m as u64;
-            }
+            });
             (m_all, max_ov)
         })
         .reduce(|| (0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
@@ -737,5 +865,58 @@ mod tests {
         // Newton's third law, up to round-off.
         let total: DVec2 = s.force.iter().copied().sum();
         assert!(total.length() <= tol * n as f64, "net force {total:?}");
+    }
+    /// The law in lanes, as LLVM vectorises it (two lanes, and four where the
+    /// CPU has AVX2), against the law one contact at a time in plain scalar
+    /// code: the same bits, for both laws, sticking and sliding contacts, a
+    /// count that leaves a remainder after the vector body.
+    #[test]
+    fn law_in_lanes_is_the_scalar_law_to_the_bit() {
+        let p = params();
+        let mut seed = 987654321u64;
+        let mut rnd = move || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let m = PAIR_CHUNK - 3;
+        let mut lanes = Lanes::boxed();
+        for q in 0..m {
+            let r = 8.25e-5 * (1.0 + 0.2 * rnd());
+            // Overlaps of 0 to 10% of the reach, in any direction.
+            let (angle, dist) = (std::f64::consts::TAU * rnd(), 2.0 * r * (0.95 + 0.1 * rnd()));
+            (lanes.sep_x[q], lanes.sep_y[q]) = (dist * angle.cos(), dist * angle.sin());
+            lanes.reach[q] = 2.0 * r;
+            (lanes.dv_x[q], lanes.dv_y[q]) = (rnd(), rnd());
+            (lanes.spin_i[q], lanes.spin_j[q]) = (0.5 * rnd(), 0.5 * rnd());
+            // Some springs loaded past the Coulomb limit, so some contacts slide.
+            lanes.history[q] = 2e-5 * rnd();
+            (lanes.r_i[q], lanes.r_j[q]) = (r, r * (1.0 + 0.1 * rnd()));
+            (lanes.m_i[q], lanes.m_j[q]) = (2.5e-8 * (1.0 + rnd()), 2.5e-8 * (1.0 + rnd()));
+        }
+        let hertz = HertzMindlin { normal_pa: 7e6, tangential_pa: 9e6, alpha: 0.25 };
+        fn check<L: ContactModel>(lanes: &mut Lanes, law: L, p: &DemParams, m: usize) {
+            let bits = |l: &Lanes, q: usize| [l.fx[q], l.fy[q], l.ft[q], l.shear[q], l.delta[q]].map(f64::to_bits);
+            let mut slid = 0;
+            lanes.law(&law, p, DT, m);
+            let two: Vec<_> = (0..m).map(|q| bits(lanes, q)).collect();
+            law_in_lanes(lanes, &law, p, DT, m);
+            for q in 0..m {
+                let l = &*lanes;
+                let d = DVec2::new(l.sep_x[q], l.sep_y[q]);
+                let dist = d.length();
+                let (n, dv) = (d / dist, DVec2::new(l.dv_x[q], l.dv_y[q]));
+                let t = DVec2::new(-n.y, n.x);
+                let (delta, vn, vt) = (l.reach[q] - dist, dv.dot(n), dv.dot(t) + l.spin_i[q] + l.spin_j[q]);
+                let c = law.pair(p, DT, l.r_i[q], l.r_j[q], l.m_i[q], l.m_j[q], delta, vn, vt, l.history[q]);
+                let f = -c.fn_n * n + c.ft_n * t;
+                let scalar = [f.x, f.y, c.ft_n, c.shear_m, delta].map(f64::to_bits);
+                assert_eq!(two[q], scalar, "contact {q}, two lanes");
+                assert_eq!(bits(l, q), scalar, "contact {q}, the widest lanes");
+                slid += (c.ft_n.abs() >= p.mu * c.fn_n.abs()) as usize;
+            }
+            assert!(slid > m / 10 && slid < m - m / 10, "{slid} of {m} contacts slide");
+        }
+        check(&mut lanes, Linear, &p, m);
+        check(&mut lanes, hertz, &p, m);
     }
 }
