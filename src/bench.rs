@@ -117,7 +117,8 @@ pub struct DemBench {
 
 /// Runs `steps` particle steps of the peer bed and measures them (setup excluded).
 /// `copies` > 1 lays that many copies of the bed side by side in a box as
-/// many times wider. Under `mpirun` (a build with the `mpi` feature) the bed
+/// many times wider. `sets` override fields of the peer's scene
+/// (`path.to.field=value`, as `scenario --set`), after the bench's own. Under `mpirun` (a build with the `mpi` feature) the bed
 /// is split over the ranks, and the figures are the whole bed's: every
 /// rank's grains, the slowest rank's wall time.
 pub fn dem(
@@ -126,7 +127,7 @@ pub fn dem(
     threads: usize,
     steps: u64,
     rebuild: Rebuild,
-    adaptive_skin_steps: Option<u32>,
+    sets: &[String],
     copies: usize,
 ) -> Result<DemBench, String> {
     let file = match bed {
@@ -136,8 +137,9 @@ pub fn dem(
     let one = peer_scene(&peer.join(file), rebuild)?;
     let copies = copies.max(1);
     let w = one.scenario.domain.width_m;
-    let mut sets = vec![format!("domain.width_m={}", w * copies as f64), format!("grains.bed_count={}", 8000 * copies)];
-    sets.extend(adaptive_skin_steps.map(|a| format!("neighbour.adaptive_skin_steps={a}")));
+    let mut own = vec![format!("domain.width_m={}", w * copies as f64), format!("grains.bed_count={}", 8000 * copies)];
+    own.extend_from_slice(sets);
+    let sets = own;
     let scene = from_scenario(one.scenario.clone(), one.base_dir.clone(), &sets).map_err(|e| e.to_string())?;
     let bed0 = crate::init::initial_state(&one.scenario, &one.base_dir)?;
     let mut grains = Vec::with_capacity(bed0.len() * copies);

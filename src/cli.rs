@@ -196,10 +196,10 @@ enum BenchKind {
         /// Rebuild the pair list every step instead of when grains moved half the skin.
         #[arg(long)]
         rebuild_every_step: bool,
-        /// Particle steps of motion at its build speed that a fast grain's
-        /// reach covers (`neighbour.adaptive_skin_steps`; default: the scene default, 10).
-        #[arg(long)]
-        adaptive_skin_steps: Option<u32>,
+        /// Override a field of the peer's scene, as `scenario --set`:
+        /// `--set neighbour.adaptive_skin_steps=30` (repeatable).
+        #[arg(long = "set", value_name = "PATH=VALUE")]
+        sets: Vec<String>,
         /// Folder with the peer's beds (default: ../shared/peer).
         #[arg(long)]
         peer: Option<PathBuf>,
@@ -621,10 +621,10 @@ fn print_ranks(ranks: usize, exchange_s: f64, wall_s: f64, note: &str) {
 /// `saltecs bench ...`: runs the benchmark and prints its figures.
 fn run_bench(which: BenchKind) -> Result<(), String> {
     match which {
-        BenchKind::Dem { threads, bed, steps, rebuild_every_step, adaptive_skin_steps, peer, copies } => {
+        BenchKind::Dem { threads, bed, steps, rebuild_every_step, sets, peer, copies } => {
             let peer = bench::find_peer_dir(peer.as_deref())?;
             let rebuild = if rebuild_every_step { Rebuild::EveryStep } else { Rebuild::WhenMoved };
-            let b = bench::dem(&peer, bed, threads, steps, rebuild, adaptive_skin_steps, copies)?;
+            let b = bench::dem(&peer, bed, threads, steps, rebuild, &sets, copies)?;
             if !crate::ranks::is_rank_zero() {
                 return Ok(()); // rank 0 prints the whole bed's figures
             }

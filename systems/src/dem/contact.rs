@@ -866,6 +866,7 @@ mod tests {
         let total: DVec2 = s.force.iter().copied().sum();
         assert!(total.length() <= tol * n as f64, "net force {total:?}");
     }
+
     /// The law in lanes, as LLVM vectorises it (two lanes, and four where the
     /// CPU has AVX2), against the law one contact at a time in plain scalar
     /// code: the same bits, for both laws, sticking and sliding contacts, a
