@@ -59,4 +59,17 @@ fn smoke() {
         assert!(c > lo && c < hi, "{bed:?}: {c} contacts per grain: {b:?}");
         assert!(b.pairs >= b.grains, "{bed:?}: {} pairs in the list", b.pairs);
     }
+    // `--against-one`: two rounds of all threads, one thread and two copies;
+    // a sane report (each quartile triple in order, every figure positive), not a speed.
+    let a = bench::dem_against_one(&fixtures, PeerBed::Agitated, 2, 200, Rebuild::WhenMoved, &[], 1)
+        .unwrap_or_else(|e| panic!("{e}"));
+    println!("bench dem --against-one smoke run: {a:?}");
+    assert_eq!((a.grains, a.rounds), (8000, 2));
+    assert!(a.all_rate > 0.0 && a.one_rate > 0.0, "{a:?}");
+    for q in [a.speedup_quartiles, a.ceiling_quartiles] {
+        assert!(q[0] > 0.0 && q[0] <= q[1] && q[1] <= q[2], "{a:?}");
+    }
+    assert!(a.phase_seconds.iter().any(|p| p.0 == "contacts" && p.1 > 0.0 && p.2 > 0.0), "{a:?}");
+    let e = bench::dem_against_one(&fixtures, PeerBed::Agitated, 1, 200, Rebuild::WhenMoved, &[], 1).unwrap_err();
+    assert!(e.contains("--threads is 1, at least 2"), "{e}");
 }

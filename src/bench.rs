@@ -130,28 +130,7 @@ pub fn dem(
     sets: &[String],
     copies: usize,
 ) -> Result<DemBench, String> {
-    let file = match bed {
-        PeerBed::Settled => "bed_settled.csv",
-        PeerBed::Agitated => "bed_agitated.csv",
-    };
-    let one = peer_scene(&peer.join(file), rebuild)?;
-    let copies = copies.max(1);
-    let w = one.scenario.domain.width_m;
-    let mut own = vec![format!("domain.width_m={}", w * copies as f64), format!("grains.bed_count={}", 8000 * copies)];
-    own.extend_from_slice(sets);
-    let sets = own;
-    let scene = from_scenario(one.scenario.clone(), one.base_dir.clone(), &sets).map_err(|e| e.to_string())?;
-    let bed0 = crate::init::initial_state(&one.scenario, &one.base_dir)?;
-    let mut grains = Vec::with_capacity(bed0.len() * copies);
-    for c in 0..copies {
-        grains.extend(bed0.iter().map(|g| GrainState {
-            id: g.id + (c * bed0.len()) as u32,
-            pos: DVec2::new(g.pos.x + c as f64 * w, g.pos.y),
-            ..*g
-        }));
-    }
-    let mut sim = Simulation::new_in_process(&scene, &grains, threads)?;
-    sim.world.insert_resource(PhaseTimes::default());
+    let mut sim = dem_simulation(peer, bed, threads, rebuild, sets, copies)?;
     // Sampled every 10 gas steps: each `advance` call enters the thread pool once.
     let chunks = steps.div_ceil(10 * sim.time_steps().substeps_per_gas_step as u64);
     let builds0 = sim.world.resource::<PairList>().builds;
@@ -159,9 +138,7 @@ pub fn dem(
     let start = Instant::now();
     for _ in 0..chunks {
         sim.advance(10);
-        // Each touching pair once, also when it is on two MPI ranks.
-        let (store, pairs) = (sim.world.resource::<GrainStore>(), sim.world.resource::<PairList>());
-        contacts += saltecs_systems::contact::counted_contacts(store, pairs) as f64;
+        contacts += counted_contacts(&sim);
     }
     // The whole bed's figures (split over MPI ranks: every rank's grains and
     // memory, the slowest rank's wall time).
@@ -184,6 +161,163 @@ pub fn dem(
         phase_seconds: Phase::ALL.iter().map(|&p| (p.name(), times.get(p))).filter(|p| p.1 > 0.0).collect(),
         peak_memory_bytes: peak,
     })
+}
+
+/// The peer bed's simulation as the DEM benchmarks run it, with phase timing on.
+fn dem_simulation(
+    peer: &Path,
+    bed: PeerBed,
+    threads: usize,
+    rebuild: Rebuild,
+    sets: &[String],
+    copies: usize,
+) -> Result<Simulation, String> {
+    let file = match bed {
+        PeerBed::Settled => "bed_settled.csv",
+        PeerBed::Agitated => "bed_agitated.csv",
+    };
+    let one = peer_scene(&peer.join(file), rebuild)?;
+    let copies = copies.max(1);
+    let w = one.scenario.domain.width_m;
+    let mut own = vec![format!("domain.width_m={}", w * copies as f64), format!("grains.bed_count={}", 8000 * copies)];
+    own.extend_from_slice(sets);
+    let sets = own;
+    let scene = from_scenario(one.scenario.clone(), one.base_dir.clone(), &sets).map_err(|e| e.to_string())?;
+    let bed0 = crate::init::initial_state(&one.scenario, &one.base_dir)?;
+    let mut grains = Vec::with_capacity(bed0.len() * copies);
+    for c in 0..copies {
+        grains.extend(bed0.iter().map(|g| GrainState {
+            id: g.id + (c * bed0.len()) as u32,
+            pos: DVec2::new(g.pos.x + c as f64 * w, g.pos.y),
+            ..*g
+        }));
+    }
+    let mut sim = Simulation::new_in_process(&scene, &grains, threads)?;
+    sim.world.insert_resource(PhaseTimes::default());
+    Ok(sim)
+}
+
+/// Touching pairs now, each once, also when it is on two MPI ranks.
+fn counted_contacts(sim: &Simulation) -> f64 {
+    let (store, pairs) = (sim.world.resource::<GrainStore>(), sim.world.resource::<PairList>());
+    saltecs_systems::contact::counted_contacts(store, pairs) as f64
+}
+
+/// Figures of `bench dem --against-one`: all threads against one, call by call.
+#[derive(Clone, Debug)]
+pub struct AgainstOne {
+    pub grains: usize,
+    pub threads: usize,
+    /// Rounds: each one call of 10 gas steps on all threads, one on one
+    /// thread, and one of `threads` one-thread copies at once.
+    pub rounds: usize,
+    /// Particle-steps per second on all threads and on one (each side's steps over its own wall time).
+    pub all_rate: f64,
+    pub one_rate: f64,
+    /// Speed-up of all threads over one in each round: lower quartile, median, upper quartile.
+    pub speedup_quartiles: [f64; 3],
+    /// The machine's ceiling in each round: the work of `threads` independent
+    /// one-thread copies run at once, over one thread's (no sharing, no
+    /// synchronisation: what the cores give at all in those seconds); quartiles.
+    pub ceiling_quartiles: [f64; 3],
+    /// `(speed-up - 1) / (ceiling - 1)` in each round: how much of what the
+    /// other cores gave the copies the threads took; quartiles.
+    pub share_quartiles: [f64; 3],
+    /// Wall time per phase [s] on all threads and on one.
+    pub phase_seconds: Vec<(&'static str, f64, f64)>,
+}
+
+/// The DEM benchmark on all `threads` against one thread and against the
+/// machine's ceiling, in the same process and the same seconds. Each round
+/// runs 10 gas steps on the simulation's pool, 10 on its one-thread pool
+/// (the numbers are the same on either, so the bed goes on as one run), and
+/// 10 on one thread in each of `threads` copies at once (the copies are
+/// further simulations of the same bed, stepping only in these calls), in
+/// an order that rotates from round to round. A VM whose speed swings by 2x
+/// within minutes moves the three alike; separate runs, even alternating,
+/// do not resolve that. Not under MPI.
+pub fn dem_against_one(
+    peer: &Path,
+    bed: PeerBed,
+    threads: usize,
+    steps: u64,
+    rebuild: Rebuild,
+    sets: &[String],
+    copies: usize,
+) -> Result<AgainstOne, String> {
+    use crate::sim::PoolChoice;
+    if threads < 2 {
+        return Err(format!("--against-one compares all threads with one: --threads is {threads}, at least 2"));
+    }
+    if crate::ranks::rank_and_size().1 > 1 {
+        return Err("--against-one runs in one process, not under mpirun".into());
+    }
+    let mut sim = dem_simulation(peer, bed, threads, rebuild, sets, copies)?;
+    let mut others = (1..threads)
+        .map(|_| dem_simulation(peer, bed, 1, rebuild, sets, copies))
+        .collect::<Result<Vec<_>, _>>()?;
+    let per_call = 10 * sim.time_steps().substeps_per_gas_step as u64;
+    let rounds = steps.div_ceil(2 * per_call).max(2) as usize;
+    let (mut wall, mut phases) = ([0.0f64; 2], [[0.0f64; Phase::ALL.len()]; 2]);
+    let (mut speedup, mut ceiling, mut share) = (Vec::new(), Vec::new(), Vec::new());
+    for round in 0..rounds {
+        // [all threads, one thread, the copies at once] [s]
+        let mut secs = [0.0; 3];
+        for k in 0..3 {
+            let side = (k + round) % 3;
+            let t0 = Instant::now();
+            if side < 2 {
+                sim.set_pool_choice(if side == 0 { PoolChoice::All } else { PoolChoice::One });
+                let before = sim.world.resource::<PhaseTimes>().clone();
+                sim.advance(10);
+                secs[side] = t0.elapsed().as_secs_f64();
+                let after = sim.world.resource::<PhaseTimes>();
+                for (q, &p) in Phase::ALL.iter().enumerate() {
+                    phases[side][q] += after.get(p) - before.get(p);
+                }
+            } else {
+                sim.set_pool_choice(PoolChoice::One);
+                std::thread::scope(|s| {
+                    for o in others.iter_mut() {
+                        s.spawn(|| o.advance(10));
+                    }
+                    sim.advance(10);
+                });
+                secs[2] = t0.elapsed().as_secs_f64();
+            }
+        }
+        wall[0] += secs[0];
+        wall[1] += secs[1];
+        let (up, top) = (secs[1] / secs[0], threads as f64 * secs[1] / secs[2]);
+        speedup.push(up);
+        ceiling.push(top);
+        share.push((up - 1.0) / (top - 1.0));
+    }
+    let n = sim.n_grains;
+    let rate = |w: f64| (rounds as u64 * per_call) as f64 * n as f64 / w;
+    Ok(AgainstOne {
+        grains: n,
+        threads,
+        rounds,
+        all_rate: rate(wall[0]),
+        one_rate: rate(wall[1]),
+        speedup_quartiles: quartiles(speedup),
+        ceiling_quartiles: quartiles(ceiling),
+        share_quartiles: quartiles(share),
+        phase_seconds: Phase::ALL
+            .iter()
+            .enumerate()
+            .map(|(k, &p)| (p.name(), phases[0][k], phases[1][k]))
+            .filter(|p| p.1 > 0.0 || p.2 > 0.0)
+            .collect(),
+    })
+}
+
+/// Lower quartile, median and upper quartile (nearest rank) of a non-empty sample.
+fn quartiles(mut v: Vec<f64>) -> [f64; 3] {
+    v.sort_by(f64::total_cmp);
+    let q = |f: f64| v[((v.len() - 1) as f64 * f).round() as usize];
+    [q(0.25), q(0.5), q(0.75)]
 }
 
 /// Figures of the gas benchmark for one model.

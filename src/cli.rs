@@ -206,6 +206,12 @@ enum BenchKind {
         /// Copies of the bed side by side, in a box as many times wider (13: 104 000 grains).
         #[arg(long, default_value_t = 1)]
         copies: usize,
+        /// All `--threads` against one thread and against the machine's ceiling
+        /// (as many one-thread copies at once) in the same run: calls of 10 gas
+        /// steps rotate between the three, and the speed-ups per round are
+        /// reported (quartiles), steady against a machine whose speed drifts.
+        #[arg(long)]
+        against_one: bool,
     },
     /// A paper-like coupled step (grains, gas, probes writing Parquet): particle-steps per second.
     Coupled {
@@ -621,9 +627,30 @@ fn print_ranks(ranks: usize, exchange_s: f64, wall_s: f64, note: &str) {
 /// `saltecs bench ...`: runs the benchmark and prints its figures.
 fn run_bench(which: BenchKind) -> Result<(), String> {
     match which {
-        BenchKind::Dem { threads, bed, steps, rebuild_every_step, sets, peer, copies } => {
+        BenchKind::Dem { threads, bed, steps, rebuild_every_step, sets, peer, copies, against_one } => {
             let peer = bench::find_peer_dir(peer.as_deref())?;
             let rebuild = if rebuild_every_step { Rebuild::EveryStep } else { Rebuild::WhenMoved };
+            if against_one {
+                let a = bench::dem_against_one(&peer, bed, threads, steps, rebuild, &sets, copies)?;
+                println!(
+                    "bench dem --against-one: bed {bed:?} x {copies}, {} grains, {} rounds of 10 gas steps, {threads} threads against 1",
+                    a.grains, a.rounds
+                );
+                println!("{:<12} {:>12} {:>12}", "phase", format!("{threads} threads"), "1 thread");
+                for (name, all, one) in &a.phase_seconds {
+                    println!("  {name:<10} {all:>10.3} s {one:>10.3} s");
+                }
+                let q = |[lo, mid, hi]: [f64; 3]| format!("{lo:.3} {mid:.3} {hi:.3}");
+                println!("quartiles over the rounds (lower, median, upper):");
+                println!("  speed-up of {threads} threads over 1              {}", q(a.speedup_quartiles));
+                println!("  ceiling: {threads} one-thread copies at once over 1 {}", q(a.ceiling_quartiles));
+                println!("  share of the ceiling's gain the threads took  {}", q(a.share_quartiles));
+                println!("particle_steps_per_s_all={:.4e}", a.all_rate);
+                println!("particle_steps_per_s_one={:.4e}", a.one_rate);
+                println!("speedup_median={:.4}", a.speedup_quartiles[1]);
+                println!("ceiling_median={:.4}", a.ceiling_quartiles[1]);
+                return Ok(());
+            }
             let b = bench::dem(&peer, bed, threads, steps, rebuild, &sets, copies)?;
             if !crate::ranks::is_rank_zero() {
                 return Ok(()); // rank 0 prints the whole bed's figures

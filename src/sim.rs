@@ -25,6 +25,8 @@ pub struct Simulation {
     /// A one-thread pool beside `pool` when that has more, and which of the
     /// two the steps run on (results are the same on either, bit for bit).
     solo: Option<(rayon::ThreadPool, ThreadChooser)>,
+    /// Which of the two pools the calls run on (the chooser's pick by default).
+    pool_choice: PoolChoice,
     /// Grain count.
     pub n_grains: usize,
 }
@@ -207,6 +209,7 @@ impl Simulation {
                 (one, ThreadChooser::default())
             }),
             pool,
+            pool_choice: PoolChoice::Chooser,
             n_grains,
         })
     }
@@ -430,9 +433,13 @@ impl Simulation {
     /// bad state). Once failed, it takes no more steps and returns the same failure.
     pub fn try_advance(&mut self, n: u64) -> Result<(), sys::check::NonFinite> {
         let substeps = self.world.resource::<TimeSteps>().substeps_per_gas_step;
-        let Simulation { world, step: gas_step, pool, solo, .. } = self;
+        let Simulation { world, step: gas_step, pool, solo, pool_choice, .. } = self;
         // With a one-thread pool beside it, the chooser picks the pool for this call.
-        let all = solo.as_ref().is_none_or(|(_, chooser)| chooser.use_all());
+        let all = match pool_choice {
+            PoolChoice::Chooser => solo.as_ref().is_none_or(|(_, chooser)| chooser.use_all()),
+            PoolChoice::All => true,
+            PoolChoice::One => solo.is_none(),
+        };
         let run_on = match solo {
             Some((one, _)) if !all => &*one,
             _ => &*pool,
@@ -468,6 +475,14 @@ impl Simulation {
             chooser.record(all, t0.elapsed().as_secs_f64() / (n.max(1) * substeps as u64) as f64);
         }
         result
+    }
+
+    /// Which pool the next calls run on: all the simulation's threads, one,
+    /// or the thread chooser's pick ([`ThreadChooser`], the default). The
+    /// numbers are the same on either; benchmarks set it to compare the two
+    /// in the same process and the same minutes.
+    pub fn set_pool_choice(&mut self, choice: PoolChoice) {
+        self.pool_choice = choice;
     }
 
     /// The first non-finite value the run met, if any (the run stopped there).
@@ -659,6 +674,18 @@ pub fn kinetic_energy_of(s: &GrainStore, grains: impl Iterator<Item = usize>) ->
         e += 0.5 * m * s.vel[k].length_squared() + 0.5 * (0.4 * m * r * r) * s.omega[k] * s.omega[k];
     }
     e
+}
+
+/// Which pool a simulation with more than one thread steps on ([`Simulation::set_pool_choice`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum PoolChoice {
+    /// The [`ThreadChooser`]'s pick, call by call.
+    #[default]
+    Chooser,
+    /// Always all threads.
+    All,
+    /// Always one thread.
+    One,
 }
 
 /// Runs the steps on all threads or on one, whichever the last calls found
