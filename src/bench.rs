@@ -253,9 +253,8 @@ pub fn dem_against_one(
         return Err("--against-one runs in one process, not under mpirun".into());
     }
     let mut sim = dem_simulation(peer, bed, threads, rebuild, sets, copies)?;
-    let mut others = (1..threads)
-        .map(|_| dem_simulation(peer, bed, 1, rebuild, sets, copies))
-        .collect::<Result<Vec<_>, _>>()?;
+    let mut others =
+        (1..threads).map(|_| dem_simulation(peer, bed, 1, rebuild, sets, copies)).collect::<Result<Vec<_>, _>>()?;
     let per_call = 10 * sim.time_steps().substeps_per_gas_step as u64;
     let rounds = steps.div_ceil(2 * per_call).max(2) as usize;
     let (mut wall, mut phases) = ([0.0f64; 2], [[0.0f64; Phase::ALL.len()]; 2]);

@@ -25,44 +25,104 @@ pub fn kick_drift_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> f6
         .enumerate()
         .map(|(c, ((pos, vel), omega))| {
             let (base, n) = (c * GRAIN_CHUNK, pos.len());
-            let mut max_d2 = 0.0f64;
-            // Without branches (selects instead): the loop is short and a
-            // mispredicted wrap or reflection cost as much as the update.
-            // Every slice cut to the chunk's length, so the loop carries no
-            // bounds checks (30% fewer instructions without them).
-            let (vel, omega) = (&mut vel[..n], &mut omega[..n]);
-            let (force, torque, inv_inertia) =
-                (&force[base..base + n], &torque[base..base + n], &inv_inertia[base..base + n]);
-            let (radius, pos_at_build) = (&radius[base..base + n], &pos_at_build[base..base + n]);
-            let (inv_mass, inv_reach2) = (&inv_mass[base..base + n], &inv_reach2[base..base + n]);
-            for l in 0..n {
-                let im = inv_mass[l];
-                let live = im != 0.0; // fixed grains do not move
-                let mut v = vel[l] + (force[l] * im + g) * half;
-                let spin = omega[l] + torque[l] * inv_inertia[l] * half;
-                let mut x = pos[l] + v * dt;
-                x.x -= if x.x >= w {
-                    w
-                } else if x.x < 0.0 {
-                    -w
-                } else {
-                    0.0
-                };
-                let top = h - radius[l];
-                let reflect = x.y > top;
-                x.y = if reflect { 2.0 * top - x.y } else { x.y };
-                v.y = if reflect { -v.y.abs() } else { v.y };
-                let x = if live { x } else { pos[l] };
-                vel[l] = if live { v } else { vel[l] };
-                omega[l] = if live { spin } else { omega[l] };
-                pos[l] = x;
-                let mut d = x - pos_at_build[l];
-                d.x = crate::min_image_x(d.x, w);
-                max_d2 = max_d2.max(d.length_squared() * inv_reach2[l]);
-            }
-            max_d2
+            let chunk = DriftChunk {
+                force: &force[base..base + n],
+                torque: &torque[base..base + n],
+                inv_inertia: &inv_inertia[base..base + n],
+                radius: &radius[base..base + n],
+                pos_at_build: &pos_at_build[base..base + n],
+                inv_mass: &inv_mass[base..base + n],
+                inv_reach2: &inv_reach2[base..base + n],
+            };
+            kick_drift_widest(pos, vel, omega, &chunk, w, h, dt, g, half)
         })
         .reduce(|| 0.0, f64::max)
+}
+
+/// The read-only per-grain arrays of one chunk of [`kick_drift_kernel`].
+struct DriftChunk<'a> {
+    force: &'a [DVec2],
+    torque: &'a [f64],
+    inv_inertia: &'a [f64],
+    radius: &'a [f64],
+    pos_at_build: &'a [DVec2],
+    inv_mass: &'a [f64],
+    inv_reach2: &'a [f64],
+}
+
+/// One chunk of [`kick_drift_kernel`]; returns its largest reach fraction squared.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn kick_drift_chunk(
+    pos: &mut [DVec2],
+    vel: &mut [DVec2],
+    omega: &mut [f64],
+    c: &DriftChunk,
+    w: f64,
+    h: f64,
+    dt: f64,
+    g: DVec2,
+    half: f64,
+) -> f64 {
+    let n = pos.len();
+    let mut max_d2 = 0.0f64;
+    // Selects, not branches, in the source: the loop is short and a
+    // mispredicted wrap or reflection cost as much as the update (LLVM still
+    // branches on some; the AVX2 code has no branch). Every slice cut to the chunk's length, so the loop carries no
+    // bounds checks (30% fewer instructions without them).
+    let (vel, omega) = (&mut vel[..n], &mut omega[..n]);
+    let (force, torque, inv_inertia) = (&c.force[..n], &c.torque[..n], &c.inv_inertia[..n]);
+    let (radius, pos_at_build) = (&c.radius[..n], &c.pos_at_build[..n]);
+    let (inv_mass, inv_reach2) = (&c.inv_mass[..n], &c.inv_reach2[..n]);
+    for l in 0..n {
+        let im = inv_mass[l];
+        let live = im != 0.0; // fixed grains do not move
+        let mut v = vel[l] + (force[l] * im + g) * half;
+        let spin = omega[l] + torque[l] * inv_inertia[l] * half;
+        let mut x = pos[l] + v * dt;
+        x.x -= if x.x >= w {
+            w
+        } else if x.x < 0.0 {
+            -w
+        } else {
+            0.0
+        };
+        let top = h - radius[l];
+        let reflect = x.y > top;
+        x.y = if reflect { 2.0 * top - x.y } else { x.y };
+        v.y = if reflect { -v.y.abs() } else { v.y };
+        let x = if live { x } else { pos[l] };
+        vel[l] = if live { v } else { vel[l] };
+        omega[l] = if live { spin } else { omega[l] };
+        pos[l] = x;
+        let mut d = x - pos_at_build[l];
+        d.x = crate::min_image_x(d.x, w);
+        max_d2 = max_d2.max(d.length_squared() * inv_reach2[l]);
+    }
+    max_d2
+}
+
+/// [`kick_drift_chunk`] in AVX2 where the CPU has it (checked at run time;
+/// std caches the answer), else the scalar code; the same bits ([`avx2`]).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn kick_drift_widest(
+    pos: &mut [DVec2],
+    vel: &mut [DVec2],
+    omega: &mut [f64],
+    c: &DriftChunk,
+    w: f64,
+    h: f64,
+    dt: f64,
+    g: DVec2,
+    half: f64,
+) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { avx2::kick_drift_chunk(pos, vel, omega, c, w, h, dt, g, half) };
+    }
+    kick_drift_chunk(pos, vel, omega, c, w, h, dt, g, half)
 }
 
 /// What the second half kick found besides the new velocities.
@@ -107,6 +167,27 @@ fn kick_chunk(
     probe.is_nan()
 }
 
+/// [`kick_chunk`] in AVX2 where the CPU has it, else the scalar code; the same bits ([`avx2`]).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn kick_widest(
+    vel: &mut [DVec2],
+    omega: &mut [f64],
+    force: &[DVec2],
+    torque: &[f64],
+    inv_mass: &[f64],
+    inv_inertia: &[f64],
+    g: DVec2,
+    half: f64,
+) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { avx2::kick_chunk(vel, omega, force, torque, inv_mass, inv_inertia, g, half) };
+    }
+    kick_chunk(vel, omega, force, torque, inv_mass, inv_inertia, g, half)
+}
+
 /// Second half kick with the forces of the new positions. With a gridded gas
 /// (`fluid_force` and `fluid_torque` filled for the gas step), its frozen
 /// force and torque are added here first and kept in `force` and `torque`
@@ -140,7 +221,8 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> KickOutc
             .map(|(c, (vel, omega))| {
                 let base = c * GRAIN_CHUNK;
                 let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
-                kick_chunk(vel, omega, &force[base..], &torque[base..], inv_mass, inv_inertia, g, half)
+                let (force, torque) = (&force[base..], &torque[base..]);
+                kick_widest(vel, omega, force, torque, inv_mass, inv_inertia, g, half)
             })
             .reduce(|| false, |a, b| a | b);
         return KickOutcome { non_finite, fluid_force_n: DVec2::ZERO };
@@ -168,13 +250,201 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> KickOutc
                 None => ff.iter().fold(DVec2::ZERO, |a, &f| a + f),
                 Some(ghost) => ff.iter().zip(ghost).filter(|(_, g)| !**g).fold(DVec2::ZERO, |a, (&f, _)| a + f),
             };
-            (kick_chunk(vel, omega, force, torque, inv_mass, inv_inertia, g, half), gain)
+            let (force, torque) = (&*force, &*torque);
+            let bad = kick_widest(vel, omega, force, torque, inv_mass, inv_inertia, g, half);
+            (bad, gain)
         })
         .collect();
     chunks.iter().fold(KickOutcome::default(), |o, &(bad, gain)| KickOutcome {
         non_finite: o.non_finite | bad,
         fluid_force_n: o.fluid_force_n + gain,
     })
+}
+
+/// The half kick and the drift in AVX2, two grains a vector: a grain's `x`
+/// and `y` side by side, as `DVec2` lays them out. LLVM does not vectorise
+/// the scalar loops (its cost model rejects the interleaved `x, y`), and
+/// they were a quarter of a one-thread step on the agitated bed at about
+/// 100 instructions per grain. Each lane does the scalar code's operations
+/// in its order (no fused multiply-add; `x` lanes subtract the wrap, `y`
+/// lanes subtract zero, which changes no bit), so the results are the same
+/// to the bit: `tests::the_avx2_half_kicks_and_drift_are_the_scalar_ones_to_the_bit`.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    use super::{DVec2, DriftChunk};
+
+    // A `DVec2` is `x` then `y`, two f64: a slice of n of them is 2n f64.
+    const _: () = assert!(std::mem::size_of::<DVec2>() == 16 && std::mem::offset_of!(DVec2, y) == 8);
+
+    /// `[a, a, b, b]`: one value per grain, in both of its lanes.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn pair(a: f64, b: f64) -> __m256d {
+        _mm256_setr_pd(a, a, b, b)
+    }
+
+    /// `if mask { b } else { a }`, lane by lane.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn select(mask: __m256d, b: __m256d, a: __m256d) -> __m256d {
+        _mm256_blendv_pd(a, b, mask)
+    }
+
+    /// `super::kick_drift_chunk`, two grains at a time (the last one of an
+    /// odd chunk by the scalar code).
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn kick_drift_chunk(
+        pos: &mut [DVec2],
+        vel: &mut [DVec2],
+        omega: &mut [f64],
+        c: &DriftChunk,
+        w: f64,
+        h: f64,
+        dt: f64,
+        g: DVec2,
+        half: f64,
+    ) -> f64 {
+        let n = pos.len();
+        assert!(vel.len() == n && omega.len() == n && c.force.len() == n && c.torque.len() == n);
+        assert!(c.inv_inertia.len() == n && c.radius.len() == n && c.pos_at_build.len() == n);
+        assert!(c.inv_mass.len() == n && c.inv_reach2.len() == n);
+        let even = n - n % 2;
+        // SAFETY: the CPU has AVX2 (this function's callers check); every
+        // index below is under n, the length of every slice (asserted).
+        unsafe {
+            let (pp, vp) = (pos.as_mut_ptr() as *mut f64, vel.as_mut_ptr() as *mut f64);
+            let (fp, bp) = (c.force.as_ptr() as *const f64, c.pos_at_build.as_ptr() as *const f64);
+            let (vhalf, vdt, zero) = (_mm256_set1_pd(half), _mm256_set1_pd(dt), _mm256_setzero_pd());
+            let vg = _mm256_setr_pd(g.x, g.y, g.x, g.y);
+            let (vw, vnegw) = (_mm256_set1_pd(w), _mm256_set1_pd(-w));
+            let (vhw, vneghw) = (_mm256_set1_pd(0.5 * w), _mm256_set1_pd(-0.5 * w));
+            let xs = _mm256_castsi256_pd(_mm256_setr_epi64x(-1, 0, -1, 0));
+            let ys = _mm256_castsi256_pd(_mm256_setr_epi64x(0, -1, 0, -1));
+            let (two, sign) = (_mm256_set1_pd(2.0), _mm256_set1_pd(-0.0));
+            let mut vmax = zero;
+            for l in (0..even).step_by(2) {
+                let im = pair(*c.inv_mass.get_unchecked(l), *c.inv_mass.get_unchecked(l + 1));
+                let live = _mm256_cmp_pd::<_CMP_NEQ_UQ>(im, zero);
+                let (v0, f, p0) =
+                    (_mm256_loadu_pd(vp.add(2 * l)), _mm256_loadu_pd(fp.add(2 * l)), _mm256_loadu_pd(pp.add(2 * l)));
+                // v = vel + (force im + g) dt/2; x = pos + v dt
+                let mut v = _mm256_add_pd(v0, _mm256_mul_pd(_mm256_add_pd(_mm256_mul_pd(f, im), vg), vhalf));
+                let mut x = _mm256_add_pd(p0, _mm256_mul_pd(v, vdt));
+                // x -= w if x >= w, -w if x < 0 (x lanes only)
+                let wrap = select(
+                    _mm256_cmp_pd::<_CMP_GE_OQ>(x, vw),
+                    vw,
+                    select(_mm256_cmp_pd::<_CMP_LT_OQ>(x, zero), vnegw, zero),
+                );
+                x = _mm256_sub_pd(x, _mm256_and_pd(wrap, xs));
+                // y above the top: y = 2 top - y, v_y = -|v_y|
+                let top = pair(h - *c.radius.get_unchecked(l), h - *c.radius.get_unchecked(l + 1));
+                let reflect = _mm256_and_pd(_mm256_cmp_pd::<_CMP_GT_OQ>(x, top), ys);
+                x = select(reflect, _mm256_sub_pd(_mm256_mul_pd(two, top), x), x);
+                v = select(reflect, _mm256_or_pd(v, sign), v);
+                let x = select(live, x, p0);
+                _mm256_storeu_pd(vp.add(2 * l), select(live, v, v0));
+                _mm256_storeu_pd(pp.add(2 * l), x);
+                for k in [l, l + 1] {
+                    let spin =
+                        *omega.get_unchecked(k) + *c.torque.get_unchecked(k) * *c.inv_inertia.get_unchecked(k) * half;
+                    if *c.inv_mass.get_unchecked(k) != 0.0 {
+                        *omega.get_unchecked_mut(k) = spin;
+                    }
+                }
+                // (displacement since the build, x by minimum image)^2 / reach^2
+                let mut d = _mm256_sub_pd(x, _mm256_loadu_pd(bp.add(2 * l)));
+                let image = select(
+                    _mm256_cmp_pd::<_CMP_GT_OQ>(d, vhw),
+                    vw,
+                    select(_mm256_cmp_pd::<_CMP_LT_OQ>(d, vneghw), vnegw, zero),
+                );
+                d = _mm256_sub_pd(d, _mm256_and_pd(image, xs));
+                let dd = _mm256_mul_pd(d, d);
+                let d2 = _mm256_mul_pd(
+                    _mm256_hadd_pd(dd, dd),
+                    pair(*c.inv_reach2.get_unchecked(l), *c.inv_reach2.get_unchecked(l + 1)),
+                );
+                // max_pd(new, old) keeps old where new is NaN, as f64::max does.
+                vmax = _mm256_max_pd(d2, vmax);
+            }
+            let mut lanes = [0.0f64; 4];
+            _mm256_storeu_pd(lanes.as_mut_ptr(), vmax);
+            let head = lanes.iter().fold(0.0f64, |m, &v| m.max(v));
+            if even == n {
+                return head;
+            }
+            let tail = DriftChunk {
+                force: &c.force[even..],
+                torque: &c.torque[even..],
+                inv_inertia: &c.inv_inertia[even..],
+                radius: &c.radius[even..],
+                pos_at_build: &c.pos_at_build[even..],
+                inv_mass: &c.inv_mass[even..],
+                inv_reach2: &c.inv_reach2[even..],
+            };
+            let (pos, vel, omega) = (&mut pos[even..], &mut vel[even..], &mut omega[even..]);
+            head.max(super::kick_drift_chunk(pos, vel, omega, &tail, w, h, dt, g, half))
+        }
+    }
+
+    /// `super::kick_chunk`, two grains at a time (the last one of an odd
+    /// chunk by the scalar code); the same probe, `sum (u + v + omega) * 0`.
+    #[target_feature(enable = "avx2")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn kick_chunk(
+        vel: &mut [DVec2],
+        omega: &mut [f64],
+        force: &[DVec2],
+        torque: &[f64],
+        inv_mass: &[f64],
+        inv_inertia: &[f64],
+        g: DVec2,
+        half: f64,
+    ) -> bool {
+        let n = vel.len();
+        assert!(omega.len() >= n && force.len() >= n && torque.len() >= n);
+        assert!(inv_mass.len() >= n && inv_inertia.len() >= n);
+        let even = n - n % 2;
+        // SAFETY: the CPU has AVX2 (this function's callers check); every
+        // index below is under n, at most every slice's length (asserted).
+        unsafe {
+            let (vp, fp) = (vel.as_mut_ptr() as *mut f64, force.as_ptr() as *const f64);
+            let (vhalf, zero) = (_mm256_set1_pd(half), _mm256_setzero_pd());
+            let vg = _mm256_setr_pd(g.x, g.y, g.x, g.y);
+            let mut probe = zero;
+            for l in (0..even).step_by(2) {
+                let im = pair(*inv_mass.get_unchecked(l), *inv_mass.get_unchecked(l + 1));
+                let live = _mm256_cmp_pd::<_CMP_NEQ_UQ>(im, zero);
+                let (v0, f) = (_mm256_loadu_pd(vp.add(2 * l)), _mm256_loadu_pd(fp.add(2 * l)));
+                let v = _mm256_add_pd(v0, _mm256_mul_pd(_mm256_add_pd(_mm256_mul_pd(f, im), vg), vhalf));
+                let mut spin = [0.0f64; 2];
+                for (s, k) in spin.iter_mut().zip([l, l + 1]) {
+                    *s = *omega.get_unchecked(k) + *torque.get_unchecked(k) * *inv_inertia.get_unchecked(k) * half;
+                    if *inv_mass.get_unchecked(k) != 0.0 {
+                        *omega.get_unchecked_mut(k) = *s;
+                    }
+                }
+                // (u + v) + omega in lanes 0 and 2; * 0: zero while finite.
+                let sum = _mm256_add_pd(_mm256_hadd_pd(v, v), pair(spin[0], spin[1]));
+                probe = _mm256_add_pd(probe, _mm256_mul_pd(sum, zero));
+                _mm256_storeu_pd(vp.add(2 * l), select(live, v, v0));
+            }
+            let mut lanes = [0.0f64; 4];
+            _mm256_storeu_pd(lanes.as_mut_ptr(), probe);
+            let bad = lanes.iter().any(|p| p.is_nan());
+            if even == n {
+                return bad;
+            }
+            let (vel, omega) = (&mut vel[even..], &mut omega[even..]);
+            let (force, torque, inv_mass, inv_inertia) =
+                (&force[even..], &torque[even..], &inv_mass[even..], &inv_inertia[even..]);
+            super::kick_chunk(vel, omega, force, torque, inv_mass, inv_inertia, g, half) | bad
+        }
+    }
 }
 
 /// System: first half kick and drift; records the displacement for the neighbour check.
@@ -289,5 +559,87 @@ mod tests {
         let v0 = dry.vel.clone();
         assert_eq!(kick_kernel(&mut dry, &p, dt).fluid_force_n, DVec2::ZERO);
         assert_eq!(dry.vel, v0);
+    }
+
+    /// The AVX2 half kicks and drift give the scalar code's numbers to the
+    /// bit, on a chunk with every case the selects cover: grains leaving
+    /// through either side (wrapped), past the top (reflected), fixed grains,
+    /// displacements across the seam (minimum image), and an odd count (the
+    /// last grain by the scalar code); and a NaN force is found by both.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx2_half_kicks_and_drift_are_the_scalar_ones_to_the_bit() {
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 on this CPU: nothing to compare");
+            return;
+        }
+        let (w, h, dt) = (0.01, 0.02, 1e-3);
+        let g = DVec2::new(0.3, -9.81);
+        let n = 37;
+        // A fixed pseudo-random sequence in [0, 1).
+        let mut seed = 12345u64;
+        let mut r = move || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut pos: Vec<DVec2> = (0..n).map(|_| DVec2::new(w * r(), h * r())).collect();
+        let mut vel: Vec<DVec2> = (0..n).map(|_| DVec2::new(20.0 * r() - 10.0, 20.0 * r() - 10.0)).collect();
+        for k in (0..n).step_by(3) {
+            vel[k] = DVec2::ZERO; // at rest: the kick's own round-off shows in full
+        }
+        pos[1].x = w - 1e-6; // leaves through the east side
+        vel[1].x = 1.0;
+        pos[2].x = 1e-6; // and the west
+        vel[2].x = -1.0;
+        pos[3].y = h - 1e-4; // past the top
+        vel[3].y = 3.0;
+        let omega: Vec<f64> = (0..n).map(|_| 100.0 * r() - 50.0).collect();
+        let force: Vec<DVec2> = (0..n).map(|_| DVec2::new(1e-5 * (r() - 0.5), 1e-5 * (r() - 0.5))).collect();
+        let torque: Vec<f64> = (0..n).map(|_| 1e-9 * (r() - 0.5)).collect();
+        let inv_inertia: Vec<f64> = (0..n).map(|_| 1e12 * (1.0 + r())).collect();
+        let radius: Vec<f64> = (0..n).map(|_| 1e-4 * (1.0 + r())).collect();
+        let mut inv_mass: Vec<f64> = (0..n).map(|_| 1e7 * (1.0 + r())).collect();
+        inv_mass[4] = 0.0; // fixed
+        inv_mass[n - 1] = 0.0; // fixed, and the odd one out
+        let inv_reach2: Vec<f64> = (0..n).map(|_| 1e8 * (1.0 + r())).collect();
+        let mut pos_at_build: Vec<DVec2> = pos.iter().map(|p| *p + DVec2::new(1e-5 * r(), -1e-5 * r())).collect();
+        pos_at_build[5].x = w - pos_at_build[5].x; // across the seam
+        let c = DriftChunk {
+            force: &force,
+            torque: &torque,
+            inv_inertia: &inv_inertia,
+            radius: &radius,
+            pos_at_build: &pos_at_build,
+            inv_mass: &inv_mass,
+            inv_reach2: &inv_reach2,
+        };
+        let bits = |v: &[DVec2]| v.iter().map(|p| (p.x.to_bits(), p.y.to_bits())).collect::<Vec<_>>();
+        let fbits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let (mut p1, mut v1, mut o1) = (pos.clone(), vel.clone(), omega.clone());
+        let (mut p2, mut v2, mut o2) = (pos.clone(), vel.clone(), omega.clone());
+        let m1 = kick_drift_chunk(&mut p1, &mut v1, &mut o1, &c, w, h, dt, g, 0.5 * dt);
+        // SAFETY: the CPU has AVX2 (checked above).
+        let m2 = unsafe { avx2::kick_drift_chunk(&mut p2, &mut v2, &mut o2, &c, w, h, dt, g, 0.5 * dt) };
+        assert_eq!(m1.to_bits(), m2.to_bits(), "{m1} vs {m2}");
+        assert_eq!(bits(&p1), bits(&p2));
+        assert_eq!(bits(&v1), bits(&v2));
+        assert_eq!(fbits(&o1), fbits(&o2));
+        // The cases happened: wrapped both ways, reflected, fixed left alone.
+        assert!(p1[1].x < 0.5 * w && p1[2].x > 0.5 * w && v1[3].y < 0.0, "{:?} {:?} {:?}", p1[1], p1[2], v1[3]);
+        assert_eq!((p1[4], v1[4], o1[4]), (pos[4], vel[4], omega[4]));
+        // The second half kick, and a NaN force found by both.
+        for nan_at in [None, Some(6), Some(n - 2)] {
+            let mut f = force.clone();
+            if let Some(k) = nan_at {
+                f[k].y = f64::NAN;
+            }
+            let (mut v1, mut o1, mut v2, mut o2) = (vel.clone(), omega.clone(), vel.clone(), omega.clone());
+            let b1 = kick_chunk(&mut v1, &mut o1, &f, &torque, &inv_mass, &inv_inertia, g, 0.5 * dt);
+            // SAFETY: the CPU has AVX2 (checked above).
+            let b2 = unsafe { avx2::kick_chunk(&mut v2, &mut o2, &f, &torque, &inv_mass, &inv_inertia, g, 0.5 * dt) };
+            assert_eq!((b1, b2), (nan_at.is_some(), nan_at.is_some()));
+            assert_eq!(bits(&v1), bits(&v2), "NaN at {nan_at:?}");
+            assert_eq!(fbits(&o1), fbits(&o2));
+        }
     }
 }
