@@ -210,6 +210,7 @@ enum BenchKind {
         /// (as many one-thread copies at once) in the same run: calls of 10 gas
         /// steps rotate between the three, and the speed-ups per round are
         /// reported (quartiles), steady against a machine whose speed drifts.
+        /// `--steps` is shared by the two sides: each runs half of it.
         #[arg(long)]
         against_one: bool,
     },
