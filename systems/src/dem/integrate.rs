@@ -15,28 +15,30 @@ pub const GRAIN_CHUNK: usize = 512;
 /// (displacement since the last neighbour build / the grain's reach)^2,
 /// dimensionless (see `neighbour`). Fixed grains do not move.
 pub fn kick_drift_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> f64 {
-    let half = 0.5 * dt_s;
-    let (w, h, dt, g) = (p.width_m, p.height_m, dt_s, p.gravity_m_s2);
+    let step = DriftStep { w: p.width_m, h: p.height_m, dt: dt_s, g: p.gravity_m_s2, half: 0.5 * dt_s };
     let GrainStore { pos, vel, omega, radius, inv_mass, inv_inertia, force, torque, pos_at_build, inv_reach2, .. } =
         store;
+    let all = DriftChunk { force, torque, inv_inertia, radius, pos_at_build, inv_mass, inv_reach2 };
     pos.par_chunks_mut(GRAIN_CHUNK)
         .zip(vel.par_chunks_mut(GRAIN_CHUNK))
         .zip(omega.par_chunks_mut(GRAIN_CHUNK))
         .enumerate()
         .map(|(c, ((pos, vel), omega))| {
-            let (base, n) = (c * GRAIN_CHUNK, pos.len());
-            let chunk = DriftChunk {
-                force: &force[base..base + n],
-                torque: &torque[base..base + n],
-                inv_inertia: &inv_inertia[base..base + n],
-                radius: &radius[base..base + n],
-                pos_at_build: &pos_at_build[base..base + n],
-                inv_mass: &inv_mass[base..base + n],
-                inv_reach2: &inv_reach2[base..base + n],
-            };
-            kick_drift_widest(pos, vel, omega, &chunk, w, h, dt, g, half)
+            let base = c * GRAIN_CHUNK;
+            kick_drift_widest(pos, vel, omega, &all.range(base, base + pos.len()), &step)
         })
         .reduce(|| 0.0, f64::max)
+}
+
+/// The constants of one first half kick and drift: periodic width [m], top
+/// [m], particle step [s], gravity [m/s^2], half the step [s].
+#[derive(Clone, Copy)]
+struct DriftStep {
+    w: f64,
+    h: f64,
+    dt: f64,
+    g: DVec2,
+    half: f64,
 }
 
 /// The read-only per-grain arrays of one chunk of [`kick_drift_kernel`].
@@ -50,20 +52,25 @@ struct DriftChunk<'a> {
     inv_reach2: &'a [f64],
 }
 
+impl<'a> DriftChunk<'a> {
+    /// Grains `from..to` of every array.
+    fn range(&self, from: usize, to: usize) -> DriftChunk<'a> {
+        DriftChunk {
+            force: &self.force[from..to],
+            torque: &self.torque[from..to],
+            inv_inertia: &self.inv_inertia[from..to],
+            radius: &self.radius[from..to],
+            pos_at_build: &self.pos_at_build[from..to],
+            inv_mass: &self.inv_mass[from..to],
+            inv_reach2: &self.inv_reach2[from..to],
+        }
+    }
+}
+
 /// One chunk of [`kick_drift_kernel`]; returns its largest reach fraction squared.
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn kick_drift_chunk(
-    pos: &mut [DVec2],
-    vel: &mut [DVec2],
-    omega: &mut [f64],
-    c: &DriftChunk,
-    w: f64,
-    h: f64,
-    dt: f64,
-    g: DVec2,
-    half: f64,
-) -> f64 {
+fn kick_drift_chunk(pos: &mut [DVec2], vel: &mut [DVec2], omega: &mut [f64], c: &DriftChunk, s: &DriftStep) -> f64 {
+    let DriftStep { w, h, dt, g, half } = *s;
     let n = pos.len();
     let mut max_d2 = 0.0f64;
     // Selects, not branches, in the source: the loop is short and a
@@ -105,24 +112,13 @@ fn kick_drift_chunk(
 /// [`kick_drift_chunk`] in AVX2 where the CPU has it (checked at run time;
 /// std caches the answer), else the scalar code; the same bits ([`avx2`]).
 #[inline(always)]
-#[allow(clippy::too_many_arguments)]
-fn kick_drift_widest(
-    pos: &mut [DVec2],
-    vel: &mut [DVec2],
-    omega: &mut [f64],
-    c: &DriftChunk,
-    w: f64,
-    h: f64,
-    dt: f64,
-    g: DVec2,
-    half: f64,
-) -> f64 {
+fn kick_drift_widest(pos: &mut [DVec2], vel: &mut [DVec2], omega: &mut [f64], c: &DriftChunk, s: &DriftStep) -> f64 {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above).
-        return unsafe { avx2::kick_drift_chunk(pos, vel, omega, c, w, h, dt, g, half) };
+        return unsafe { avx2::kick_drift_chunk(pos, vel, omega, c, s) };
     }
-    kick_drift_chunk(pos, vel, omega, c, w, h, dt, g, half)
+    kick_drift_chunk(pos, vel, omega, c, s)
 }
 
 /// What the second half kick found besides the new velocities.
@@ -273,7 +269,7 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> KickOutc
 mod avx2 {
     use std::arch::x86_64::*;
 
-    use super::{DVec2, DriftChunk};
+    use super::{DVec2, DriftChunk, DriftStep};
 
     // A `DVec2` is `x` then `y`, two f64: a slice of n of them is 2n f64.
     const _: () = assert!(std::mem::size_of::<DVec2>() == 16 && std::mem::offset_of!(DVec2, y) == 8);
@@ -295,18 +291,14 @@ mod avx2 {
     /// `super::kick_drift_chunk`, two grains at a time (the last one of an
     /// odd chunk by the scalar code).
     #[target_feature(enable = "avx2")]
-    #[allow(clippy::too_many_arguments)]
     pub(super) fn kick_drift_chunk(
         pos: &mut [DVec2],
         vel: &mut [DVec2],
         omega: &mut [f64],
         c: &DriftChunk,
-        w: f64,
-        h: f64,
-        dt: f64,
-        g: DVec2,
-        half: f64,
+        s: &DriftStep,
     ) -> f64 {
+        let DriftStep { w, h, dt, g, half } = *s;
         let n = pos.len();
         assert!(vel.len() == n && omega.len() == n && c.force.len() == n && c.torque.len() == n);
         assert!(c.inv_inertia.len() == n && c.radius.len() == n && c.pos_at_build.len() == n);
@@ -377,17 +369,8 @@ mod avx2 {
             if even == n {
                 return head;
             }
-            let tail = DriftChunk {
-                force: &c.force[even..],
-                torque: &c.torque[even..],
-                inv_inertia: &c.inv_inertia[even..],
-                radius: &c.radius[even..],
-                pos_at_build: &c.pos_at_build[even..],
-                inv_mass: &c.inv_mass[even..],
-                inv_reach2: &c.inv_reach2[even..],
-            };
             let (pos, vel, omega) = (&mut pos[even..], &mut vel[even..], &mut omega[even..]);
-            head.max(super::kick_drift_chunk(pos, vel, omega, &tail, w, h, dt, g, half))
+            head.max(super::kick_drift_chunk(pos, vel, omega, &c.range(even, n), s))
         }
     }
 
@@ -617,9 +600,10 @@ mod tests {
         let fbits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         let (mut p1, mut v1, mut o1) = (pos.clone(), vel.clone(), omega.clone());
         let (mut p2, mut v2, mut o2) = (pos.clone(), vel.clone(), omega.clone());
-        let m1 = kick_drift_chunk(&mut p1, &mut v1, &mut o1, &c, w, h, dt, g, 0.5 * dt);
+        let step = DriftStep { w, h, dt, g, half: 0.5 * dt };
+        let m1 = kick_drift_chunk(&mut p1, &mut v1, &mut o1, &c, &step);
         // SAFETY: the CPU has AVX2 (checked above).
-        let m2 = unsafe { avx2::kick_drift_chunk(&mut p2, &mut v2, &mut o2, &c, w, h, dt, g, 0.5 * dt) };
+        let m2 = unsafe { avx2::kick_drift_chunk(&mut p2, &mut v2, &mut o2, &c, &step) };
         assert_eq!(m1.to_bits(), m2.to_bits(), "{m1} vs {m2}");
         assert_eq!(bits(&p1), bits(&p2));
         assert_eq!(bits(&v1), bits(&v2));
