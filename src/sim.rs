@@ -471,7 +471,9 @@ impl Simulation {
                 Ok(())
             })
         });
-        if let Some((_, chooser)) = solo {
+        // Only the chooser's own picks feed its averages: a pool set from
+        // outside (a benchmark's) would leave it with figures it did not choose.
+        if let (Some((_, chooser)), PoolChoice::Chooser) = (solo, *pool_choice) {
             chooser.record(all, t0.elapsed().as_secs_f64() / (n.max(1) * substeps as u64) as f64);
         }
         result
