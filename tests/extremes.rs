@@ -268,14 +268,10 @@ fn tiny_and_large_grains_settle_into_a_finite_pile() {
 
 // ------------------------------------------------------------ no wind
 
-fn rest_test(model: GasModel) {
-    // 150 grains dropped in a 5 mm box, still air (no gas, or a gas model
-    // with tau = 0), settled for 0.2 s; then over 0.05 s (25000 steps) the
-    // kinetic energy keeps falling and no grain creeps. Without the
-    // tangential dashpot, as the README's known limits advise for a bed
-    // that must be at rest. Measured: KE at the end 7e-23 J (None), 2e-21 J
-    // (Column), 3e-21 J (LogProfile) of a 1.1e-6 J peak; largest
-    // displacement 1e-8 d, 2e-5 d, 8e-4 d.
+/// The still-air scene of the rest tests: a 5 mm box, gravity, `model` with
+/// tau = 0 at the top, no tangential dashpot (as the README's known limits
+/// advise for a bed that must be at rest).
+fn rest_scene(model: GasModel) -> Scenario {
     let mut s = base_scenario();
     s.physics.gravity_m_s2 = 9.81;
     s.physics.gas = model;
@@ -284,26 +280,100 @@ fn rest_test(model: GasModel) {
     s.grains.launch_height_m = 0.01;
     s.contact.tangential_damping_n_s_m = Some(0.0);
     s.time.substeps_per_gas_step = 10;
-    let grains = drop_pile(&s, 150, 5);
-    let mut sim = sim(s, &grains, 1);
-    let mut peak: f64 = 0.0;
-    for _ in 0..10_000 {
-        sim.step();
-        peak = peak.max(sim.kinetic_energy_j());
+    s
+}
+
+/// Where the settled pile of the rest tests is kept: a checkpoint, so that
+/// the tests start from a bed known to be at rest, with its contact history.
+fn rest_pile_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/rest_pile")
+}
+
+/// Makes `tests/fixtures/rest_pile`: 150 grains dropped at random into the
+/// rest scene without gas and stepped until the whole pile is at rest,
+/// checked every 0.01 s (the fastest grain below 1e-7 m/s and the kinetic
+/// energy below 1e-13 of its peak during the fall), for at most 0.5 s; the
+/// first seed from 5 on whose pile does. Many piles never come fully to
+/// rest: the model has no rolling resistance, and a grain left in a gap of
+/// the bottom row can roll along the wall for ever (measured: seed 5 at the
+/// reach of 30 steps, one grain at 5-11 um/s for 2 s). Which pile that is
+/// depends on the round-off (another pair order gives another pile), so the
+/// tests start from this committed one instead of settling one themselves.
+/// Run by hand after a change to the checkpoint format: `cargo test --test
+/// extremes -- --ignored make_the_rest_pile --nocapture` (it refuses to
+/// replace an existing pile).
+#[test]
+#[ignore = "makes the committed fixture tests/fixtures/rest_pile"]
+fn make_the_rest_pile() {
+    let dir = rest_pile_dir();
+    assert!(!dir.exists(), "{} exists: delete it first to make it anew", dir.display());
+    let s = rest_scene(GasModel::None);
+    let ron = saltecs::scenario::to_ron(&load(s.clone()).scenario);
+    let settled = (5..25).find_map(|seed| {
+        let mut sim = sim(s.clone(), &drop_pile(&s, 150, seed), 1);
+        let mut peak = 0.0f64;
+        for window in 1..=50 {
+            for _ in 0..500 {
+                sim.step();
+                peak = peak.max(sim.kinetic_energy_j());
+            }
+            let ke = sim.kinetic_energy_j();
+            let fastest = sim.snapshot().iter().map(|g| g.vel.length()).fold(0.0, f64::max);
+            if ke < 1e-13 * peak && fastest < 1e-7 {
+                let t = 0.01 * window as f64;
+                println!("seed {seed}: at rest after {t:.2} s, KE {ke:.3e} J of peak {peak:.3e} J, fastest {fastest:.3e} m/s");
+                return Some(sim);
+            }
+        }
+        println!("seed {seed}: not at rest after 0.5 s");
+        None
+    });
+    let sim = settled.expect("no pile of seeds 5-24 came to rest in 0.5 s");
+    let ck = sim.checkpoint(&ron, 0.0, &Default::default());
+    let tmp = temp_dir("rest-pile");
+    let written = saltecs::checkpoint::write(&tmp, &ck).unwrap();
+    std::fs::create_dir_all(&dir).unwrap();
+    for f in std::fs::read_dir(&written).unwrap() {
+        let f = f.unwrap().path();
+        std::fs::copy(&f, dir.join(f.file_name().unwrap())).unwrap();
     }
-    let ke_settled = sim.kinetic_energy_j();
+    let _ = std::fs::remove_dir_all(&tmp);
+}
+
+fn rest_test(model: GasModel) {
+    // The settled pile (`make_the_rest_pile`) branched into still air of
+    // each model: over 0.05 s (25000 steps) its kinetic energy keeps falling
+    // and no grain moves or creeps, whatever the pair order (the reach) of
+    // this build. A bed at rest has the smallest reach at every setting, so
+    // the reach does not enter. Measured: KE 3.3e-21 J -> 6e-27 to 9e-27 J,
+    // largest displacement 2.7e-10 d, fastest grain 7e-11 m/s, for each
+    // model; with the contact history dropped the pile slips (KE up to
+    // 1.6e-17 J, which fails the bound of 1e-11 N m g d = 2.4e-19 J).
+    let (_, ck) = saltecs::checkpoint::read(&rest_pile_dir()).expect("the committed rest pile reads");
+    let (mut sim, gas_start) =
+        Simulation::from_checkpoint(&load(rest_scene(model)), &ck, true, 1).expect("the rest scene branches from it");
+    let n = ck.store.len();
+    // The scale of the energies: a grain falling one diameter.
+    let mgd = n as f64 * grain_mass(D) * 9.81 * D;
+    let ke_start = sim.kinetic_energy_j();
     let before = sim.snapshot();
-    sim.advance(2500);
+    let mut ke_high = ke_start;
+    for _ in 0..50 {
+        sim.advance(50);
+        ke_high = ke_high.max(sim.kinetic_energy_j());
+    }
     let ke = sim.kinetic_energy_j();
     let after = sim.snapshot();
     let moved = before.iter().zip(&after).map(|(a, b)| a.pos.distance(b.pos)).fold(0.0, f64::max);
     let fastest = after.iter().map(|g| g.vel.length()).fold(0.0, f64::max);
     println!(
-        "{model:?}: KE {ke_settled:.3e} -> {ke:.3e} J (peak {peak:.3e}), moved {:.3e} d, fastest {fastest:.3e} m/s",
+        "{model:?} (gas from {gas_start}): KE {ke_start:.3e} -> {ke:.3e} J (highest {ke_high:.3e}; N m g d {mgd:.3e} J), \
+         moved {:.3e} d, fastest {fastest:.3e} m/s",
         moved / D
     );
-    assert!(peak > 1e-7, "{model:?}: the grains must have fallen (peak {peak:.3e} J)");
-    assert!(ke < 1e-13 * peak && ke <= ke_settled, "{model:?}: KE {ke_settled:.3e} -> {ke:.3e} J, peak {peak:.3e} J");
+    assert_eq!(n, 150);
+    assert!(ke_start < 1e-11 * mgd, "{model:?}: the committed pile is not at rest: KE {ke_start:.3e} J");
+    assert!(ke <= ke_start && ke_high < 1e-11 * mgd, "{model:?}: KE {ke_start:.3e} -> {ke:.3e} J, highest {ke_high:.3e} J");
     assert!(moved < 2e-3 * D, "{model:?}: a grain crept {:.3e} d in 0.05 s", moved / D);
     assert!(fastest < 1e-6, "{model:?}: a grain moves at {fastest:.3e} m/s");
     if let Some(f) = sim.world.get_resource::<GasField>() {
