@@ -577,8 +577,10 @@ impl CheckpointKeeper {
 
 /// A branch whose checkpoint had reached its steady state (the run that
 /// wrote it had detected it, or its scene set a statistics start at or
-/// before the checkpoint) and that changed nothing but output, duration and
-/// the initial-state fields.
+/// before the checkpoint) and that changed nothing but output, duration, the
+/// initial-state fields and the pair list's reach and rebuild policy (every
+/// contact is found at any of those: they change when the list is rebuilt
+/// and the order the pairs are summed in, so the round-off, not the physics).
 fn branch_of_steady_state(ck: &Checkpoint, origin: &crate::checkpoint::BranchOrigin) -> bool {
     let detected = ck
         .manifest
@@ -590,6 +592,7 @@ fn branch_of_steady_state(ck: &Checkpoint, origin: &crate::checkpoint::BranchOri
     let inert = |c: &String| {
         [
             "output.",
+            "neighbour.",
             "time.duration_s",
             "name",
             "grains.bed_count",
