@@ -96,7 +96,7 @@ impl DemParams {
             height_m,
             skin_m: 6.6e-5,
             rebuild_every_step: false,
-            adaptive_skin_steps: 10.0,
+            adaptive_skin_steps: 30.0,
             law: ContactLaw::Linear,
         }
     }
