@@ -321,7 +321,9 @@ fn make_the_rest_pile() {
             let fastest = sim.snapshot().iter().map(|g| g.vel.length()).fold(0.0, f64::max);
             if ke < 1e-13 * peak && fastest < 1e-7 {
                 let t = 0.01 * window as f64;
-                println!("seed {seed}: at rest after {t:.2} s, KE {ke:.3e} J of peak {peak:.3e} J, fastest {fastest:.3e} m/s");
+                println!(
+                    "seed {seed}: at rest after {t:.2} s, KE {ke:.3e} J of peak {peak:.3e} J, fastest {fastest:.3e} m/s"
+                );
                 return Some(sim);
             }
         }
@@ -373,7 +375,10 @@ fn rest_test(model: GasModel) {
     );
     assert_eq!(n, 150);
     assert!(ke_start < 1e-11 * mgd, "{model:?}: the committed pile is not at rest: KE {ke_start:.3e} J");
-    assert!(ke <= ke_start && ke_high < 1e-11 * mgd, "{model:?}: KE {ke_start:.3e} -> {ke:.3e} J, highest {ke_high:.3e} J");
+    assert!(
+        ke <= ke_start && ke_high < 1e-11 * mgd,
+        "{model:?}: KE {ke_start:.3e} -> {ke:.3e} J, highest {ke_high:.3e} J"
+    );
     assert!(moved < 2e-3 * D, "{model:?}: a grain crept {:.3e} d in 0.05 s", moved / D);
     assert!(fastest < 1e-6, "{model:?}: a grain moves at {fastest:.3e} m/s");
     if let Some(f) = sim.world.get_resource::<GasField>() {
