@@ -96,7 +96,8 @@ impl DemParams {
             height_m,
             skin_m: 6.6e-5,
             rebuild_every_step: false,
-            adaptive_skin_steps: 30.0,
+            // The scenes' default, from the one place that sets it.
+            adaptive_skin_steps: crate::scenario::Neighbour::default().adaptive_skin_steps as f64,
             law: ContactLaw::Linear,
         }
     }
