@@ -331,15 +331,8 @@ fn make_the_rest_pile() {
         None
     });
     let sim = settled.expect("no pile of seeds 5-24 came to rest in 0.5 s");
-    let ck = sim.checkpoint(&ron, 0.0, &Default::default());
-    let tmp = temp_dir("rest-pile");
-    let written = saltecs::checkpoint::write(&tmp, &ck).unwrap();
-    std::fs::create_dir_all(&dir).unwrap();
-    for f in std::fs::read_dir(&written).unwrap() {
-        let f = f.unwrap().path();
-        std::fs::copy(&f, dir.join(f.file_name().unwrap())).unwrap();
-    }
-    let _ = std::fs::remove_dir_all(&tmp);
+    // As a run folder (`checkpoints/step-N/`), which `checkpoint::read` takes.
+    saltecs::checkpoint::write(&dir, &sim.checkpoint(&ron, 0.0, &Default::default())).unwrap();
 }
 
 fn rest_test(model: GasModel) {
@@ -350,7 +343,10 @@ fn rest_test(model: GasModel) {
     // the reach does not enter. Measured: KE 3.3e-21 J -> 6e-27 to 9e-27 J,
     // largest displacement 2.7e-10 d, fastest grain 7e-11 m/s, for each
     // model; with the contact history dropped the pile slips (KE up to
-    // 1.6e-17 J, which fails the bound of 1e-11 N m g d = 2.4e-19 J).
+    // 1.6e-17 J). The bounds: 1e-11 N m g d (2.4e-19 J) is an r.m.s. speed
+    // of 2.5e-7 m/s, under the 1e-6 m/s allowed to the fastest grain; 2e-3 d
+    // in 0.05 s is a mean creep of 1.3e-5 m/s; a grain rolling on the wall
+    // at 5-11 um/s stays inside that and is caught by the speed bound.
     let (_, ck) = saltecs::checkpoint::read(&rest_pile_dir()).expect("the committed rest pile reads");
     let (mut sim, gas_start) =
         Simulation::from_checkpoint(&load(rest_scene(model)), &ck, true, 1).expect("the rest scene branches from it");
