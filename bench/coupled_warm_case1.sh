@@ -50,11 +50,11 @@ col=$(printf '%s\n' ${runs[column]} | median)
 # without theirs (medians): the same DEM step with the column's gas.
 col_gas=$(tr ';' '\n' <<< "${phases[column]}" | awk 'NF {print $2 + $3}' | median)
 dem=$(tr ';' '\n' <<< "${phases[simplec]}" | awk 'NF {print $1 - $2 - $3}' | median)
+ref=$(awk -v d="$dem" -v g="$col_gas" 'BEGIN {print d + g}')
 for v in "${order[@]}"; do
   m=$(printf '%s\n' ${runs[$v]} | median)
   wall=$(tr ';' '\n' <<< "${phases[$v]}" | awk 'NF {print $1}' | median)
   bins=$(tr ';' '\n' <<< "${phases[$v]}" | awk 'NF {printf "%.2f/%d ", $4, $5}')
-  awk -v v="$v" -v r="${runs[$v]% }" -v m="$m" -v c="$col" -v t="$threads" -v b="${bins% }" -v w="$wall" \
-    -v ref="$(awk -v d="$dem" -v g="$col_gas" 'BEGIN {print d + g}')" \
+  awk -v v="$v" -v r="${runs[$v]% }" -v m="$m" -v c="$col" -v t="$threads" -v b="${bins% }" -v w="$wall" -v ref="$ref" \
     'BEGIN {printf "%s threads=%d runs=[%s] median=%.3e cost_vs_column=%.2f bin_s/builds=[%s] cost_on_simplec_grains=%.2f\n", v, t, r, m, c / m, b, w / ref}'
 done
