@@ -94,7 +94,8 @@ impl DemParams {
             gravity_m_s2: DVec2::ZERO,
             width_m,
             height_m,
-            skin_m: 6.6e-5,
+            // The scenes' default skin fraction of the paper's 0.33 mm grains.
+            skin_m: crate::scenario::Neighbour::default().skin_fraction * 3.3e-4,
             rebuild_every_step: false,
             // The scenes' default, from the one place that sets it.
             adaptive_skin_steps: crate::scenario::Neighbour::default().adaptive_skin_steps as f64,
