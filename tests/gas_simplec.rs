@@ -182,6 +182,22 @@ fn simplec_gas_field_loses_the_momentum_the_grains_gain_over_a_saltating_bed() {
 }
 
 #[test]
+fn the_cheapest_simplec_solve_still_gives_the_grains_what_the_gas_loses() {
+    // The same budget with one outer iteration, one line sweep per equation
+    // and a 40 us gas step (the cheapest settings of results/tradeoff/fastest/,
+    // in the paper's order so that no lag enters), over the same 0.02 s of
+    // saltation: a less converged solve must not make the gas lose momentum
+    // the grains do not get, so the tolerance is the default solve's.
+    let cheap = [
+        "gas.solver.outer_iterations=1",
+        "gas.solver.momentum_sweeps=1",
+        "gas.solver.turbulence_sweeps=1",
+        "time.substeps_per_gas_step=20",
+    ];
+    check_momentum_budget_with("SimplecKEpsilon", &cheap, 500, 2e-3);
+}
+
+#[test]
 fn simplec_gas_over_a_static_bed_is_a_rough_wall_log_law_from_the_bed_surface() {
     // The bed-surface closure of the 2D model (wall functions at the lower
     // face of the lowest row of cells whose centre lies above the measured

@@ -472,10 +472,19 @@ pub fn static_bed_wall_roughness(model: GasModel, dt_f: f64) -> f64 {
 /// taking more than a tenth of the top stress's impulse, and the gas's loss
 /// equal to the grains' gain within `tolerance` of it (each budget printed).
 pub fn check_momentum_budget(model: &str, tolerance: f64) {
+    check_momentum_budget_with(model, &[], 1000, tolerance);
+}
+
+/// [`check_momentum_budget`] with `extra` scenario settings, over `gas_steps` gas steps.
+pub fn check_momentum_budget_with(model: &str, extra: &[&str], gas_steps: usize, tolerance: f64) {
     for origin in ["BedSurface", "Wall"] {
         let set = format!("gas.turbulence_origin={origin}");
-        let mut sim = saltating_quick(model, &["physics.magnus=true", "physics.fluid_torque=true", &set], 0.1);
-        let b = momentum_budget(&mut sim, 1000);
+        let sets: Vec<&str> = ["physics.magnus=true", "physics.fluid_torque=true", &set]
+            .into_iter()
+            .chain(extra.iter().copied())
+            .collect();
+        let mut sim = saltating_quick(model, &sets, 0.1);
+        let b = momentum_budget(&mut sim, gas_steps);
         let miss = (b.gas_loss_n_s - b.grain_gain_n_s) / b.grain_gain_n_s;
         println!("{model} {origin}: {b:?}; relative mismatch {miss:.3e}");
         assert!(b.min_airborne >= 20, "{model} {origin}: saltation: at least 20 grains 5 d above the bed ({b:?})");
