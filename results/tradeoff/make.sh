@@ -25,6 +25,23 @@ run() {
     cp "out/tradeoff/$knob"/{summary.md,sweep.parquet,sweep.json} "results/tradeoff/$knob/"
     cp "out/tradeoff/$knob"/report/{report.md,pareto_ks.png,pareto_flux.png,pareto_restitution.png} "results/tradeoff/$knob/"
 }
+# The two cheap settings (gas beside the particle steps, 20 particle steps per
+# gas step), and with them the loosest solve (one outer iteration, one line
+# sweep per equation), each against the paper's settings (variant 0).
+cheap="gas.solve_beside_particles=false,true;time.substeps_per_gas_step=10,20"
+cheapest="$cheap;gas.solver.outer_iterations=2,1;gas.solver.momentum_sweeps=2,1;gas.solver.turbulence_sweeps=2,1"
+# Case 1 branched from its warm start (scenarios/warm/case1) with the cheapest
+# settings, three perturbed copies of each, 0.4 s; copied to $1, the rest of
+# the arguments given to the sweep (how it runs or which window it measures).
+case1_copies() {
+    local dest=$1; shift
+    "$bin" sweep case1 --from scenarios/warm/case1 --seeds 3 --out out/tradeoff/fastest_case1 --jobs "$jobs" \
+        --duration 0.4 --set output.steady_state.statistics_start_s=0.1 --vary "$cheapest" --reference 0 "$@"
+    "$bin" report out/tradeoff/fastest_case1
+    mkdir -p "$dest"
+    cp out/tradeoff/fastest_case1/{summary.md,sweep.parquet,sweep.json} "$dest/"
+    cp out/tradeoff/fastest_case1/report/{report.md,pareto_copies_ks.png,pareto_copies_flux.png} "$dest/"
+}
 knobs=${*:-"step stiffness grid gas substeps switches solver lagged fast fastest fastest_case1 seed"}
 for k in $knobs; do
     case $k in
@@ -55,29 +72,17 @@ for k in $knobs; do
     # The two cheap settings together (gas beside the particle steps, 20
     # particle steps per gas step), two seeds each, against the paper's
     # settings with seed 7: each alone is inside the noise, this checks both at once.
-    fast) run fast --vary "gas.solve_beside_particles=false,true;time.substeps_per_gas_step=10,20" \
-        --vary grains.seed=7,8 --reference 0 ;;
+    fast) run fast --vary "$cheap" --vary grains.seed=7,8 --reference 0 ;;
     # The cheapest SIMPLEC step: the two cheap settings of fast/ with one outer
     # iteration and one line sweep per equation (each inside the noise alone in
     # solver/), three seeds each, against the paper's settings with seed 7
     # (variant 0); the paper's settings with seeds 8 and 9 are the noise floor.
-    fastest) run fastest --vary "gas.solve_beside_particles=false,true;time.substeps_per_gas_step=10,20;gas.solver.outer_iterations=2,1;gas.solver.momentum_sweeps=2,1;gas.solver.turbulence_sweeps=2,1" \
-        --vary grains.seed=7,8,9 --reference 0 ;;
-    # The same two settings in the paper's box: Case 1 branched from its warm
-    # start (scenarios/warm/case1) as three perturbed copies of each, 0.4 s,
-    # measured over 0.1-0.4 s and again over 0.25-0.4 s (late/), as warm/ does.
+    fastest) run fastest --vary "$cheapest" --vary grains.seed=7,8,9 --reference 0 ;;
+    # The same in the paper's box: Case 1 as perturbed copies, measured over
+    # 0.1-0.4 s and again over 0.25-0.4 s (late/), as warm/ does.
     fastest_case1)
-        v="gas.solve_beside_particles=false,true;time.substeps_per_gas_step=10,20;gas.solver.outer_iterations=2,1;gas.solver.momentum_sweeps=2,1;gas.solver.turbulence_sweeps=2,1"
-        for late in "" 0.25; do
-            "$bin" sweep case1 --from scenarios/warm/case1 --seeds 3 --out out/tradeoff/fastest_case1 \
-                $([ -n "$late" ] && echo "--analyse-only --statistics-from $late" || echo "$mode") --jobs "$jobs" \
-                --duration 0.4 --set output.steady_state.statistics_start_s=0.1 --vary "$v" --reference 0
-            "$bin" report out/tradeoff/fastest_case1
-            dest=results/tradeoff/fastest/case1${late:+/late}
-            mkdir -p "$dest"
-            cp out/tradeoff/fastest_case1/{summary.md,sweep.parquet,sweep.json} "$dest/"
-            cp out/tradeoff/fastest_case1/report/{report.md,pareto_copies_ks.png,pareto_copies_flux.png} "$dest/"
-        done ;;
+        case1_copies results/tradeoff/fastest/case1 $mode
+        case1_copies results/tradeoff/fastest/case1/late --analyse-only --statistics-from 0.25 ;;
     # The noise floor: the paper's settings with other seeds, against seed 7.
     seed) run seed --vary grains.seed=7,8,9 --reference 0 ;;
     *) echo "unknown knob $k" >&2; exit 2 ;;
