@@ -86,6 +86,9 @@ impl DemParams {
     /// without gravity: a starting point for kernel tests, at the paper's
     /// particle step [`TimeSteps::PAPER_PARTICLE_STEP_S`].
     pub fn paper(width_m: f64, height_m: f64) -> DemParams {
+        // The pair list's settings are the scenes' defaults, from the one
+        // place that sets them.
+        let nb = crate::scenario::Neighbour::default();
         DemParams {
             k_n_m: 1500.0,
             eta_n_s_m: 0.002,
@@ -94,11 +97,10 @@ impl DemParams {
             gravity_m_s2: DVec2::ZERO,
             width_m,
             height_m,
-            // The scenes' default skin fraction of the paper's 0.33 mm grains.
-            skin_m: crate::scenario::Neighbour::default().skin_fraction * 3.3e-4,
-            rebuild_every_step: false,
-            // The scenes' default, from the one place that sets it.
-            adaptive_skin_steps: crate::scenario::Neighbour::default().adaptive_skin_steps as f64,
+            // The default skin fraction of the paper's 0.33 mm grains.
+            skin_m: nb.skin_fraction * 3.3e-4,
+            rebuild_every_step: nb.rebuild == crate::scenario::Rebuild::EveryStep,
+            adaptive_skin_steps: nb.adaptive_skin_steps as f64,
             law: ContactLaw::Linear,
         }
     }
