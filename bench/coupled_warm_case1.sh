@@ -31,18 +31,19 @@ declare -A sets=(
 )
 order=(simplec simplec_beside column)
 declare -A runs phases
-# wall_s gas_s coupling_s bin_s builds of a run, from its run.json.
+# wall_s gas_s coupling_s bin_s builds particle-steps/s of a run, from its run.json.
 phases_of() {
   python3 -c 'import json, sys; d = json.load(open(sys.argv[1])); p = d["phase_seconds"]
-print(d["wall_s"], p.get("gas", 0), p.get("coupling", 0), p.get("bin", 0), d["pair_list_builds"])' "$1/run.json"
+print(d["wall_s"], p.get("gas", 0), p.get("coupling", 0), p.get("bin", 0), d["pair_list_builds"], "%.3e" % d["particle_steps_per_s"])' "$1/run.json"
 }
 for ((k = 0; k < n; k++)); do
   for v in "${order[@]}"; do
     # shellcheck disable=SC2086
-    r=$($bin scenario case1 --from scenarios/warm/case1 --duration "$duration" --threads "$threads" \
-      --out "$out/$v" --force --quiet ${sets[$v]} $extra | sed -n 's/.* \([0-9.e+]*\) particle-steps\/s.*/\1/p')
-    runs[$v]+="$r "
-    phases[$v]+="$(phases_of "$out/$v");"
+    $bin scenario case1 --from scenarios/warm/case1 --duration "$duration" --threads "$threads" \
+      --out "$out/$v" --force --quiet ${sets[$v]} $extra > /dev/null
+    p=$(phases_of "$out/$v")
+    runs[$v]+="${p##* } "
+    phases[$v]+="$p;"
   done
 done
 col=$(printf '%s\n' ${runs[column]} | median)
