@@ -381,15 +381,23 @@ fn a_branch_makes_a_smooth_wall_rough_holding_the_grains_on_it_and_refuses_the_r
 }
 
 /// The committed warm start of the wind scene: a branch that changes only its
-/// duration takes its statistics from its first sample, and its grains move
-/// (saltation goes on from the checkpoint instead of starting from a bed at rest).
+/// duration and the pair list's reach (which changes when the list is built,
+/// not which contacts it finds) takes its statistics from its first sample,
+/// and its grains move (saltation goes on from the checkpoint instead of
+/// starting from a bed at rest).
 #[test]
 fn the_wind_warm_start_gives_statistics_from_its_start() {
     let out = temp_out("warm");
     let mut c = saltecs();
-    c.args(["scenario", "wind", "--quiet", "--duration", "0.02", "--from", "scenarios/warm/wind", "--out"]).arg(&out);
+    c.args(["scenario", "wind", "--quiet", "--duration", "0.02", "--from", "scenarios/warm/wind"]);
+    c.args(["--set", "neighbour.adaptive_skin_steps=17", "--out"]).arg(&out);
     run_ok(c);
     let sum = json(&out.join("run.json"));
+    let changed = sum["branched_from"]["changed"].as_array().expect("the branch lists what it changed");
+    assert!(
+        changed.iter().any(|c| c.as_str().is_some_and(|c| c.starts_with("neighbour.adaptive_skin_steps:"))),
+        "the branch changed the reach: {changed:?}"
+    );
     assert_eq!(sum["statistics_start_source"], "branch_of_steady_state");
     assert_eq!(sum["statistics_start_s"], 0.0);
     assert_eq!(sum["branched_from"]["gas_start"], "checkpoint");
