@@ -26,7 +26,7 @@ fn main() {
         Some(b) => panic!("--bed {b}: expected settled or agitated"),
     };
     let peer = bench::find_peer_dir(None).unwrap_or_else(|e| panic!("{e}"));
-    let b = bench::dem(&peer, bed, threads, steps, Rebuild::WhenMoved, &[], 1).unwrap_or_else(|e| panic!("{e}"));
+    let b = bench::dem(&peer, bed, threads, steps, Rebuild::WhenMoved, &[], 1, false).unwrap_or_else(|e| panic!("{e}"));
     println!("bench dem: bed {bed:?}, {} grains, {} steps, {threads} thread(s)", b.grains, b.steps);
     println!("mean contacts per grain {:.3}", b.mean_pair_contacts_per_grain);
     if let Some(m) = b.peak_memory_bytes {
@@ -41,7 +41,8 @@ fn main() {
 fn smoke() {
     let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/peer");
     for (bed, threads) in [(PeerBed::Settled, 1), (PeerBed::Agitated, 2)] {
-        let b = bench::dem(&fixtures, bed, threads, 100, Rebuild::WhenMoved, &[], 1).unwrap_or_else(|e| panic!("{e}"));
+        let b = bench::dem(&fixtures, bed, threads, 100, Rebuild::WhenMoved, &[], 1, false)
+            .unwrap_or_else(|e| panic!("{e}"));
         println!(
             "bench dem smoke run (cargo test; `cargo bench` runs the benchmark): bed {bed:?}, {} grains, \
              {} steps, {threads} thread(s), {:.2} contacts per grain, {} pairs listed",

@@ -120,7 +120,9 @@ pub struct DemBench {
 /// many times wider. `sets` override fields of the peer's scene
 /// (`path.to.field=value`, as `scenario --set`), after the bench's own. Under `mpirun` (a build with the `mpi` feature) the bed
 /// is split over the ranks, and the figures are the whole bed's: every
-/// rank's grains, the slowest rank's wall time.
+/// rank's grains, the slowest rank's wall time. `fixed_pool` runs every
+/// call on all threads, without the thread chooser.
+#[allow(clippy::too_many_arguments)]
 pub fn dem(
     peer: &Path,
     bed: PeerBed,
@@ -129,8 +131,12 @@ pub fn dem(
     rebuild: Rebuild,
     sets: &[String],
     copies: usize,
+    fixed_pool: bool,
 ) -> Result<DemBench, String> {
     let mut sim = dem_simulation(peer, bed, threads, rebuild, sets, copies)?;
+    if fixed_pool {
+        sim.set_pool_choice(crate::sim::PoolChoice::All);
+    }
     // Sampled every 10 gas steps: each `advance` call enters the thread pool once.
     let chunks = steps.div_ceil(10 * sim.time_steps().substeps_per_gas_step as u64);
     let builds0 = sim.world.resource::<PairList>().builds;

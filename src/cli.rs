@@ -213,6 +213,11 @@ enum BenchKind {
         /// `--steps` is shared by the two sides: each runs half of it.
         #[arg(long)]
         against_one: bool,
+        /// Every call on all `--threads`, without the thread chooser (which a
+        /// run keeps, and which moves calls to one thread in slow minutes):
+        /// the threads' own figure in a run of its own.
+        #[arg(long)]
+        fixed_pool: bool,
     },
     /// A paper-like coupled step (grains, gas, probes writing Parquet): particle-steps per second.
     Coupled {
@@ -628,7 +633,7 @@ fn print_ranks(ranks: usize, exchange_s: f64, wall_s: f64, note: &str) {
 /// `saltecs bench ...`: runs the benchmark and prints its figures.
 fn run_bench(which: BenchKind) -> Result<(), String> {
     match which {
-        BenchKind::Dem { threads, bed, steps, rebuild_every_step, sets, peer, copies, against_one } => {
+        BenchKind::Dem { threads, bed, steps, rebuild_every_step, sets, peer, copies, against_one, fixed_pool } => {
             let peer = bench::find_peer_dir(peer.as_deref())?;
             let rebuild = if rebuild_every_step { Rebuild::EveryStep } else { Rebuild::WhenMoved };
             if against_one {
@@ -652,7 +657,7 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
                 println!("ceiling_median={:.4}", a.ceiling_quartiles[1]);
                 return Ok(());
             }
-            let b = bench::dem(&peer, bed, threads, steps, rebuild, &sets, copies)?;
+            let b = bench::dem(&peer, bed, threads, steps, rebuild, &sets, copies, fixed_pool)?;
             if !crate::ranks::is_rank_zero() {
                 return Ok(()); // rank 0 prints the whole bed's figures
             }
