@@ -19,6 +19,7 @@
 // them into sets.
 pub mod dem;
 pub mod gas;
+pub mod par;
 pub mod sample;
 pub mod schedule;
 

@@ -19,16 +19,16 @@
 
 use bevy_ecs::prelude::*;
 use glam::DVec2;
-use rayon::prelude::*;
 use saltecs_components::*;
 
 use crate::dem::integrate::GRAIN_CHUNK;
+use crate::par::owned_pieces;
 
 /// Pairs per pass of the pair kernel (its scratch arrays' length).
 pub const PAIR_CHUNK: usize = 512;
 
-/// Grains per rayon task of the pair kernel: on the peer's beds about 600
-/// listed pairs, a few dozen tasks a step for the threads to balance.
+/// Grains per piece of the pair kernel (`par::owned_pieces`): on the peer's beds about 600
+/// listed pairs, a few dozen pieces a step for the threads to balance.
 const KERNEL_GRAINS: usize = 256;
 
 /// Result of one contact evaluation.
@@ -506,42 +506,43 @@ pub fn pair_kernel_with<L: ContactModel>(
         (rest_f, rest_s) = (rf, rs);
         pieces.push((f, s));
     }
-    pieces
-        .into_par_iter()
-        .zip(grain_force.par_chunks_mut(KERNEL_GRAINS))
-        .zip(grain_torque.par_chunks_mut(KERNEL_GRAINS))
-        .enumerate()
-        .map(|(c, (((force, shear), gf), gt))| {
-            let g0 = c * KERNEL_GRAINS;
-            gf.fill(DVec2::ZERO);
-            gt.fill(0.0);
-            let gt = &mut gt[..gf.len()];
-            let q0 = first[g0] as usize;
-            let (mut m_all, mut max_ov) = (0u64, 0.0f64);
-            LANES.with_borrow_mut(|lanes| {
-                for (s, (force, shear)) in force.chunks_mut(PAIR_CHUNK).zip(shear.chunks_mut(PAIR_CHUNK)).enumerate() {
-                    let (base, np) = (q0 + s * PAIR_CHUNK, force.len());
-                    let (ii, jj) = (&i[base..base + np], &j[base..base + np]);
-                    let m = lanes.gather::<L>(ii, jj, shear, force, pos, vel, omega, radius, mass, w);
-                    law_in_lanes(lanes, &law, p, dt_s, m);
-                    for q in 0..m {
-                        let (l, f, ft) = (lanes.pair[q] as usize, DVec2::new(lanes.fx[q], lanes.fy[q]), lanes.ft[q]);
-                        force[l] = PairForce { f, ft };
-                        shear[l] = lanes.shear[q];
-                        // a is a grain of this task (`first` agrees with `i`, by the
-                        // list's invariant); indexed checked all the same, as it costs
-                        // one predictable compare per touching pair (not measurable).
-                        let a = ii[l] as usize;
-                        gf[a.wrapping_sub(g0)] += f;
-                        gt[a.wrapping_sub(g0)] += ft;
-                        max_ov = max_ov.max(lanes.delta[q]);
-                    }
-                    m_all += m as u64;
+    let pieces: Vec<_> = pieces
+        .into_iter()
+        .zip(grain_force.chunks_mut(KERNEL_GRAINS))
+        .zip(grain_torque.chunks_mut(KERNEL_GRAINS))
+        .collect();
+    owned_pieces(pieces, |c, (((force, shear), gf), gt)| {
+        let g0 = c * KERNEL_GRAINS;
+        gf.fill(DVec2::ZERO);
+        gt.fill(0.0);
+        let gt = &mut gt[..gf.len()];
+        let q0 = first[g0] as usize;
+        let (mut m_all, mut max_ov) = (0u64, 0.0f64);
+        LANES.with_borrow_mut(|lanes| {
+            for (s, (force, shear)) in force.chunks_mut(PAIR_CHUNK).zip(shear.chunks_mut(PAIR_CHUNK)).enumerate() {
+                let (base, np) = (q0 + s * PAIR_CHUNK, force.len());
+                let (ii, jj) = (&i[base..base + np], &j[base..base + np]);
+                let m = lanes.gather::<L>(ii, jj, shear, force, pos, vel, omega, radius, mass, w);
+                law_in_lanes(lanes, &law, p, dt_s, m);
+                for q in 0..m {
+                    let (l, f, ft) = (lanes.pair[q] as usize, DVec2::new(lanes.fx[q], lanes.fy[q]), lanes.ft[q]);
+                    force[l] = PairForce { f, ft };
+                    shear[l] = lanes.shear[q];
+                    // a is a grain of this task (`first` agrees with `i`, by the
+                    // list's invariant); indexed checked all the same, as it costs
+                    // one predictable compare per touching pair (not measurable).
+                    let a = ii[l] as usize;
+                    gf[a.wrapping_sub(g0)] += f;
+                    gt[a.wrapping_sub(g0)] += ft;
+                    max_ov = max_ov.max(lanes.delta[q]);
                 }
-            });
-            (m_all, max_ov)
-        })
-        .reduce(|| (0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
+                m_all += m as u64;
+            }
+        });
+        (m_all, max_ov)
+    })
+    .into_iter()
+    .fold((0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
 }
 
 /// Touching pairs of the list at its last evaluation (force not zero), each
@@ -582,24 +583,23 @@ pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
     // Slices, not the Vecs: the pass's stores could alias a Vec's pointer
     // field as far as LLVM knows, and it reloaded the pointers every pair.
     let (pf, j, second_pairs) = (&pf[..], &j[..], &second_pairs[..]);
-    force.par_chunks_mut(GRAIN_CHUNK).zip(torque.par_chunks_mut(GRAIN_CHUNK)).enumerate().for_each(
-        |(c, (force, torque))| {
-            let (base, n) = (c * GRAIN_CHUNK, force.len());
-            let torque = &mut torque[..n];
-            for &q in &second_pairs[second[base] as usize..second[base + n] as usize] {
-                // SAFETY: q < pf.len() = j.len() (second_pairs holds pair
-                // indices of this list: the list's invariant).
-                let (g, p) = unsafe { (*j.get_unchecked(q as usize) as usize, pf.get_unchecked(q as usize)) };
-                // j[q] is a grain of this chunk (the CSR agrees with `j`, by the
-                // list's invariant); indexed checked all the same (a predictable compare).
-                force[g.wrapping_sub(base)] -= p.f;
-                torque[g.wrapping_sub(base)] += p.ft;
-            }
-            for (t, r) in torque.iter_mut().zip(&radius[base..base + n]) {
-                *t *= r;
-            }
-        },
-    );
+    let pieces: Vec<_> = force.chunks_mut(GRAIN_CHUNK).zip(torque.chunks_mut(GRAIN_CHUNK)).collect();
+    owned_pieces(pieces, |c, (force, torque)| {
+        let (base, n) = (c * GRAIN_CHUNK, force.len());
+        let torque = &mut torque[..n];
+        for &q in &second_pairs[second[base] as usize..second[base + n] as usize] {
+            // SAFETY: q < pf.len() = j.len() (second_pairs holds pair
+            // indices of this list: the list's invariant).
+            let (g, p) = unsafe { (*j.get_unchecked(q as usize) as usize, pf.get_unchecked(q as usize)) };
+            // j[q] is a grain of this chunk (the CSR agrees with `j`, by the
+            // list's invariant); indexed checked all the same (a predictable compare).
+            force[g.wrapping_sub(base)] -= p.f;
+            torque[g.wrapping_sub(base)] += p.ft;
+        }
+        for (t, r) in torque.iter_mut().zip(&radius[base..base + n]) {
+            *t *= r;
+        }
+    });
 }
 
 /// Bottom wall at y = 0: adds the wall force and torque and keeps the wall
@@ -626,41 +626,40 @@ pub fn wall_kernel_with<L: ContactModel>(
     let GrainStore { pos, vel, omega, radius, mass, force, torque, wall_shear, .. } = store;
     // In parallel over grains (each writes its own slots): serial, this pass
     // was 5% of a two-thread step on the agitated bed.
-    force
-        .par_chunks_mut(GRAIN_CHUNK)
-        .zip(torque.par_chunks_mut(GRAIN_CHUNK))
-        .zip(wall_shear.par_chunks_mut(GRAIN_CHUNK))
-        .enumerate()
-        .map(|(c, ((force, torque), wall_shear))| {
-            let (base, n) = (c * GRAIN_CHUNK, force.len());
-            // Slices of one length: no bounds checks in the loop.
-            let (torque, wall_shear) = (&mut torque[..n], &mut wall_shear[..n]);
-            let (pos, vel) = (&pos[base..base + n], &vel[base..base + n]);
-            let (omega, radius, mass) = (&omega[base..base + n], &radius[base..base + n], &mass[base..base + n]);
-            let (mut count, mut max_ov, mut sum) = (0u64, 0.0f64, DVec2::ZERO);
-            for k in 0..n {
-                let delta = radius[k] - pos[k].y;
-                if delta <= 0.0 {
-                    wall_shear[k] = 0.0;
-                    continue;
-                }
-                // n = (0, -1), t = (1, 0); the wall is at rest with R_wall = 0.
-                let vn = -vel[k].y;
-                let vt = vel[k].x + omega[k] * radius[k];
-                let c = law.wall(p, dt_s, radius[k], mass[k], delta, vn, vt, wall_shear[k]);
-                wall_shear[k] = c.shear_m;
-                let f = DVec2::new(c.ft_n, c.fn_n);
-                force[k] += f;
-                torque[k] += radius[k] * c.ft_n;
-                sum += f;
-                count += 1;
-                max_ov = max_ov.max(delta);
+    let pieces: Vec<_> = force
+        .chunks_mut(GRAIN_CHUNK)
+        .zip(torque.chunks_mut(GRAIN_CHUNK))
+        .zip(wall_shear.chunks_mut(GRAIN_CHUNK))
+        .collect();
+    owned_pieces(pieces, |c, ((force, torque), wall_shear)| {
+        let (base, n) = (c * GRAIN_CHUNK, force.len());
+        // Slices of one length: no bounds checks in the loop.
+        let (torque, wall_shear) = (&mut torque[..n], &mut wall_shear[..n]);
+        let (pos, vel) = (&pos[base..base + n], &vel[base..base + n]);
+        let (omega, radius, mass) = (&omega[base..base + n], &radius[base..base + n], &mass[base..base + n]);
+        let (mut count, mut max_ov, mut sum) = (0u64, 0.0f64, DVec2::ZERO);
+        for k in 0..n {
+            let delta = radius[k] - pos[k].y;
+            if delta <= 0.0 {
+                wall_shear[k] = 0.0;
+                continue;
             }
-            (count, max_ov, sum)
-        })
-        .collect::<Vec<_>>()
-        .into_iter()
-        .fold((0, 0.0, DVec2::ZERO), |x, y| (x.0 + y.0, x.1.max(y.1), x.2 + y.2))
+            // n = (0, -1), t = (1, 0); the wall is at rest with R_wall = 0.
+            let vn = -vel[k].y;
+            let vt = vel[k].x + omega[k] * radius[k];
+            let c = law.wall(p, dt_s, radius[k], mass[k], delta, vn, vt, wall_shear[k]);
+            wall_shear[k] = c.shear_m;
+            let f = DVec2::new(c.ft_n, c.fn_n);
+            force[k] += f;
+            torque[k] += radius[k] * c.ft_n;
+            sum += f;
+            count += 1;
+            max_ov = max_ov.max(delta);
+        }
+        (count, max_ov, sum)
+    })
+    .into_iter()
+    .fold((0, 0.0, DVec2::ZERO), |x, y| (x.0 + y.0, x.1.max(y.1), x.2 + y.2))
 }
 
 /// System: pair contacts.

@@ -2,12 +2,13 @@
 //! reflective top boundary.
 
 use bevy_ecs::prelude::*;
-use rayon::prelude::*;
 use saltecs_components::*;
 
 use crate::dem::check::{self, Health};
+use crate::par::owned_pieces;
 
-/// Grains per rayon task: large enough that the split costs little.
+/// Grains per piece of the per-grain passes (`par::owned_pieces`): large
+/// enough that handing one out costs little.
 pub const GRAIN_CHUNK: usize = 512;
 
 /// First half kick `v += (F/m + g) dt/2`, `omega += T/I dt/2`, then drift `x += v dt`,
@@ -19,15 +20,14 @@ pub fn kick_drift_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> f6
     let GrainStore { pos, vel, omega, radius, inv_mass, inv_inertia, force, torque, pos_at_build, inv_reach2, .. } =
         store;
     let all = DriftChunk { force, torque, inv_inertia, radius, pos_at_build, inv_mass, inv_reach2 };
-    pos.par_chunks_mut(GRAIN_CHUNK)
-        .zip(vel.par_chunks_mut(GRAIN_CHUNK))
-        .zip(omega.par_chunks_mut(GRAIN_CHUNK))
-        .enumerate()
-        .map(|(c, ((pos, vel), omega))| {
-            let base = c * GRAIN_CHUNK;
-            kick_drift_widest(pos, vel, omega, &all.range(base, base + pos.len()), &step)
-        })
-        .reduce(|| 0.0, f64::max)
+    let pieces: Vec<_> =
+        pos.chunks_mut(GRAIN_CHUNK).zip(vel.chunks_mut(GRAIN_CHUNK)).zip(omega.chunks_mut(GRAIN_CHUNK)).collect();
+    owned_pieces(pieces, |c, ((pos, vel), omega)| {
+        let base = c * GRAIN_CHUNK;
+        kick_drift_widest(pos, vel, omega, &all.range(base, base + pos.len()), &step)
+    })
+    .into_iter()
+    .fold(0.0, f64::max)
 }
 
 /// The constants of one first half kick and drift: periodic width [m], top
@@ -210,47 +210,44 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> KickOutc
         // No fluid forces: the kick as it was before they moved here (force and
         // torque only read; one pass for both cases ran the agitated bed at
         // 4.3e7 instead of 4.5e7 on two threads, medians of five).
-        let non_finite = vel
-            .par_chunks_mut(GRAIN_CHUNK)
-            .zip(omega.par_chunks_mut(GRAIN_CHUNK))
-            .enumerate()
-            .map(|(c, (vel, omega))| {
-                let base = c * GRAIN_CHUNK;
-                let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
-                let (force, torque) = (&force[base..], &torque[base..]);
-                kick_widest(vel, omega, force, torque, inv_mass, inv_inertia, g, half)
-            })
-            .reduce(|| false, |a, b| a | b);
-        return KickOutcome { non_finite, fluid_force_n: DVec2::ZERO };
-    }
-    let chunks: Vec<(bool, DVec2)> = vel
-        .par_chunks_mut(GRAIN_CHUNK)
-        .zip(omega.par_chunks_mut(GRAIN_CHUNK))
-        .zip(force.par_chunks_mut(GRAIN_CHUNK))
-        .zip(torque.par_chunks_mut(GRAIN_CHUNK))
-        .enumerate()
-        .map(|(c, (((vel, omega), force), torque))| {
+        let pieces: Vec<_> = vel.chunks_mut(GRAIN_CHUNK).zip(omega.chunks_mut(GRAIN_CHUNK)).collect();
+        let non_finite = owned_pieces(pieces, |c, (vel, omega)| {
             let base = c * GRAIN_CHUNK;
             let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
-            let n = vel.len();
-            let (force, torque) = (&mut force[..n], &mut torque[..n]);
-            let (ff, ft) = (&fluid_force[base..base + n], &fluid_torque[base..base + n]);
-            for l in 0..n {
-                force[l] += ff[l];
-                torque[l] += ft[l];
-            }
-            // Split over MPI ranks the gain is this rank's own grains' (ghosts
-            // are their owners'); a second pass over the chunk's forces, still
-            // in cache, in the same order as the add.
-            let gain: DVec2 = match (!ghost.is_empty()).then(|| &ghost[base..base + n]) {
-                None => ff.iter().fold(DVec2::ZERO, |a, &f| a + f),
-                Some(ghost) => ff.iter().zip(ghost).filter(|(_, g)| !**g).fold(DVec2::ZERO, |a, (&f, _)| a + f),
-            };
-            let (force, torque) = (&*force, &*torque);
-            let bad = kick_widest(vel, omega, force, torque, inv_mass, inv_inertia, g, half);
-            (bad, gain)
+            let (force, torque) = (&force[base..], &torque[base..]);
+            kick_widest(vel, omega, force, torque, inv_mass, inv_inertia, g, half)
         })
+        .into_iter()
+        .any(|bad| bad);
+        return KickOutcome { non_finite, fluid_force_n: DVec2::ZERO };
+    }
+    let pieces: Vec<_> = vel
+        .chunks_mut(GRAIN_CHUNK)
+        .zip(omega.chunks_mut(GRAIN_CHUNK))
+        .zip(force.chunks_mut(GRAIN_CHUNK))
+        .zip(torque.chunks_mut(GRAIN_CHUNK))
         .collect();
+    let chunks: Vec<(bool, DVec2)> = owned_pieces(pieces, |c, (((vel, omega), force), torque)| {
+        let base = c * GRAIN_CHUNK;
+        let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
+        let n = vel.len();
+        let (force, torque) = (&mut force[..n], &mut torque[..n]);
+        let (ff, ft) = (&fluid_force[base..base + n], &fluid_torque[base..base + n]);
+        for l in 0..n {
+            force[l] += ff[l];
+            torque[l] += ft[l];
+        }
+        // Split over MPI ranks the gain is this rank's own grains' (ghosts
+        // are their owners'); a second pass over the chunk's forces, still
+        // in cache, in the same order as the add.
+        let gain: DVec2 = match (!ghost.is_empty()).then(|| &ghost[base..base + n]) {
+            None => ff.iter().fold(DVec2::ZERO, |a, &f| a + f),
+            Some(ghost) => ff.iter().zip(ghost).filter(|(_, g)| !**g).fold(DVec2::ZERO, |a, (&f, _)| a + f),
+        };
+        let (force, torque) = (&*force, &*torque);
+        let bad = kick_widest(vel, omega, force, torque, inv_mass, inv_inertia, g, half);
+        (bad, gain)
+    });
     chunks.iter().fold(KickOutcome::default(), |o, &(bad, gain)| KickOutcome {
         non_finite: o.non_finite | bad,
         fluid_force_n: o.fluid_force_n + gain,
