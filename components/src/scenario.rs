@@ -371,9 +371,11 @@ pub struct Neighbour {
     /// Fast grains get a skin that lasts them this many particle steps at the
     /// speed they had at the build (capped at two diameters), so that saltating
     /// grains do not force a rebuild every step or two; 0: one skin for all
-    /// (default 30: half the builds of 10 in saltation, 1.15-1.2x faster; the
-    /// physics is the same at any value, only the pair order and with it the
-    /// round-off differ; 10 gives the numbers of earlier versions).
+    /// (default 30: half the builds of 10 in saltation, what that saves
+    /// measured in `bench/RESULTS.md`, "fast grains reach 30 steps by
+    /// default"; the physics is the same at any value, only the pair order
+    /// and with it the round-off differ; 10 gives the numbers of earlier
+    /// versions).
     #[serde(default = "default_adaptive_skin_steps")]
     pub adaptive_skin_steps: u32,
 }
