@@ -8,17 +8,15 @@
 # two or three times a step; the threads meet at the end of every phase.
 # COPIES lays that many copies of each bed side by side (13: 104 000 grains).
 #   bench/ranks_vs_threads.sh [N] [STEPS] [COPIES]   (needs Open MPI, as bench/mpi_vs_lammps.sh)
-set -euo pipefail
-cd "$(dirname "$0")/.."
+source "$(dirname "$0")/common.sh"
 n=${1:-5}
 steps=${2:-20000}
 copies=${3:-1}
-cargo build --release --quiet
+# The ranks' build in its own folder, so that the threads' (common.sh's) stays.
 CARGO_TARGET_DIR=target/mpi cargo build --release --quiet --features mpi
 dir=$(mktemp -d)
 cp target/release/saltecs "$dir/threads" && cp target/mpi/release/saltecs "$dir/ranks"
 peer=$(cd ../shared/peer && pwd)
-median() { sort -g | awk '{a[NR]=$1} END {print a[int((NR+1)/2)]}'; }
 rate() { sed -n 's/^particle_steps_per_s=//p'; }
 dem() { "$dir/threads" bench dem --peer "$peer" --steps "$steps" --copies "$copies" "$@" | rate; }
 echo "saltecs $(git rev-parse --short HEAD), $(nproc) cores: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2)"
