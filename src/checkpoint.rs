@@ -549,6 +549,8 @@ fn store_from(b: &RecordBatch) -> Result<(GrainStore, Vec<u32>, Vec<u32>), Strin
         fluid_force: if has("fluid_force_x_n") { xy("fluid_force_x_n", "fluid_force_y_n")? } else { Vec::new() },
         fluid_torque: if has("fluid_torque_n_m") { col_f64(b, "fluid_torque_n_m")? } else { Vec::new() },
         ghost: if has("ghost") { col_u32(b, "ghost")?.into_iter().map(|g| g != 0).collect() } else { Vec::new() },
+        // Found again at the next build; until then the wall pass looks at every grain (the same numbers).
+        wall_reach_end: None,
     };
     let (first, second) =
         if has("pair_first") { (col_u32(b, "pair_first")?, col_u32(b, "pair_second")?) } else { (vec![], vec![]) };

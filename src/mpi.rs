@@ -550,7 +550,10 @@ fn push_grain(s: &mut GrainStore, c: &[f64], ghost: bool, with_fluid: bool) {
         fluid_force,
         fluid_torque,
         ghost: is_ghost,
+        wall_reach_end,
     } = s;
+    // Set anew by the build that follows every regrouping.
+    *wall_reach_end = None;
     // The fluid columns exist once the first gas step filled them.
     let with_fluid = with_fluid && fluid_force.len() == id.len();
     entity.push(Entity::PLACEHOLDER);
@@ -607,7 +610,9 @@ fn retain_grains(s: &mut GrainStore, keep: &[bool]) {
         fluid_force,
         fluid_torque,
         ghost,
+        wall_reach_end,
     } = s;
+    *wall_reach_end = None; // set anew by the build that follows
     retain(entity, keep);
     retain(id, keep);
     retain(pos, keep);

@@ -153,6 +153,12 @@ pub struct GrainStore {
     /// move `reach` before the pair list must be rebuilt (half the skin, or
     /// more for a fast grain; see `systems::neighbour`).
     pub inv_reach2: Vec<f64>,
+    /// Grains from this index on cannot touch the bottom wall before the next
+    /// neighbour build: each was more than its reach above it at the build.
+    /// The build sorts the grains by row from the bottom, so the ones that
+    /// can are near the front and the wall pass stops here. `None`: not known
+    /// since the store was made (every grain is looked at).
+    pub wall_reach_end: Option<usize>,
     /// Fluid force (drag and Magnus) on the grain, frozen over a gas step [N]
     /// (empty without a gridded gas model).
     pub fluid_force: Vec<DVec2>,

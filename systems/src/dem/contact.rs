@@ -623,15 +623,21 @@ pub fn wall_kernel_with<L: ContactModel>(
 ) -> (u64, f64, DVec2) {
     // The store keeps one scalar of wall history per grain (`wall_shear`).
     const { assert!(L::HISTORY == 1, "the store keeps one wall history scalar per grain") };
-    let GrainStore { pos, vel, omega, radius, mass, force, torque, wall_shear, .. } = store;
-    // In parallel over grains (each writes its own slots): serial, this pass
-    // was 5% of a two-thread step on the agitated bed.
-    let pieces: Vec<_> = force
+    let GrainStore { pos, vel, omega, radius, mass, force, torque, wall_shear, wall_reach_end, .. } = store;
+    // Only the grains that can reach the wall since the last build (the
+    // front of the store; the rest have zero history and stay clear of it):
+    // on the peer's beds about a tenth of them, where the pass over every
+    // grain was 4.5% of a two-thread step. Pieces of the store's chunks, so
+    // the sums are the same as over every chunk (the others add nothing).
+    let end = wall_reach_end.unwrap_or(usize::MAX).min(force.len());
+    let pieces: Vec<_> = force[..end]
         .chunks_mut(GRAIN_CHUNK)
-        .zip(torque.chunks_mut(GRAIN_CHUNK))
-        .zip(wall_shear.chunks_mut(GRAIN_CHUNK))
+        .zip(torque[..end].chunks_mut(GRAIN_CHUNK))
+        .zip(wall_shear[..end].chunks_mut(GRAIN_CHUNK))
         .collect();
-    owned_pieces(pieces, |c, ((force, torque), wall_shear)| {
+    // In parallel over pieces when there are several per thread (each
+    // writes its own slots); a few are not worth handing out.
+    let run = |c: usize, ((force, torque), wall_shear): ((&mut [DVec2], &mut [f64]), &mut [f64])| {
         let (base, n) = (c * GRAIN_CHUNK, force.len());
         // Slices of one length: no bounds checks in the loop.
         let (torque, wall_shear) = (&mut torque[..n], &mut wall_shear[..n]);
@@ -657,9 +663,13 @@ pub fn wall_kernel_with<L: ContactModel>(
             max_ov = max_ov.max(delta);
         }
         (count, max_ov, sum)
-    })
-    .into_iter()
-    .fold((0, 0.0, DVec2::ZERO), |x, y| (x.0 + y.0, x.1.max(y.1), x.2 + y.2))
+    };
+    let sums = if pieces.len() < 2 * rayon::current_num_threads().max(2) {
+        pieces.into_iter().enumerate().map(|(c, p)| run(c, p)).collect()
+    } else {
+        owned_pieces(pieces, run)
+    };
+    sums.into_iter().fold((0, 0.0, DVec2::ZERO), |x, y| (x.0 + y.0, x.1.max(y.1), x.2 + y.2))
 }
 
 /// System: pair contacts.

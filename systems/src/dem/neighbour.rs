@@ -219,6 +219,7 @@ pub fn rebuild_from(
     let reach_of = |v: DVec2| (v.length() * dt_s * p.adaptive_skin_steps).clamp(s0, s_cap.max(s0));
     let reach: Vec<f64> = store.vel.iter().map(|&v| reach_of(v)).collect();
     let (perm, tables) = sort_by_cell(store, &grid, &reach, s0, opts.part_of_bed);
+    mark_wall_reach(store, &tables.reach);
 
     let (old, builds) = std::mem::take(pairs).into_parts();
     let search =
@@ -247,6 +248,19 @@ pub fn rebuild_from(
     // its `j`; every per-pair array has `np` entries (checked in debug builds).
     *pairs = unsafe { PairList::from_parts_unchecked(new, builds + 1) };
     perm
+}
+
+/// Sets `store.wall_reach_end` from the sorted grains' `reach` [m]: one past
+/// the last grain whose gap to the bottom wall (y = 0) is below its reach.
+/// A grain after it cannot touch the wall before the next build (it moves
+/// less than its reach), so its wall history is zero now, as the wall pass
+/// would have set it this step, and stays zero.
+fn mark_wall_reach(store: &mut GrainStore, reach: &[f64]) {
+    let GrainStore { pos, radius, wall_shear, wall_reach_end, .. } = store;
+    let can_touch = |k: usize| pos[k].y - radius[k] < reach[k];
+    let end = (0..pos.len()).rev().find(|&k| can_touch(k)).map_or(0, |k| k + 1);
+    wall_shear[end..].fill(0.0);
+    *wall_reach_end = Some(end);
 }
 
 /// Sorts every array of the store by cell (stable), so that a pair's grains
@@ -317,6 +331,7 @@ fn sort_by_cell(
         fluid_torque,
         inv_reach2,
         ghost,
+        wall_reach_end: _, // set after the sort, from the sorted reach (`mark_wall_reach`)
     } = store;
     // The cell tables (serial scans) on one side of a join, the permutation of
     // the arrays on the other: about the same work each (before, the tables and
@@ -680,5 +695,49 @@ mod tests {
         }
         rebuild(&mut s, &mut p, &params(), TimeSteps::PAPER_PARTICLE_STEP_S);
         assert_eq!(pairs_by_id(&s, &p), vec![(0, 1, 1.25e-7)]);
+    }
+
+    /// The wall pass over the grains the build marked (`wall_reach_end`)
+    /// gives what the pass over every grain gives, to the bit, while each
+    /// grain has moved no more than its reach since the build (here: up to
+    /// its whole reach straight down, the worst case), and grains past the
+    /// mark start with zero history. Slow and fast grains (a fast grain's
+    /// reach is longer), a few resting on the wall, the rest above it.
+    #[test]
+    fn the_wall_pass_over_the_marked_grains_is_the_pass_over_every_grain() {
+        // A long look-ahead, so that the fast grains' reach is the cap (4 r),
+        // more than a row of cells: some of them can reach the wall from the second row.
+        let p = DemParams { adaptive_skin_steps: 1e4, ..params() };
+        let (r, dt) = (1.65e-4, TimeSteps::PAPER_PARTICLE_STEP_S);
+        let mut x = 99u64;
+        let mut next = || {
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (x >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let pos: Vec<DVec2> = (0..600).map(|_| DVec2::new(0.01 * next(), r * (0.97 + 12.0 * next()))).collect();
+        let mut s = store(&pos);
+        for k in 0..s.len() {
+            // Every fifth grain fast (0.5 to 2 m/s), the rest nearly at rest.
+            let v = if k % 5 == 0 { 0.5 + 1.5 * next() } else { 0.001 * next() };
+            s.vel[k] = DVec2::new(0.3 * v, -v);
+            s.wall_shear[k] = if s.pos[k].y < r { 1e-8 } else { 3e-9 }; // stale history above the wall
+        }
+        let mut pairs = PairList::default();
+        rebuild(&mut s, &mut pairs, &p, dt);
+        let end = s.wall_reach_end.expect("the build marks the grains that can reach the wall");
+        assert!(end > 0 && end < s.len() / 2, "{end} of {} grains can reach the wall", s.len());
+        assert!(s.wall_shear[end..].iter().all(|&h| h == 0.0), "no history past the mark");
+        for f in [0.0, 0.5, 1.0] {
+            let mut cut = s.clone();
+            for k in 0..cut.len() {
+                cut.pos[k].y -= f * (1.0 / cut.inv_reach2[k].sqrt());
+            }
+            let mut all = cut.clone();
+            all.wall_reach_end = None;
+            let (a, b) = (crate::contact::wall_kernel(&mut cut, &p, dt), crate::contact::wall_kernel(&mut all, &p, dt));
+            assert_eq!(a, b, "{f} of the reach down");
+            assert!(a.0 > 0, "some grains touch the wall");
+            assert_eq!((&cut.force, &cut.torque, &cut.wall_shear), (&all.force, &all.torque, &all.wall_shear));
+        }
     }
 }
