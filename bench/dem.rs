@@ -62,15 +62,25 @@ fn smoke() {
     }
     // `--against-one`: two rounds of all threads, one thread and two copies;
     // a sane report (each quartile triple in order, every figure positive), not a speed.
-    let a = bench::dem_against_one(&fixtures, PeerBed::Agitated, 2, 200, Rebuild::WhenMoved, &[], 1)
-        .unwrap_or_else(|e| panic!("{e}"));
-    println!("bench dem --against-one smoke run: {a:?}");
-    assert_eq!((a.grains, a.rounds), (8000, 2));
-    assert!(a.all_rate > 0.0 && a.one_rate > 0.0, "{a:?}");
-    for q in [a.speedup_quartiles, a.ceiling_quartiles] {
-        assert!(q[0] > 0.0 && q[0] <= q[1] && q[1] <= q[2], "{a:?}");
+    // With `without`, the third call measures the lever instead of the ceiling.
+    use saltecs_systems::par::Lever;
+    for without in [None, Some(Lever::Team), Some(Lever::Weights)] {
+        let a = bench::dem_against_one(&fixtures, PeerBed::Agitated, 2, 200, Rebuild::WhenMoved, &[], 1, without)
+            .unwrap_or_else(|e| panic!("{e}"));
+        println!("bench dem --against-one smoke run: {a:?}");
+        assert_eq!((a.grains, a.rounds), (8000, 2));
+        assert!(a.all_rate > 0.0 && a.one_rate > 0.0, "{a:?}");
+        let third = if without.is_some() { a.lever_quartiles } else { a.ceiling_quartiles };
+        assert_eq!(
+            (a.ceiling_quartiles.is_some(), a.lever_quartiles.is_some()),
+            (without.is_none(), without.is_some())
+        );
+        for q in [a.speedup_quartiles, third.unwrap()] {
+            assert!(q[0] > 0.0 && q[0] <= q[1] && q[1] <= q[2], "{a:?}");
+        }
+        assert!(a.phase_seconds.iter().any(|p| p.0 == "contacts" && p.1 > 0.0 && p.2 > 0.0), "{a:?}");
+        assert!(Lever::Team.is_on() && Lever::Weights.is_on(), "the levers are back on after the run");
     }
-    assert!(a.phase_seconds.iter().any(|p| p.0 == "contacts" && p.1 > 0.0 && p.2 > 0.0), "{a:?}");
-    let e = bench::dem_against_one(&fixtures, PeerBed::Agitated, 1, 200, Rebuild::WhenMoved, &[], 1).unwrap_err();
+    let e = bench::dem_against_one(&fixtures, PeerBed::Agitated, 1, 200, Rebuild::WhenMoved, &[], 1, None).unwrap_err();
     assert!(e.contains("--threads is 1, at least 2"), "{e}");
 }

@@ -225,10 +225,14 @@ pub struct AgainstOne {
     /// The machine's ceiling in each round: the work of `threads` independent
     /// one-thread copies run at once, over one thread's (no sharing, no
     /// synchronisation: what the cores give at all in those seconds); quartiles.
-    pub ceiling_quartiles: [f64; 3],
+    /// (None with `without`: that side measures the lever instead.)
+    pub ceiling_quartiles: Option<[f64; 3]>,
     /// `(speed-up - 1) / (ceiling - 1)` in each round: how much of what the
     /// other cores gave the copies the threads took; quartiles.
-    pub share_quartiles: [f64; 3],
+    pub share_quartiles: Option<[f64; 3]>,
+    /// With `without`: the speed-up the lever gives all threads in each
+    /// round (the call without it over the call with it); quartiles.
+    pub lever_quartiles: Option<[f64; 3]>,
     /// Wall time per phase [s] on all threads and on one.
     pub phase_seconds: Vec<(&'static str, f64, f64)>,
 }
@@ -242,6 +246,12 @@ pub struct AgainstOne {
 /// an order that rotates from round to round. A VM whose speed swings by 2x
 /// within minutes moves the three alike; separate runs, even alternating,
 /// do not resolve that. Not under MPI.
+///
+/// With `without`, the third call of each round runs all threads with that
+/// lever of the hand-out off instead of the copies: what the lever gives, in
+/// the same seconds (a gain of a few percent that separate runs on this VM
+/// cannot tell from its drift).
+#[allow(clippy::too_many_arguments)]
 pub fn dem_against_one(
     peer: &Path,
     bed: PeerBed,
@@ -250,6 +260,7 @@ pub fn dem_against_one(
     rebuild: Rebuild,
     sets: &[String],
     copies: usize,
+    without: Option<saltecs_systems::par::Lever>,
 ) -> Result<AgainstOne, String> {
     use crate::sim::PoolChoice;
     if threads < 2 {
@@ -264,7 +275,7 @@ pub fn dem_against_one(
     let per_call = 10 * sim.time_steps().substeps_per_gas_step as u64;
     let rounds = steps.div_ceil(2 * per_call).max(2) as usize;
     let (mut wall, mut phases) = ([0.0f64; 2], [[0.0f64; Phase::ALL.len()]; 2]);
-    let (mut speedup, mut ceiling, mut share) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut speedup, mut ceiling, mut share, mut lever) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for round in 0..rounds {
         // [all threads, one thread, the copies at once] [s]
         let mut secs = [0.0; 3];
@@ -280,6 +291,12 @@ pub fn dem_against_one(
                 for (q, &p) in Phase::ALL.iter().enumerate() {
                     phases[side][q] += after.get(p) - before.get(p);
                 }
+            } else if let Some(lever) = without {
+                sim.set_pool_choice(PoolChoice::All);
+                lever.set(false);
+                sim.advance(10);
+                lever.set(true);
+                secs[2] = t0.elapsed().as_secs_f64();
             } else {
                 sim.set_pool_choice(PoolChoice::One);
                 std::thread::scope(|s| {
@@ -293,10 +310,15 @@ pub fn dem_against_one(
         }
         wall[0] += secs[0];
         wall[1] += secs[1];
-        let (up, top) = (secs[1] / secs[0], threads as f64 * secs[1] / secs[2]);
+        let up = secs[1] / secs[0];
         speedup.push(up);
-        ceiling.push(top);
-        share.push((up - 1.0) / (top - 1.0));
+        if without.is_some() {
+            lever.push(secs[2] / secs[0]);
+        } else {
+            let top = threads as f64 * secs[1] / secs[2];
+            ceiling.push(top);
+            share.push((up - 1.0) / (top - 1.0));
+        }
     }
     let n = sim.n_grains;
     let rate = |w: f64| (rounds as u64 * per_call) as f64 * n as f64 / w;
@@ -307,8 +329,9 @@ pub fn dem_against_one(
         all_rate: rate(wall[0]),
         one_rate: rate(wall[1]),
         speedup_quartiles: quartiles(speedup),
-        ceiling_quartiles: quartiles(ceiling),
-        share_quartiles: quartiles(share),
+        ceiling_quartiles: (without.is_none()).then(|| quartiles(ceiling)),
+        share_quartiles: (without.is_none()).then(|| quartiles(share)),
+        lever_quartiles: without.map(|_| quartiles(lever)),
         phase_seconds: Phase::ALL
             .iter()
             .enumerate()

@@ -218,6 +218,11 @@ enum BenchKind {
         /// the threads' own figure in a run of its own.
         #[arg(long)]
         fixed_pool: bool,
+        /// With `--against-one`: the third call of each round runs all
+        /// threads without this part of the hand-out, instead of the copies,
+        /// and its speed-up is reported (what the part gives, in the same seconds).
+        #[arg(long, value_enum, requires = "against_one")]
+        without: Option<LeverArg>,
     },
     /// A paper-like coupled step (grains, gas, probes writing Parquet): particle-steps per second.
     Coupled {
@@ -250,6 +255,24 @@ enum BenchKind {
         #[arg(long)]
         peer: Option<PathBuf>,
     },
+}
+
+/// Parts of the threads' hand-out that `bench dem --against-one --without` switches off.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum LeverArg {
+    /// Phases handed to the spinning workers directly, not through rayon's queues.
+    Team,
+    /// Threads' ranges of the pair passes cut at equal pairs, not equal grains.
+    Weights,
+}
+
+impl LeverArg {
+    fn lever(self) -> saltecs_systems::par::Lever {
+        match self {
+            LeverArg::Team => saltecs_systems::par::Lever::Team,
+            LeverArg::Weights => saltecs_systems::par::Lever::Weights,
+        }
+    }
 }
 
 /// Gas model names for the command line.
@@ -633,11 +656,23 @@ fn print_ranks(ranks: usize, exchange_s: f64, wall_s: f64, note: &str) {
 /// `saltecs bench ...`: runs the benchmark and prints its figures.
 fn run_bench(which: BenchKind) -> Result<(), String> {
     match which {
-        BenchKind::Dem { threads, bed, steps, rebuild_every_step, sets, peer, copies, against_one, fixed_pool } => {
+        BenchKind::Dem {
+            threads,
+            bed,
+            steps,
+            rebuild_every_step,
+            sets,
+            peer,
+            copies,
+            against_one,
+            fixed_pool,
+            without,
+        } => {
             let peer = bench::find_peer_dir(peer.as_deref())?;
             let rebuild = if rebuild_every_step { Rebuild::EveryStep } else { Rebuild::WhenMoved };
             if against_one {
-                let a = bench::dem_against_one(&peer, bed, threads, steps, rebuild, &sets, copies)?;
+                let lever = without.map(LeverArg::lever);
+                let a = bench::dem_against_one(&peer, bed, threads, steps, rebuild, &sets, copies, lever)?;
                 println!(
                     "bench dem --against-one: bed {bed:?} x {copies}, {} grains, {} rounds of 10 gas steps, {threads} threads against 1",
                     a.grains, a.rounds
@@ -649,12 +684,22 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
                 let q = |[lo, mid, hi]: [f64; 3]| format!("{lo:.3} {mid:.3} {hi:.3}");
                 println!("quartiles over the rounds (lower, median, upper):");
                 println!("  speed-up of {threads} threads over 1              {}", q(a.speedup_quartiles));
-                println!("  ceiling: {threads} one-thread copies at once over 1 {}", q(a.ceiling_quartiles));
-                println!("  share of the ceiling's gain the threads took  {}", q(a.share_quartiles));
+                if let (Some(c), Some(s)) = (a.ceiling_quartiles, a.share_quartiles) {
+                    println!("  ceiling: {threads} one-thread copies at once over 1 {}", q(c));
+                    println!("  share of the ceiling's gain the threads took  {}", q(s));
+                }
+                if let (Some(l), Some(w)) = (a.lever_quartiles, without) {
+                    println!("  speed-up of {threads} threads with {w:?} over without  {}", q(l));
+                }
                 println!("particle_steps_per_s_all={:.4e}", a.all_rate);
                 println!("particle_steps_per_s_one={:.4e}", a.one_rate);
                 println!("speedup_median={:.4}", a.speedup_quartiles[1]);
-                println!("ceiling_median={:.4}", a.ceiling_quartiles[1]);
+                if let Some(c) = a.ceiling_quartiles {
+                    println!("ceiling_median={:.4}", c[1]);
+                }
+                if let Some(l) = a.lever_quartiles {
+                    println!("lever_median={:.4}", l[1]);
+                }
                 return Ok(());
             }
             let b = bench::dem(&peer, bed, threads, steps, rebuild, &sets, copies, fixed_pool)?;

@@ -744,6 +744,11 @@ impl ThreadChooser {
 /// and a spinner that kept going would take the core it needs.
 const SPIN_IDLE_LIMIT_S: f64 = 200e-6;
 
+/// Looks at the team's job (`systems::par::Team`) between two looks at
+/// rayon's queues, a pause instruction apart: the phases' jobs come through
+/// the team, so it is watched most closely.
+const TEAM_POLLS: usize = 100;
+
 /// Runs `f` on this worker while the pool's other workers wait for work
 /// spinning, instead of going to sleep between the parallel phases. A step
 /// of 8000 grains is a few hundred microseconds in five or six parallel
@@ -756,16 +761,21 @@ const SPIN_IDLE_LIMIT_S: f64 = 200e-6;
 /// the gaps between phases are far shorter and the workers spin throughout;
 /// on a machine with more runnable threads than cores they soon sleep, and
 /// more threads than free cores no longer collapse the run
-/// (`bench/shared_machine.sh`).
+/// (`bench/shared_machine.sh`). While they spin, the workers form the
+/// entering worker's `Team`: `par::owned_pieces` hands them its phases
+/// directly, not through rayon's queues (what that saves:
+/// `bench dem --against-one --without team`).
 fn with_workers_awake<R: Send>(f: impl FnOnce() -> R + Send) -> R {
     use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
     use std::time::{Duration, Instant};
+    use sys::par::Team;
     let others = rayon::current_num_threads().saturating_sub(1);
     let Some(me) = rayon::current_thread_index().filter(|_| others > 0) else {
         return f();
     };
     let idle_limit = Duration::from_secs_f64(SPIN_IDLE_LIMIT_S);
     let (stop, started) = (AtomicBool::new(false), AtomicUsize::new(0));
+    let team = Team::default();
     rayon::scope(|s| {
         // A broadcast, not one spawned job per other worker: rayon wakes every
         // worker for a broadcast, while a job pushed on this worker's own
@@ -778,10 +788,27 @@ fn with_workers_awake<R: Send>(f: impl FnOnce() -> R + Send) -> R {
             if ctx.index() == me {
                 return;
             }
+            team.join();
+            struct Leave<'a>(&'a Team);
+            impl Drop for Leave<'_> {
+                fn drop(&mut self) {
+                    self.0.leave();
+                }
+            }
+            let _leave = Leave(&team);
             started.fetch_add(1, Ordering::AcqRel);
-            let mut last_work = Instant::now();
-            while !stop.load(Ordering::Acquire) {
-                // Takes and runs one pending job of the pool, if there is one;
+            let (mut last_work, mut seen) = (Instant::now(), 0);
+            'spin: while !stop.load(Ordering::Acquire) {
+                // The team's job, looked for in a tight loop for a while: it
+                // is what the phases of the steps hand out.
+                for _ in 0..TEAM_POLLS {
+                    if team.serve(&mut seen) {
+                        last_work = Instant::now();
+                        continue 'spin;
+                    }
+                    std::hint::spin_loop();
+                }
+                // Then one pending rayon job of the pool, if there is one;
                 // if not, hands the core to any other runnable thread (a no-op
                 // on an idle core), and after a long gap without work stops.
                 if rayon::yield_now() == Some(rayon::Yield::Executed) {
@@ -808,7 +835,7 @@ fn with_workers_awake<R: Send>(f: impl FnOnce() -> R + Send) -> R {
             }
         }
         let _stop = StopOnDrop(&stop);
-        f()
+        team.lead(f)
     })
 }
 

@@ -12,23 +12,54 @@
 //! come back in piece order, so a fold over them is the same for any thread
 //! count and any schedule.
 
+use std::cell::{Cell, UnsafeCell};
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
 /// Runs `f(c, piece)` for every piece `c` on the current rayon pool, each
 /// thread first on its own range of pieces (above), and returns the results
 /// in piece order. On one thread (or for one piece) it is a plain loop.
 pub fn owned_pieces<T: Send, R: Send>(pieces: Vec<T>, f: impl Fn(usize, T) -> R + Sync) -> Vec<R> {
+    let count = pieces.len() as u64;
+    owned_pieces_weighted(pieces, |c| c as u64, count, f)
+}
+
+/// [`owned_pieces`] with the threads' ranges cut at equal shares of the
+/// work, not of the pieces: `before(c)` is the work of the pieces before
+/// `c` (nondecreasing in `c`, 0 at 0), `total` that of all of them. A range
+/// of grains whose pairs are denser than the others' then is no longer one
+/// thread's larger share, which the other would end by stealing its
+/// pieces, their grains then crossing to its core.
+pub fn owned_pieces_weighted<T: Send, R: Send>(
+    pieces: Vec<T>,
+    before: impl Fn(usize) -> u64,
+    total: u64,
+    f: impl Fn(usize, T) -> R + Sync,
+) -> Vec<R> {
     let count = pieces.len();
     let threads = rayon::current_num_threads().min(count);
     if threads <= 1 {
         return pieces.into_iter().enumerate().map(|(c, p)| f(c, p)).collect();
     }
+    // Thread t's range starts at the first piece with at least t / threads of the work before it.
+    let cut = |t: usize| -> usize {
+        if !Lever::Weights.is_on() {
+            return t * count / threads;
+        }
+        let share = (t as u128 * total as u128 / threads as u128) as u64;
+        let (mut lo, mut hi) = (0, count);
+        while lo < hi {
+            let mid = (lo + hi) / 2;
+            if before(mid) < share { lo = mid + 1 } else { hi = mid }
+        }
+        lo
+    };
     // A piece is taken once (the ranges' cursors say who), so its lock is
     // never contended: it only lets a thread move the piece out safely.
     let slots: Vec<Mutex<Option<T>>> = pieces.into_iter().map(|p| Mutex::new(Some(p))).collect();
     let results: Vec<Mutex<Option<R>>> = (0..count).map(|_| Mutex::new(None)).collect();
-    let ranges: Vec<Range> = (0..threads).map(|t| Range::new(t * count / threads, (t + 1) * count / threads)).collect();
+    let ranges: Vec<Range> =
+        (0..threads).map(|t| Range::new(cut(t), if t + 1 == threads { count } else { cut(t + 1) })).collect();
     let run = |c: usize| {
         let piece = slots[c].lock().unwrap().take().expect("each piece is taken once");
         let r = f(c, piece);
@@ -46,16 +77,53 @@ pub fn owned_pieces<T: Send, R: Send>(pieces: Vec<T>, f: impl Fn(usize, T) -> R 
             }
         }
     };
-    // One job per other thread; the calling thread works too, and a job
-    // that no other thread picked up finds nothing left when the scope runs
-    // it here.
-    rayon::scope(|s| {
-        for _ in 1..threads {
-            s.spawn(|_| work());
-        }
-        work();
-    });
+    // The calling thread's team, when all its other workers wait on it:
+    // they see the job within a cache-line transfer. Otherwise one rayon job
+    // per other thread; the calling thread works too, and a job that no
+    // other thread picked up finds nothing left when the scope runs it here.
+    if !Team::run_on_current(threads, &work) {
+        rayon::scope(|s| {
+            for _ in 1..threads {
+                s.spawn(|_| work());
+            }
+            work();
+        });
+    }
     results.into_iter().map(|r| r.into_inner().unwrap().expect("every piece ran")).collect()
+}
+
+/// Parts of the hand-out that a benchmark switches off to measure, in the
+/// same run, what each gives (`bench dem --against-one --without`). On by
+/// default; the numbers are the same either way (results in piece order).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Lever {
+    /// Phases handed to the spinning workers through the [`Team`], not rayon's queues.
+    Team,
+    /// Threads' ranges cut at equal work ([`owned_pieces_weighted`]), not equal piece counts.
+    Weights,
+}
+
+/// The levers switched off, one bit each.
+static LEVERS_OFF: AtomicUsize = AtomicUsize::new(0);
+
+impl Lever {
+    fn bit(self) -> usize {
+        1 << self as usize
+    }
+
+    /// Switches the lever on or off for every pool of the process.
+    pub fn set(self, on: bool) {
+        if on {
+            LEVERS_OFF.fetch_and(!self.bit(), Ordering::Relaxed);
+        } else {
+            LEVERS_OFF.fetch_or(self.bit(), Ordering::Relaxed);
+        }
+    }
+
+    /// Whether the lever is on.
+    pub fn is_on(self) -> bool {
+        LEVERS_OFF.load(Ordering::Relaxed) & self.bit() == 0
+    }
 }
 
 /// The untaken pieces `[front, back)` of one thread's range, both in one
@@ -90,6 +158,156 @@ impl Range {
 
     fn take_back(&self) -> Option<usize> {
         self.take(true)
+    }
+}
+
+/// The other workers of a pool, spinning while one worker runs the steps,
+/// and the one job they are offered at a time: a fork-join without rayon's
+/// job queues. Handing a phase to a spinning worker through rayon (a job on
+/// the entering worker's deque, stolen; a latch at the end) took about 1 us
+/// to start and 1 us to join on this VM, against 20-40 us of work a phase
+/// on the peer's beds on two threads; here the spinner sees the job in one
+/// cache-line transfer.
+///
+/// The entering worker leads ([`Team::lead`]); the spinners call
+/// [`Team::serve`] in their loop and [`Team::leave`] when they stop.
+/// [`owned_pieces`] offers its work to the calling thread's team when every
+/// other worker of the pool is in it, and falls back to rayon otherwise.
+pub struct Team {
+    /// Generation of the job, times two, plus one while it is open.
+    state: AtomicU64,
+    /// Spinners inside [`Team::serve`]'s look at the job; the leader closes
+    /// the job and then waits for none, so no spinner sees a job that is gone.
+    active: AtomicUsize,
+    /// Spinners in the loop (they join with [`Team::join`], leave with [`Team::leave`]).
+    members: AtomicUsize,
+    /// The open job; written only by the leader while no job is open.
+    job: UnsafeCell<Option<&'static (dyn Fn() + Sync)>>,
+    /// A panic of a job run by a spinner, passed on to the leader.
+    panic: Mutex<Option<Box<dyn std::any::Any + Send>>>,
+}
+
+// SAFETY: `job` is written by the leader only while the job is closed and no
+// spinner is active, and read by spinners only while it is open (the state's
+// release/acquire orders the write before the reads).
+unsafe impl Sync for Team {}
+
+thread_local! {
+    /// The team the current thread leads, if any.
+    static LED: Cell<Option<*const Team>> = const { Cell::new(None) };
+}
+
+impl Default for Team {
+    fn default() -> Team {
+        Team {
+            state: AtomicU64::new(0),
+            active: AtomicUsize::new(0),
+            members: AtomicUsize::new(0),
+            job: UnsafeCell::new(None),
+            panic: Mutex::new(None),
+        }
+    }
+}
+
+impl Team {
+    /// Runs `f` with this team as the current thread's (for [`owned_pieces`]).
+    pub fn lead<R>(&self, f: impl FnOnce() -> R) -> R {
+        struct Restore(Option<*const Team>);
+        impl Drop for Restore {
+            fn drop(&mut self) {
+                LED.with(|l| l.set(self.0));
+            }
+        }
+        let _restore = Restore(LED.with(|l| l.replace(Some(self as *const Team))));
+        f()
+    }
+
+    /// A spinner enters the loop.
+    pub fn join(&self) {
+        self.members.fetch_add(1, Ordering::SeqCst);
+    }
+
+    /// A spinner leaves the loop: jobs are no longer offered to it.
+    pub fn leave(&self) {
+        self.members.fetch_sub(1, Ordering::SeqCst);
+    }
+
+    /// Spinners in the loop.
+    pub fn members(&self) -> usize {
+        self.members.load(Ordering::SeqCst)
+    }
+
+    /// For a spinner: runs the open job if it is one this spinner has not
+    /// run (`seen`, the last generation it ran); true if it ran one.
+    pub fn serve(&self, seen: &mut u64) -> bool {
+        let s = self.state.load(Ordering::Acquire);
+        if s & 1 == 0 || s == *seen {
+            return false;
+        }
+        // Active before the second look: the leader closes, then waits for
+        // no active spinner, so a job seen open here stays alive until done.
+        self.active.fetch_add(1, Ordering::SeqCst);
+        let ran = self.state.load(Ordering::SeqCst) == s;
+        if ran {
+            *seen = s;
+            // SAFETY: the job is open (just checked, after becoming active),
+            // so the leader has written it and will not drop it before
+            // `active` falls back.
+            let job = unsafe { (*self.job.get()).expect("an open job is set") };
+            if let Err(p) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(job)) {
+                self.panic.lock().unwrap().get_or_insert(p);
+            }
+        }
+        self.active.fetch_sub(1, Ordering::SeqCst);
+        ran
+    }
+
+    /// Runs `work` on the calling thread and on the team's spinners, if the
+    /// calling thread leads a team with `threads - 1` spinners; false (and
+    /// nothing run) if not.
+    fn run_on_current(threads: usize, work: &(dyn Fn() + Sync)) -> bool {
+        if !Lever::Team.is_on() {
+            return false;
+        }
+        let Some(team) = LED.with(|l| l.get()) else { return false };
+        // SAFETY: `lead` keeps the team alive while it is the current thread's.
+        let team = unsafe { &*team };
+        // Every other worker in the loop, and no job open already (an
+        // `owned_pieces` inside a piece: the cell is in use).
+        if team.members() + 1 < threads || team.state.load(Ordering::Relaxed) & 1 == 1 {
+            return false;
+        }
+        // SAFETY: the job is closed and no spinner is active (every job is
+        // closed, and its spinners waited for, before `run_on_current`
+        // returns), so no one reads the cell; the lifetime is only widened
+        // for the time the job is open, which ends before `work` is dropped.
+        unsafe {
+            *team.job.get() = Some(std::mem::transmute::<&(dyn Fn() + Sync), &'static (dyn Fn() + Sync)>(work));
+        }
+        let open = team.state.load(Ordering::Relaxed) + 1;
+        team.state.store(open, Ordering::SeqCst);
+        // Closed and waited for also when `work` panics here.
+        struct Close<'a>(&'a Team, u64);
+        impl Drop for Close<'_> {
+            fn drop(&mut self) {
+                self.0.state.store(self.1 + 1, Ordering::SeqCst);
+                while self.0.active.load(Ordering::SeqCst) != 0 {
+                    std::hint::spin_loop();
+                }
+                // SAFETY: closed, no spinner active.
+                unsafe { *self.0.job.get() = None };
+            }
+        }
+        {
+            let _close = Close(team, open);
+            work();
+        }
+        // Taken before the unwind: a lock held through it would be poisoned.
+        let panic = team.panic.lock().unwrap().take();
+        if let Some(p) = panic {
+            std::panic::resume_unwind(p);
+        }
+        true
     }
 }
 
@@ -134,5 +352,130 @@ mod tests {
             (Some(3), Some(6), Some(5), Some(4))
         );
         assert_eq!((r.take_front(), r.take_back()), (None, None));
+    }
+
+    /// Ranges cut at equal work: every piece still runs once, in order of
+    /// results, however skewed the weights (all the work in one piece, none
+    /// in most, a piece of zero work at the cut).
+    #[test]
+    fn weighted_ranges_run_every_piece_once_in_order() {
+        for threads in [1, 2, 3, 8] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            for count in [1usize, 2, 7, 33] {
+                for skew in 0..3 {
+                    let w: Vec<u64> = (0..count as u64)
+                        .map(|c| match skew {
+                            0 => 1,
+                            1 => {
+                                if c == 0 {
+                                    1000
+                                } else {
+                                    0
+                                }
+                            }
+                            _ => c * c,
+                        })
+                        .collect();
+                    let before: Vec<u64> = std::iter::once(0).chain(w.iter().scan(0, |a, &x| Some(*a + x))).collect();
+                    let runs: Vec<AtomicUsize> = (0..count).map(|_| AtomicUsize::new(0)).collect();
+                    let out = pool.install(|| {
+                        owned_pieces_weighted(
+                            (0..count).collect(),
+                            |c| before[c],
+                            before[count],
+                            |c, p| {
+                                runs[c].fetch_add(1, Ordering::Relaxed);
+                                c * 10 + p
+                            },
+                        )
+                    });
+                    assert_eq!(out, (0..count).map(|c| c * 11).collect::<Vec<_>>(), "{threads} threads, {count}");
+                    assert!(runs.iter().all(|r| r.load(Ordering::Relaxed) == 1));
+                }
+            }
+        }
+    }
+
+    /// A team of spinning workers, as the simulation keeps during its steps
+    /// (`sim::with_workers_awake`, here one plain loop per other worker):
+    /// thousands of calls, each piece once and the results in order; a job
+    /// inside a piece (which the team cannot take, its one job being open)
+    /// falls back to rayon; a panic in a piece reaches the caller, whichever
+    /// thread ran it, and the team still works after it; with a spinner gone,
+    /// the calls fall back to rayon. Two and three threads.
+    #[test]
+    fn a_team_runs_every_piece_once_and_passes_panics_on() {
+        use std::sync::atomic::AtomicBool;
+        for threads in [2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let (team, stop) = (Team::default(), AtomicBool::new(false));
+                let me = rayon::current_thread_index().unwrap();
+                rayon::scope(|s| {
+                    s.spawn_broadcast(|_, ctx| {
+                        if ctx.index() == me {
+                            return;
+                        }
+                        team.join();
+                        let mut seen = 0;
+                        while !stop.load(Ordering::Acquire) {
+                            if !team.serve(&mut seen) && rayon::yield_now() != Some(rayon::Yield::Executed) {
+                                std::hint::spin_loop();
+                            }
+                        }
+                        team.leave();
+                    });
+                    while team.members() + 1 < threads {
+                        std::hint::spin_loop();
+                    }
+                    // Stopped also when an assertion below fails (else the scope waits on the spinners).
+                    struct Stop<'a>(&'a AtomicBool);
+                    impl Drop for Stop<'_> {
+                        fn drop(&mut self) {
+                            self.0.store(true, Ordering::Release);
+                        }
+                    }
+                    let stop_on_drop = Stop(&stop);
+                    let elsewhere = AtomicUsize::new(0);
+                    team.lead(|| {
+                        for k in 0..3000usize {
+                            let count = 1 + k % 40;
+                            let runs: Vec<AtomicUsize> = (0..count).map(|_| AtomicUsize::new(0)).collect();
+                            let out = owned_pieces((0..count).collect(), |c, p: usize| {
+                                runs[c].fetch_add(1, Ordering::Relaxed);
+                                // A few microseconds a piece, so that the spinners arrive before the calls end.
+                                let t = std::time::Instant::now();
+                                while t.elapsed().as_secs_f64() < 2e-6 {
+                                    std::hint::spin_loop();
+                                }
+                                if rayon::current_thread_index() != Some(me) {
+                                    elsewhere.fetch_add(1, Ordering::Relaxed);
+                                }
+                                let inner: usize =
+                                    if c == 1 { owned_pieces(vec![1, 2, 3], |_, x| x).iter().sum() } else { 0 };
+                                c + p + inner
+                            });
+                            let want: Vec<usize> = (0..count).map(|c| 2 * c + if c == 1 { 6 } else { 0 }).collect();
+                            assert_eq!(out, want, "{threads} threads, call {k}");
+                            assert!(runs.iter().all(|r| r.load(Ordering::Relaxed) == 1), "call {k}");
+                        }
+                        for bad in [0, 5, 9] {
+                            let caught = std::panic::catch_unwind(|| {
+                                owned_pieces((0..10).collect(), |c, _: usize| assert!(c != bad, "piece {c} fails"))
+                            });
+                            assert!(caught.is_err(), "the panic of piece {bad} reaches the caller");
+                            assert_eq!(owned_pieces((0..10).collect(), |c, p: usize| c * p).len(), 10);
+                        }
+                    });
+                    drop(stop_on_drop);
+                    // The spinners took part (through the team or rayon; both hand out the same pieces).
+                    assert!(elsewhere.load(Ordering::Relaxed) > 0, "no piece ran on another worker");
+                });
+                assert_eq!(team.members(), 0);
+                // The team's spinners are gone: calls made under it go through rayon.
+                let out = team.lead(|| owned_pieces((0..9).collect(), |c, p: usize| c + p));
+                assert_eq!(out, (0..9).map(|c| 2 * c).collect::<Vec<_>>());
+            });
+        }
     }
 }

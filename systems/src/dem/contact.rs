@@ -22,7 +22,7 @@ use glam::DVec2;
 use saltecs_components::*;
 
 use crate::dem::integrate::GRAIN_CHUNK;
-use crate::par::owned_pieces;
+use crate::par::{owned_pieces, owned_pieces_weighted};
 
 /// Pairs per pass of the pair kernel (its scratch arrays' length).
 pub const PAIR_CHUNK: usize = 512;
@@ -511,7 +511,13 @@ pub fn pair_kernel_with<L: ContactModel>(
         .zip(grain_force.chunks_mut(KERNEL_GRAINS))
         .zip(grain_torque.chunks_mut(KERNEL_GRAINS))
         .collect();
-    owned_pieces(pieces, |c, (((force, shear), gf), gt)| {
+    // The threads' shares cut by pairs (plus a little per grain): on the
+    // agitated bed the lower half of the grains held 58-65% of the pairs.
+    let before = |c: usize| {
+        let g = (c * KERNEL_GRAINS).min(n);
+        first[g] as u64 + (g / 2) as u64
+    };
+    owned_pieces_weighted(pieces, before, first[n] as u64 + (n / 2) as u64, |c, (((force, shear), gf), gt)| {
         let g0 = c * KERNEL_GRAINS;
         gf.fill(DVec2::ZERO);
         gt.fill(0.0);
@@ -584,7 +590,11 @@ pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
     // field as far as LLVM knows, and it reloaded the pointers every pair.
     let (pf, j, second_pairs) = (&pf[..], &j[..], &second_pairs[..]);
     let pieces: Vec<_> = force.chunks_mut(GRAIN_CHUNK).zip(torque.chunks_mut(GRAIN_CHUNK)).collect();
-    owned_pieces(pieces, |c, (force, torque)| {
+    let before = |c: usize| {
+        let g = (c * GRAIN_CHUNK).min(n);
+        second[g] as u64 + (g / 2) as u64
+    };
+    owned_pieces_weighted(pieces, before, second[n] as u64 + (n / 2) as u64, |c, (force, torque)| {
         let (base, n) = (c * GRAIN_CHUNK, force.len());
         let torque = &mut torque[..n];
         for &q in &second_pairs[second[base] as usize..second[base + n] as usize] {
