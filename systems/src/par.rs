@@ -20,20 +20,18 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 /// thread first on its own range of pieces (above), and returns the results
 /// in piece order. On one thread (or for one piece) it is a plain loop.
 pub fn owned_pieces<T: Send, R: Send>(pieces: Vec<T>, f: impl Fn(usize, T) -> R + Sync) -> Vec<R> {
-    let count = pieces.len() as u64;
-    owned_pieces_weighted(pieces, |c| c as u64, count, f)
+    owned_pieces_weighted(pieces, |c| c as u64, f)
 }
 
 /// [`owned_pieces`] with the threads' ranges cut at equal shares of the
 /// work, not of the pieces: `before(c)` is the work of the pieces before
-/// `c` (nondecreasing in `c`, 0 at 0), `total` that of all of them. A range
-/// of grains whose pairs are denser than the others' then is no longer one
-/// thread's larger share, which the other would end by stealing its
-/// pieces, their grains then crossing to its core.
+/// `c`, for `c` in `0..=count` (nondecreasing, 0 at 0; `before(count)` is
+/// the whole). A range of grains whose pairs are denser than the others'
+/// then is no longer one thread's larger share, which the other would end
+/// by stealing its pieces, their grains then crossing to its core.
 pub fn owned_pieces_weighted<T: Send, R: Send>(
     pieces: Vec<T>,
     before: impl Fn(usize) -> u64,
-    total: u64,
     f: impl Fn(usize, T) -> R + Sync,
 ) -> Vec<R> {
     let count = pieces.len();
@@ -41,25 +39,16 @@ pub fn owned_pieces_weighted<T: Send, R: Send>(
     if threads <= 1 {
         return pieces.into_iter().enumerate().map(|(c, p)| f(c, p)).collect();
     }
-    // Thread t's range starts at the first piece with at least t / threads of the work before it.
-    let cut = |t: usize| -> usize {
-        if !Lever::Weights.is_on() {
-            return t * count / threads;
-        }
-        let share = (t as u128 * total as u128 / threads as u128) as u64;
-        let (mut lo, mut hi) = (0, count);
-        while lo < hi {
-            let mid = (lo + hi) / 2;
-            if before(mid) < share { lo = mid + 1 } else { hi = mid }
-        }
-        lo
+    let cuts = if Lever::Weights.is_on() {
+        cuts_at_equal_work(count, threads, before)
+    } else {
+        (0..=threads).map(|t| t * count / threads).collect()
     };
     // A piece is taken once (the ranges' cursors say who), so its lock is
     // never contended: it only lets a thread move the piece out safely.
     let slots: Vec<Mutex<Option<T>>> = pieces.into_iter().map(|p| Mutex::new(Some(p))).collect();
     let results: Vec<Mutex<Option<R>>> = (0..count).map(|_| Mutex::new(None)).collect();
-    let ranges: Vec<Range> =
-        (0..threads).map(|t| Range::new(cut(t), if t + 1 == threads { count } else { cut(t + 1) })).collect();
+    let ranges: Vec<Range> = cuts.windows(2).map(|w| Range::new(w[0], w[1])).collect();
     let run = |c: usize| {
         let piece = slots[c].lock().unwrap().take().expect("each piece is taken once");
         let r = f(c, piece);
@@ -90,6 +79,24 @@ pub fn owned_pieces_weighted<T: Send, R: Send>(
         });
     }
     results.into_iter().map(|r| r.into_inner().unwrap().expect("every piece ran")).collect()
+}
+
+/// The `threads + 1` ends of the threads' ranges of `count` pieces: range
+/// `t` starts at the first piece with at least `t / threads` of the work
+/// (`before`, as in [`owned_pieces_weighted`]) before it, so each range's
+/// work is its share to within one piece's.
+fn cuts_at_equal_work(count: usize, threads: usize, before: impl Fn(usize) -> u64) -> Vec<usize> {
+    let total = before(count) as u128;
+    let start = |t: usize| {
+        let share = (t as u128 * total / threads as u128) as u64;
+        let (mut lo, mut hi) = (0, count);
+        while lo < hi {
+            let mid = (lo + hi) / 2;
+            if before(mid) < share { lo = mid + 1 } else { hi = mid }
+        }
+        lo
+    };
+    (0..threads).map(start).chain(std::iter::once(count)).collect()
 }
 
 /// Parts of the hand-out that a benchmark switches off to measure, in the
@@ -382,7 +389,6 @@ mod tests {
                         owned_pieces_weighted(
                             (0..count).collect(),
                             |c| before[c],
-                            before[count],
                             |c, p| {
                                 runs[c].fetch_add(1, Ordering::Relaxed);
                                 c * 10 + p
@@ -391,6 +397,30 @@ mod tests {
                     });
                     assert_eq!(out, (0..count).map(|c| c * 11).collect::<Vec<_>>(), "{threads} threads, {count}");
                     assert!(runs.iter().all(|r| r.load(Ordering::Relaxed) == 1));
+                }
+            }
+        }
+    }
+
+    /// The ranges' ends split the work evenly: each range's work is its
+    /// share to within the largest piece's, for work that grows along the
+    /// pieces (where equal piece counts give the first thread a small part
+    /// of it), that sits in one piece, or that is even.
+    #[test]
+    fn the_ranges_are_cut_at_equal_work() {
+        for (count, threads) in [(33usize, 2usize), (33, 3), (64, 2), (7, 3), (5, 8)] {
+            for weight in [|c: u64| c * c, |c: u64| if c == 3 { 1000 } else { 0 }, |_: u64| 5] {
+                let before = |c: usize| (0..c as u64).map(weight).sum::<u64>();
+                let cuts = cuts_at_equal_work(count, threads, before);
+                assert_eq!(cuts.len(), threads + 1);
+                assert!(cuts[0] == 0 && cuts[threads] == count && cuts.windows(2).all(|w| w[0] <= w[1]), "{cuts:?}");
+                let (total, largest) = (before(count) as f64, (0..count as u64).map(weight).max().unwrap() as f64);
+                for w in cuts.windows(2) {
+                    let work = (before(w[1]) - before(w[0])) as f64;
+                    assert!(
+                        (work - total / threads as f64).abs() <= largest,
+                        "{count} pieces on {threads} threads: range {w:?} has {work} of {total}"
+                    );
                 }
             }
         }

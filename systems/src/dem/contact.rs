@@ -511,13 +511,9 @@ pub fn pair_kernel_with<L: ContactModel>(
         .zip(grain_force.chunks_mut(KERNEL_GRAINS))
         .zip(grain_torque.chunks_mut(KERNEL_GRAINS))
         .collect();
-    // The threads' shares cut by pairs (plus a little per grain): on the
-    // agitated bed the lower half of the grains held 58-65% of the pairs.
-    let before = |c: usize| {
-        let g = (c * KERNEL_GRAINS).min(n);
-        first[g] as u64 + (g / 2) as u64
-    };
-    owned_pieces_weighted(pieces, before, first[n] as u64 + (n / 2) as u64, |c, (((force, shear), gf), gt)| {
+    // The threads' shares cut by pairs: on the agitated bed the lower half
+    // of the grains held 58-65% of them.
+    owned_pieces_weighted(pieces, pair_work_before(first, KERNEL_GRAINS), |c, (((force, shear), gf), gt)| {
         let g0 = c * KERNEL_GRAINS;
         gf.fill(DVec2::ZERO);
         gt.fill(0.0);
@@ -549,6 +545,18 @@ pub fn pair_kernel_with<L: ContactModel>(
     })
     .into_iter()
     .fold((0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
+}
+
+/// The work before piece `c` of a pass over a CSR pair table by grain
+/// (`offsets`, one more entry than grains) in pieces of `piece` grains: its
+/// pairs plus half a pair per grain (each grain's own cost), for
+/// [`owned_pieces_weighted`].
+fn pair_work_before(offsets: &[u32], piece: usize) -> impl Fn(usize) -> u64 + '_ {
+    let n = offsets.len() - 1;
+    move |c| {
+        let g = (c * piece).min(n);
+        offsets[g] as u64 + (g / 2) as u64
+    }
 }
 
 /// Touching pairs of the list at its last evaluation (force not zero), each
@@ -590,11 +598,7 @@ pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
     // field as far as LLVM knows, and it reloaded the pointers every pair.
     let (pf, j, second_pairs) = (&pf[..], &j[..], &second_pairs[..]);
     let pieces: Vec<_> = force.chunks_mut(GRAIN_CHUNK).zip(torque.chunks_mut(GRAIN_CHUNK)).collect();
-    let before = |c: usize| {
-        let g = (c * GRAIN_CHUNK).min(n);
-        second[g] as u64 + (g / 2) as u64
-    };
-    owned_pieces_weighted(pieces, before, second[n] as u64 + (n / 2) as u64, |c, (force, torque)| {
+    owned_pieces_weighted(pieces, pair_work_before(second, GRAIN_CHUNK), |c, (force, torque)| {
         let (base, n) = (c * GRAIN_CHUNK, force.len());
         let torque = &mut torque[..n];
         for &q in &second_pairs[second[base] as usize..second[base + n] as usize] {
