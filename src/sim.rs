@@ -461,7 +461,7 @@ impl Simulation {
             }
             // The time between calls is no phase's.
             world.insert_resource(sys::PhaseClock(std::time::Instant::now()));
-            with_workers_awake(|| {
+            sys::par::with_workers_awake(|| {
                 for _ in 0..n {
                     gas_step.run(world);
                     if let Some(f) = failed(world) {
@@ -736,133 +736,9 @@ impl ThreadChooser {
     }
 }
 
-/// How long a spinning worker waits without work before it goes back to
-/// rayon's sleep, and how long the entering worker waits for the others to
-/// start spinning [s]. The parallel phases of a step come every few tens
-/// of microseconds; a gap much longer than that means the thread feeding
-/// them lost its core (a machine with more runnable threads than cores),
-/// and a spinner that kept going would take the core it needs.
-const SPIN_IDLE_LIMIT_S: f64 = 200e-6;
-
-/// Looks at the team's job (`systems::par::Team`) between two looks at
-/// rayon's queues, a pause instruction apart: the phases' jobs come through
-/// the team, so it is watched most closely.
-const TEAM_POLLS: usize = 100;
-
-/// Runs `f` on this worker while the pool's other workers wait for work
-/// spinning, instead of going to sleep between the parallel phases. A step
-/// of 8000 grains is a few hundred microseconds in five or six parallel
-/// phases; a worker that fell asleep between them took tens of microseconds
-/// to wake, about as long as its share of a phase, and the second thread
-/// gave 1.27x on the agitated bed. The spinning is bounded: a worker that
-/// finds no work for [`SPIN_IDLE_LIMIT_S`] goes back to rayon's own sleep
-/// (which wakes it for the next job, only later), and the entering worker
-/// waits no longer than that for the others to start. On a quiet machine
-/// the gaps between phases are far shorter and the workers spin throughout;
-/// on a machine with more runnable threads than cores they soon sleep, and
-/// more threads than free cores no longer collapse the run
-/// (`bench/shared_machine.sh`). While they spin, the workers form the
-/// entering worker's `Team`: `par::owned_pieces` hands them its phases
-/// directly, not through rayon's queues (what that saves:
-/// `bench dem --against-one --without team`).
-fn with_workers_awake<R: Send>(f: impl FnOnce() -> R + Send) -> R {
-    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-    use std::time::{Duration, Instant};
-    use sys::par::Team;
-    let others = rayon::current_num_threads().saturating_sub(1);
-    let Some(me) = rayon::current_thread_index().filter(|_| others > 0) else {
-        return f();
-    };
-    let idle_limit = Duration::from_secs_f64(SPIN_IDLE_LIMIT_S);
-    let (stop, started) = (AtomicBool::new(false), AtomicUsize::new(0));
-    let team = Team::default();
-    rayon::scope(|s| {
-        // A broadcast, not one spawned job per other worker: rayon wakes every
-        // worker for a broadcast, while a job pushed on this worker's own
-        // queue may wake no one ("the existing thread should eventually pop
-        // the job", rayon-core's `new_internal_jobs`), and this worker never
-        // pops it: a bench run hung so, its other worker asleep. Each worker
-        // runs only its own copy of a broadcast, so none can end up spinning
-        // on this worker (this worker's copy returns at once).
-        s.spawn_broadcast(|_, ctx| {
-            if ctx.index() == me {
-                return;
-            }
-            team.join();
-            struct Leave<'a>(&'a Team);
-            impl Drop for Leave<'_> {
-                fn drop(&mut self) {
-                    self.0.leave();
-                }
-            }
-            let _leave = Leave(&team);
-            started.fetch_add(1, Ordering::AcqRel);
-            let (mut last_work, mut seen) = (Instant::now(), 0);
-            'spin: while !stop.load(Ordering::Acquire) {
-                // The team's job, looked for in a tight loop for a while: it
-                // is what the phases of the steps hand out.
-                for _ in 0..TEAM_POLLS {
-                    if team.serve(&mut seen) {
-                        last_work = Instant::now();
-                        continue 'spin;
-                    }
-                    std::hint::spin_loop();
-                }
-                // Then one pending rayon job of the pool, if there is one;
-                // if not, hands the core to any other runnable thread (a no-op
-                // on an idle core), and after a long gap without work stops.
-                if rayon::yield_now() == Some(rayon::Yield::Executed) {
-                    last_work = Instant::now();
-                } else if last_work.elapsed() > idle_limit {
-                    return;
-                } else {
-                    std::thread::yield_now();
-                }
-            }
-        });
-        // Until every other worker spins, or the wait says they cannot get
-        // a core: the parallel phases of `f` then start with them awake.
-        let t0 = Instant::now();
-        while started.load(Ordering::Acquire) < others && t0.elapsed() < idle_limit {
-            std::hint::spin_loop();
-        }
-        // Stopped on the way out, also when `f` panics: the scope waits for
-        // its spinners before it passes the panic on, and would wait forever.
-        struct StopOnDrop<'a>(&'a AtomicBool);
-        impl Drop for StopOnDrop<'_> {
-            fn drop(&mut self) {
-                self.0.store(true, Ordering::Release);
-            }
-        }
-        let _stop = StopOnDrop(&stop);
-        team.lead(f)
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rayon::prelude::*;
-
-    /// With the workers spinning, parallel work still runs, and a panic in
-    /// the steps reaches the caller instead of leaving the scope waiting on
-    /// its spinners (run on a thread of its own, so that a hang fails).
-    #[test]
-    fn spinning_workers_run_the_work_and_let_a_panic_through() {
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-            let sum: u64 = pool.install(|| with_workers_awake(|| (0..100_000u64).into_par_iter().sum()));
-            let panicked = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                pool.install(|| with_workers_awake(|| -> u64 { panic!("a system failed") }))
-            }))
-            .is_err();
-            tx.send((sum, panicked)).unwrap();
-        });
-        let (sum, panicked) = rx.recv_timeout(std::time::Duration::from_secs(60)).expect("no hang");
-        assert_eq!(sum, 99_999 * 100_000 / 2);
-        assert!(panicked);
-    }
 
     /// The chooser follows the faster pool and tries the other one every
     /// EXPLORE_EVERY calls; when the machine's load changes, it switches.
@@ -887,46 +763,5 @@ mod tests {
         // A call much slower than its choice's average tries the other at once.
         let switched = on_all[200..].iter().position(|&a| !a).unwrap();
         assert!(switched <= 3, "switched after {switched} calls");
-    }
-
-    /// Entering the pool again and again, as `advance` does every few steps:
-    /// the other workers come to spin every time (the spinners were once jobs
-    /// on the entering worker's own queue, which rayon need not wake anyone
-    /// for; a bench run hung with its other worker asleep), and leave when
-    /// work stops coming. Two and three threads, thousands of entries, some
-    /// after a pause long enough for idle workers to fall asleep, some whose
-    /// work pauses longer than the spinners' idle limit. Run on a thread of
-    /// its own: the test fails on a hang, which it tells from a slow machine
-    /// by progress (no entry completed for 60 s), not by a total time.
-    #[test]
-    fn spinning_workers_start_on_every_entry() {
-        let (tx, rx) = std::sync::mpsc::channel();
-        std::thread::spawn(move || {
-            for threads in [2, 3] {
-                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-                for k in 0..4_000u64 {
-                    let sum: u64 = pool.install(|| {
-                        with_workers_awake(|| {
-                            let a: u64 = (0..1000u64).into_par_iter().sum();
-                            if k % 500 == 7 {
-                                // A serial stretch past the idle limit: the spinners sleep, then the next phase wakes them.
-                                std::thread::sleep(std::time::Duration::from_secs_f64(5.0 * SPIN_IDLE_LIMIT_S));
-                            }
-                            a + (0..1000u64).into_par_iter().sum::<u64>()
-                        })
-                    });
-                    assert_eq!(sum, 999 * 1000);
-                    if k % 1000 == 0 {
-                        std::thread::sleep(std::time::Duration::from_millis(5));
-                    }
-                    tx.send(()).unwrap();
-                }
-            }
-        });
-        let mut entries = 0u64;
-        while entries < 8_000 {
-            rx.recv_timeout(std::time::Duration::from_secs(60)).expect("no entry for 60 s: a hang");
-            entries += 1;
-        }
     }
 }

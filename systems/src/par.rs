@@ -318,9 +318,178 @@ impl Team {
     }
 }
 
+/// How long a spinning worker waits without work before it goes back to
+/// rayon's sleep, and how long the entering worker waits for the others to
+/// start spinning [s]. The parallel phases of a step come every few tens
+/// of microseconds; a gap much longer than that means the thread feeding
+/// them lost its core (a machine with more runnable threads than cores),
+/// and a spinner that kept going would take the core it needs.
+pub const SPIN_IDLE_LIMIT_S: f64 = 200e-6;
+
+/// Looks at the team's job ([`Team`]) between two looks at
+/// rayon's queues, a pause instruction apart: the phases' jobs come through
+/// the team, so it is watched most closely.
+const TEAM_POLLS: usize = 100;
+
+/// Runs `f` on this worker while the pool's other workers wait for work
+/// spinning, instead of going to sleep between the parallel phases. A step
+/// of 8000 grains is a few hundred microseconds in five or six parallel
+/// phases; a worker that fell asleep between them took tens of microseconds
+/// to wake, about as long as its share of a phase, and the second thread
+/// gave 1.27x on the agitated bed. The spinning is bounded: a worker that
+/// finds no work for [`SPIN_IDLE_LIMIT_S`] goes back to rayon's own sleep
+/// (which wakes it for the next job, only later), and the entering worker
+/// waits no longer than that for the others to start. On a quiet machine
+/// the gaps between phases are far shorter and the workers spin throughout;
+/// on a machine with more runnable threads than cores they soon sleep, and
+/// more threads than free cores no longer collapse the run
+/// (`bench/shared_machine.sh`). While they spin, the workers form the
+/// entering worker's [`Team`]: [`owned_pieces`] hands them its phases
+/// directly, not through rayon's queues (what that saves:
+/// `bench dem --against-one --without team`).
+pub fn with_workers_awake<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    with_workers_awake_for(std::time::Duration::from_secs_f64(SPIN_IDLE_LIMIT_S), f)
+}
+
+/// [`with_workers_awake`] with the spinners' idle limit, and the entering
+/// worker's wait for them, set to `idle_limit` (a test sets it long, so
+/// that the spinners stay in the team however loaded the machine).
+fn with_workers_awake_for<R: Send>(idle_limit: std::time::Duration, f: impl FnOnce() -> R + Send) -> R {
+    use std::sync::atomic::AtomicBool;
+    use std::time::Instant;
+    let others = rayon::current_num_threads().saturating_sub(1);
+    let Some(me) = rayon::current_thread_index().filter(|_| others > 0) else {
+        return f();
+    };
+    let stop = AtomicBool::new(false);
+    let team = Team::default();
+    rayon::scope(|s| {
+        // A broadcast, not one spawned job per other worker: rayon wakes every
+        // worker for a broadcast, while a job pushed on this worker's own
+        // queue may wake no one ("the existing thread should eventually pop
+        // the job", rayon-core's `new_internal_jobs`), and this worker never
+        // pops it: a bench run hung so, its other worker asleep. Each worker
+        // runs only its own copy of a broadcast, so none can end up spinning
+        // on this worker (this worker's copy returns at once).
+        s.spawn_broadcast(|_, ctx| {
+            if ctx.index() == me {
+                return;
+            }
+            team.join();
+            struct Leave<'a>(&'a Team);
+            impl Drop for Leave<'_> {
+                fn drop(&mut self) {
+                    self.0.leave();
+                }
+            }
+            let _leave = Leave(&team);
+            let (mut last_work, mut seen) = (Instant::now(), 0);
+            'spin: while !stop.load(Ordering::Acquire) {
+                // The team's job, looked for in a tight loop for a while: it
+                // is what the phases of the steps hand out.
+                for _ in 0..TEAM_POLLS {
+                    if team.serve(&mut seen) {
+                        last_work = Instant::now();
+                        continue 'spin;
+                    }
+                    std::hint::spin_loop();
+                }
+                // Then one pending rayon job of the pool, if there is one;
+                // if not, hands the core to any other runnable thread (a no-op
+                // on an idle core), and after a long gap without work stops.
+                if rayon::yield_now() == Some(rayon::Yield::Executed) {
+                    last_work = Instant::now();
+                } else if last_work.elapsed() > idle_limit {
+                    return;
+                } else {
+                    std::thread::yield_now();
+                }
+            }
+        });
+        // Until every other worker spins, or the wait says they cannot get
+        // a core: the parallel phases of `f` then start with them awake.
+        let t0 = Instant::now();
+        while team.members() < others && t0.elapsed() < idle_limit {
+            std::hint::spin_loop();
+        }
+        // Stopped on the way out, also when `f` panics: the scope waits for
+        // its spinners before it passes the panic on, and would wait forever.
+        struct StopOnDrop<'a>(&'a AtomicBool);
+        impl Drop for StopOnDrop<'_> {
+            fn drop(&mut self) {
+                self.0.store(true, Ordering::Release);
+            }
+        }
+        let _stop = StopOnDrop(&stop);
+        team.lead(f)
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rayon::prelude::*;
+
+    /// With the workers spinning, parallel work still runs, and a panic in
+    /// the steps reaches the caller instead of leaving the scope waiting on
+    /// its spinners (run on a thread of its own, so that a hang fails).
+    #[test]
+    fn spinning_workers_run_the_work_and_let_a_panic_through() {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+            let sum: u64 = pool.install(|| with_workers_awake(|| (0..100_000u64).into_par_iter().sum()));
+            let panicked = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                pool.install(|| with_workers_awake(|| -> u64 { panic!("a system failed") }))
+            }))
+            .is_err();
+            tx.send((sum, panicked)).unwrap();
+        });
+        let (sum, panicked) = rx.recv_timeout(std::time::Duration::from_secs(60)).expect("no hang");
+        assert_eq!(sum, 99_999 * 100_000 / 2);
+        assert!(panicked);
+    }
+
+    /// Entering the pool again and again, as `advance` does every few steps:
+    /// the other workers come to spin every time (the spinners were once jobs
+    /// on the entering worker's own queue, which rayon need not wake anyone
+    /// for; a bench run hung with its other worker asleep), and leave when
+    /// work stops coming. Two and three threads, thousands of entries, some
+    /// after a pause long enough for idle workers to fall asleep, some whose
+    /// work pauses longer than the spinners' idle limit. Run on a thread of
+    /// its own: the test fails on a hang, which it tells from a slow machine
+    /// by progress (no entry completed for 60 s), not by a total time.
+    #[test]
+    fn spinning_workers_start_on_every_entry() {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for threads in [2, 3] {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                for k in 0..4_000u64 {
+                    let sum: u64 = pool.install(|| {
+                        with_workers_awake(|| {
+                            let a: u64 = (0..1000u64).into_par_iter().sum();
+                            if k % 500 == 7 {
+                                // A serial stretch past the idle limit: the spinners sleep, then the next phase wakes them.
+                                std::thread::sleep(std::time::Duration::from_secs_f64(5.0 * SPIN_IDLE_LIMIT_S));
+                            }
+                            a + (0..1000u64).into_par_iter().sum::<u64>()
+                        })
+                    });
+                    assert_eq!(sum, 999 * 1000);
+                    if k % 1000 == 0 {
+                        std::thread::sleep(std::time::Duration::from_millis(5));
+                    }
+                    tx.send(()).unwrap();
+                }
+            }
+        });
+        let mut entries = 0u64;
+        while entries < 8_000 {
+            rx.recv_timeout(std::time::Duration::from_secs(60)).expect("no entry for 60 s: a hang");
+            entries += 1;
+        }
+    }
 
     /// Every piece runs once, with its own index, and the results come back
     /// in piece order, on one thread and on several (with more threads than
@@ -426,85 +595,83 @@ mod tests {
         }
     }
 
-    /// A team of spinning workers, as the simulation keeps during its steps
-    /// (`sim::with_workers_awake`, here one plain loop per other worker):
-    /// thousands of calls, each piece once and the results in order; a job
-    /// inside a piece (which the team cannot take, its one job being open)
-    /// falls back to rayon; a panic in a piece reaches the caller, whichever
-    /// thread ran it, and the team still works after it; with a spinner gone,
-    /// the calls fall back to rayon. Two and three threads.
+    /// Phases handed out through the team (`with_workers_awake`, as the
+    /// simulation steps; here with an idle limit long enough that the
+    /// spinners stay in the team on a loaded machine): thousands of calls,
+    /// each piece once and the results in order, and pieces run on the other
+    /// workers; a job inside a piece (which the team cannot take, its one
+    /// job being open) falls back to rayon; a panic in a piece reaches the
+    /// caller, also one on another worker, and the team works after it.
+    /// Then, with the usual idle limit, calls after the spinners left (a
+    /// pause past it) fall back to rayon. Two and three threads. The runs
+    /// on other workers are waited for up to 60 s, not counted on.
     #[test]
     fn a_team_runs_every_piece_once_and_passes_panics_on() {
-        use std::sync::atomic::AtomicBool;
+        let slow_piece = || {
+            let t = std::time::Instant::now();
+            while t.elapsed().as_secs_f64() < 2e-6 {
+                std::hint::spin_loop();
+            }
+        };
+        let check = |k: usize, me: usize, elsewhere: &AtomicUsize| {
+            let count = 1 + k % 40;
+            let runs: Vec<AtomicUsize> = (0..count).map(|_| AtomicUsize::new(0)).collect();
+            let out = owned_pieces((0..count).collect(), |c, p: usize| {
+                runs[c].fetch_add(1, Ordering::Relaxed);
+                slow_piece();
+                if rayon::current_thread_index() != Some(me) {
+                    elsewhere.fetch_add(1, Ordering::Relaxed);
+                }
+                let inner: usize = if c == 1 { owned_pieces(vec![1, 2, 3], |_, x| x).iter().sum() } else { 0 };
+                c + p + inner
+            });
+            let want: Vec<usize> = (0..count).map(|c| 2 * c + if c == 1 { 6 } else { 0 }).collect();
+            assert_eq!(out, want, "call {k}");
+            assert!(runs.iter().all(|r| r.load(Ordering::Relaxed) == 1), "call {k}");
+        };
+        let patience = std::time::Duration::from_secs(60);
         for threads in [2, 3] {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             pool.install(|| {
-                let (team, stop) = (Team::default(), AtomicBool::new(false));
                 let me = rayon::current_thread_index().unwrap();
-                rayon::scope(|s| {
-                    s.spawn_broadcast(|_, ctx| {
-                        if ctx.index() == me {
-                            return;
-                        }
-                        team.join();
-                        let mut seen = 0;
-                        while !stop.load(Ordering::Acquire) {
-                            if !team.serve(&mut seen) && rayon::yield_now() != Some(rayon::Yield::Executed) {
-                                std::hint::spin_loop();
-                            }
-                        }
-                        team.leave();
-                    });
-                    while team.members() + 1 < threads {
-                        std::hint::spin_loop();
+                with_workers_awake_for(std::time::Duration::from_secs(3600), || {
+                    // SAFETY: `with_workers_awake_for` leads this team for as long as this closure runs.
+                    let team = unsafe { &*LED.with(|l| l.get()).expect("the caller leads a team") };
+                    assert_eq!(team.members() + 1, threads, "every spinner joined (the wait is the idle limit)");
+                    let (elsewhere, t0) = (AtomicUsize::new(0), std::time::Instant::now());
+                    let mut k = 0;
+                    while k < 3000 || (elsewhere.load(Ordering::Relaxed) == 0 && t0.elapsed() < patience) {
+                        check(k, me, &elsewhere);
+                        k += 1;
                     }
-                    // Stopped also when an assertion below fails (else the scope waits on the spinners).
-                    struct Stop<'a>(&'a AtomicBool);
-                    impl Drop for Stop<'_> {
-                        fn drop(&mut self) {
-                            self.0.store(true, Ordering::Release);
-                        }
+                    assert!(elsewhere.load(Ordering::Relaxed) > 0, "no piece ran on another worker in {k} calls");
+                    let (panicked_elsewhere, t0) = (AtomicUsize::new(0), std::time::Instant::now());
+                    let mut k = 0;
+                    while k < 30 || (panicked_elsewhere.load(Ordering::Relaxed) == 0 && t0.elapsed() < patience) {
+                        let bad = [0, 5, 9][k % 3];
+                        let caught = std::panic::catch_unwind(|| {
+                            owned_pieces((0..10).collect(), |c, _: usize| {
+                                slow_piece();
+                                if c == bad && rayon::current_thread_index() != Some(me) {
+                                    panicked_elsewhere.fetch_add(1, Ordering::Relaxed);
+                                }
+                                assert!(c != bad, "piece {c} fails")
+                            })
+                        });
+                        assert!(caught.is_err(), "the panic of piece {bad} reaches the caller");
+                        assert_eq!(owned_pieces((0..10).collect(), |c, p: usize| c * p).len(), 10);
+                        k += 1;
                     }
-                    let stop_on_drop = Stop(&stop);
-                    let elsewhere = AtomicUsize::new(0);
-                    team.lead(|| {
-                        for k in 0..3000usize {
-                            let count = 1 + k % 40;
-                            let runs: Vec<AtomicUsize> = (0..count).map(|_| AtomicUsize::new(0)).collect();
-                            let out = owned_pieces((0..count).collect(), |c, p: usize| {
-                                runs[c].fetch_add(1, Ordering::Relaxed);
-                                // A few microseconds a piece, so that the spinners arrive before the calls end.
-                                let t = std::time::Instant::now();
-                                while t.elapsed().as_secs_f64() < 2e-6 {
-                                    std::hint::spin_loop();
-                                }
-                                if rayon::current_thread_index() != Some(me) {
-                                    elsewhere.fetch_add(1, Ordering::Relaxed);
-                                }
-                                let inner: usize =
-                                    if c == 1 { owned_pieces(vec![1, 2, 3], |_, x| x).iter().sum() } else { 0 };
-                                c + p + inner
-                            });
-                            let want: Vec<usize> = (0..count).map(|c| 2 * c + if c == 1 { 6 } else { 0 }).collect();
-                            assert_eq!(out, want, "{threads} threads, call {k}");
-                            assert!(runs.iter().all(|r| r.load(Ordering::Relaxed) == 1), "call {k}");
-                        }
-                        for bad in [0, 5, 9] {
-                            let caught = std::panic::catch_unwind(|| {
-                                owned_pieces((0..10).collect(), |c, _: usize| assert!(c != bad, "piece {c} fails"))
-                            });
-                            assert!(caught.is_err(), "the panic of piece {bad} reaches the caller");
-                            assert_eq!(owned_pieces((0..10).collect(), |c, p: usize| c * p).len(), 10);
-                        }
-                    });
-                    drop(stop_on_drop);
-                    // The spinners took part (through the team or rayon; both hand out the same pieces).
-                    assert!(elsewhere.load(Ordering::Relaxed) > 0, "no piece ran on another worker");
+                    assert!(panicked_elsewhere.load(Ordering::Relaxed) > 0, "no panic on another worker");
+                    assert_eq!(team.members() + 1, threads, "the spinners stayed");
                 });
-                assert_eq!(team.members(), 0);
-                // The team's spinners are gone: calls made under it go through rayon.
-                let out = team.lead(|| owned_pieces((0..9).collect(), |c, p: usize| c + p));
-                assert_eq!(out, (0..9).map(|c| 2 * c).collect::<Vec<_>>());
+                with_workers_awake(|| {
+                    std::thread::sleep(std::time::Duration::from_secs_f64(5.0 * SPIN_IDLE_LIMIT_S));
+                    let elsewhere = AtomicUsize::new(0);
+                    for k in 0..50 {
+                        check(k, me, &elsewhere);
+                    }
+                });
             });
         }
     }
