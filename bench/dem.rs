@@ -9,7 +9,6 @@
 use std::path::Path;
 
 use saltecs::bench::{self, PeerBed};
-use saltecs::components::scenario::Rebuild;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -26,7 +25,7 @@ fn main() {
         Some(b) => panic!("--bed {b}: expected settled or agitated"),
     };
     let peer = bench::find_peer_dir(None).unwrap_or_else(|e| panic!("{e}"));
-    let b = bench::dem(&peer, bed, threads, steps, Rebuild::WhenMoved, &[], 1, false).unwrap_or_else(|e| panic!("{e}"));
+    let b = bench::dem(&bench::PeerRun::new(&peer, bed), threads, steps, false).unwrap_or_else(|e| panic!("{e}"));
     println!("bench dem: bed {bed:?}, {} grains, {} steps, {threads} thread(s)", b.grains, b.steps);
     println!("mean contacts per grain {:.3}", b.mean_pair_contacts_per_grain);
     if let Some(m) = b.peak_memory_bytes {
@@ -41,8 +40,7 @@ fn main() {
 fn smoke() {
     let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/peer");
     for (bed, threads) in [(PeerBed::Settled, 1), (PeerBed::Agitated, 2)] {
-        let b = bench::dem(&fixtures, bed, threads, 100, Rebuild::WhenMoved, &[], 1, false)
-            .unwrap_or_else(|e| panic!("{e}"));
+        let b = bench::dem(&bench::PeerRun::new(&fixtures, bed), threads, 100, false).unwrap_or_else(|e| panic!("{e}"));
         println!(
             "bench dem smoke run (cargo test; `cargo bench` runs the benchmark): bed {bed:?}, {} grains, \
              {} steps, {threads} thread(s), {:.2} contacts per grain, {} pairs listed",
@@ -64,9 +62,9 @@ fn smoke() {
     // a sane report (each quartile triple in order, every figure positive), not a speed.
     // With `without`, the third call measures the lever instead of the ceiling.
     use saltecs_systems::par::Lever;
+    let agitated = bench::PeerRun::new(&fixtures, PeerBed::Agitated);
     for without in [None, Some(Lever::Team), Some(Lever::Weights)] {
-        let a = bench::dem_against_one(&fixtures, PeerBed::Agitated, 2, 200, Rebuild::WhenMoved, &[], 1, without)
-            .unwrap_or_else(|e| panic!("{e}"));
+        let a = bench::dem_against_one(&agitated, 2, 200, without).unwrap_or_else(|e| panic!("{e}"));
         println!("bench dem --against-one smoke run: {a:?}");
         assert_eq!((a.grains, a.rounds), (8000, 2));
         assert!(a.all_rate > 0.0 && a.one_rate > 0.0, "{a:?}");
@@ -81,6 +79,6 @@ fn smoke() {
         assert!(a.phase_seconds.iter().any(|p| p.0 == "contacts" && p.1 > 0.0 && p.2 > 0.0), "{a:?}");
         assert!(Lever::Team.is_on() && Lever::Weights.is_on(), "the levers are back on after the run");
     }
-    let e = bench::dem_against_one(&fixtures, PeerBed::Agitated, 1, 200, Rebuild::WhenMoved, &[], 1, None).unwrap_err();
+    let e = bench::dem_against_one(&agitated, 1, 200, None).unwrap_err();
     assert!(e.contains("--threads is 1, at least 2"), "{e}");
 }

@@ -115,25 +115,34 @@ pub struct DemBench {
     pub peak_memory_bytes: Option<u64>,
 }
 
-/// Runs `steps` particle steps of the peer bed and measures them (setup excluded).
-/// `copies` > 1 lays that many copies of the bed side by side in a box as
-/// many times wider. `sets` override fields of the peer's scene
-/// (`path.to.field=value`, as `scenario --set`), after the bench's own. Under `mpirun` (a build with the `mpi` feature) the bed
+/// The peer's bed as the DEM benchmarks set it up: the folder of its beds,
+/// which bed, the rebuild policy, `sets` overriding fields of the peer's
+/// scene (`path.to.field=value`, as `scenario --set`, after the bench's
+/// own), and `copies` > 1 laying that many copies of the bed side by side
+/// in a box as many times wider.
+#[derive(Clone, Copy, Debug)]
+pub struct PeerRun<'a> {
+    pub peer: &'a Path,
+    pub bed: PeerBed,
+    pub rebuild: Rebuild,
+    pub sets: &'a [String],
+    pub copies: usize,
+}
+
+impl<'a> PeerRun<'a> {
+    /// One copy of `bed` from `peer`, rebuilt when grains moved, no overrides.
+    pub fn new(peer: &'a Path, bed: PeerBed) -> PeerRun<'a> {
+        PeerRun { peer, bed, rebuild: Rebuild::WhenMoved, sets: &[], copies: 1 }
+    }
+}
+
+/// Runs `steps` particle steps of the peer bed and measures them (setup
+/// excluded). Under `mpirun` (a build with the `mpi` feature) the bed
 /// is split over the ranks, and the figures are the whole bed's: every
 /// rank's grains, the slowest rank's wall time. `fixed_pool` runs every
 /// call on all threads, without the thread chooser.
-#[allow(clippy::too_many_arguments)]
-pub fn dem(
-    peer: &Path,
-    bed: PeerBed,
-    threads: usize,
-    steps: u64,
-    rebuild: Rebuild,
-    sets: &[String],
-    copies: usize,
-    fixed_pool: bool,
-) -> Result<DemBench, String> {
-    let mut sim = dem_simulation(peer, bed, threads, rebuild, sets, copies)?;
+pub fn dem(run: &PeerRun, threads: usize, steps: u64, fixed_pool: bool) -> Result<DemBench, String> {
+    let mut sim = dem_simulation(run, threads)?;
     if fixed_pool {
         sim.set_pool_choice(crate::sim::PoolChoice::All);
     }
@@ -170,14 +179,8 @@ pub fn dem(
 }
 
 /// The peer bed's simulation as the DEM benchmarks run it, with phase timing on.
-fn dem_simulation(
-    peer: &Path,
-    bed: PeerBed,
-    threads: usize,
-    rebuild: Rebuild,
-    sets: &[String],
-    copies: usize,
-) -> Result<Simulation, String> {
+fn dem_simulation(run: &PeerRun, threads: usize) -> Result<Simulation, String> {
+    let PeerRun { peer, bed, rebuild, sets, copies } = *run;
     let file = match bed {
         PeerBed::Settled => "bed_settled.csv",
         PeerBed::Agitated => "bed_agitated.csv",
@@ -251,15 +254,10 @@ pub struct AgainstOne {
 /// lever of the hand-out off instead of the copies: what the lever gives, in
 /// the same seconds (a gain of a few percent that separate runs on this VM
 /// cannot tell from its drift).
-#[allow(clippy::too_many_arguments)]
 pub fn dem_against_one(
-    peer: &Path,
-    bed: PeerBed,
+    run: &PeerRun,
     threads: usize,
     steps: u64,
-    rebuild: Rebuild,
-    sets: &[String],
-    copies: usize,
     without: Option<saltecs_systems::par::Lever>,
 ) -> Result<AgainstOne, String> {
     use crate::sim::PoolChoice;
@@ -269,9 +267,8 @@ pub fn dem_against_one(
     if crate::ranks::rank_and_size().1 > 1 {
         return Err("--against-one runs in one process, not under mpirun".into());
     }
-    let mut sim = dem_simulation(peer, bed, threads, rebuild, sets, copies)?;
-    let mut others =
-        (1..threads).map(|_| dem_simulation(peer, bed, 1, rebuild, sets, copies)).collect::<Result<Vec<_>, _>>()?;
+    let mut sim = dem_simulation(run, threads)?;
+    let mut others = (1..threads).map(|_| dem_simulation(run, 1)).collect::<Result<Vec<_>, _>>()?;
     let per_call = 10 * sim.time_steps().substeps_per_gas_step as u64;
     let rounds = steps.div_ceil(2 * per_call).max(2) as usize;
     let (mut wall, mut phases) = ([0.0f64; 2], [[0.0f64; Phase::ALL.len()]; 2]);

@@ -670,9 +670,10 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
         } => {
             let peer = bench::find_peer_dir(peer.as_deref())?;
             let rebuild = if rebuild_every_step { Rebuild::EveryStep } else { Rebuild::WhenMoved };
+            let run = bench::PeerRun { peer: &peer, bed, rebuild, sets: &sets, copies };
             if against_one {
                 let lever = without.map(LeverArg::lever);
-                let a = bench::dem_against_one(&peer, bed, threads, steps, rebuild, &sets, copies, lever)?;
+                let a = bench::dem_against_one(&run, threads, steps, lever)?;
                 println!(
                     "bench dem --against-one: bed {bed:?} x {copies}, {} grains, {} rounds of 10 gas steps, {threads} threads against 1",
                     a.grains, a.rounds
@@ -702,7 +703,7 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
                 }
                 return Ok(());
             }
-            let b = bench::dem(&peer, bed, threads, steps, rebuild, &sets, copies, fixed_pool)?;
+            let b = bench::dem(&run, threads, steps, fixed_pool)?;
             if !crate::ranks::is_rank_zero() {
                 return Ok(()); // rank 0 prints the whole bed's figures
             }
