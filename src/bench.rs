@@ -113,6 +113,9 @@ pub struct DemBench {
     /// Wall time per phase [s] (split over ranks: rank 0's).
     pub phase_seconds: Vec<(&'static str, f64)>,
     pub peak_memory_bytes: Option<u64>,
+    /// The thread chooser's calls on all threads, and its calls (None: one
+    /// thread, or `fixed_pool`).
+    pub chooser_calls: Option<(u64, u64)>,
 }
 
 /// The peer's bed as the DEM benchmarks set it up: the folder of its beds,
@@ -175,6 +178,7 @@ pub fn dem(run: &PeerRun, threads: usize, steps: u64, fixed_pool: bool) -> Resul
         pairs: sim.world.resource::<PairList>().len(),
         phase_seconds: Phase::ALL.iter().map(|&p| (p.name(), times.get(p))).filter(|p| p.1 > 0.0).collect(),
         peak_memory_bytes: peak,
+        chooser_calls: sim.chooser_calls(),
     })
 }
 

@@ -719,6 +719,9 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
             );
             println!("pair-list builds          {}", b.pair_list_builds);
             println!("pairs in the list         {} ({:.2} per grain)", b.pairs, b.pairs as f64 / b.grains as f64);
+            if let Some((on_all, calls)) = b.chooser_calls {
+                println!("thread chooser            {on_all} of {calls} calls on all threads, the rest on one");
+            }
             for (name, secs) in &b.phase_seconds {
                 println!("  {name:<10} {secs:>8.3} s  {:>5.1}%", 100.0 * secs / b.wall_s);
             }

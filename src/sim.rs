@@ -474,7 +474,7 @@ impl Simulation {
         // Only the chooser's own picks feed its averages: a pool set from
         // outside (a benchmark's) would leave it with figures it did not choose.
         if let (Some((_, chooser)), PoolChoice::Chooser) = (solo, *pool_choice) {
-            chooser.record(all, t0.elapsed().as_secs_f64() / (n.max(1) * substeps as u64) as f64);
+            chooser.record(all, t0.elapsed().as_secs_f64(), n * substeps as u64);
         }
         result
     }
@@ -485,6 +485,13 @@ impl Simulation {
     /// in the same process and the same minutes.
     pub fn set_pool_choice(&mut self, choice: PoolChoice) {
         self.pool_choice = choice;
+    }
+
+    /// The thread chooser's calls so far: on all threads, and in all (None
+    /// with one thread, or while the pool is set from outside).
+    pub fn chooser_calls(&self) -> Option<(u64, u64)> {
+        let (_, c) = self.solo.as_ref()?;
+        (self.pool_choice == PoolChoice::Chooser).then_some((c.calls_on_all, c.calls))
     }
 
     /// The first non-finite value the run met, if any (the run stopped there).
@@ -690,49 +697,104 @@ pub enum PoolChoice {
     One,
 }
 
-/// Runs the steps on all threads or on one, whichever the last calls found
+/// Runs the steps on all threads or on one, whichever the calls found
 /// faster: on a machine with fewer free cores than threads the threads wait
 /// for each other (a worker that lost its core holds its share of a phase
-/// for a whole time slice), and one thread is faster. Every
-/// [`ThreadChooser::EXPLORE_EVERY`] calls the other choice is tried again,
-/// so the choice follows the machine's load; the numbers are the same
-/// either way (fixed chunks, fixed summation order).
+/// for a whole time slice), and one thread is faster. The numbers are the
+/// same either way (fixed chunks, fixed summation order).
+///
+/// The choice changes only through a try: one call on the other pool,
+/// taken over when it beats the current pool's average, and kept when the
+/// call after it does too (a call can win by chance). A try comes every
+/// [`ThreadChooser::TRY_EVERY`] calls while the tries that lost have cost
+/// at most [`ThreadChooser::TRY_BUDGET`] of the run's time, and sooner,
+/// within [`ThreadChooser::SIGNAL_BUDGET`], when the current pool's calls
+/// say the load changed: a call much slower than its average, or an average
+/// above the other pool's. So the choice follows the machine's load, and on
+/// a busy machine, where calls swing by 2x, the tries cost at most a few
+/// percent over always taking the better pool (a try that lost, or a
+/// chance win, costs what its call took beyond the current pool's average).
 #[derive(Debug, Default)]
 pub struct ThreadChooser {
     /// Moving averages of the wall time per particle step [s], all threads and one.
     all_s: Option<f64>,
     one_s: Option<f64>,
+    /// The pool the calls run on between tries: all threads (the first call's) or one.
+    on_one: bool,
+    /// Calls made, those on all threads, and calls since the last try.
     calls: u64,
-    /// Try the other choice on the next call: the one taken just got much slower.
-    explore_next: bool,
+    calls_on_all: u64,
+    since_try: u64,
+    /// The current pool's last call said the load changed: try the other one next.
+    signal: bool,
+    /// The last call was a try that won: the average per step [s] of the
+    /// pool it took over from, which the next call must beat too, or the
+    /// choice goes back (a call can win by chance when calls swing).
+    probation: Option<f64>,
+    /// Wall time of every call [s], and what the tries that lost cost beyond
+    /// the current pool's average for the same steps [s].
+    spent_s: f64,
+    lost_s: f64,
 }
 
 impl ThreadChooser {
-    /// Calls between two tries of the choice not taken.
-    pub const EXPLORE_EVERY: u64 = 64;
+    /// Fewest calls between two scheduled tries.
+    pub const TRY_EVERY: u64 = 64;
+    /// Scheduled tries stop while the tries that lost cost more than this share of the run's time.
+    pub const TRY_BUDGET: f64 = 0.005;
+    /// Tries on a sign of a load change stop while the tries that lost cost more than this share.
+    pub const SIGNAL_BUDGET: f64 = 0.02;
 
-    /// The choice for the next call.
+    /// The choice for the next call: all threads (true) or one.
     fn use_all(&self) -> bool {
-        let best_all = match (self.all_s, self.one_s) {
-            (Some(a), Some(o)) => a <= o,
-            (None, _) => return true,
-            (Some(_), None) => return self.calls != 1, // the second call measures one thread
-        };
-        let explore = self.explore_next || self.calls % Self::EXPLORE_EVERY == Self::EXPLORE_EVERY - 1;
-        if explore { !best_all } else { best_all }
+        !self.on_one ^ self.tries_next()
     }
 
-    /// The wall time per particle step of the call just made, on all threads (`all`) or on one.
-    fn record(&mut self, all: bool, per_step_s: f64) {
-        let explored = self.explore_next;
+    /// Whether the next call is a try of the pool not current.
+    fn tries_next(&self) -> bool {
+        match self.calls {
+            0 => return false, // measures all threads
+            1 => return true,  // measures one
+            _ => {}
+        }
+        let within = |share: f64| self.lost_s <= share * self.spent_s;
+        (self.signal && within(Self::SIGNAL_BUDGET)) || (self.since_try >= Self::TRY_EVERY && within(Self::TRY_BUDGET))
+    }
+
+    /// The call just made: on all threads (`all`) or one, `steps` particle steps in `call_s` seconds of wall time.
+    fn record(&mut self, all: bool, call_s: f64, steps: u64) {
+        let per_step = call_s / steps.max(1) as f64;
+        let tried = all == self.on_one;
+        let current = if self.on_one { self.one_s } else { self.all_s };
         let slot = if all { &mut self.all_s } else { &mut self.one_s };
-        // A call much slower than the average of its choice: the machine's
-        // load changed, and the other choice's average is stale: tried next.
-        let surprise = slot.is_some_and(|m| per_step_s > 1.3 * m);
+        // A call much slower than the average of its pool: the load changed.
+        let surprise = !tried && slot.is_some_and(|m| per_step > 1.3 * m);
         // Weighted towards the latest call: the load of the machine changes.
-        *slot = Some(slot.map_or(per_step_s, |m| 0.5 * m + 0.5 * per_step_s));
-        self.explore_next = surprise && !explored;
+        let own = slot.map_or(per_step, |m| 0.5 * m + 0.5 * per_step);
+        *slot = Some(own);
+        self.spent_s += call_s;
         self.calls += 1;
+        self.calls_on_all += all as u64;
+        self.since_try += 1;
+        self.signal = false;
+        if tried {
+            self.since_try = 0;
+            match current {
+                Some(m) if per_step >= m => self.lost_s += call_s - m * steps as f64,
+                // The other pool beat the current one's average: it becomes current.
+                _ => {
+                    self.on_one = !all;
+                    self.probation = current;
+                }
+            }
+        } else if let Some(m) = self.probation.take().filter(|&m| per_step > m) {
+            // The win was chance: back to the pool before, and this call counts as the try's loss.
+            self.lost_s += call_s - m * steps as f64;
+            self.on_one = all;
+        } else {
+            let other = if all { self.one_s } else { self.all_s };
+            self.signal = surprise || other.is_some_and(|o| o < own);
+        }
     }
 }
 
@@ -740,28 +802,70 @@ impl ThreadChooser {
 mod tests {
     use super::*;
 
-    /// The chooser follows the faster pool and tries the other one every
-    /// EXPLORE_EVERY calls; when the machine's load changes, it switches.
-    #[test]
-    fn thread_chooser_takes_the_faster_pool_and_retries_the_other() {
+    /// Steps `calls` calls of the chooser on wall times `time(call, all)`
+    /// [s per call of one step]; returns the calls' choices (true: all
+    /// threads) and their total time.
+    fn chooser_run(calls: usize, mut time: impl FnMut(usize, bool) -> f64) -> (Vec<bool>, f64) {
         let mut c = ThreadChooser::default();
-        let time = |all: bool, loaded: bool| if all == loaded { 2.0 } else { 1.0 };
-        let mut on_all = Vec::new();
-        for k in 0..400u64 {
-            let loaded = k >= 200; // all threads faster, then one thread faster
+        let (mut on_all, mut total) = (Vec::new(), 0.0);
+        for k in 0..calls {
             let all = c.use_all();
+            let t = time(k, all);
+            c.record(all, t, 1);
             on_all.push(all);
-            c.record(all, time(all, loaded));
+            total += t;
         }
-        let quiet_all = on_all[..200].iter().filter(|&&a| a).count();
-        let loaded_all = on_all[210..].iter().filter(|&&a| a).count();
-        assert!(
-            quiet_all >= 200 - 200 / ThreadChooser::EXPLORE_EVERY as usize - 2,
-            "{quiet_all} of 200 on all threads"
-        );
-        assert!(loaded_all <= 190 / ThreadChooser::EXPLORE_EVERY as usize + 1, "{loaded_all} of 190 on all threads");
-        // A call much slower than its choice's average tries the other at once.
-        let switched = on_all[200..].iter().position(|&a| !a).unwrap();
-        assert!(switched <= 3, "switched after {switched} calls");
+        (on_all, total)
+    }
+
+    /// The chooser follows the faster pool: all threads while the machine
+    /// is quiet, one when it is loaded (calls 200-599), all again after; it
+    /// switches within three calls of each change, and the tries of the
+    /// slower pool cost at most its budgets.
+    #[test]
+    fn thread_chooser_takes_the_faster_pool_and_follows_the_load() {
+        let loaded = |k: usize| (200..600).contains(&k);
+        let time = |k: usize, all: bool| if all == loaded(k) { 2.0 } else { 1.0 };
+        let (on_all, total) = chooser_run(3000, time);
+        for (change, all_after) in [(200, false), (600, true)] {
+            let switched = on_all[change..].iter().position(|&a| a == all_after).unwrap();
+            assert!(switched <= 3, "switched {switched} calls after call {change}");
+        }
+        // Every call at 1 s on the faster pool would take 3000 s.
+        let budget = ThreadChooser::TRY_BUDGET + ThreadChooser::SIGNAL_BUDGET;
+        assert!(total <= 3000.0 * (1.0 + budget) + 2.0 * 3.0, "{total} s against 3000 s");
+        let tries = on_all[210..600].iter().filter(|&&a| a).count() + on_all[610..].iter().filter(|&&a| !a).count();
+        assert!(tries <= (3000.0 * ThreadChooser::TRY_BUDGET) as usize + 1, "{tries} calls on the slower pool");
+    }
+
+    /// On a busy machine calls swing by 2x or more, and the averages of the
+    /// two pools cross by chance: the chooser still costs at most its
+    /// budgets over always taking the pool that is faster on average, be it
+    /// one thread (a loaded machine) or all (a quiet one).
+    #[test]
+    fn thread_chooser_tries_cost_at_most_their_budget_when_calls_are_noisy() {
+        let mut state = 0x9E37_79B9_7F4A_7C15u64;
+        let mut uniform = move || {
+            // xorshift64: uniform in [0, 1).
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let budget = ThreadChooser::TRY_BUDGET + ThreadChooser::SIGNAL_BUDGET;
+        // (all threads, one thread): the lowest time and the spread of a call [s].
+        for (all, one, all_faster) in [((1.0, 2.0), (0.8, 0.8), false), ((0.6, 0.3), (1.0, 0.3), true)] {
+            let calls = 20_000;
+            let mut best = 0.0;
+            let (_, total) = chooser_run(calls, |_, on_all| {
+                let (ta, to) = (all.0 + all.1 * uniform(), one.0 + one.1 * uniform());
+                best += if all_faster { ta } else { to };
+                if on_all { ta } else { to }
+            });
+            assert!(
+                total <= best * (1.0 + budget) + 3.0,
+                "{total} s against {best} s on the faster pool (all threads faster: {all_faster})"
+            );
+        }
     }
 }
