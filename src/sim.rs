@@ -763,7 +763,10 @@ impl ThreadChooser {
 
     /// The call just made: on all threads (`all`) or one, `steps` particle steps in `call_s` seconds of wall time.
     fn record(&mut self, all: bool, call_s: f64, steps: u64) {
-        let per_step = call_s / steps.max(1) as f64;
+        if steps == 0 {
+            return; // no step: the call's time says nothing of the pool
+        }
+        let per_step = call_s / steps as f64;
         let tried = all == self.on_one;
         let current = if self.on_one { self.one_s } else { self.all_s };
         let slot = if all { &mut self.all_s } else { &mut self.one_s };
