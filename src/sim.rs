@@ -206,7 +206,7 @@ impl Simulation {
             writeback,
             solo: (threads > 1).then(|| {
                 let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("one thread starts");
-                (one, ThreadChooser::default())
+                (one, ThreadChooser::new(threads))
             }),
             pool,
             pool_choice: PoolChoice::Chooser,
@@ -444,7 +444,7 @@ impl Simulation {
             Some((one, _)) if !all => &*one,
             _ => &*pool,
         };
-        let t0 = std::time::Instant::now();
+        let (t0, cpu0) = (std::time::Instant::now(), process_cpu_s());
         let result = run_on.install(|| {
             let failed = |world: &World| world.resource::<sys::check::Health>().failure.clone();
             // State put into the store from outside since the last call: found before any system sees it.
@@ -474,7 +474,8 @@ impl Simulation {
         // Only the chooser's own picks feed its averages: a pool set from
         // outside (a benchmark's) would leave it with figures it did not choose.
         if let (Some((_, chooser)), PoolChoice::Chooser) = (solo, *pool_choice) {
-            chooser.record(all, t0.elapsed().as_secs_f64(), n * substeps as u64);
+            let cpu = process_cpu_s().zip(cpu0).map(|(b, a)| b - a);
+            chooser.record(all, t0.elapsed().as_secs_f64(), n * substeps as u64, cpu);
         }
         result
     }
@@ -685,6 +686,15 @@ pub fn kinetic_energy_of(s: &GrainStore, grains: impl Iterator<Item = usize>) ->
     e
 }
 
+/// CPU time this process has used, all its threads [s] (`None` where the
+/// clock is not available); to the microsecond, unlike `/proc`'s ticks.
+fn process_cpu_s() -> Option<f64> {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes the timespec it is given and nothing else.
+    let ok = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) } == 0;
+    ok.then_some(ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9)
+}
+
 /// Which pool a simulation with more than one thread steps on ([`Simulation::set_pool_choice`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum PoolChoice {
@@ -714,7 +724,17 @@ pub enum PoolChoice {
 /// a busy machine, where calls swing by 2x, the tries cost at most a few
 /// percent over always taking the better pool (a try that lost, or a
 /// chance win, costs what its call took beyond the current pool's average).
-#[derive(Debug, Default)]
+///
+/// Timing alone cannot see one case: two runs of two threads each on two
+/// cores (a sweep's `--jobs 2 --threads 2`). Each run's one-thread try then
+/// competes with the other's two threads and looks no faster, so both stay
+/// on two threads, 5-9% slower than both on one. So the chooser also reads
+/// how many CPUs the process got during its calls on all threads: under
+/// [`ThreadChooser::STARVED_CPUS`] in two such calls in a row the threads
+/// cannot beat one thread by much, and it goes to one thread. It tries all
+/// threads again on a schedule only, each try that finds them starved
+/// again losing at least the time its threads waited for a core.
+#[derive(Debug)]
 pub struct ThreadChooser {
     /// Moving averages of the wall time per particle step [s], all threads and one.
     all_s: Option<f64>,
@@ -731,19 +751,54 @@ pub struct ThreadChooser {
     /// pool it took over from, which the next call must beat too, or the
     /// choice goes back (a call can win by chance when calls swing).
     probation: Option<f64>,
-    /// Wall time of every call [s], and what the tries that lost cost beyond
-    /// the current pool's average for the same steps [s].
+    /// Wall time of every call [s], what the tries that lost cost beyond
+    /// the current pool's average for the same steps [s], and what the tries
+    /// that found all threads starved cost (kept apart: so that the tries of
+    /// one thread on a quiet machine do not hold back the way back from a
+    /// moment that only looked starved) [s].
     spent_s: f64,
     lost_s: f64,
+    starved_lost_s: f64,
+    /// The last calls on all threads in a row that got fewer than
+    /// [`ThreadChooser::STARVED_CPUS`] (CPU time over wall time).
+    starved_calls: u32,
+    /// Threads of the pool of all threads.
+    threads: f64,
 }
 
 impl ThreadChooser {
+    /// The chooser of a pool of `threads` threads (beside the one-thread pool).
+    pub fn new(threads: usize) -> ThreadChooser {
+        ThreadChooser {
+            threads: threads as f64,
+            all_s: None,
+            one_s: None,
+            on_one: false,
+            calls: 0,
+            calls_on_all: 0,
+            since_try: 0,
+            signal: false,
+            probation: None,
+            spent_s: 0.0,
+            lost_s: 0.0,
+            starved_lost_s: 0.0,
+            starved_calls: 0,
+        }
+    }
+
     /// Fewest calls between two scheduled tries.
     pub const TRY_EVERY: u64 = 64;
     /// Scheduled tries stop while the tries that lost cost more than this share of the run's time.
     pub const TRY_BUDGET: f64 = 0.005;
     /// Tries on a sign of a load change stop while the tries that lost cost more than this share.
     pub const SIGNAL_BUDGET: f64 = 0.02;
+    /// Fewer CPUs than this during the calls on all threads: starved (see above).
+    pub const STARVED_CPUS: f64 = 1.5;
+
+    /// Whether the calls on all threads got too few CPUs to beat one thread.
+    fn starved(&self) -> bool {
+        self.starved_calls >= 2 // one call under the bar is a moment's load; two are not
+    }
 
     /// The choice for the next call: all threads (true) or one.
     fn use_all(&self) -> bool {
@@ -753,18 +808,42 @@ impl ThreadChooser {
     /// Whether the next call is a try of the pool not current.
     fn tries_next(&self) -> bool {
         match self.calls {
-            0 => return false, // measures all threads
-            1 => return true,  // measures one
+            0 | 1 => return false, // warms up, then measures all threads
+            2 => return true,      // measures one
             _ => {}
         }
         let within = |share: f64| self.lost_s <= share * self.spent_s;
+        // Starved, the timings are no sign: all threads' tries slow whatever
+        // took their cores more than themselves, and that in turn makes one
+        // thread's calls swing. Scheduled tries come 4x as often instead (a
+        // starved one costs at least a quarter of its call, so the budget
+        // spaces them as before; one that finds the cores free costs nothing).
+        if self.on_one && self.starved() {
+            return self.since_try >= Self::TRY_EVERY / 4 && self.starved_lost_s <= Self::TRY_BUDGET * self.spent_s;
+        }
         (self.signal && within(Self::SIGNAL_BUDGET)) || (self.since_try >= Self::TRY_EVERY && within(Self::TRY_BUDGET))
     }
 
-    /// The call just made: on all threads (`all`) or one, `steps` particle steps in `call_s` seconds of wall time.
-    fn record(&mut self, all: bool, call_s: f64, steps: u64) {
+    /// The call just made: on all threads (`all`) or one, `steps` particle
+    /// steps in `call_s` seconds of wall time, and the process's CPU time
+    /// during it [s] (`None`: not known).
+    fn record(&mut self, all: bool, call_s: f64, steps: u64, cpu_s: Option<f64>) {
         if steps == 0 {
             return; // no step: the call's time says nothing of the pool
+        }
+        if self.calls == 0 {
+            // The run's first call pays its first touches of memory and its
+            // threads' start (on the peer's agitated bed 2.1x the next calls'
+            // time, and 1.5 CPUs of two): no measure of all threads. One
+            // thread beat it in one run in three, which then stayed on one
+            // thread for 64 calls.
+            (self.calls, self.calls_on_all, self.spent_s) = (1, all as u64, call_s);
+            return;
+        }
+        // CPUs the process got during a call on all threads.
+        let got = cpu_s.filter(|_| all).map(|cpu| cpu / call_s.max(1e-9));
+        if let Some(got) = got {
+            self.starved_calls = if got < Self::STARVED_CPUS { self.starved_calls.saturating_add(1) } else { 0 };
         }
         let per_step = call_s / steps as f64;
         let tried = all == self.on_one;
@@ -780,7 +859,22 @@ impl ThreadChooser {
         self.calls_on_all += all as u64;
         self.since_try += 1;
         self.signal = false;
-        if tried {
+        if all && self.starved() {
+            // All threads did not get their CPUs: one thread from now on. A
+            // try of them that found them starved again costs what it took
+            // beyond one thread's average, and at least the share of its
+            // threads' time they waited for a core, which it took from
+            // whatever else runs here (often no slower itself: a sweep's
+            // other job, on two threads, made one thread look slow).
+            if tried {
+                let waited = call_s * (1.0 - got.unwrap_or(0.0) / self.threads).max(0.0);
+                let beyond = current.map_or(0.0, |m| call_s - m * steps as f64);
+                self.starved_lost_s += beyond.max(waited);
+            }
+            self.since_try = if tried { 0 } else { self.since_try };
+            self.on_one = true;
+            self.probation = None;
+        } else if tried {
             self.since_try = 0;
             match current {
                 Some(m) if per_step >= m => self.lost_s += call_s - m * steps as f64,
@@ -809,12 +903,12 @@ mod tests {
     /// [s per call of one step]; returns the calls' choices (true: all
     /// threads) and their total time.
     fn chooser_run(calls: usize, mut time: impl FnMut(usize, bool) -> f64) -> (Vec<bool>, f64) {
-        let mut c = ThreadChooser::default();
+        let mut c = ThreadChooser::new(2);
         let (mut on_all, mut total) = (Vec::new(), 0.0);
         for k in 0..calls {
             let all = c.use_all();
             let t = time(k, all);
-            c.record(all, t, 1);
+            c.record(all, t, 1, None);
             on_all.push(all);
             total += t;
         }
@@ -870,5 +964,70 @@ mod tests {
                 "{total} s against {best} s on the faster pool (all threads faster: {all_faster})"
             );
         }
+    }
+
+    /// Two runs of two threads each on two cores (a sweep's `--jobs 2
+    /// --threads 2`), the second started 100 calls after the first, calls
+    /// side by side. Alone, the first takes 0.6 s a call on both threads
+    /// (two CPUs), 1.0 s on one. Together: both on all threads, each gets
+    /// one CPU and takes 1.1 s; one on one thread beside the other's two,
+    /// it gets two thirds of a core (1.5 s), the other 1.33 CPUs (0.95 s);
+    /// both on one, 1.0 s each. Timing alone keeps both on all threads (a
+    /// try of one thread looks slower); with the CPUs they got, both go to
+    /// one thread and stay there.
+    #[test]
+    fn thread_choosers_of_two_runs_on_two_cores_both_go_to_one_thread() {
+        let together = |a: bool, b: bool| match (a, b) {
+            (true, true) => ((1.1, 1.0), (1.1, 1.0)),
+            (false, true) => ((1.5, 0.67), (0.95, 1.33)),
+            (true, false) => ((0.95, 1.33), (1.5, 0.67)),
+            (false, false) => ((1.0, 1.0), (1.0, 1.0)),
+        };
+        for with_cpus in [true, false] {
+            let (mut a, mut b) = (ThreadChooser::new(2), ThreadChooser::new(2));
+            let (mut both_one, mut total_a) = (0, 0.0);
+            let cpu = |t: f64, c: f64| with_cpus.then_some(t * c);
+            for k in 0..2100 {
+                let ua = a.use_all();
+                if k < 100 {
+                    let (t, c) = if ua { (0.6, 2.0) } else { (1.0, 1.0) };
+                    a.record(ua, t, 1, cpu(t, c));
+                    continue;
+                }
+                let ub = b.use_all();
+                let ((ta, ca), (tb, cb)) = together(ua, ub);
+                a.record(ua, ta, 1, cpu(ta, ca));
+                b.record(ub, tb, 1, cpu(tb, cb));
+                both_one += (k >= 120 && !ua && !ub) as usize;
+                total_a += ta;
+            }
+            if with_cpus {
+                // Each tries all threads on the schedule, and finds them starved again.
+                let tries = 2 * 2000 / ThreadChooser::TRY_EVERY as usize + 2;
+                assert!(both_one >= 1980 - tries, "both on one thread in {both_one} of 1980 calls");
+                assert!(total_a <= 2000.0 * 1.03, "{total_a} s against 2000 s");
+            } else {
+                assert!(both_one < 100, "timing alone: both on one thread in {both_one} of 1980 calls");
+            }
+        }
+    }
+
+    /// On a quiet machine a call now and then gets one CPU instead of two
+    /// (a moment's load): the chooser stays on all threads, and after two
+    /// such calls in a row it is back on them at the next scheduled try.
+    #[test]
+    fn thread_chooser_stays_on_all_threads_through_a_starved_call_now_and_then() {
+        let mut c = ThreadChooser::new(2);
+        let mut on_all = 0;
+        for k in 0..3000 {
+            let all = c.use_all();
+            let blip = k % 50 == 25 || matches!(k % 1000, 600 | 601); // and once every 1000 calls, two in a row
+            let (t, cpus) = if all { (if blip { 1.2 } else { 1.0 }, if blip { 1.0 } else { 2.0 }) } else { (1.6, 1.0) };
+            c.record(all, t, 1, Some(t * cpus));
+            on_all += all as usize;
+        }
+        // Three times back within a quarter of the schedule, and the scheduled tries of one thread.
+        let off = 3 * (ThreadChooser::TRY_EVERY as usize / 4 + 2) + 3000 / ThreadChooser::TRY_EVERY as usize + 2;
+        assert!(on_all >= 3000 - off, "{on_all} of 3000 calls on all threads");
     }
 }
