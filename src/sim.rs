@@ -941,14 +941,8 @@ mod tests {
     /// one thread (a loaded machine) or all (a quiet one).
     #[test]
     fn thread_chooser_tries_cost_at_most_their_budget_when_calls_are_noisy() {
-        let mut state = 0x9E37_79B9_7F4A_7C15u64;
-        let mut uniform = move || {
-            // xorshift64: uniform in [0, 1).
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut rng = crate::init::Rng::new(7);
+        let mut uniform = move || rng.uniform();
         let budget = ThreadChooser::TRY_BUDGET + ThreadChooser::SIGNAL_BUDGET;
         // (all threads, one thread): the lowest time and the spread of a call [s].
         for (all, one, all_faster) in [((1.0, 2.0), (0.8, 0.8), false), ((0.6, 0.3), (1.0, 0.3), true)] {
