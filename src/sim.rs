@@ -688,11 +688,18 @@ pub fn kinetic_energy_of(s: &GrainStore, grains: impl Iterator<Item = usize>) ->
 
 /// CPU time this process has used, all its threads [s] (`None` where the
 /// clock is not available); to the microsecond, unlike `/proc`'s ticks.
+#[cfg(unix)]
 fn process_cpu_s() -> Option<f64> {
     let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
     // SAFETY: clock_gettime writes the timespec it is given and nothing else.
     let ok = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) } == 0;
     ok.then_some(ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9)
+}
+
+/// Not read outside Unix: the chooser goes by timing alone there.
+#[cfg(not(unix))]
+fn process_cpu_s() -> Option<f64> {
+    None
 }
 
 /// Which pool a simulation with more than one thread steps on ([`Simulation::set_pool_choice`]).
