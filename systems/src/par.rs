@@ -18,7 +18,8 @@ use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
 /// Runs `f(c, piece)` for every piece `c` on the current rayon pool, each
 /// thread first on its own range of pieces (above), and returns the results
-/// in piece order. On one thread (or for one piece) it is a plain loop.
+/// in piece order. On one thread, or with fewer than two pieces a thread
+/// (a piece of a few microseconds is not worth a hand-out), it is a plain loop.
 pub fn owned_pieces<T: Send, R: Send>(pieces: Vec<T>, f: impl Fn(usize, T) -> R + Sync) -> Vec<R> {
     owned_pieces_weighted(pieces, |c| c as u64, f)
 }
@@ -34,9 +35,8 @@ pub fn owned_pieces_weighted<T: Send, R: Send>(
     before: impl Fn(usize) -> u64,
     f: impl Fn(usize, T) -> R + Sync,
 ) -> Vec<R> {
-    let count = pieces.len();
-    let threads = rayon::current_num_threads().min(count);
-    if threads <= 1 {
+    let (count, threads) = (pieces.len(), rayon::current_num_threads());
+    if threads <= 1 || count < 2 * threads {
         return pieces.into_iter().enumerate().map(|(c, p)| f(c, p)).collect();
     }
     let cuts = if Lever::Weights.is_on() {
@@ -622,10 +622,12 @@ mod tests {
                 if rayon::current_thread_index() != Some(me) {
                     elsewhere.fetch_add(1, Ordering::Relaxed);
                 }
-                let inner: usize = if c == 1 { owned_pieces(vec![1, 2, 3], |_, x| x).iter().sum() } else { 0 };
+                // Enough pieces to be handed out (not a plain loop).
+                let inner: usize =
+                    if c == 1 { owned_pieces((1..=8).collect(), |_, x: usize| x).iter().sum() } else { 0 };
                 c + p + inner
             });
-            let want: Vec<usize> = (0..count).map(|c| 2 * c + if c == 1 { 6 } else { 0 }).collect();
+            let want: Vec<usize> = (0..count).map(|c| 2 * c + if c == 1 { 36 } else { 0 }).collect();
             assert_eq!(out, want, "call {k}");
             assert!(runs.iter().all(|r| r.load(Ordering::Relaxed) == 1), "call {k}");
         };

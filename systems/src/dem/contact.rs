@@ -649,9 +649,9 @@ pub fn wall_kernel_with<L: ContactModel>(
         .zip(torque[..end].chunks_mut(GRAIN_CHUNK))
         .zip(wall_shear[..end].chunks_mut(GRAIN_CHUNK))
         .collect();
-    // In parallel over pieces when there are several per thread (each
-    // writes its own slots); a few are not worth handing out.
-    let run = |c: usize, ((force, torque), wall_shear): ((&mut [DVec2], &mut [f64]), &mut [f64])| {
+    // In parallel over pieces (each writes its own slots); the few pieces of
+    // a bed's bottom rows run as a plain loop (`owned_pieces`).
+    owned_pieces(pieces, |c, ((force, torque), wall_shear)| {
         let (base, n) = (c * GRAIN_CHUNK, force.len());
         // Slices of one length: no bounds checks in the loop.
         let (torque, wall_shear) = (&mut torque[..n], &mut wall_shear[..n]);
@@ -677,13 +677,9 @@ pub fn wall_kernel_with<L: ContactModel>(
             max_ov = max_ov.max(delta);
         }
         (count, max_ov, sum)
-    };
-    let sums = if pieces.len() < 2 * rayon::current_num_threads().max(2) {
-        pieces.into_iter().enumerate().map(|(c, p)| run(c, p)).collect()
-    } else {
-        owned_pieces(pieces, run)
-    };
-    sums.into_iter().fold((0, 0.0, DVec2::ZERO), |x, y| (x.0 + y.0, x.1.max(y.1), x.2 + y.2))
+    })
+    .into_iter()
+    .fold((0, 0.0, DVec2::ZERO), |x, y| (x.0 + y.0, x.1.max(y.1), x.2 + y.2))
 }
 
 /// System: pair contacts.
