@@ -440,11 +440,14 @@ impl Simulation {
             PoolChoice::All => true,
             PoolChoice::One => solo.is_none(),
         };
+        // Timed only for the chooser (a one-thread run, or a pool set from
+        // outside, has no use for the figures).
+        let chooser = solo.is_some() && *pool_choice == PoolChoice::Chooser;
         let run_on = match solo {
             Some((one, _)) if !all => &*one,
             _ => &*pool,
         };
-        let (t0, cpu0) = (std::time::Instant::now(), process_cpu_s());
+        let (t0, cpu0) = (std::time::Instant::now(), process_cpu_s().filter(|_| chooser));
         let result = run_on.install(|| {
             let failed = |world: &World| world.resource::<sys::check::Health>().failure.clone();
             // State put into the store from outside since the last call: found before any system sees it.
@@ -473,9 +476,9 @@ impl Simulation {
         });
         // Only the chooser's own picks feed its averages: a pool set from
         // outside (a benchmark's) would leave it with figures it did not choose.
-        if let (Some((_, chooser)), PoolChoice::Chooser) = (solo, *pool_choice) {
-            let cpu = process_cpu_s().zip(cpu0).map(|(b, a)| b - a);
-            chooser.record(all, t0.elapsed().as_secs_f64(), n * substeps as u64, cpu);
+        if let (Some((_, c)), true) = (solo, chooser) {
+            let cpu = cpu0.and_then(|a| Some(process_cpu_s()? - a));
+            c.record(all, t0.elapsed().as_secs_f64(), n * substeps as u64, cpu);
         }
         result
     }
@@ -877,8 +880,8 @@ impl ThreadChooser {
                 let waited = call_s * (1.0 - got.unwrap_or(0.0) / self.threads).max(0.0);
                 let beyond = current.map_or(0.0, |m| call_s - m * steps as f64);
                 self.starved_lost_s += beyond.max(waited);
+                self.since_try = 0;
             }
-            self.since_try = if tried { 0 } else { self.since_try };
             self.on_one = true;
             self.probation = None;
         } else if tried {
