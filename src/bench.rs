@@ -8,6 +8,7 @@ use saltecs_components::*;
 
 use crate::scenario::{LoadedScenario, from_scenario};
 use crate::sim::Simulation;
+pub use saltecs_systems::par::HandOut;
 
 /// Which peer bed the DEM benchmark starts from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -116,6 +117,8 @@ pub struct DemBench {
     /// The thread chooser's calls on all threads, and its calls (None: one
     /// thread, or `fixed_pool`).
     pub chooser_calls: Option<(u64, u64)>,
+    /// Where the threads' time went in the phases handed out (more than one thread).
+    pub hand_out: Option<HandOut>,
 }
 
 /// The peer's bed as the DEM benchmarks set it up: the folder of its beds,
@@ -154,10 +157,12 @@ pub fn dem(run: &PeerRun, threads: usize, steps: u64, fixed_pool: bool) -> Resul
     let builds0 = sim.world.resource::<PairList>().builds;
     let mut contacts = 0.0;
     let start = Instant::now();
+    HandOut::start();
     for _ in 0..chunks {
         sim.advance(10);
         contacts += counted_contacts(&sim);
     }
+    let hand_out = HandOut::take();
     // The whole bed's figures (split over MPI ranks: every rank's grains and
     // memory, the slowest rank's wall time).
     let wall = crate::ranks::max(start.elapsed().as_secs_f64());
@@ -179,6 +184,7 @@ pub fn dem(run: &PeerRun, threads: usize, steps: u64, fixed_pool: bool) -> Resul
         phase_seconds: Phase::ALL.iter().map(|&p| (p.name(), times.get(p))).filter(|p| p.1 > 0.0).collect(),
         peak_memory_bytes: peak,
         chooser_calls: sim.chooser_calls(),
+        hand_out: (threads > 1).then_some(hand_out),
     })
 }
 
@@ -242,6 +248,11 @@ pub struct AgainstOne {
     pub lever_quartiles: Option<[f64; 3]>,
     /// Wall time per phase [s] on all threads and on one.
     pub phase_seconds: Vec<(&'static str, f64, f64)>,
+    /// Where the threads' time went in the calls on all threads, their
+    /// particle steps and wall time [s].
+    pub hand_out: HandOut,
+    pub all_steps: u64,
+    pub all_wall_s: f64,
 }
 
 /// The DEM benchmark on all `threads` against one thread and against the
@@ -277,6 +288,7 @@ pub fn dem_against_one(
     let rounds = steps.div_ceil(2 * per_call).max(2) as usize;
     let (mut wall, mut phases) = ([0.0f64; 2], [[0.0f64; Phase::ALL.len()]; 2]);
     let (mut speedup, mut ceiling, mut share, mut lever) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut hand_out = HandOut::default();
     for round in 0..rounds {
         // [all threads, one thread, the copies at once] [s]
         let mut secs = [0.0; 3];
@@ -286,8 +298,14 @@ pub fn dem_against_one(
             if side < 2 {
                 sim.set_pool_choice(if side == 0 { PoolChoice::All } else { PoolChoice::One });
                 let before = sim.world.resource::<PhaseTimes>().clone();
+                if side == 0 {
+                    HandOut::start();
+                }
                 sim.advance(10);
                 secs[side] = t0.elapsed().as_secs_f64();
+                if side == 0 {
+                    hand_out = hand_out.plus(HandOut::take());
+                }
                 let after = sim.world.resource::<PhaseTimes>();
                 for (q, &p) in Phase::ALL.iter().enumerate() {
                     phases[side][q] += after.get(p) - before.get(p);
@@ -339,6 +357,9 @@ pub fn dem_against_one(
             .map(|(k, &p)| (p.name(), phases[0][k], phases[1][k]))
             .filter(|p| p.1 > 0.0 || p.2 > 0.0)
             .collect(),
+        hand_out,
+        all_steps: rounds as u64 * per_call,
+        all_wall_s: wall[0],
     })
 }
 

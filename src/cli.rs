@@ -692,6 +692,7 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
                 if let (Some(l), Some(w)) = (a.lever_quartiles, without) {
                     println!("  speed-up of {threads} threads with {w:?} over without  {}", q(l));
                 }
+                print_hand_out(&a.hand_out, threads, a.all_steps, a.all_wall_s);
                 println!("particle_steps_per_s_all={:.4e}", a.all_rate);
                 println!("particle_steps_per_s_one={:.4e}", a.one_rate);
                 println!("speedup_median={:.4}", a.speedup_quartiles[1]);
@@ -732,6 +733,9 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
                     m as f64 / b.grains as f64
                 ),
                 None => println!("peak memory               unknown"),
+            }
+            if let Some(h) = &b.hand_out {
+                print_hand_out(h, threads, b.steps, b.wall_s);
             }
             println!("particle_steps_per_s={:.4e}", b.particle_steps_per_s);
         }
@@ -784,4 +788,39 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+/// Where `threads` threads' time went over `steps` particle steps in
+/// `wall_s` seconds ([`bench::HandOut`]): what the losses of a parallel step
+/// are, as times rather than a speed-up that the machine's minutes move.
+fn print_hand_out(h: &bench::HandOut, threads: usize, steps: u64, wall_s: f64) {
+    if h.phases == 0 {
+        println!("hand-out: no phase went to a team of spinning workers");
+        return;
+    }
+    let (us, steps) = (1e6, steps.max(1) as f64);
+    let spinners = (threads - 1) as f64;
+    let idle = h.spinner_s - h.spinner_work_s;
+    println!(
+        "hand-out on {threads} threads: {:.2} phases per particle step, {:.1} us each on the leader",
+        h.phases as f64 / steps,
+        us * h.phase_s / h.phases as f64
+    );
+    println!(
+        "  leader's wait for the others at phase ends   {:.2} us per phase ({:.1}% of the wall time)",
+        us * h.leader_wait_s / h.phases as f64,
+        100.0 * h.leader_wait_s / wall_s
+    );
+    println!(
+        "  other threads in the team {:.1}% of the wall time: working {:.1}%, idle {:.1}% ({:.1} us per particle step)",
+        100.0 * h.spinner_s / spinners / wall_s,
+        100.0 * h.spinner_work_s / spinners / wall_s,
+        100.0 * idle / spinners / wall_s,
+        us * idle / spinners / steps
+    );
+    println!(
+        "  spinners that left the team, idle over {:.0} us    {}",
+        1e6 * saltecs_systems::par::SPIN_IDLE_LIMIT_S,
+        h.spinner_leaves
+    );
 }

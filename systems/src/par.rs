@@ -133,6 +133,89 @@ impl Lever {
     }
 }
 
+/// Where the pool's time went in the phases handed to a [`Team`], summed
+/// over a stretch of a run (`bench dem` prints it): what the other threads
+/// did while they waited in the team, and what the leading thread waited
+/// for at the end of each phase. Counted between [`HandOut::start`] and
+/// [`HandOut::take`]; while not counting it costs one relaxed load per
+/// phase and per job a spinner runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct HandOut {
+    /// Phases handed to the team.
+    pub phases: u64,
+    /// The leader's time from opening a phase to every thread done with it [s].
+    pub phase_s: f64,
+    /// Of that, the leader's wait for the others once its own pieces were done [s].
+    pub leader_wait_s: f64,
+    /// The spinners' time in the team's loop, summed over spinners [s].
+    pub spinner_s: f64,
+    /// Of that, time running work: the team's phases and rayon jobs (a
+    /// pair-list build's parallel parts) [s]. The rest is time they had
+    /// nothing to do: the leader's serial code between phases.
+    pub spinner_work_s: f64,
+    /// Times a spinner left the team for rayon's sleep, finding no work for
+    /// [`SPIN_IDLE_LIMIT_S`]: the rest of that call's phases go through
+    /// rayon's queues to a worker that has to wake.
+    pub spinner_leaves: u64,
+}
+
+/// The [`HandOut`] counters [ns], and whether they count.
+static HAND_OUT_ON: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+static HAND_OUT_NS: [AtomicU64; 6] = [const { AtomicU64::new(0) }; 6];
+const PHASES: usize = 0;
+const PHASE_NS: usize = 1;
+const LEADER_WAIT_NS: usize = 2;
+const SPINNER_NS: usize = 3;
+const SPINNER_WORK_NS: usize = 4;
+const SPINNER_LEAVES: usize = 5;
+
+impl HandOut {
+    /// Zeroes the counters and starts counting.
+    pub fn start() {
+        for c in &HAND_OUT_NS {
+            c.store(0, Ordering::Relaxed);
+        }
+        HAND_OUT_ON.store(true, Ordering::SeqCst);
+    }
+
+    /// Stops counting and returns what was counted since [`HandOut::start`].
+    /// A spinner still in the loop has its loop time counted up to when it
+    /// leaves it, so take the figures after the parallel work returned.
+    pub fn take() -> HandOut {
+        HAND_OUT_ON.store(false, Ordering::SeqCst);
+        let ns = |k: usize| HAND_OUT_NS[k].load(Ordering::SeqCst);
+        let s = |k: usize| ns(k) as f64 * 1e-9;
+        HandOut {
+            phases: ns(PHASES),
+            phase_s: s(PHASE_NS),
+            leader_wait_s: s(LEADER_WAIT_NS),
+            spinner_s: s(SPINNER_NS),
+            spinner_work_s: s(SPINNER_WORK_NS),
+            spinner_leaves: ns(SPINNER_LEAVES),
+        }
+    }
+
+    /// Adds `other` (two stretches of counting).
+    pub fn plus(self, o: HandOut) -> HandOut {
+        HandOut {
+            phases: self.phases + o.phases,
+            phase_s: self.phase_s + o.phase_s,
+            leader_wait_s: self.leader_wait_s + o.leader_wait_s,
+            spinner_s: self.spinner_s + o.spinner_s,
+            spinner_work_s: self.spinner_work_s + o.spinner_work_s,
+            spinner_leaves: self.spinner_leaves + o.spinner_leaves,
+        }
+    }
+
+    fn counting() -> bool {
+        HAND_OUT_ON.load(Ordering::Relaxed)
+    }
+
+    fn add(k: usize, since: std::time::Instant) {
+        HAND_OUT_NS[k].fetch_add(since.elapsed().as_nanos() as u64, Ordering::Relaxed);
+    }
+}
+
 /// The untaken pieces `[front, back)` of one thread's range, both in one
 /// atomic word (front in the low 32 bits) so that a take from either end
 /// sees the other's.
@@ -261,8 +344,12 @@ impl Team {
             // so the leader has written it and will not drop it before
             // `active` falls back.
             let job = unsafe { (*self.job.get()).expect("an open job is set") };
+            let t0 = HandOut::counting().then(std::time::Instant::now);
             if let Err(p) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(job)) {
                 self.panic.lock().unwrap().get_or_insert(p);
+            }
+            if let Some(t0) = t0 {
+                HandOut::add(SPINNER_WORK_NS, t0);
             }
         }
         self.active.fetch_sub(1, Ordering::SeqCst);
@@ -292,6 +379,7 @@ impl Team {
             *team.job.get() = Some(std::mem::transmute::<&(dyn Fn() + Sync), &'static (dyn Fn() + Sync)>(work));
         }
         let open = team.state.load(Ordering::Relaxed) + 1;
+        let t_open = HandOut::counting().then(std::time::Instant::now);
         team.state.store(open, Ordering::SeqCst);
         // Closed and waited for also when `work` panics here.
         struct Close<'a>(&'a Team, u64);
@@ -305,9 +393,17 @@ impl Team {
                 unsafe { *self.0.job.get() = None };
             }
         }
+        // When the leader's own pieces are done (the close then waits for the others).
+        let t_own;
         {
             let _close = Close(team, open);
             work();
+            t_own = t_open.map(|_| std::time::Instant::now());
+        }
+        if let (Some(t_open), Some(t_own)) = (t_open, t_own) {
+            HAND_OUT_NS[PHASES].fetch_add(1, Ordering::Relaxed);
+            HandOut::add(PHASE_NS, t_open);
+            HandOut::add(LEADER_WAIT_NS, t_own);
         }
         // Taken before the unwind: a lock held through it would be poisoned.
         let panic = team.panic.lock().unwrap().take();
@@ -384,6 +480,16 @@ fn with_workers_awake_for<R: Send>(idle_limit: std::time::Duration, f: impl FnOn
             }
             let _leave = Leave(&team);
             let (mut last_work, mut seen) = (Instant::now(), 0);
+            // Counted from here to the loop's end, when counting.
+            struct InLoop(Option<Instant>);
+            impl Drop for InLoop {
+                fn drop(&mut self) {
+                    if let Some(t) = self.0 {
+                        HandOut::add(SPINNER_NS, t);
+                    }
+                }
+            }
+            let _in_loop = InLoop(HandOut::counting().then_some(last_work));
             'spin: while !stop.load(Ordering::Acquire) {
                 // The team's job, looked for in a tight loop for a while: it
                 // is what the phases of the steps hand out.
@@ -397,9 +503,16 @@ fn with_workers_awake_for<R: Send>(idle_limit: std::time::Duration, f: impl FnOn
                 // Then one pending rayon job of the pool, if there is one;
                 // if not, hands the core to any other runnable thread (a no-op
                 // on an idle core), and after a long gap without work stops.
+                let t0 = _in_loop.0.map(|_| Instant::now());
                 if rayon::yield_now() == Some(rayon::Yield::Executed) {
+                    if let Some(t0) = t0 {
+                        HandOut::add(SPINNER_WORK_NS, t0);
+                    }
                     last_work = Instant::now();
                 } else if last_work.elapsed() > idle_limit {
+                    if HandOut::counting() {
+                        HAND_OUT_NS[SPINNER_LEAVES].fetch_add(1, Ordering::Relaxed);
+                    }
                     return;
                 } else {
                     std::thread::yield_now();
@@ -494,6 +607,38 @@ mod tests {
     /// Every piece runs once, with its own index, and the results come back
     /// in piece order, on one thread and on several (with more threads than
     /// pieces, and a count that does not split evenly).
+    /// The hand-out figures of a team's phases: every phase the team ran is
+    /// counted (other tests' teams may add theirs: at least), the leader's
+    /// wait is part of its phases' time, and the spinner's work part of its
+    /// time in the loop.
+    #[test]
+    fn the_hand_out_counts_the_teams_phases() {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        HandOut::start();
+        let (ran, phases) = pool.install(|| {
+            with_workers_awake_for(std::time::Duration::from_secs(60), || {
+                // SAFETY: `with_workers_awake_for` leads its team while this runs.
+                let team = unsafe { &*LED.with(|l| l.get()).expect("the caller leads a team") };
+                let g0 = team.state.load(Ordering::SeqCst);
+                let ran: usize = (0..200)
+                    .map(|_| {
+                        owned_pieces((0..16u64).collect(), |_, p| {
+                            (0..20_000u64).fold(p, |a, b| a ^ b.wrapping_mul(a | 1))
+                        })
+                    })
+                    .map(|r| r.len())
+                    .sum();
+                (ran, (team.state.load(Ordering::SeqCst) - g0) / 2)
+            })
+        });
+        let h = HandOut::take();
+        assert_eq!(ran, 200 * 16);
+        assert!(phases > 0, "no phase went through the team");
+        assert!(h.phases >= phases, "{h:?}: the team ran {phases}");
+        assert!(h.phase_s > 0.0 && h.leader_wait_s <= h.phase_s, "{h:?}");
+        assert!(h.spinner_work_s > 0.0 && h.spinner_work_s <= h.spinner_s, "{h:?}");
+    }
+
     #[test]
     fn every_piece_runs_once_and_results_keep_their_order() {
         for threads in [1, 2, 3, 8] {
