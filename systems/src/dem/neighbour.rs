@@ -86,30 +86,76 @@ fn radix_sort_by_key(keys: &[u32]) -> Vec<u32> {
     radix_sort_from(keys, (0..keys.len() as u32).collect())
 }
 
+/// Entries per part of the radix sort's parallel passes (fewer: one part,
+/// the serial sort).
+const SORT_PART: usize = 2048;
+
 /// The stable sort of `perm` (indices into `keys`) by key: ties keep their
-/// order in `perm`.
-fn radix_sort_from(keys: &[u32], mut perm: Vec<u32>) -> Vec<u32> {
+/// order in `perm`. In parts of [`SORT_PART`] entries, up to four a thread
+/// ([`radix_sort_in_parts`]); the order is the same for any number of parts.
+fn radix_sort_from(keys: &[u32], perm: Vec<u32>) -> Vec<u32> {
+    let parts = (perm.len() / SORT_PART).clamp(1, 4 * rayon::current_num_threads());
+    radix_sort_in_parts(keys, perm, parts)
+}
+
+/// [`radix_sort_from`] with each pass over `parts` contiguous parts of
+/// `perm`: each part counts its digits (in parallel), each digit's places
+/// are handed out part after part (serially, 2^11 x parts), and each part
+/// moves its entries to its places (in parallel, into disjoint places).
+/// Stable for any `parts`: a digit's entries keep their order within a
+/// part, and the parts theirs. The serial sort was about a third of a
+/// build's serial front on the peer's agitated bed (75 us of about 140),
+/// during which the other threads had nothing to do; at twice that they
+/// left the team for rayon's sleep (`par::SPIN_IDLE_LIMIT_S`).
+fn radix_sort_in_parts(keys: &[u32], mut perm: Vec<u32>, parts: usize) -> Vec<u32> {
     const BITS: u32 = 11;
+    const RADIX: usize = 1 << BITS;
+    /// The pass's output, written by every part at its own places.
+    struct Places(*mut u32);
+    // SAFETY: the parts write disjoint places (below), and the Vec behind
+    // the pointer outlives the pass.
+    unsafe impl Sync for Places {}
+    impl Places {
+        /// SAFETY: `at` is in bounds, and no other part writes it.
+        unsafe fn put(&self, at: usize, v: u32) {
+            unsafe { *self.0.add(at) = v };
+        }
+    }
     let n = perm.len();
     let top = keys.iter().copied().max().unwrap_or(0);
     let bits = u32::BITS - top.leading_zeros();
+    let len = n.div_ceil(parts.max(1)).max(1);
     let mut next = vec![0u32; n];
     let mut shift = 0;
     while shift < bits {
-        let digit = |k: u32| ((keys[k as usize] >> shift) & ((1 << BITS) - 1)) as usize;
-        let mut start = [0u32; 1 << BITS];
-        for &k in &perm {
-            start[digit(k)] += 1;
-        }
+        let digit = |k: u32| ((keys[k as usize] >> shift) as usize) & (RADIX - 1);
+        let mut starts: Vec<Vec<u32>> = perm
+            .par_chunks(len)
+            .map(|part| {
+                let mut count = vec![0u32; RADIX];
+                for &k in part {
+                    count[digit(k)] += 1;
+                }
+                count
+            })
+            .collect();
         let mut sum = 0;
-        for s in start.iter_mut() {
-            (*s, sum) = (sum, sum + *s);
+        for d in 0..RADIX {
+            for part in starts.iter_mut() {
+                (part[d], sum) = (sum, sum + part[d]);
+            }
         }
-        for &k in &perm {
-            let d = digit(k);
-            next[start[d] as usize] = k;
-            start[d] += 1;
-        }
+        let places = Places(next.as_mut_ptr());
+        perm.par_chunks(len).zip(starts).for_each(|(part, mut start)| {
+            for &k in part {
+                let d = digit(k);
+                // SAFETY: this part's entries of digit d go to
+                // start[d].. (its count of them), which the hand-out above
+                // gave to no other part; the places are 0..n in all.
+                unsafe { places.put(start[d] as usize, k) };
+                start[d] += 1;
+            }
+        });
         std::mem::swap(&mut perm, &mut next);
         shift += BITS;
     }
@@ -217,7 +263,9 @@ pub fn rebuild_from(
     let s0 = 0.5 * p.skin_m;
     let s_cap = 4.0 * r_max;
     let reach_of = |v: DVec2| (v.length() * dt_s * p.adaptive_skin_steps).clamp(s0, s_cap.max(s0));
-    let reach: Vec<f64> = store.vel.iter().map(|&v| reach_of(v)).collect();
+    // Per grain, in parallel (as the cells below): the serial front of a
+    // build is time the other threads wait.
+    let reach: Vec<f64> = store.vel.par_iter().with_min_len(BUILD_CHUNK).map(|&v| reach_of(v)).collect();
     let (perm, tables) = sort_by_cell(store, &grid, &reach, s0, opts.part_of_bed);
     mark_wall_reach(store, &tables.reach);
 
@@ -285,7 +333,8 @@ fn sort_by_cell(
     // works with rows and columns.
     let old_cells: Vec<(u32, u32)> = store
         .pos
-        .iter()
+        .par_iter()
+        .with_min_len(BUILD_CHUNK)
         .map(|&x| {
             let (cx, cy) = grid.cell_of(x);
             (cx as u32, cy as u32)
@@ -293,7 +342,7 @@ fn sort_by_cell(
         .collect();
     let few_cells = ((grid.nx * grid.ny) as u64) < 1 << 32;
     let perm: Vec<u32> = if few_cells {
-        let keys: Vec<u32> = old_cells.iter().map(|&c| grid.key(c) as u32).collect();
+        let keys: Vec<u32> = old_cells.par_iter().with_min_len(BUILD_CHUNK).map(|&c| grid.key(c) as u32).collect();
         if by_id {
             // By id, then stably by cell: (cell, id), the same relative
             // order for any subset of the bed.
@@ -626,6 +675,11 @@ mod tests {
             let mut want: Vec<u32> = (0..n as u32).collect();
             want.sort_by_key(|&k| keys[k as usize]); // stable
             assert_eq!(radix_sort_by_key(&keys), want, "{n} keys below {range}");
+            // In parts, as on more threads or a larger bed: the same order.
+            for parts in [2, 3, 7] {
+                let got = radix_sort_in_parts(&keys, (0..n as u32).collect(), parts);
+                assert_eq!(got, want, "{n} keys below {range} in {parts} parts");
+            }
         }
     }
 
