@@ -819,8 +819,9 @@ fn print_hand_out(h: &bench::HandOut, threads: usize, steps: u64, wall_s: f64) {
         us * idle / spinners / steps
     );
     println!(
-        "  spinners that left the team, idle over {:.0} us    {}",
+        "  spinners that left the team, idle over {:.0} us    {} (asked back {} times)",
         1e6 * saltecs_systems::par::SPIN_IDLE_LIMIT_S,
-        h.spinner_leaves
+        h.spinner_leaves,
+        h.recalls
     );
 }

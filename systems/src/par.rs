@@ -157,17 +157,20 @@ pub struct HandOut {
     /// [`SPIN_IDLE_LIMIT_S`]: the rest of that call's phases go through
     /// rayon's queues to a worker that has to wake.
     pub spinner_leaves: u64,
+    /// Times the leader asked the workers that left back ([`Team::recall`]).
+    pub recalls: u64,
 }
 
 /// The [`HandOut`] counters [ns], and whether they count.
 static HAND_OUT_ON: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-static HAND_OUT_NS: [AtomicU64; 6] = [const { AtomicU64::new(0) }; 6];
+static HAND_OUT_NS: [AtomicU64; 7] = [const { AtomicU64::new(0) }; 7];
 const PHASES: usize = 0;
 const PHASE_NS: usize = 1;
 const LEADER_WAIT_NS: usize = 2;
 const SPINNER_NS: usize = 3;
 const SPINNER_WORK_NS: usize = 4;
 const SPINNER_LEAVES: usize = 5;
+const RECALLS: usize = 6;
 
 impl HandOut {
     /// Zeroes the counters and starts counting.
@@ -192,6 +195,7 @@ impl HandOut {
             spinner_s: s(SPINNER_NS),
             spinner_work_s: s(SPINNER_WORK_NS),
             spinner_leaves: ns(SPINNER_LEAVES),
+            recalls: ns(RECALLS),
         }
     }
 
@@ -204,6 +208,7 @@ impl HandOut {
             spinner_s: self.spinner_s + o.spinner_s,
             spinner_work_s: self.spinner_work_s + o.spinner_work_s,
             spinner_leaves: self.spinner_leaves + o.spinner_leaves,
+            recalls: self.recalls + o.recalls,
         }
     }
 
@@ -275,12 +280,26 @@ pub struct Team {
     job: UnsafeCell<Option<&'static (dyn Fn() + Sync)>>,
     /// A panic of a job run by a spinner, passed on to the leader.
     panic: Mutex<Option<Box<dyn std::any::Any + Send>>>,
+    /// Brings workers that left the loop back into it ([`Team::recall`]);
+    /// set by [`with_workers_awake`] for the time the team leads, used by
+    /// the leader only.
+    recall: UnsafeCell<Option<&'static (dyn Fn() + Sync)>>,
+    /// When the leader last recalled them.
+    recalled_at: Cell<Option<std::time::Instant>>,
 }
 
 // SAFETY: `job` is written by the leader only while the job is closed and no
 // spinner is active, and read by spinners only while it is open (the state's
-// release/acquire orders the write before the reads).
+// release/acquire orders the write before the reads). `recall` and
+// `recalled_at` are the leader's alone.
 unsafe impl Sync for Team {}
+
+/// The least time between two recalls of the workers that left a team [s]:
+/// a worker that left stays out at least this long, so that on a machine
+/// with more runnable threads than cores the spinners do not come straight
+/// back for the core the leader needs (the thread chooser then moves the
+/// calls to one thread).
+const RECALL_GAP_S: f64 = 1e-3;
 
 thread_local! {
     /// The team the current thread leads, if any.
@@ -295,6 +314,8 @@ impl Default for Team {
             members: AtomicUsize::new(0),
             job: UnsafeCell::new(None),
             panic: Mutex::new(None),
+            recall: UnsafeCell::new(None),
+            recalled_at: Cell::new(None),
         }
     }
 }
@@ -325,6 +346,25 @@ impl Team {
     /// Spinners in the loop.
     pub fn members(&self) -> usize {
         self.members.load(Ordering::SeqCst)
+    }
+
+    /// For the leader, when a worker is missing from the loop: asks the
+    /// workers that left it (finding no work for the idle limit, as when
+    /// the leader lost its core for a while) back, at most once per
+    /// [`RECALL_GAP_S`]. Before, a worker that left stayed out for the rest
+    /// of the call: on this 2-vCPU VM the leader lost its core for over
+    /// 200 us 14-68 times in a run of 200 calls, and every phase after that
+    /// went through rayon's queues to a worker that had to wake.
+    fn recall(&self) {
+        let due = self.recalled_at.get().is_none_or(|t| t.elapsed().as_secs_f64() > RECALL_GAP_S);
+        // SAFETY: read by the leader only, while `with_workers_awake` keeps the closure alive.
+        if let (true, Some(recall)) = (due, unsafe { *self.recall.get() }) {
+            self.recalled_at.set(Some(std::time::Instant::now()));
+            if HandOut::counting() {
+                HAND_OUT_NS[RECALLS].fetch_add(1, Ordering::Relaxed);
+            }
+            recall();
+        }
     }
 
     /// For a spinner: runs the open job if it is one this spinner has not
@@ -368,7 +408,11 @@ impl Team {
         let team = unsafe { &*team };
         // Every other worker in the loop, and no job open already (an
         // `owned_pieces` inside a piece: the cell is in use).
-        if team.members() + 1 < threads || team.state.load(Ordering::Relaxed) & 1 == 1 {
+        if team.state.load(Ordering::Relaxed) & 1 == 1 {
+            return false;
+        }
+        if team.members() + 1 < threads {
+            team.recall();
             return false;
         }
         // SAFETY: the job is closed and no spinner is active (every job is
@@ -434,8 +478,9 @@ const TEAM_POLLS: usize = 100;
 /// to wake, about as long as its share of a phase, and the second thread
 /// gave 1.27x on the agitated bed. The spinning is bounded: a worker that
 /// finds no work for [`SPIN_IDLE_LIMIT_S`] goes back to rayon's own sleep
-/// (which wakes it for the next job, only later), and the entering worker
-/// waits no longer than that for the others to start. On a quiet machine
+/// (which wakes it for the next job, only later), the next phase asks it
+/// back into the loop ([`Team::recall`], at most once a millisecond), and
+/// the entering worker waits no longer than the limit for the others to start. On a quiet machine
 /// the gaps between phases are far shorter and the workers spin throughout;
 /// on a machine with more runnable threads than cores they soon sleep, and
 /// more threads than free cores no longer collapse the run
@@ -459,6 +504,12 @@ fn with_workers_awake_for<R: Send>(idle_limit: std::time::Duration, f: impl FnOn
     };
     let stop = AtomicBool::new(false);
     let team = Team::default();
+    thread_local! {
+        /// Whether this worker is in a spinner loop already (a recall's
+        /// broadcast reaches the workers still in it too, through
+        /// `rayon::yield_now`).
+        static SPINNING: Cell<bool> = const { Cell::new(false) };
+    }
     rayon::scope(|s| {
         // A broadcast, not one spawned job per other worker: rayon wakes every
         // worker for a broadcast, while a job pushed on this worker's own
@@ -467,10 +518,17 @@ fn with_workers_awake_for<R: Send>(idle_limit: std::time::Duration, f: impl FnOn
         // pops it: a bench run hung so, its other worker asleep. Each worker
         // runs only its own copy of a broadcast, so none can end up spinning
         // on this worker (this worker's copy returns at once).
-        s.spawn_broadcast(|_, ctx| {
-            if ctx.index() == me {
+        let spinner = |_: &rayon::Scope<'_>, ctx: rayon::BroadcastContext<'_>| {
+            if ctx.index() == me || stop.load(Ordering::Acquire) || SPINNING.with(|x| x.replace(true)) {
                 return;
             }
+            struct Spinning;
+            impl Drop for Spinning {
+                fn drop(&mut self) {
+                    SPINNING.with(|x| x.set(false));
+                }
+            }
+            let _spinning = Spinning;
             team.join();
             struct Leave<'a>(&'a Team);
             impl Drop for Leave<'_> {
@@ -518,7 +576,22 @@ fn with_workers_awake_for<R: Send>(idle_limit: std::time::Duration, f: impl FnOn
                     std::thread::yield_now();
                 }
             }
-        });
+        };
+        s.spawn_broadcast(spinner);
+        let recall = || s.spawn_broadcast(spinner);
+        // SAFETY: the leader calls it only inside `team.lead` below, and the
+        // cell is emptied before `recall` goes out of scope.
+        unsafe {
+            *team.recall.get() = Some(std::mem::transmute::<&(dyn Fn() + Sync), &'static (dyn Fn() + Sync)>(&recall));
+        }
+        struct Forget<'a>(&'a Team);
+        impl Drop for Forget<'_> {
+            fn drop(&mut self) {
+                // SAFETY: the leader's own cell, emptied once it no longer leads.
+                unsafe { *self.0.recall.get() = None };
+            }
+        }
+        let _forget = Forget(&team);
         // Until every other worker spins, or the wait says they cannot get
         // a core: the parallel phases of `f` then start with them awake.
         let t0 = Instant::now();
@@ -604,9 +677,45 @@ mod tests {
         }
     }
 
-    /// Every piece runs once, with its own index, and the results come back
-    /// in piece order, on one thread and on several (with more threads than
-    /// pieces, and a count that does not split evenly).
+    /// A worker that left the team (no work for the idle limit, as when the
+    /// leader lost its core) is asked back by the next phase, and the phases
+    /// after it reach it through the team again; before, it stayed out for
+    /// the rest of the call. Fails on no progress for 60 s, not on a total
+    /// time.
+    #[test]
+    fn a_worker_that_left_the_team_is_asked_back() {
+        use std::time::{Duration, Instant};
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+            pool.install(|| {
+                with_workers_awake_for(Duration::from_millis(20), || {
+                    // SAFETY: `with_workers_awake_for` leads its team while this runs.
+                    let team = unsafe { &*LED.with(|l| l.get()).expect("the caller leads a team") };
+                    let within = |what: &str, done: &dyn Fn() -> bool| {
+                        let t0 = Instant::now();
+                        while !done() {
+                            assert!(t0.elapsed() < Duration::from_secs(60), "{what} within 60 s");
+                            std::thread::sleep(Duration::from_micros(200));
+                        }
+                    };
+                    // No phase for longer than the idle limit: the worker leaves.
+                    within("the worker leaves", &|| team.members() == 0);
+                    // Phases, each asking it back (at most once a millisecond),
+                    // until one goes through the team (its generation moves).
+                    within("a phase through the team again", &|| {
+                        let before = team.state.load(Ordering::SeqCst);
+                        let ran = owned_pieces(vec![(); 8], |c, ()| c);
+                        assert_eq!(ran, (0..8).collect::<Vec<_>>());
+                        team.state.load(Ordering::SeqCst) != before
+                    });
+                })
+            });
+            tx.send(()).unwrap();
+        });
+        rx.recv_timeout(Duration::from_secs(150)).expect("no hang");
+    }
+
     /// The hand-out figures of a team's phases: every phase the team ran is
     /// counted (other tests' teams may add theirs: at least), the leader's
     /// wait is part of its phases' time, and the spinner's work part of its
@@ -639,6 +748,9 @@ mod tests {
         assert!(h.spinner_work_s > 0.0 && h.spinner_work_s <= h.spinner_s, "{h:?}");
     }
 
+    /// Every piece runs once, with its own index, and the results come back
+    /// in piece order, on one thread and on several (with more threads than
+    /// pieces, and a count that does not split evenly).
     #[test]
     fn every_piece_runs_once_and_results_keep_their_order() {
         for threads in [1, 2, 3, 8] {
