@@ -94,7 +94,8 @@ const SORT_PART: usize = 2048;
 /// order in `perm`. In parts of [`SORT_PART`] entries, up to four a thread
 /// ([`radix_sort_in_parts`]); the order is the same for any number of parts.
 fn radix_sort_from(keys: &[u32], perm: Vec<u32>) -> Vec<u32> {
-    let parts = (perm.len() / SORT_PART).clamp(1, 4 * rayon::current_num_threads());
+    let threads = rayon::current_num_threads();
+    let parts = if threads > 1 { (perm.len() / SORT_PART).clamp(1, 4 * threads) } else { 1 };
     radix_sort_in_parts(keys, perm, parts)
 }
 
