@@ -507,7 +507,7 @@ fn with_workers_awake_for<R: Send>(idle_limit: std::time::Duration, f: impl FnOn
     thread_local! {
         /// Whether this worker is in a spinner loop already (a recall's
         /// broadcast reaches the workers still in it too, through
-        /// `rayon::yield_now`).
+        /// `rayon::yield_now`; so does another team's).
         static SPINNING: Cell<bool> = const { Cell::new(false) };
     }
     rayon::scope(|s| {
@@ -519,7 +519,11 @@ fn with_workers_awake_for<R: Send>(idle_limit: std::time::Duration, f: impl FnOn
         // runs only its own copy of a broadcast, so none can end up spinning
         // on this worker (this worker's copy returns at once).
         let spinner = |_: &rayon::Scope<'_>, ctx: rayon::BroadcastContext<'_>| {
-            if ctx.index() == me || stop.load(Ordering::Acquire) || SPINNING.with(|x| x.replace(true)) {
+            // Not on a worker that leads a team of its own (a pool shared by
+            // two callers of `with_workers_awake`): it would spin here, inside
+            // its own phases, for as long as this team gives work.
+            let leads = LED.with(|l| l.get().is_some());
+            if ctx.index() == me || leads || stop.load(Ordering::Acquire) || SPINNING.with(|x| x.replace(true)) {
                 return;
             }
             struct Spinning;
