@@ -117,7 +117,8 @@ pub struct DemBench {
     /// The thread chooser's calls on all threads, and its calls (None: one
     /// thread, or `fixed_pool`).
     pub chooser_calls: Option<(u64, u64)>,
-    /// Where the threads' time went in the phases handed out (more than one thread).
+    /// Where the threads' time went in the phases handed out (more than one
+    /// thread; split over ranks: rank 0's).
     pub hand_out: Option<HandOut>,
 }
 

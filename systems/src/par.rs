@@ -480,8 +480,9 @@ const TEAM_POLLS: usize = 100;
 /// finds no work for [`SPIN_IDLE_LIMIT_S`] goes back to rayon's own sleep
 /// (which wakes it for the next job, only later), the next phase asks it
 /// back into the loop ([`Team::recall`], at most once a millisecond), and
-/// the entering worker waits no longer than the limit for the others to start. On a quiet machine
-/// the gaps between phases are far shorter and the workers spin throughout;
+/// the entering worker waits no longer than the limit for the others to
+/// start. On a quiet machine the gaps between phases are far shorter and
+/// the workers spin throughout;
 /// on a machine with more runnable threads than cores they soon sleep, and
 /// more threads than free cores no longer collapse the run
 /// (`bench/shared_machine.sh`). While they spin, the workers form the
