@@ -3,8 +3,6 @@
 use bevy_ecs::prelude::*;
 use saltecs_components::*;
 
-use crate::dem::integrate::GRAIN_CHUNK;
-
 /// Volume of the part of a sphere (centre height `yc`, radius `r`) between the
 /// horizontal planes `y0 < y1` [m^3]: `pi * integral (r^2 - (y - yc)^2) dy`.
 #[inline]
@@ -18,66 +16,16 @@ pub fn sphere_slab_volume(yc: f64, r: f64, y0: f64, y1: f64) -> f64 {
 /// the wall up, over a box `width_m` wide and `depth_m` deep (the grain diameter
 /// in this 2D model), dimensionless. Each grain's volume is shared exactly
 /// between the slabs it cuts, so the profile does not depend on where the bins lie.
-///
-/// With more than one thread the slab volumes are computed in parallel, a
-/// piece of grains at a time, and then added to the bins serially in grain
-/// order, so every bin is the same sum as on one thread, to the bit. The
-/// turbulence closure measures this profile before every gas step: on the
-/// serial loop, 4% of a one-thread Case 1 step, the other threads waited.
 pub fn solid_fraction_profile(store: &GrainStore, width_m: f64, depth_m: f64, bin_m: f64, bins: usize) -> Vec<f64> {
     let mut phi = vec![0.0; bins];
     let cell = width_m * depth_m * bin_m;
-    // The bins grain k cuts, `lo..end` (empty for a ghost: split over MPI
-    // ranks, this rank counts its own grains, their owners the ghosts).
-    let span = |k: usize| {
-        if !store.is_own(k) {
-            return (0, 0);
-        }
+    // Split over MPI ranks: this rank's grains (their owners count the ghosts).
+    for k in (0..store.len()).filter(|&k| store.is_own(k)) {
         let (yc, r) = (store.pos[k].y, store.radius[k]);
-        let lo = ((((yc - r) / bin_m).floor().max(0.0)) as usize).min(bins);
-        let end = (((yc + r) / bin_m).floor() as usize).min(bins.saturating_sub(1)) + 1;
-        (lo, end.clamp(lo, bins))
-    };
-    let share = |k: usize, b: usize| {
-        sphere_slab_volume(store.pos[k].y, store.radius[k], b as f64 * bin_m, (b + 1) as f64 * bin_m) / cell
-    };
-    let n = store.len();
-    if rayon::current_num_threads() == 1 || n < 2 * GRAIN_CHUNK {
-        for k in 0..n {
-            let (lo, end) = span(k);
-            for (b, p) in phi.iter_mut().enumerate().take(end).skip(lo) {
-                *p += share(k, b);
-            }
-        }
-        return phi;
-    }
-    let spans: Vec<(usize, usize)> = (0..n).map(span).collect();
-    let mut first = Vec::with_capacity(n + 1);
-    first.push(0);
-    for &(lo, end) in &spans {
-        first.push(first.last().unwrap() + (end - lo));
-    }
-    let mut shares = vec![0.0; first[n]];
-    let mut rest = &mut shares[..];
-    let mut pieces = Vec::new();
-    for g0 in (0..n).step_by(GRAIN_CHUNK) {
-        let g1 = (g0 + GRAIN_CHUNK).min(n);
-        let (piece, r) = std::mem::take(&mut rest).split_at_mut(first[g1] - first[g0]);
-        rest = r;
-        pieces.push(piece);
-    }
-    crate::par::owned_pieces(pieces, |c, piece| {
-        let mut at = 0;
-        for k in c * GRAIN_CHUNK..((c + 1) * GRAIN_CHUNK).min(n) {
-            for b in spans[k].0..spans[k].1 {
-                piece[at] = share(k, b);
-                at += 1;
-            }
-        }
-    });
-    for (k, &(lo, end)) in spans.iter().enumerate() {
-        for (p, &v) in phi[lo..end].iter_mut().zip(&shares[first[k]..first[k + 1]]) {
-            *p += v;
+        let lo = (((yc - r) / bin_m).floor().max(0.0)) as usize;
+        let hi = (((yc + r) / bin_m).floor() as usize).min(bins.saturating_sub(1));
+        for (b, p) in phi.iter_mut().enumerate().take(hi + 1).skip(lo) {
+            *p += sphere_slab_volume(yc, r, b as f64 * bin_m, (b + 1) as f64 * bin_m) / cell;
         }
     }
     phi
@@ -192,40 +140,6 @@ mod tests {
             (0..10).map(|b| sphere_slab_volume(1e-4, r, b as f64 * 4e-5 - 1e-4, (b + 1) as f64 * 4e-5 - 1e-4)).sum();
         assert!((parts - whole).abs() < 1e-12 * whole.max(1e-30) + 1e-24, "{parts} vs {whole}");
         assert!((sphere_slab_volume(0.0, r, -1.0, 0.0) - 0.5 * whole).abs() < 1e-6 * whole);
-    }
-
-    /// The profile on several threads (slab volumes in parallel, added in
-    /// grain order) is the one-thread loop's to the bit, ghosts left out and
-    /// grains beyond either end of the bins included; and it holds the
-    /// grains' whole volume when every grain lies inside the bins.
-    #[test]
-    fn the_profile_on_three_threads_is_the_one_thread_profile() {
-        let mut x = 99u64;
-        let mut next = || {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (x >> 11) as f64 / (1u64 << 53) as f64
-        };
-        let (bin, bins, w, d) = (4e-5, 300, 0.04, 3.3e-4);
-        let n = 5000;
-        // Heights from below the wall to above the last bin (300 bins: 12 mm).
-        let pos: Vec<glam::DVec2> = (0..n).map(|_| glam::DVec2::new(w * next(), -1e-3 + 1.5e-2 * next())).collect();
-        let mut store = crate::test_store(&pos, 1.65e-4);
-        store.radius.iter_mut().for_each(|r| *r = 1.2e-4 + 0.9e-4 * next());
-        let threads = |t: usize, st: &GrainStore| {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(t).build().unwrap();
-            pool.install(|| solid_fraction_profile(st, w, d, bin, bins))
-        };
-        let one = threads(1, &store);
-        assert_eq!(threads(3, &store), one, "three threads against one");
-        // With ghosts (a rank's store): left out the same way.
-        store.ghost = (0..n).map(|k| k % 7 == 3).collect();
-        assert_eq!(threads(3, &store), threads(1, &store), "with ghosts");
-        // Every grain inside the bins: the profile holds their whole volume.
-        store.ghost.clear();
-        store.pos.iter_mut().for_each(|p| p.y = 2e-4 + 1.1e-2 * next());
-        let volume: f64 = store.radius.iter().map(|r| 4.0 / 3.0 * std::f64::consts::PI * r * r * r).sum();
-        let held: f64 = threads(3, &store).iter().sum::<f64>() * w * d * bin;
-        assert!((held - volume).abs() < 1e-9 * volume, "{held} vs {volume}");
     }
 
     #[test]
