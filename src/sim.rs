@@ -447,7 +447,7 @@ impl Simulation {
             Some((one, _)) if !all => &*one,
             _ => &*pool,
         };
-        let (t0, cpu0) = (std::time::Instant::now(), process_cpu_s().filter(|_| chooser));
+        let (t0, cpu0) = (std::time::Instant::now(), chooser.then(process_cpu_s).flatten());
         let result = run_on.install(|| {
             let failed = |world: &World| world.resource::<sys::check::Health>().failure.clone();
             // State put into the store from outside since the last call: found before any system sees it.
@@ -744,7 +744,8 @@ pub enum PoolChoice {
 /// cannot beat one thread by much, and it goes to one thread. It tries all
 /// threads again on a schedule only, each try that finds them starved
 /// again losing at least the time its threads waited for a core.
-#[derive(Debug)]
+/// Made by [`ThreadChooser::new`] (the default knows no thread count).
+#[derive(Debug, Default)]
 pub struct ThreadChooser {
     /// Moving averages of the wall time per particle step [s], all threads and one.
     all_s: Option<f64>,
@@ -779,21 +780,7 @@ pub struct ThreadChooser {
 impl ThreadChooser {
     /// The chooser of a pool of `threads` threads (beside the one-thread pool).
     pub fn new(threads: usize) -> ThreadChooser {
-        ThreadChooser {
-            threads: threads as f64,
-            all_s: None,
-            one_s: None,
-            on_one: false,
-            calls: 0,
-            calls_on_all: 0,
-            since_try: 0,
-            signal: false,
-            probation: None,
-            spent_s: 0.0,
-            lost_s: 0.0,
-            starved_lost_s: 0.0,
-            starved_calls: 0,
-        }
+        ThreadChooser { threads: threads as f64, ..ThreadChooser::default() }
     }
 
     /// Fewest calls between two scheduled tries.
