@@ -289,7 +289,9 @@ pub fn dem_against_one(
     let rounds = steps.div_ceil(2 * per_call).max(2) as usize;
     let (mut wall, mut phases) = ([0.0f64; 2], [[0.0f64; Phase::ALL.len()]; 2]);
     let (mut speedup, mut ceiling, mut share, mut lever) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    let mut hand_out = HandOut::default();
+    // Counted in the calls on all threads only.
+    HandOut::start();
+    HandOut::count(false);
     for round in 0..rounds {
         // [all threads, one thread, the copies at once] [s]
         let mut secs = [0.0; 3];
@@ -299,14 +301,10 @@ pub fn dem_against_one(
             if side < 2 {
                 sim.set_pool_choice(if side == 0 { PoolChoice::All } else { PoolChoice::One });
                 let before = sim.world.resource::<PhaseTimes>().clone();
-                if side == 0 {
-                    HandOut::start();
-                }
+                HandOut::count(side == 0);
                 sim.advance(10);
                 secs[side] = t0.elapsed().as_secs_f64();
-                if side == 0 {
-                    hand_out = hand_out.plus(HandOut::take());
-                }
+                HandOut::count(false);
                 let after = sim.world.resource::<PhaseTimes>();
                 for (q, &p) in Phase::ALL.iter().enumerate() {
                     phases[side][q] += after.get(p) - before.get(p);
@@ -358,7 +356,7 @@ pub fn dem_against_one(
             .map(|(k, &p)| (p.name(), phases[0][k], phases[1][k]))
             .filter(|p| p.1 > 0.0 || p.2 > 0.0)
             .collect(),
-        hand_out,
+        hand_out: HandOut::take(),
         all_steps: rounds as u64 * per_call,
         all_wall_s: wall[0],
     })

@@ -137,7 +137,7 @@ impl Lever {
 /// over a stretch of a run (`bench dem` prints it): what the other threads
 /// did while they waited in the team, and what the leading thread waited
 /// for at the end of each phase. Counted between [`HandOut::start`] and
-/// [`HandOut::take`]; while not counting it costs one relaxed load per
+/// [`HandOut::take`] (paused by [`HandOut::count`]); while not counting it costs one relaxed load per
 /// phase and per job a spinner runs.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct HandOut {
@@ -199,17 +199,11 @@ impl HandOut {
         }
     }
 
-    /// Adds `other` (two stretches of counting).
-    pub fn plus(self, o: HandOut) -> HandOut {
-        HandOut {
-            phases: self.phases + o.phases,
-            phase_s: self.phase_s + o.phase_s,
-            leader_wait_s: self.leader_wait_s + o.leader_wait_s,
-            spinner_s: self.spinner_s + o.spinner_s,
-            spinner_work_s: self.spinner_work_s + o.spinner_work_s,
-            spinner_leaves: self.spinner_leaves + o.spinner_leaves,
-            recalls: self.recalls + o.recalls,
-        }
+    /// Stops (false) or goes on (true) counting, keeping the counts: for
+    /// figures of some calls of a run only (`bench dem --against-one`'s
+    /// calls on all threads).
+    pub fn count(on: bool) {
+        HAND_OUT_ON.store(on, Ordering::SeqCst);
     }
 
     fn counting() -> bool {
@@ -284,7 +278,8 @@ pub struct Team {
     /// set by [`with_workers_awake`] for the time the team leads, used by
     /// the leader only.
     recall: UnsafeCell<Option<&'static (dyn Fn() + Sync)>>,
-    /// When the leader last recalled them.
+    /// When the leader last broadcast the spinners' loop (the call's first
+    /// broadcast, or a recall).
     recalled_at: Cell<Option<std::time::Instant>>,
 }
 
@@ -359,10 +354,11 @@ impl Team {
         let due = self.recalled_at.get().is_none_or(|t| t.elapsed().as_secs_f64() > RECALL_GAP_S);
         // SAFETY: read by the leader only, while `with_workers_awake` keeps the closure alive.
         if let (true, Some(recall)) = (due, unsafe { *self.recall.get() }) {
-            self.recalled_at.set(Some(std::time::Instant::now()));
-            if HandOut::counting() {
+            // The first is the call's own broadcast, not a recall.
+            if HandOut::counting() && self.recalled_at.get().is_some() {
                 HAND_OUT_NS[RECALLS].fetch_add(1, Ordering::Relaxed);
             }
+            self.recalled_at.set(Some(std::time::Instant::now()));
             recall();
         }
     }
@@ -582,10 +578,10 @@ fn with_workers_awake_for<R: Send>(idle_limit: std::time::Duration, f: impl FnOn
                 }
             }
         };
-        s.spawn_broadcast(spinner);
         let recall = || s.spawn_broadcast(spinner);
-        // SAFETY: the leader calls it only inside `team.lead` below, and the
-        // cell is emptied before `recall` goes out of scope.
+        // SAFETY: the leader calls it only below (the first broadcast, and
+        // inside `team.lead`), and the cell is emptied before `recall` goes
+        // out of scope.
         unsafe {
             *team.recall.get() = Some(std::mem::transmute::<&(dyn Fn() + Sync), &'static (dyn Fn() + Sync)>(&recall));
         }
@@ -597,6 +593,10 @@ fn with_workers_awake_for<R: Send>(idle_limit: std::time::Duration, f: impl FnOn
             }
         }
         let _forget = Forget(&team);
+        // The first broadcast through the recall, so that the first phases do
+        // not broadcast again while its copies are on their way to workers
+        // that are still waking.
+        team.recall();
         // Until every other worker spins, or the wait says they cannot get
         // a core: the parallel phases of `f` then start with them awake.
         let t0 = Instant::now();
