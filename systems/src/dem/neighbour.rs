@@ -92,7 +92,8 @@ const SORT_PART: usize = 2048;
 
 /// The stable sort of `perm` (indices into `keys`) by key: ties keep their
 /// order in `perm`. In parts of [`SORT_PART`] entries, up to four a thread
-/// ([`radix_sort_in_parts`]); the order is the same for any number of parts.
+/// and one on one thread ([`radix_sort_in_parts`]); the order is the same
+/// for any number of parts.
 fn radix_sort_from(keys: &[u32], perm: Vec<u32>) -> Vec<u32> {
     let threads = rayon::current_num_threads();
     let parts = if threads > 1 { (perm.len() / SORT_PART).clamp(1, 4 * threads) } else { 1 };
