@@ -48,13 +48,13 @@ pub fn dem_params(s: &Scenario, d: &Derived) -> DemParams {
     }
 }
 
-/// The features of a scene, as plugins of the step: the granular core and
-/// sampling always, then the wall kind, the gas model, its coupling and
+/// The features of a scene, as plugins of the step: sampling always (the
+/// granular core is added with them, [`sys::Dem::for_substep`]), then the wall kind, the gas model, its coupling and
 /// closure, and the Magnus force and fluid torque when they are on. A
 /// feature the scene does not use is not here, and schedules nothing.
 pub fn plugins(s: &Scenario) -> Vec<Box<dyn sys::Plugin>> {
     use saltecs_components::scenario::TurbulenceOrigin;
-    let mut p: Vec<Box<dyn sys::Plugin>> = vec![Box::new(sys::Dem), Box::new(sys::SampleInstants)];
+    let mut p: Vec<Box<dyn sys::Plugin>> = vec![Box::new(sys::SampleInstants)];
     if s.bottom_wall == BottomWall::Rough {
         p.push(Box::new(sys::RoughWall));
     }
@@ -188,14 +188,20 @@ impl Simulation {
         if model.is_gridded() {
             world.insert_resource(sys::fluid::DragLinearisation::default());
         }
-        let mut schedules = sys::schedules();
-        for p in plugins(s) {
-            p.build(&mut schedules);
-        }
-        for p in extra {
-            p.build(&mut schedules);
-        }
-        let sys::Schedules { step, substep } = schedules;
+        let features = plugins(s);
+        let with_core = |dem: sys::Dem| {
+            let mut schedules = sys::schedules();
+            sys::Plugin::build(&dem, &mut schedules);
+            features.iter().map(|p| &**p).chain(extra.iter().copied()).for_each(|p| p.build(&mut schedules));
+            schedules
+        };
+        // The core's forces and kick in one pass when no feature runs between them.
+        let mut split = with_core(sys::Dem::Split);
+        split.substep.initialize(&mut world).map_err(|e| format!("the particle-step schedule does not build: {e}"))?;
+        let sys::Schedules { step, substep } = match sys::Dem::for_substep(&split.substep) {
+            sys::Dem::Split => split,
+            sys::Dem::Fused => with_core(sys::Dem::Fused),
+        };
         world.insert_resource(sys::SubstepSchedule(substep));
         let mut writeback = Schedule::new(WritebackNow);
         writeback.add_systems(sys::writeback::write_back);

@@ -35,11 +35,24 @@ fn names(sim: &mut Simulation) -> Vec<String> {
     sim.scheduled_systems().iter().map(|n| n.rsplit("::").next().unwrap().to_string()).collect()
 }
 
+/// What the core runs between its pair contacts and the next particle
+/// step, as three systems when a feature's system runs between them.
+const FORCES_AND_KICK: [&str; 3] = ["sum_pair_forces", "wall_contacts", "kick"];
+
 /// The core list with each `(after, extra)` system inserted after `after`, in
-/// the order given, and the gas solve `gas` in front.
+/// the order given, and the gas solve `gas` in front. Nothing inserted
+/// after the wall contacts: the pair sums, the wall and the kick are one
+/// system (`Dem::Fused`).
 fn expected(gas: &[&str], inserts: &[(&str, &str)]) -> Vec<String> {
+    let fused = !inserts.iter().any(|(after, _)| *after == "wall_contacts");
     let mut v: Vec<String> = gas.iter().map(|s| s.to_string()).collect();
     for c in CORE {
+        if fused && FORCES_AND_KICK.contains(&c) {
+            if c == FORCES_AND_KICK[0] {
+                v.push("forces_and_kick".to_string());
+            }
+            continue;
+        }
         v.push(c.to_string());
         for (after, extra) in inserts {
             if *after == c {
@@ -196,4 +209,49 @@ fn the_rough_wall_system_is_scheduled_only_for_a_rough_wall_and_holds_the_grains
     let smooth = drop(BottomWall::Smooth);
     assert!(smooth.iter().all(|g| !g.fixed), "{smooth:?}");
     assert!(smooth[0].vel.y > 0.2 && smooth[0].pos.y > R, "bounced: {:?}", smooth[0]);
+}
+
+/// A system in `FluidForces` that does nothing: a feature between the
+/// forces and the kick, so that the core keeps them apart.
+struct Between;
+impl saltecs::systems::Plugin for Between {
+    fn build(&self, s: &mut saltecs::systems::Schedules) {
+        use saltecs::bevy_ecs::schedule::IntoScheduleConfigs;
+        s.substep.add_systems((|| {}).in_set(saltecs::systems::SubstepSet::FluidForces));
+    }
+}
+
+/// The pair sums, wall and kick fused into one pass step a scene as the
+/// three systems do, to the bit: the grains, the clock and the ledgers of
+/// the wall and of the gas after 30 gas steps of a bed under the column
+/// gas on two threads (the fused system holds the set-up pass's forces
+/// without a kick, the wall's impulse, the gas's gain and the clock).
+#[test]
+fn the_fused_forces_and_kick_step_a_scene_as_the_three_systems_do() {
+    let (l, mut grains) = small_scene(GasModel::Column, true);
+    // A few grains pressed into the wall, so that the wall's part shows.
+    for (k, g) in grains.iter_mut().enumerate().skip(2).take(4) {
+        g.pos = DVec2::new(0.001 + 0.0015 * k as f64, 0.99 * R);
+    }
+    let run = |extra: &[&dyn saltecs::systems::Plugin]| {
+        let mut sim = Simulation::new_with(&l, &grains, 2, extra, |_| {}).unwrap();
+        let list = names(&mut sim);
+        sim.advance(30);
+        let ledgers = (
+            *sim.world.resource::<Clock>(),
+            sim.world.resource::<WallLedger>().impulse_n_s,
+            sim.world.resource::<CouplingLedger>().grain_gain_n_s,
+        );
+        (list, sim.snapshot(), ledgers)
+    };
+    let (fused_list, fused, fused_ledgers) = run(&[]);
+    let (split_list, split, split_ledgers) = run(&[&Between]);
+    assert!(fused_list.contains(&"forces_and_kick".to_string()), "{fused_list:?}");
+    for c in FORCES_AND_KICK {
+        assert!(split_list.contains(&c.to_string()), "{c} not in {split_list:?}");
+    }
+    assert_eq!(fused_ledgers.0.step, 30 * l.scenario.time.substeps_per_gas_step as u64);
+    assert_eq!(fused_ledgers, split_ledgers);
+    assert!(fused_ledgers.1.y > 0.0, "the bed should push on the wall: {:?}", fused_ledgers.1);
+    assert_eq!(fused, split);
 }

@@ -70,6 +70,45 @@ pub(crate) fn test_store(pos: &[glam::DVec2], r: f64) -> saltecs_components::Gra
     }
 }
 
+/// Unit tests' bed: `cols` x `rows` grains of radius `r` [m] on a
+/// triangular lattice 2% tighter than touching, jittered, so that most
+/// neighbours overlap by a few micrometres and some do not touch, the bottom
+/// row on the wall (some grains overlapping it); random velocities [m/s]
+/// (every 97th grain fast) and spins [rad/s] from `seed`; and the paper's
+/// parameters for its periodic width, with a skin of a fifth of a diameter.
+#[cfg(test)]
+pub(crate) fn test_lattice(
+    cols: usize,
+    rows: usize,
+    r: f64,
+    mut seed: u64,
+) -> (saltecs_components::GrainStore, saltecs_components::DemParams) {
+    use glam::DVec2;
+    let w = cols as f64 * 0.98 * 2.0 * r;
+    let p = saltecs_components::DemParams { skin_m: 0.2 * 2.0 * r, ..saltecs_components::DemParams::paper(w, 0.05) };
+    let mut rnd = move || {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    };
+    let (dx, dy) = (w / cols as f64, w / cols as f64 * 0.866);
+    let mut pos = Vec::new();
+    for row in 0..rows {
+        for col in 0..cols {
+            let x = (col as f64 + 0.5 * (row % 2) as f64) * dx + 2e-6 * rnd();
+            pos.push(DVec2::new(x.rem_euclid(w), r + row as f64 * dy + 2e-6 * rnd()));
+        }
+    }
+    let n = pos.len();
+    let vel: Vec<DVec2> = (0..n)
+        .map(|k| {
+            let v = if k % 97 == 0 { 5.0 } else { 0.1 }; // a few fast grains
+            DVec2::new(v * rnd(), v * rnd())
+        })
+        .collect();
+    let omega: Vec<f64> = (0..n).map(|_| 200.0 * rnd()).collect();
+    (saltecs_components::GrainStore { vel, omega, ..test_store(&pos, r) }, p)
+}
+
 #[cfg(test)]
 mod tests {
     #[test]

@@ -9,7 +9,12 @@
 //!    `Substep` schedule `substeps_per_gas_step` times (one particle step each,
 //!    `Drift -> Exchange -> Bin -> Contacts -> Walls -> WallKind ->
 //!    FluidForces -> Kick -> Agree`; `Exchange` and `Agree` only under MPI)
-//!    and stops at the first particle step that leaves a non-finite state;
+//!    and stops at the first particle step that leaves a non-finite state.
+//!    When no feature runs between the contact forces and the kick (no rough
+//!    wall, no log-profile wind, nothing a user added there), the pair
+//!    forces' sums, the wall and the second half kick are one pass in
+//!    `Contacts` ([`Dem::Fused`]: the same numbers, one meeting of the
+//!    threads fewer; their time is booked to contacts);
 //! 3. `Writeback -> Measure -> Accumulate -> Probe -> Output`: components,
 //!    the bed surface, the stress sums, the probes and the sample clock,
 //!    skipped after a failure.
@@ -301,16 +306,49 @@ pub fn system_names(schedule: &Schedule) -> Vec<String> {
 // ---------------------------------------------------------------- plugins
 
 /// The granular core: drift, binning, pair and wall contacts, kick.
-pub struct Dem;
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Dem {
+    /// The pair forces' sums, the wall and the second half kick as three
+    /// systems in their sets, so that a feature's systems can run between
+    /// them (`WallKind`, `FluidForces`).
+    Split,
+    /// The same three in one system, one pass over the grains in the
+    /// `Contacts` set ([`integrate::forces_and_kick`]; `Walls` and `Kick`
+    /// empty, their time booked to contacts): the same numbers, and one
+    /// meeting of the threads a particle step fewer. For a particle step
+    /// with nothing between them ([`Dem::for_substep`]).
+    Fused,
+}
+
+impl Dem {
+    /// The core for a particle-step schedule built with [`Dem::Split`]
+    /// (initialised, so that its sets' systems are known): `Fused` when its
+    /// `Walls` set holds only the wall contacts, and `WallKind`,
+    /// `FluidForces`, and the rest of `Contacts` and `Kick` nothing.
+    pub fn for_substep(split: &Schedule) -> Dem {
+        let count = |set: SubstepSet| split.graph().systems_in_set(set.intern()).map_or(0, |s| s.len());
+        let alone = [(SubstepSet::Contacts, 2), (SubstepSet::Walls, 1), (SubstepSet::WallKind, 0)];
+        let alone = alone.into_iter().chain([(SubstepSet::FluidForces, 0), (SubstepSet::Kick, 1)]);
+        if alone.into_iter().all(|(set, n)| count(set) == n) { Dem::Fused } else { Dem::Split }
+    }
+}
+
 impl Plugin for Dem {
     fn build(&self, s: &mut Schedules) {
         s.substep.add_systems((
             integrate::kick_drift.in_set(SubstepSet::Drift),
             neighbour::rebuild_neighbours.in_set(SubstepSet::Bin),
-            (contact::pair_contacts, contact::sum_pair_forces).chain().in_set(SubstepSet::Contacts),
-            contact::wall_contacts.in_set(SubstepSet::Walls),
-            integrate::kick.in_set(SubstepSet::Kick),
         ));
+        match self {
+            Dem::Split => s.substep.add_systems((
+                (contact::pair_contacts, contact::sum_pair_forces).chain().in_set(SubstepSet::Contacts),
+                contact::wall_contacts.in_set(SubstepSet::Walls),
+                integrate::kick.in_set(SubstepSet::Kick),
+            )),
+            Dem::Fused => s
+                .substep
+                .add_systems((contact::pair_contacts, integrate::forces_and_kick).chain().in_set(SubstepSet::Contacts)),
+        };
     }
 }
 

@@ -580,26 +580,56 @@ pub fn counted_contacts(store: &GrainStore, pairs: &PairList) -> u64 {
 /// (both sides, then) a fifth of a one-thread step on the agitated bed
 /// (perf), more than the contact law.
 pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
-    let PairParts { force: pf, j, second, second_pairs, .. } = pairs.parts();
     let GrainStore { force, torque, radius, .. } = store;
     let n = force.len();
     assert!(torque.len() == n && radius.len() == n);
-    // The CSR by second grain is well formed by construction
-    // (`PairParts::check`): nondecreasing offsets that end at the number of
-    // pairs, pair indices inside the list, the pairs of each grain's range
-    // having that grain second. So the pass can index unchecked once the
-    // list is known to be over this store's grains.
-    assert!(
-        second.len() == n + 1,
-        "the pair list is over {} grains, the store has {n}: rebuild it",
-        second.len().max(1) - 1
-    );
-    // Slices, not the Vecs: the pass's stores could alias a Vec's pointer
-    // field as far as LLVM knows, and it reloaded the pointers every pair.
-    let (pf, j, second_pairs) = (&pf[..], &j[..], &second_pairs[..]);
+    let sums = SecondSums::of(pairs, n);
     let pieces: Vec<_> = force.chunks_mut(GRAIN_CHUNK).zip(torque.chunks_mut(GRAIN_CHUNK)).collect();
-    owned_pieces_weighted(pieces, pair_work_before(second, GRAIN_CHUNK), |c, (force, torque)| {
-        let (base, n) = (c * GRAIN_CHUNK, force.len());
+    owned_pieces_weighted(pieces, sums.work_before(), |c, (force, torque)| {
+        sums.chunk(c * GRAIN_CHUNK, force, torque, radius)
+    });
+}
+
+/// What [`sum_pair_forces_kernel`] reads of a pair list, for one chunk of
+/// grains at a time ([`SecondSums::chunk`]).
+pub(crate) struct SecondSums<'a> {
+    pf: &'a [PairForce],
+    j: &'a [u32],
+    second: &'a [u32],
+    second_pairs: &'a [u32],
+}
+
+impl<'a> SecondSums<'a> {
+    /// The list's sums over a store of `n` grains.
+    pub(crate) fn of(pairs: &'a PairList, n: usize) -> SecondSums<'a> {
+        let PairParts { force, j, second, second_pairs, .. } = pairs.parts();
+        // The CSR by second grain is well formed by construction
+        // (`PairParts::check`): nondecreasing offsets that end at the number of
+        // pairs, pair indices inside the list, the pairs of each grain's range
+        // having that grain second. So the pass can index unchecked once the
+        // list is known to be over this store's grains.
+        assert!(
+            second.len() == n + 1,
+            "the pair list is over {} grains, the store has {n}: rebuild it",
+            second.len().max(1) - 1
+        );
+        // Slices, not the Vecs: the pass's stores could alias a Vec's pointer
+        // field as far as LLVM knows, and it reloaded the pointers every pair.
+        SecondSums { pf: &force[..], j: &j[..], second: &second[..], second_pairs: &second_pairs[..] }
+    }
+
+    /// The work before each chunk of [`GRAIN_CHUNK`] grains, for [`owned_pieces_weighted`].
+    pub(crate) fn work_before(&self) -> impl Fn(usize) -> u64 + 'a {
+        pair_work_before(self.second, GRAIN_CHUNK)
+    }
+
+    /// The pair-force sums of the grains `base..base + force.len()` (the
+    /// chunk's `force` and `torque`; `radius` of every grain): the forces of
+    /// their pairs as second grain subtracted, then the torques made `r sum(ft)`.
+    #[inline(always)]
+    pub(crate) fn chunk(&self, base: usize, force: &mut [DVec2], torque: &mut [f64], radius: &[f64]) {
+        let SecondSums { pf, j, second, second_pairs } = *self;
+        let n = force.len();
         let torque = &mut torque[..n];
         for &q in &second_pairs[second[base] as usize..second[base + n] as usize] {
             // SAFETY: q < pf.len() = j.len() (second_pairs holds pair
@@ -613,7 +643,7 @@ pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
         for (t, r) in torque.iter_mut().zip(&radius[base..base + n]) {
             *t *= r;
         }
-    });
+    }
 }
 
 /// Bottom wall at y = 0: adds the wall force and torque and keeps the wall
@@ -652,34 +682,72 @@ pub fn wall_kernel_with<L: ContactModel>(
     // In parallel over pieces (each writes its own slots); the few pieces of
     // a bed's bottom rows run as a plain loop (`owned_pieces`).
     owned_pieces(pieces, |c, ((force, torque), wall_shear)| {
-        let (base, n) = (c * GRAIN_CHUNK, force.len());
-        // Slices of one length: no bounds checks in the loop.
-        let (torque, wall_shear) = (&mut torque[..n], &mut wall_shear[..n]);
-        let (pos, vel) = (&pos[base..base + n], &vel[base..base + n]);
-        let (omega, radius, mass) = (&omega[base..base + n], &radius[base..base + n], &mass[base..base + n]);
-        let (mut count, mut max_ov, mut sum) = (0u64, 0.0f64, DVec2::ZERO);
-        for k in 0..n {
-            let delta = radius[k] - pos[k].y;
-            if delta <= 0.0 {
-                wall_shear[k] = 0.0;
-                continue;
-            }
-            // n = (0, -1), t = (1, 0); the wall is at rest with R_wall = 0.
-            let vn = -vel[k].y;
-            let vt = vel[k].x + omega[k] * radius[k];
-            let c = law.wall(p, dt_s, radius[k], mass[k], delta, vn, vt, wall_shear[k]);
-            wall_shear[k] = c.shear_m;
-            let f = DVec2::new(c.ft_n, c.fn_n);
-            force[k] += f;
-            torque[k] += radius[k] * c.ft_n;
-            sum += f;
-            count += 1;
-            max_ov = max_ov.max(delta);
-        }
-        (count, max_ov, sum)
+        let base = c * GRAIN_CHUNK;
+        let (pos, vel, omega) = (&pos[base..], &vel[base..], &omega[base..]);
+        let grains = WallChunk { pos, vel, omega, radius: &radius[base..], mass: &mass[base..] };
+        wall_chunk(&law, p, dt_s, grains, force, torque, wall_shear)
     })
     .into_iter()
-    .fold((0, 0.0, DVec2::ZERO), |x, y| (x.0 + y.0, x.1.max(y.1), x.2 + y.2))
+    .fold(WallSums::default(), then_wall)
+}
+
+/// What the wall pass found: wall contacts, the largest overlap [m], the
+/// summed wall force on the grains [N].
+pub(crate) type WallSums = (u64, f64, DVec2);
+
+/// The wall sums of the chunks so far, then those of the next chunk (folded
+/// in chunk order: the same for any thread count).
+pub(crate) fn then_wall(x: WallSums, y: WallSums) -> WallSums {
+    (x.0 + y.0, x.1.max(y.1), x.2 + y.2)
+}
+
+/// The read-only arrays of the wall pass over one chunk of grains, each
+/// starting at the chunk's first grain (the pass reads as many as the chunk holds).
+pub(crate) struct WallChunk<'a> {
+    pub pos: &'a [DVec2],
+    pub vel: &'a [DVec2],
+    pub omega: &'a [f64],
+    pub radius: &'a [f64],
+    pub mass: &'a [f64],
+}
+
+/// The bottom wall's contacts of one chunk of grains (`force`, `torque`
+/// and `wall_shear` are the chunk's, `g` its read-only arrays): adds the
+/// wall force and torque and keeps the wall history ([`wall_kernel`]).
+#[inline(always)]
+pub(crate) fn wall_chunk<L: ContactModel>(
+    law: &L,
+    p: &DemParams,
+    dt_s: f64,
+    g: WallChunk,
+    force: &mut [DVec2],
+    torque: &mut [f64],
+    wall_shear: &mut [f64],
+) -> WallSums {
+    let n = force.len();
+    // Slices of one length: no bounds checks in the loop.
+    let (torque, wall_shear) = (&mut torque[..n], &mut wall_shear[..n]);
+    let (pos, vel, omega, radius, mass) = (&g.pos[..n], &g.vel[..n], &g.omega[..n], &g.radius[..n], &g.mass[..n]);
+    let (mut count, mut max_ov, mut sum) = (0u64, 0.0f64, DVec2::ZERO);
+    for k in 0..n {
+        let delta = radius[k] - pos[k].y;
+        if delta <= 0.0 {
+            wall_shear[k] = 0.0;
+            continue;
+        }
+        // n = (0, -1), t = (1, 0); the wall is at rest with R_wall = 0.
+        let vn = -vel[k].y;
+        let vt = vel[k].x + omega[k] * radius[k];
+        let c = law.wall(p, dt_s, radius[k], mass[k], delta, vn, vt, wall_shear[k]);
+        wall_shear[k] = c.shear_m;
+        let f = DVec2::new(c.ft_n, c.fn_n);
+        force[k] += f;
+        torque[k] += radius[k] * c.ft_n;
+        sum += f;
+        count += 1;
+        max_ov = max_ov.max(delta);
+    }
+    (count, max_ov, sum)
 }
 
 /// System: pair contacts.
@@ -708,9 +776,15 @@ pub fn wall_contacts(
     mut stats: ResMut<StepStats>,
     ledger: Option<ResMut<WallLedger>>,
 ) {
-    let (n, ov, f) = wall_kernel(&mut store, &params, steps.particle_step_s);
+    let sums = wall_kernel(&mut store, &params, steps.particle_step_s);
+    record_wall(&mut stats, ledger, sums, steps.particle_step_s);
+}
+
+/// The wall pass's sums into the step's statistics (after the pair
+/// contacts') and its impulse over a particle step `dt` [s] into the ledger.
+pub(crate) fn record_wall(stats: &mut StepStats, ledger: Option<ResMut<WallLedger>>, (n, ov, f): WallSums, dt: f64) {
     if let Some(mut ledger) = ledger {
-        ledger.impulse_n_s += f * steps.particle_step_s;
+        ledger.impulse_n_s += f * dt;
     }
     stats.wall_contacts = n;
     stats.max_overlap_m = stats.max_overlap_m.max(ov);
@@ -816,33 +890,9 @@ mod tests {
     #[test]
     fn grain_forces_are_the_law_summed_over_touching_pairs() {
         let (r, cols, rows) = (1.65e-4, 30usize, 40usize);
-        let w = cols as f64 * 0.98 * 2.0 * r;
-        let p = DemParams { skin_m: 0.2 * 2.0 * r, ..DemParams::paper(w, 0.05) };
-        let mut seed = 12345u64;
-        let mut rnd = move || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
-        // A triangular lattice 2% tighter than touching, jittered, so most
-        // neighbours overlap by a few micrometres and some do not touch.
-        let (dx, dy) = (w / cols as f64, w / cols as f64 * 0.866);
-        let mut pos = Vec::new();
-        for row in 0..rows {
-            for col in 0..cols {
-                let x = (col as f64 + 0.5 * (row % 2) as f64) * dx + 2e-6 * rnd();
-                pos.push(DVec2::new(x.rem_euclid(w), r + row as f64 * dy + 2e-6 * rnd()));
-            }
-        }
-        let n = pos.len();
+        let (mut store, p) = crate::test_lattice(cols, rows, r, 12345);
+        let (n, w, dx) = (store.len(), p.width_m, p.width_m / cols as f64);
         assert!(dx < 2.0 * r && n > 4 * KERNEL_GRAINS && n > 2 * GRAIN_CHUNK);
-        let vel: Vec<DVec2> = (0..n)
-            .map(|k| {
-                let v = if k % 97 == 0 { 5.0 } else { 0.1 }; // a few fast grains
-                DVec2::new(v * rnd(), v * rnd())
-            })
-            .collect();
-        let omega: Vec<f64> = (0..n).map(|_| 200.0 * rnd()).collect();
-        let mut store = GrainStore { vel, omega, ..crate::test_store(&pos, r) };
         let mut pairs = PairList::default();
         crate::dem::neighbour::rebuild(&mut store, &mut pairs, &p, DT);
         let (contacts, _) = pair_kernel(&mut store, &mut pairs, &p, DT);

@@ -5,7 +5,9 @@ use bevy_ecs::prelude::*;
 use saltecs_components::*;
 
 use crate::dem::check::{self, Health};
-use crate::par::owned_pieces;
+use crate::dem::contact::{ContactModel, Linear, SecondSums, WallChunk, WallSums, record_wall, then_wall, wall_chunk};
+use crate::par::{owned_pieces, owned_pieces_weighted};
+use crate::schedule::SetupPass;
 
 /// Grains per piece of the per-grain passes (`par::owned_pieces`): large
 /// enough that handing one out costs little.
@@ -227,12 +229,50 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> KickOutc
         .zip(force.chunks_mut(GRAIN_CHUNK))
         .zip(torque.chunks_mut(GRAIN_CHUNK))
         .collect();
+    let fluid = FluidChunk { fluid_force, fluid_torque, ghost };
     let chunks: Vec<(bool, DVec2)> = owned_pieces(pieces, |c, (((vel, omega), force), torque)| {
         let base = c * GRAIN_CHUNK;
         let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
+        fluid.kick(base, vel, omega, force, torque, inv_mass, inv_inertia, g, half)
+    });
+    chunks.iter().fold(KickOutcome::default(), |o, &(bad, gain)| KickOutcome {
+        non_finite: o.non_finite | bad,
+        fluid_force_n: o.fluid_force_n + gain,
+    })
+}
+
+/// The frozen fluid forces [N] and torques [N m] of a gridded gas, and which
+/// grains are ghosts (empty when the bed is not split), for the half kick
+/// of one chunk at a time ([`FluidChunk::kick`]).
+struct FluidChunk<'a> {
+    fluid_force: &'a [DVec2],
+    fluid_torque: &'a [f64],
+    ghost: &'a [bool],
+}
+
+impl FluidChunk<'_> {
+    /// The half kick of the grains `base..base + vel.len()` (`vel`, `omega`,
+    /// `force` and `torque` are the chunk's; `inv_mass` and `inv_inertia`
+    /// start at its first grain) with the frozen fluid forces added to the
+    /// chunk's forces first. Returns (a value not finite, the fluid forces'
+    /// sum over the chunk's own grains [N]).
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn kick(
+        &self,
+        base: usize,
+        vel: &mut [DVec2],
+        omega: &mut [f64],
+        force: &mut [DVec2],
+        torque: &mut [f64],
+        inv_mass: &[f64],
+        inv_inertia: &[f64],
+        g: DVec2,
+        half: f64,
+    ) -> (bool, DVec2) {
         let n = vel.len();
         let (force, torque) = (&mut force[..n], &mut torque[..n]);
-        let (ff, ft) = (&fluid_force[base..base + n], &fluid_torque[base..base + n]);
+        let (ff, ft) = (&self.fluid_force[base..base + n], &self.fluid_torque[base..base + n]);
         for l in 0..n {
             force[l] += ff[l];
             torque[l] += ft[l];
@@ -240,18 +280,14 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> KickOutc
         // Split over MPI ranks the gain is this rank's own grains' (ghosts
         // are their owners'); a second pass over the chunk's forces, still
         // in cache, in the same order as the add.
-        let gain: DVec2 = match (!ghost.is_empty()).then(|| &ghost[base..base + n]) {
+        let gain: DVec2 = match (!self.ghost.is_empty()).then(|| &self.ghost[base..base + n]) {
             None => ff.iter().fold(DVec2::ZERO, |a, &f| a + f),
             Some(ghost) => ff.iter().zip(ghost).filter(|(_, g)| !**g).fold(DVec2::ZERO, |a, (&f, _)| a + f),
         };
         let (force, torque) = (&*force, &*torque);
         let bad = kick_widest(vel, omega, force, torque, inv_mass, inv_inertia, g, half);
         (bad, gain)
-    });
-    chunks.iter().fold(KickOutcome::default(), |o, &(bad, gain)| KickOutcome {
-        non_finite: o.non_finite | bad,
-        fluid_force_n: o.fluid_force_n + gain,
-    })
+    }
 }
 
 /// The half kick and the drift in AVX2, two grains a vector: a grain's `x`
@@ -451,7 +487,20 @@ pub fn kick(
     ledger: Option<ResMut<CouplingLedger>>,
 ) {
     let dt = steps.particle_step_s;
-    let KickOutcome { non_finite, fluid_force_n } = kick_kernel(&mut store, &params, dt);
+    let outcome = kick_kernel(&mut store, &params, dt);
+    after_kick(outcome, &store, dt, &mut clock, &mut health, ledger);
+}
+
+/// What follows a second half kick: the impulse from the gas into its
+/// ledger, the clock one particle step on, a non-finite state recorded.
+fn after_kick(
+    KickOutcome { non_finite, fluid_force_n }: KickOutcome,
+    store: &GrainStore,
+    dt: f64,
+    clock: &mut Clock,
+    health: &mut Health,
+    ledger: Option<ResMut<CouplingLedger>>,
+) {
     // The impulse the grains received from the gas (only a gridded gas keeps a ledger).
     if let Some(mut ledger) = ledger {
         ledger.grain_gain_n_s += fluid_force_n * dt;
@@ -459,8 +508,133 @@ pub fn kick(
     clock.step += 1;
     // Multiply rather than accumulate, so that time carries no round-off drift.
     clock.time_s = clock.step as f64 * dt;
-    if non_finite && let Some(k) = check::origin(&store) {
-        check::record(&mut health, &store, k, clock.step, dt);
+    if non_finite && let Some(k) = check::origin(store) {
+        check::record(health, store, k, clock.step, dt);
+    }
+}
+
+/// The pair forces' sums, the bottom wall and the second half kick in one
+/// pass over the grains, chunk by chunk (each chunk's sums, then its wall
+/// contacts, then its kick), for a particle step in which nothing runs
+/// between them (`schedule::Dem::Fused`). Each grain sees the same
+/// operations in the same order as through [`sum_pair_forces_kernel`],
+/// [`wall_kernel`] and [`kick_kernel`], and the sums are folded in the same
+/// chunk order, so the numbers are the same to the bit; the threads meet
+/// once where they met twice, and the wall contacts, a few chunks at the
+/// bottom of the bed that ran on one thread, run beside the other chunks.
+/// Without `kick` (the set-up pass) only the sums and the wall. Returns
+/// the wall's sums (contacts, largest overlap [m], force [N]) and the kick's outcome.
+///
+/// [`sum_pair_forces_kernel`]: crate::dem::contact::sum_pair_forces_kernel
+/// [`wall_kernel`]: crate::dem::contact::wall_kernel
+pub fn forces_and_kick_kernel(
+    store: &mut GrainStore,
+    pairs: &PairList,
+    p: &DemParams,
+    dt_s: f64,
+    kick: bool,
+) -> (WallSums, KickOutcome) {
+    match p.law {
+        ContactLaw::Linear => forces_and_kick_with(store, pairs, p, dt_s, kick, Linear),
+        ContactLaw::HertzMindlin(h) => forces_and_kick_with(store, pairs, p, dt_s, kick, h),
+    }
+}
+
+/// [`forces_and_kick_kernel`] for one law.
+fn forces_and_kick_with<L: ContactModel>(
+    store: &mut GrainStore,
+    pairs: &PairList,
+    p: &DemParams,
+    dt_s: f64,
+    kick: bool,
+    law: L,
+) -> (WallSums, KickOutcome) {
+    const { assert!(L::HISTORY == 1, "the store keeps one wall history scalar per grain") };
+    let (half, g) = (0.5 * dt_s, p.gravity_m_s2);
+    let GrainStore {
+        pos,
+        vel,
+        omega,
+        radius,
+        mass,
+        inv_mass,
+        inv_inertia,
+        force,
+        torque,
+        wall_shear,
+        wall_reach_end,
+        fluid_force,
+        fluid_torque,
+        ghost,
+        ..
+    } = store;
+    let n = vel.len();
+    assert!(torque.len() == n && radius.len() == n && wall_shear.len() == n);
+    let with_fluid = !fluid_force.is_empty();
+    assert!(!with_fluid || (fluid_force.len() == n && fluid_torque.len() == n));
+    let sums = SecondSums::of(pairs, n);
+    // The wall pass's grains (`wall_kernel`): those before the wall reach's end.
+    let end = wall_reach_end.unwrap_or(usize::MAX).min(n);
+    let fluid = FluidChunk { fluid_force, fluid_torque, ghost };
+    let (pos, radius, mass, inv_mass, inv_inertia) =
+        (&pos[..], &radius[..], &mass[..], &inv_mass[..], &inv_inertia[..]);
+    let pieces: Vec<_> = force
+        .chunks_mut(GRAIN_CHUNK)
+        .zip(torque.chunks_mut(GRAIN_CHUNK))
+        .zip(wall_shear.chunks_mut(GRAIN_CHUNK))
+        .zip(vel.chunks_mut(GRAIN_CHUNK))
+        .zip(omega.chunks_mut(GRAIN_CHUNK))
+        .collect();
+    let chunks =
+        owned_pieces_weighted(pieces, sums.work_before(), |c, ((((force, torque), wall_shear), vel), omega)| {
+            let base = c * GRAIN_CHUNK;
+            sums.chunk(base, force, torque, radius);
+            let w = end.saturating_sub(base).min(force.len());
+            let wall = if w == 0 {
+                WallSums::default()
+            } else {
+                let (pos, radius, mass) = (&pos[base..], &radius[base..], &mass[base..]);
+                let grains = WallChunk { pos, vel, omega, radius, mass };
+                wall_chunk(&law, p, dt_s, grains, &mut force[..w], &mut torque[..w], &mut wall_shear[..w])
+            };
+            if !kick {
+                return (wall, (false, DVec2::ZERO));
+            }
+            let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
+            let outcome = if with_fluid {
+                fluid.kick(base, vel, omega, force, torque, inv_mass, inv_inertia, g, half)
+            } else {
+                (kick_widest(vel, omega, force, torque, inv_mass, inv_inertia, g, half), DVec2::ZERO)
+            };
+            (wall, outcome)
+        });
+    chunks.into_iter().fold((WallSums::default(), KickOutcome::default()), |(w, o), (wall, (bad, gain))| {
+        let o = KickOutcome { non_finite: o.non_finite | bad, fluid_force_n: o.fluid_force_n + gain };
+        (then_wall(w, wall), o)
+    })
+}
+
+/// System (`schedule::Dem::Fused`, after the pair contacts): the pair
+/// forces' sums, the bottom wall and the second half kick in one pass
+/// ([`forces_and_kick_kernel`]), with what `sum_pair_forces`,
+/// `wall_contacts` and `kick` do besides; in the set-up pass, no kick.
+#[allow(clippy::too_many_arguments)]
+pub fn forces_and_kick(
+    mut store: ResMut<GrainStore>,
+    pairs: Res<PairList>,
+    params: Res<DemParams>,
+    steps: Res<TimeSteps>,
+    mut stats: ResMut<StepStats>,
+    wall_ledger: Option<ResMut<WallLedger>>,
+    (mut clock, mut health, ledger): (ResMut<Clock>, ResMut<Health>, Option<ResMut<CouplingLedger>>),
+    setup: Option<Res<SetupPass>>,
+) {
+    let dt = steps.particle_step_s;
+    let kick = setup.is_none();
+    let ((count, overlap, wall_force), outcome) = forces_and_kick_kernel(&mut store, &pairs, &params, dt, kick);
+    record_wall(&mut stats, wall_ledger, (count, overlap, wall_force), dt);
+    if kick {
+        after_kick(outcome, &store, dt, &mut clock, &mut health, ledger);
     }
 }
 
@@ -539,6 +713,70 @@ mod tests {
         let v0 = dry.vel.clone();
         assert_eq!(kick_kernel(&mut dry, &p, dt).fluid_force_n, DVec2::ZERO);
         assert_eq!(dry.vel, v0);
+    }
+
+    /// The fused pass (pair sums, wall, kick chunk by chunk) gives the three
+    /// kernels' numbers to the bit: forces, torques, velocities, spins, wall
+    /// histories and the sums, for both laws, with and without frozen fluid
+    /// forces, on one thread and on three (the chunks then on several
+    /// threads), and without the kick (the set-up pass). The bed lies on
+    /// the wall, so the wall adds to forces the pair sums made; done in the
+    /// other order the round-off differs.
+    #[test]
+    fn the_fused_forces_and_kick_are_the_three_kernels_to_the_bit() {
+        use crate::dem::contact::{pair_kernel, sum_pair_forces_kernel, wall_kernel};
+        let dt = TimeSteps::PAPER_PARTICLE_STEP_S;
+        let (base, p) = crate::test_lattice(60, 60, 1.65e-4, 777);
+        let n = base.len();
+        assert!(n >= 6 * GRAIN_CHUNK, "chunks for three threads");
+        let hertz = ContactLaw::HertzMindlin(HertzMindlin { normal_pa: 7e6, tangential_pa: 9e6, alpha: 0.25 });
+        let bits = |v: &[DVec2]| v.iter().map(|p| (p.x.to_bits(), p.y.to_bits())).collect::<Vec<_>>();
+        let fbits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        // The first grain where two arrays differ in a bit (None: none).
+        fn first_diff<T: PartialEq>(a: Vec<T>, b: Vec<T>) -> Option<usize> {
+            (a.len() != b.len()).then_some(0).or_else(|| a.iter().zip(&b).position(|(x, y)| x != y))
+        }
+        for (law, fluid, threads, kick) in [
+            (ContactLaw::Linear, false, 1, true),
+            (ContactLaw::Linear, true, 3, true),
+            (hertz, false, 3, true),
+            (hertz, true, 1, true),
+            (ContactLaw::Linear, false, 3, false),
+        ] {
+            let p = DemParams { law, ..p };
+            let mut s = base.clone();
+            s.inv_mass[7] = 0.0; // a fixed grain
+            if fluid {
+                s.fluid_force = (0..n).map(|k| DVec2::new(1e-7 * (k % 13) as f64, -3e-8)).collect();
+                s.fluid_torque = (0..n).map(|k| 1e-12 * (k % 7) as f64).collect();
+            }
+            let mut pairs = PairList::default();
+            crate::dem::neighbour::rebuild(&mut s, &mut pairs, &p, dt);
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let (split, fused) = pool.install(|| {
+                pair_kernel(&mut s, &mut pairs, &p, dt);
+                let mut a = s.clone();
+                sum_pair_forces_kernel(&mut a, &pairs);
+                let wall = wall_kernel(&mut a, &p, dt);
+                let outcome = if kick { kick_kernel(&mut a, &p, dt) } else { KickOutcome::default() };
+                let mut b = s.clone();
+                let sums = forces_and_kick_kernel(&mut b, &pairs, &p, dt, kick);
+                ((a, wall, outcome), (b, sums))
+            });
+            let what = format!("{law:?}, fluid {fluid}, {threads} threads, kick {kick}");
+            let ((a, wall_a, kick_a), (b, (wall_b, kick_b))) = (split, fused);
+            assert!(wall_a.0 > 10, "{what}: the bed should lie on the wall ({} contacts)", wall_a.0);
+            assert_eq!((wall_a.0, wall_a.1.to_bits()), (wall_b.0, wall_b.1.to_bits()), "{what}");
+            assert_eq!(bits(&[wall_a.2]), bits(&[wall_b.2]), "{what}: wall force");
+            assert_eq!(kick_a.non_finite, kick_b.non_finite, "{what}");
+            assert_eq!(bits(&[kick_a.fluid_force_n]), bits(&[kick_b.fluid_force_n]), "{what}: fluid force");
+            assert_eq!(first_diff(bits(&a.force), bits(&b.force)), None, "{what}: forces differ at this grain");
+            assert_eq!(first_diff(fbits(&a.torque), fbits(&b.torque)), None, "{what}: torques");
+            assert_eq!(first_diff(bits(&a.vel), bits(&b.vel)), None, "{what}: velocities");
+            assert_eq!(first_diff(fbits(&a.omega), fbits(&b.omega)), None, "{what}: spins");
+            assert_eq!(first_diff(fbits(&a.wall_shear), fbits(&b.wall_shear)), None, "{what}: wall histories");
+            assert_eq!(kick, a.vel != s.vel, "{what}: the kick ran exactly when asked");
+        }
     }
 
     /// The AVX2 half kicks and drift give the scalar code's numbers to the
