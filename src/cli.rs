@@ -264,6 +264,9 @@ enum LeverArg {
     Team,
     /// Threads' ranges of the pair passes cut at equal pairs, not equal grains.
     Weights,
+    /// The next particle step's first half kick and drift done by the fused
+    /// forces-and-kick pass, not by a pass of their own.
+    DriftAhead,
 }
 
 impl LeverArg {
@@ -271,6 +274,7 @@ impl LeverArg {
         match self {
             LeverArg::Team => saltecs_systems::par::Lever::Team,
             LeverArg::Weights => saltecs_systems::par::Lever::Weights,
+            LeverArg::DriftAhead => saltecs_systems::par::Lever::DriftAhead,
         }
     }
 }

@@ -200,7 +200,12 @@ impl Simulation {
         split.substep.initialize(&mut world).map_err(|e| format!("the particle-step schedule does not build: {e}"))?;
         let sys::Schedules { step, substep } = match sys::Dem::for_substep(&split.substep) {
             sys::Dem::Split => split,
-            sys::Dem::Fused => with_core(sys::Dem::Fused),
+            fused @ sys::Dem::Fused { drift_ahead } => {
+                if drift_ahead {
+                    world.insert_resource(sys::integrate::DriftAhead::default());
+                }
+                with_core(fused)
+            }
         };
         world.insert_resource(sys::SubstepSchedule(substep));
         let mut writeback = Schedule::new(WritebackNow);

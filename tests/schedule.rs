@@ -211,24 +211,32 @@ fn the_rough_wall_system_is_scheduled_only_for_a_rough_wall_and_holds_the_grains
     assert!(smooth[0].vel.y > 0.2 && smooth[0].pos.y > R, "bounced: {:?}", smooth[0]);
 }
 
-/// A system in `FluidForces` that does nothing: a feature between the
-/// forces and the kick, so that the core keeps them apart.
-struct Between;
-impl saltecs::systems::Plugin for Between {
+/// A system that does nothing in `set`: a feature there, which the core's
+/// fused pass cannot step over.
+struct Idle(saltecs::systems::SubstepSet);
+impl saltecs::systems::Plugin for Idle {
     fn build(&self, s: &mut saltecs::systems::Schedules) {
         use saltecs::bevy_ecs::schedule::IntoScheduleConfigs;
-        s.substep.add_systems((|| {}).in_set(saltecs::systems::SubstepSet::FluidForces));
+        s.substep.add_systems((|| {}).in_set(self.0));
     }
 }
 
-/// The pair sums, wall and kick fused into one pass step a scene as the
-/// three systems do, to the bit: the grains, the clock and the ledgers of
-/// the wall and of the gas after 30 gas steps of a bed under the column
-/// gas on two threads (the fused system holds the set-up pass's forces
-/// without a kick, the wall's impulse, the gas's gain and the clock).
+/// The pair sums, wall and kick fused into one pass, with and without the
+/// next particle step's first half kick and drift done ahead, step a scene
+/// as the separate systems do, to the bit: the grains, the clock and the
+/// ledgers of the wall and of the gas after 30 gas steps of five particle
+/// steps, of a bed under the column gas on two threads (the fused system
+/// holds the set-up pass's forces without a kick, the wall's impulse, the
+/// gas's gain, the clock, and the drift of all but a gas step's last
+/// particle step). A system in `Agree` keeps the drift apart, one in
+/// `FluidForces` all of them.
 #[test]
-fn the_fused_forces_and_kick_step_a_scene_as_the_three_systems_do() {
+fn the_fused_forces_and_kick_step_a_scene_as_the_separate_systems_do() {
+    use saltecs::systems::SubstepSet;
     let (l, mut grains) = small_scene(GasModel::Column, true);
+    let mut s = l.scenario.clone();
+    s.time.substeps_per_gas_step = 5;
+    let l = load(s);
     // A few grains pressed into the wall, so that the wall's part shows.
     for (k, g) in grains.iter_mut().enumerate().skip(2).take(4) {
         g.pos = DVec2::new(0.001 + 0.0015 * k as f64, 0.99 * R);
@@ -236,22 +244,30 @@ fn the_fused_forces_and_kick_step_a_scene_as_the_three_systems_do() {
     let run = |extra: &[&dyn saltecs::systems::Plugin]| {
         let mut sim = Simulation::new_with(&l, &grains, 2, extra, |_| {}).unwrap();
         let list = names(&mut sim);
+        let ahead = sim.world.get_resource::<saltecs::systems::integrate::DriftAhead>().is_some();
         sim.advance(30);
         let ledgers = (
             *sim.world.resource::<Clock>(),
             sim.world.resource::<WallLedger>().impulse_n_s,
             sim.world.resource::<CouplingLedger>().grain_gain_n_s,
         );
-        (list, sim.snapshot(), ledgers)
+        (list, ahead, sim.snapshot(), ledgers)
     };
-    let (fused_list, fused, fused_ledgers) = run(&[]);
-    let (split_list, split, split_ledgers) = run(&[&Between]);
-    assert!(fused_list.contains(&"forces_and_kick".to_string()), "{fused_list:?}");
-    for c in FORCES_AND_KICK {
-        assert!(split_list.contains(&c.to_string()), "{c} not in {split_list:?}");
-    }
-    assert_eq!(fused_ledgers.0.step, 30 * l.scenario.time.substeps_per_gas_step as u64);
-    assert_eq!(fused_ledgers, split_ledgers);
+    let (fused_list, ahead, fused, fused_ledgers) = run(&[]);
+    assert!(fused_list.contains(&"forces_and_kick".to_string()) && ahead, "{fused_list:?}");
+    assert_eq!(fused_ledgers.0.step, 30 * 5);
     assert!(fused_ledgers.1.y > 0.0, "the bed should push on the wall: {:?}", fused_ledgers.1);
-    assert_eq!(fused, split);
+    // The first grain that differs (None: none).
+    let first_diff =
+        |a: &[GrainState]| (a.len() != fused.len()).then_some(0).or(a.iter().zip(&fused).position(|(x, y)| x != y));
+    let (list, ahead, grains_now, ledgers) = run(&[&Idle(SubstepSet::Agree)]);
+    assert!(list.contains(&"forces_and_kick".to_string()) && !ahead, "{list:?}");
+    assert_eq!(first_diff(&grains_now), None, "fused, no drift ahead: grains differ from this one on");
+    assert_eq!(ledgers, fused_ledgers, "fused, no drift ahead");
+    let (list, ahead, grains_now, ledgers) = run(&[&Idle(SubstepSet::FluidForces)]);
+    for c in FORCES_AND_KICK {
+        assert!(list.contains(&c.to_string()) && !ahead, "{c} not in {list:?}");
+    }
+    assert_eq!(first_diff(&grains_now), None, "split: grains differ from this one on");
+    assert_eq!(ledgers, fused_ledgers, "split");
 }

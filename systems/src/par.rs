@@ -99,7 +99,7 @@ fn cuts_at_equal_work(count: usize, threads: usize, before: impl Fn(usize) -> u6
     (0..threads).map(start).chain(std::iter::once(count)).collect()
 }
 
-/// Parts of the hand-out that a benchmark switches off to measure, in the
+/// Parts of the hand-out, and of the fused pass, that a benchmark switches off to measure, in the
 /// same run, what each gives (`bench dem --against-one --without`). On by
 /// default; the numbers are the same either way (results in piece order).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -108,6 +108,9 @@ pub enum Lever {
     Team,
     /// Threads' ranges cut at equal work ([`owned_pieces_weighted`]), not equal piece counts.
     Weights,
+    /// The next particle step's first half kick and drift in the fused
+    /// forces-and-kick pass (`integrate::DriftAhead`), not in a pass of their own.
+    DriftAhead,
 }
 
 /// The levers switched off, one bit each.

@@ -172,7 +172,10 @@ pub fn run_substeps(world: &mut World, mut beside: Local<Option<GasBeside>>) {
     let dt_gas = world.resource::<TimeSteps>().gas_step_s();
     world.resource_scope(|world, mut substep: Mut<SubstepSchedule>| {
         let mut particles = |world: &mut World| {
-            for _ in 0..n {
+            for k in 0..n {
+                if let Some(mut ahead) = world.get_resource_mut::<integrate::DriftAhead>() {
+                    ahead.another_follows = k + 1 < n;
+                }
                 substep.0.run(world);
                 if world.resource::<Health>().failure.is_some() {
                     return;
@@ -315,21 +318,29 @@ pub enum Dem {
     /// The same three in one system, one pass over the grains in the
     /// `Contacts` set ([`integrate::forces_and_kick`]; `Walls` and `Kick`
     /// empty, their time booked to contacts): the same numbers, and one
-    /// meeting of the threads a particle step fewer. For a particle step
-    /// with nothing between them ([`Dem::for_substep`]).
-    Fused,
+    /// meeting of the threads a particle step fewer. With `drift_ahead`
+    /// the pass also does the next particle step's first half kick and
+    /// drift when another follows in the gas step ([`integrate::DriftAhead`];
+    /// their time then booked to contacts too): one meeting fewer again.
+    /// For a particle step with nothing between them ([`Dem::for_substep`]).
+    Fused { drift_ahead: bool },
 }
 
 impl Dem {
     /// The core for a particle-step schedule built with [`Dem::Split`]
     /// (initialised, so that its sets' systems are known): `Fused` when its
     /// `Walls` set holds only the wall contacts, and `WallKind`,
-    /// `FluidForces`, and the rest of `Contacts` and `Kick` nothing.
+    /// `FluidForces`, and the rest of `Contacts` and `Kick` nothing; with
+    /// `drift_ahead` when besides `Agree` holds nothing and `Drift` only
+    /// the first half kick and drift.
     pub fn for_substep(split: &Schedule) -> Dem {
         let count = |set: SubstepSet| split.graph().systems_in_set(set.intern()).map_or(0, |s| s.len());
         let alone = [(SubstepSet::Contacts, 2), (SubstepSet::Walls, 1), (SubstepSet::WallKind, 0)];
-        let alone = alone.into_iter().chain([(SubstepSet::FluidForces, 0), (SubstepSet::Kick, 1)]);
-        if alone.into_iter().all(|(set, n)| count(set) == n) { Dem::Fused } else { Dem::Split }
+        let mut alone = alone.into_iter().chain([(SubstepSet::FluidForces, 0), (SubstepSet::Kick, 1)]);
+        if !alone.all(|(set, n)| count(set) == n) {
+            return Dem::Split;
+        }
+        Dem::Fused { drift_ahead: count(SubstepSet::Agree) == 0 && count(SubstepSet::Drift) == 1 }
     }
 }
 
@@ -345,7 +356,7 @@ impl Plugin for Dem {
                 contact::wall_contacts.in_set(SubstepSet::Walls),
                 integrate::kick.in_set(SubstepSet::Kick),
             )),
-            Dem::Fused => s
+            Dem::Fused { .. } => s
                 .substep
                 .add_systems((contact::pair_contacts, integrate::forces_and_kick).chain().in_set(SubstepSet::Contacts)),
         };

@@ -6,7 +6,7 @@ use saltecs_components::*;
 
 use crate::dem::check::{self, Health};
 use crate::dem::contact::{ContactModel, Linear, SecondSums, WallChunk, WallSums, record_wall, then_wall, wall_chunk};
-use crate::par::{owned_pieces, owned_pieces_weighted};
+use crate::par::{Lever, owned_pieces, owned_pieces_weighted};
 use crate::schedule::SetupPass;
 
 /// Grains per piece of the per-grain passes (`par::owned_pieces`): large
@@ -469,7 +469,13 @@ pub fn kick_drift(
     params: Res<DemParams>,
     steps: Res<TimeSteps>,
     mut nb: ResMut<NeighbourState>,
+    ahead: Option<ResMut<DriftAhead>>,
 ) {
+    // Done by the fused pass at the end of the last particle step.
+    if let Some(mut ahead) = ahead.filter(|a| a.done) {
+        ahead.done = false;
+        return;
+    }
     let d2 = kick_drift_kernel(&mut store, &params, steps.particle_step_s);
     nb.max_reach_frac2 = d2;
 }
@@ -513,17 +519,44 @@ fn after_kick(
     }
 }
 
+/// How far [`forces_and_kick_kernel`] goes after the forces.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Then {
+    /// Nothing (the set-up pass: the forces at t = 0, no kick).
+    Stop,
+    /// The second half kick.
+    Kick,
+    /// The second half kick, then the next particle step's first half kick
+    /// and drift ([`kick_drift_kernel`]), for a particle step that another
+    /// follows in the same gas step with nothing between ([`DriftAhead`]).
+    KickAndDrift,
+}
+
+/// What [`forces_and_kick_kernel`] found.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FusedOutcome {
+    /// The wall's sums: contacts, largest overlap [m], force on the grains [N].
+    pub wall: WallSums,
+    /// The second half kick's outcome (default without the kick).
+    pub kick: KickOutcome,
+    /// The drift's largest (displacement / reach)^2, as [`kick_drift_kernel`]
+    /// returns it (None without the drift).
+    pub reach_frac2: Option<f64>,
+}
+
 /// The pair forces' sums, the bottom wall and the second half kick in one
 /// pass over the grains, chunk by chunk (each chunk's sums, then its wall
-/// contacts, then its kick), for a particle step in which nothing runs
-/// between them (`schedule::Dem::Fused`). Each grain sees the same
-/// operations in the same order as through [`sum_pair_forces_kernel`],
-/// [`wall_kernel`] and [`kick_kernel`], and the sums are folded in the same
-/// chunk order, so the numbers are the same to the bit; the threads meet
-/// once where they met twice, and the wall contacts, a few chunks at the
-/// bottom of the bed that ran on one thread, run beside the other chunks.
-/// Without `kick` (the set-up pass) only the sums and the wall. Returns
-/// the wall's sums (contacts, largest overlap [m], force [N]) and the kick's outcome.
+/// contacts, then its kick, and with [`Then::KickAndDrift`] the next
+/// particle step's first half kick and drift), for a particle step in which
+/// nothing runs between them (`schedule::Dem::Fused`). Each grain sees the
+/// same operations in the same order as through [`sum_pair_forces_kernel`],
+/// [`wall_kernel`], [`kick_kernel`] and [`kick_drift_kernel`], and the sums
+/// are folded in the same chunk order, so the numbers are the same to the
+/// bit; the threads meet once where they met two or three times, and the
+/// wall contacts, a few chunks at the bottom of the bed that ran on one
+/// thread, run beside the other chunks. A chunk whose kick left a value not
+/// finite is not drifted (the run stops at this step, and the failure is
+/// described from the state the kick left, as without the drift).
 ///
 /// [`sum_pair_forces_kernel`]: crate::dem::contact::sum_pair_forces_kernel
 /// [`wall_kernel`]: crate::dem::contact::wall_kernel
@@ -532,11 +565,11 @@ pub fn forces_and_kick_kernel(
     pairs: &PairList,
     p: &DemParams,
     dt_s: f64,
-    kick: bool,
-) -> (WallSums, KickOutcome) {
+    then: Then,
+) -> FusedOutcome {
     match p.law {
-        ContactLaw::Linear => forces_and_kick_with(store, pairs, p, dt_s, kick, Linear),
-        ContactLaw::HertzMindlin(h) => forces_and_kick_with(store, pairs, p, dt_s, kick, h),
+        ContactLaw::Linear => forces_and_kick_with(store, pairs, p, dt_s, then, Linear),
+        ContactLaw::HertzMindlin(h) => forces_and_kick_with(store, pairs, p, dt_s, then, h),
     }
 }
 
@@ -546,11 +579,12 @@ fn forces_and_kick_with<L: ContactModel>(
     pairs: &PairList,
     p: &DemParams,
     dt_s: f64,
-    kick: bool,
+    then: Then,
     law: L,
-) -> (WallSums, KickOutcome) {
+) -> FusedOutcome {
     const { assert!(L::HISTORY == 1, "the store keeps one wall history scalar per grain") };
     let (half, g) = (0.5 * dt_s, p.gravity_m_s2);
+    let step = DriftStep { w: p.width_m, h: p.height_m, dt: dt_s, g, half };
     let GrainStore {
         pos,
         vel,
@@ -566,58 +600,97 @@ fn forces_and_kick_with<L: ContactModel>(
         fluid_force,
         fluid_torque,
         ghost,
+        pos_at_build,
+        inv_reach2,
         ..
     } = store;
     let n = vel.len();
-    assert!(torque.len() == n && radius.len() == n && wall_shear.len() == n);
+    assert!(torque.len() == n && radius.len() == n && wall_shear.len() == n && pos.len() == n);
     let with_fluid = !fluid_force.is_empty();
     assert!(!with_fluid || (fluid_force.len() == n && fluid_torque.len() == n));
     let sums = SecondSums::of(pairs, n);
     // The wall pass's grains (`wall_kernel`): those before the wall reach's end.
     let end = wall_reach_end.unwrap_or(usize::MAX).min(n);
     let fluid = FluidChunk { fluid_force, fluid_torque, ghost };
-    let (pos, radius, mass, inv_mass, inv_inertia) =
-        (&pos[..], &radius[..], &mass[..], &inv_mass[..], &inv_inertia[..]);
+    let (radius, mass, inv_mass, inv_inertia) = (&radius[..], &mass[..], &inv_mass[..], &inv_inertia[..]);
+    let (pos_at_build, inv_reach2) = (&pos_at_build[..], &inv_reach2[..]);
     let pieces: Vec<_> = force
         .chunks_mut(GRAIN_CHUNK)
         .zip(torque.chunks_mut(GRAIN_CHUNK))
         .zip(wall_shear.chunks_mut(GRAIN_CHUNK))
         .zip(vel.chunks_mut(GRAIN_CHUNK))
         .zip(omega.chunks_mut(GRAIN_CHUNK))
+        .zip(pos.chunks_mut(GRAIN_CHUNK))
         .collect();
     let chunks =
-        owned_pieces_weighted(pieces, sums.work_before(), |c, ((((force, torque), wall_shear), vel), omega)| {
-            let base = c * GRAIN_CHUNK;
+        owned_pieces_weighted(pieces, sums.work_before(), |c, (((((force, torque), wall_shear), vel), omega), pos)| {
+            let (base, len) = (c * GRAIN_CHUNK, force.len());
             sums.chunk(base, force, torque, radius);
-            let w = end.saturating_sub(base).min(force.len());
-            let wall = if w == 0 {
-                WallSums::default()
-            } else {
-                let (pos, radius, mass) = (&pos[base..], &radius[base..], &mass[base..]);
+            let w = end.saturating_sub(base).min(len);
+            let mut out = FusedOutcome::default();
+            if w > 0 {
+                let (radius, mass) = (&radius[base..], &mass[base..]);
                 let grains = WallChunk { pos, vel, omega, radius, mass };
-                wall_chunk(&law, p, dt_s, grains, &mut force[..w], &mut torque[..w], &mut wall_shear[..w])
-            };
-            if !kick {
-                return (wall, (false, DVec2::ZERO));
+                out.wall = wall_chunk(&law, p, dt_s, grains, &mut force[..w], &mut torque[..w], &mut wall_shear[..w]);
+            }
+            if then == Then::Stop {
+                return out;
             }
             let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
-            let outcome = if with_fluid {
+            let (bad, gain) = if with_fluid {
                 fluid.kick(base, vel, omega, force, torque, inv_mass, inv_inertia, g, half)
             } else {
                 (kick_widest(vel, omega, force, torque, inv_mass, inv_inertia, g, half), DVec2::ZERO)
             };
-            (wall, outcome)
+            out.kick = KickOutcome { non_finite: bad, fluid_force_n: gain };
+            if then == Then::KickAndDrift && !bad {
+                let all = DriftChunk {
+                    force,
+                    torque,
+                    inv_inertia,
+                    radius: &radius[base..],
+                    pos_at_build: &pos_at_build[base..],
+                    inv_mass,
+                    inv_reach2: &inv_reach2[base..],
+                };
+                out.reach_frac2 = Some(kick_drift_widest(pos, vel, omega, &all.range(0, len), &step));
+            }
+            out
         });
-    chunks.into_iter().fold((WallSums::default(), KickOutcome::default()), |(w, o), (wall, (bad, gain))| {
-        let o = KickOutcome { non_finite: o.non_finite | bad, fluid_force_n: o.fluid_force_n + gain };
-        (then_wall(w, wall), o)
+    let drift = then == Then::KickAndDrift;
+    chunks.into_iter().fold(FusedOutcome { reach_frac2: drift.then_some(0.0), ..Default::default() }, |a, c| {
+        FusedOutcome {
+            wall: then_wall(a.wall, c.wall),
+            kick: KickOutcome {
+                non_finite: a.kick.non_finite | c.kick.non_finite,
+                fluid_force_n: a.kick.fluid_force_n + c.kick.fluid_force_n,
+            },
+            reach_frac2: a.reach_frac2.map(|m| c.reach_frac2.map_or(m, |x| m.max(x))),
+        }
     })
+}
+
+/// The next particle step's first half kick and drift, done ahead by the
+/// fused pass ([`forces_and_kick`]) in a scene where nothing runs between
+/// the second half kick and the next first half kick (no MPI ranks to agree
+/// with, nothing a user added there): the threads then meet twice a
+/// particle step, not three times. Present only in such a scene.
+#[derive(Resource, Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DriftAhead {
+    /// Whether another particle step follows in this gas step (set by
+    /// `schedule::run_substeps`): the last one does not drift ahead, since
+    /// the gas and the probes see the state after its kick.
+    pub another_follows: bool,
+    /// Whether the pass drifted ahead: the next [`kick_drift`] has nothing to do.
+    pub done: bool,
 }
 
 /// System (`schedule::Dem::Fused`, after the pair contacts): the pair
 /// forces' sums, the bottom wall and the second half kick in one pass
 /// ([`forces_and_kick_kernel`]), with what `sum_pair_forces`,
-/// `wall_contacts` and `kick` do besides; in the set-up pass, no kick.
+/// `wall_contacts` and `kick` do besides, and the next particle step's
+/// first half kick and drift when [`DriftAhead`] allows; in the set-up
+/// pass, no kick.
 #[allow(clippy::too_many_arguments)]
 pub fn forces_and_kick(
     mut store: ResMut<GrainStore>,
@@ -627,14 +700,22 @@ pub fn forces_and_kick(
     mut stats: ResMut<StepStats>,
     wall_ledger: Option<ResMut<WallLedger>>,
     (mut clock, mut health, ledger): (ResMut<Clock>, ResMut<Health>, Option<ResMut<CouplingLedger>>),
-    setup: Option<Res<SetupPass>>,
+    (setup, ahead, mut nb): (Option<Res<SetupPass>>, Option<ResMut<DriftAhead>>, ResMut<NeighbourState>),
 ) {
     let dt = steps.particle_step_s;
-    let kick = setup.is_none();
-    let ((count, overlap, wall_force), outcome) = forces_and_kick_kernel(&mut store, &pairs, &params, dt, kick);
-    record_wall(&mut stats, wall_ledger, (count, overlap, wall_force), dt);
-    if kick {
-        after_kick(outcome, &store, dt, &mut clock, &mut health, ledger);
+    let then = match (&setup, &ahead) {
+        (Some(_), _) => Then::Stop,
+        (None, Some(a)) if a.another_follows && Lever::DriftAhead.is_on() => Then::KickAndDrift,
+        (None, _) => Then::Kick,
+    };
+    let out = forces_and_kick_kernel(&mut store, &pairs, &params, dt, then);
+    record_wall(&mut stats, wall_ledger, out.wall, dt);
+    if then != Then::Stop {
+        after_kick(out.kick, &store, dt, &mut clock, &mut health, ledger);
+    }
+    if let (Some(d2), Some(mut ahead)) = (out.reach_frac2, ahead) {
+        nb.max_reach_frac2 = d2;
+        ahead.done = true;
     }
 }
 
@@ -715,18 +796,20 @@ mod tests {
         assert_eq!(dry.vel, v0);
     }
 
-    /// The fused pass (pair sums, wall, kick chunk by chunk) gives the three
-    /// kernels' numbers to the bit: forces, torques, velocities, spins, wall
+    /// The fused pass (pair sums, wall, kick, and the next step's first half
+    /// kick and drift, chunk by chunk) gives the separate kernels' numbers
+    /// to the bit: forces, torques, velocities, spins, positions, wall
     /// histories and the sums, for both laws, with and without frozen fluid
     /// forces, on one thread and on three (the chunks then on several
-    /// threads), and without the kick (the set-up pass). The bed lies on
-    /// the wall, so the wall adds to forces the pair sums made; done in the
-    /// other order the round-off differs.
+    /// threads), with and without the drift, and without the kick (the
+    /// set-up pass). The bed lies on the wall, so the wall adds to forces
+    /// the pair sums made; done in the other order the round-off differs.
     #[test]
-    fn the_fused_forces_and_kick_are_the_three_kernels_to_the_bit() {
+    fn the_fused_forces_and_kick_are_the_separate_kernels_to_the_bit() {
         use crate::dem::contact::{pair_kernel, sum_pair_forces_kernel, wall_kernel};
         let dt = TimeSteps::PAPER_PARTICLE_STEP_S;
         let (base, p) = crate::test_lattice(60, 60, 1.65e-4, 777);
+        let p = DemParams { gravity_m_s2: DVec2::new(0.0, -9.81), ..p };
         let n = base.len();
         assert!(n >= 6 * GRAIN_CHUNK, "chunks for three threads");
         let hertz = ContactLaw::HertzMindlin(HertzMindlin { normal_pa: 7e6, tangential_pa: 9e6, alpha: 0.25 });
@@ -736,16 +819,23 @@ mod tests {
         fn first_diff<T: PartialEq>(a: Vec<T>, b: Vec<T>) -> Option<usize> {
             (a.len() != b.len()).then_some(0).or_else(|| a.iter().zip(&b).position(|(x, y)| x != y))
         }
-        for (law, fluid, threads, kick) in [
-            (ContactLaw::Linear, false, 1, true),
-            (ContactLaw::Linear, true, 3, true),
-            (hertz, false, 3, true),
-            (hertz, true, 1, true),
-            (ContactLaw::Linear, false, 3, false),
+        for (law, fluid, threads, then) in [
+            (ContactLaw::Linear, false, 1, Then::Kick),
+            (ContactLaw::Linear, true, 3, Then::KickAndDrift),
+            (hertz, false, 3, Then::Kick),
+            (hertz, true, 1, Then::KickAndDrift),
+            (ContactLaw::Linear, false, 3, Then::KickAndDrift),
+            (ContactLaw::Linear, false, 3, Then::Stop),
         ] {
             let p = DemParams { law, ..p };
             let mut s = base.clone();
             s.inv_mass[7] = 0.0; // a fixed grain
+            // Real masses, so that a kick moves the grains by a fraction of their reach.
+            for k in (0..n).filter(|&k| k != 7) {
+                s.mass[k] = 3.9e-8;
+                s.inv_mass[k] = 1.0 / 3.9e-8;
+                s.inv_inertia[k] = 1.0 / (0.1 * 3.9e-8 * 1.65e-4 * 1.65e-4);
+            }
             if fluid {
                 s.fluid_force = (0..n).map(|k| DVec2::new(1e-7 * (k % 13) as f64, -3e-8)).collect();
                 s.fluid_torque = (0..n).map(|k| 1e-12 * (k % 7) as f64).collect();
@@ -758,25 +848,56 @@ mod tests {
                 let mut a = s.clone();
                 sum_pair_forces_kernel(&mut a, &pairs);
                 let wall = wall_kernel(&mut a, &p, dt);
-                let outcome = if kick { kick_kernel(&mut a, &p, dt) } else { KickOutcome::default() };
+                let kick = if then == Then::Stop { KickOutcome::default() } else { kick_kernel(&mut a, &p, dt) };
+                let reach = (then == Then::KickAndDrift).then(|| kick_drift_kernel(&mut a, &p, dt));
                 let mut b = s.clone();
-                let sums = forces_and_kick_kernel(&mut b, &pairs, &p, dt, kick);
-                ((a, wall, outcome), (b, sums))
+                let out = forces_and_kick_kernel(&mut b, &pairs, &p, dt, then);
+                ((a, FusedOutcome { wall, kick, reach_frac2: reach }), (b, out))
             });
-            let what = format!("{law:?}, fluid {fluid}, {threads} threads, kick {kick}");
-            let ((a, wall_a, kick_a), (b, (wall_b, kick_b))) = (split, fused);
-            assert!(wall_a.0 > 10, "{what}: the bed should lie on the wall ({} contacts)", wall_a.0);
-            assert_eq!((wall_a.0, wall_a.1.to_bits()), (wall_b.0, wall_b.1.to_bits()), "{what}");
-            assert_eq!(bits(&[wall_a.2]), bits(&[wall_b.2]), "{what}: wall force");
-            assert_eq!(kick_a.non_finite, kick_b.non_finite, "{what}");
-            assert_eq!(bits(&[kick_a.fluid_force_n]), bits(&[kick_b.fluid_force_n]), "{what}: fluid force");
+            let what = format!("{law:?}, fluid {fluid}, {threads} threads, {then:?}");
+            let ((a, split), (b, fused)) = (split, fused);
+            assert!(split.wall.0 > 10, "{what}: the bed should lie on the wall ({} contacts)", split.wall.0);
+            assert_eq!((split.wall.0, split.wall.1.to_bits()), (fused.wall.0, fused.wall.1.to_bits()), "{what}");
+            assert_eq!(bits(&[split.wall.2]), bits(&[fused.wall.2]), "{what}: wall force");
+            assert_eq!(split.kick.non_finite, fused.kick.non_finite, "{what}");
+            assert_eq!(bits(&[split.kick.fluid_force_n]), bits(&[fused.kick.fluid_force_n]), "{what}: fluid force");
+            assert_eq!(split.reach_frac2.map(f64::to_bits), fused.reach_frac2.map(f64::to_bits), "{what}: reach");
             assert_eq!(first_diff(bits(&a.force), bits(&b.force)), None, "{what}: forces differ at this grain");
             assert_eq!(first_diff(fbits(&a.torque), fbits(&b.torque)), None, "{what}: torques");
             assert_eq!(first_diff(bits(&a.vel), bits(&b.vel)), None, "{what}: velocities");
             assert_eq!(first_diff(fbits(&a.omega), fbits(&b.omega)), None, "{what}: spins");
+            assert_eq!(first_diff(bits(&a.pos), bits(&b.pos)), None, "{what}: positions");
             assert_eq!(first_diff(fbits(&a.wall_shear), fbits(&b.wall_shear)), None, "{what}: wall histories");
-            assert_eq!(kick, a.vel != s.vel, "{what}: the kick ran exactly when asked");
+            // What ran: the kick changed velocities, the drift positions.
+            assert_eq!(then != Then::Stop, a.vel != s.vel, "{what}: the kick ran exactly when asked");
+            assert_eq!(then == Then::KickAndDrift, a.pos != s.pos, "{what}: the drift ran exactly when asked");
+            assert!(split.reach_frac2.is_none_or(|r| r > 0.0 && r < 1.0), "{what}: {:?}", split.reach_frac2);
         }
+    }
+
+    /// A chunk whose kick left a value not finite is not drifted by the
+    /// fused pass: the failure is found and described from the state the
+    /// kick left, as without the drift; the other chunks drift.
+    #[test]
+    fn the_fused_pass_does_not_drift_a_chunk_that_went_non_finite() {
+        let dt = TimeSteps::PAPER_PARTICLE_STEP_S;
+        let (mut s, p) = crate::test_lattice(40, 40, 1.65e-4, 99);
+        let mut pairs = PairList::default();
+        crate::dem::neighbour::rebuild(&mut s, &mut pairs, &p, dt);
+        crate::dem::contact::pair_kernel(&mut s, &mut pairs, &p, dt);
+        let bad = GRAIN_CHUNK + 3; // in the second chunk
+        s.fluid_force = vec![DVec2::ZERO; s.len()];
+        s.fluid_torque = vec![0.0; s.len()];
+        s.fluid_force[bad].x = f64::NAN;
+        let before = s.clone();
+        let out = forces_and_kick_kernel(&mut s, &pairs, &p, dt, Then::KickAndDrift);
+        assert!(out.kick.non_finite);
+        assert!(!s.vel[bad].is_finite());
+        let chunk = GRAIN_CHUNK..2 * GRAIN_CHUNK;
+        assert_eq!(s.pos[chunk.clone()], before.pos[chunk], "the chunk that went non-finite is not drifted");
+        assert!(s.pos.iter().all(|x| x.is_finite()));
+        assert_ne!(s.pos[..GRAIN_CHUNK], before.pos[..GRAIN_CHUNK], "the others are");
+        assert_eq!(crate::dem::check::origin(&s), Some(bad));
     }
 
     /// The AVX2 half kicks and drift give the scalar code's numbers to the
