@@ -267,6 +267,8 @@ enum LeverArg {
     /// The next particle step's first half kick and drift done by the fused
     /// forces-and-kick pass, not by a pass of their own.
     DriftAhead,
+    /// The pair kernel's and the force pass's threads' ranges cut at the same grain.
+    AlignCuts,
 }
 
 impl LeverArg {
@@ -275,6 +277,7 @@ impl LeverArg {
             LeverArg::Team => saltecs_systems::par::Lever::Team,
             LeverArg::Weights => saltecs_systems::par::Lever::Weights,
             LeverArg::DriftAhead => saltecs_systems::par::Lever::DriftAhead,
+            LeverArg::AlignCuts => saltecs_systems::par::Lever::AlignCuts,
         }
     }
 }

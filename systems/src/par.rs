@@ -111,6 +111,13 @@ pub enum Lever {
     /// The next particle step's first half kick and drift in the fused
     /// forces-and-kick pass (`integrate::DriftAhead`), not in a pass of their own.
     DriftAhead,
+    /// The pair kernel's and the fused forces pass's ranges cut at the same
+    /// grain (both by pairs as first grain, at a chunk of
+    /// `integrate::GRAIN_CHUNK`), so that the grains between two cuts do not
+    /// cross between the cores twice a particle step; without it the forces
+    /// pass cuts by pairs as second grain, and the pair kernel at its own
+    /// pieces, up to 1300 grains apart on the agitated bed.
+    AlignCuts,
 }
 
 /// The levers switched off, one bit each.

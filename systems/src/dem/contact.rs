@@ -550,11 +550,14 @@ pub fn pair_kernel_with<L: ContactModel>(
 /// The work before piece `c` of a pass over a CSR pair table by grain
 /// (`offsets`, one more entry than grains) in pieces of `piece` grains: its
 /// pairs plus half a pair per grain (each grain's own cost), for
-/// [`owned_pieces_weighted`].
+/// [`owned_pieces_weighted`]; counted only up to a multiple of
+/// [`GRAIN_CHUNK`] (`par::Lever::AlignCuts`), so that passes in pieces of
+/// different sizes over the same table cut the threads' ranges at the same grain.
 fn pair_work_before(offsets: &[u32], piece: usize) -> impl Fn(usize) -> u64 + '_ {
     let n = offsets.len() - 1;
+    let align = if crate::par::Lever::AlignCuts.is_on() { GRAIN_CHUNK } else { 1 };
     move |c| {
-        let g = (c * piece).min(n);
+        let g = (c * piece / align * align).min(n);
         offsets[g] as u64 + (g / 2) as u64
     }
 }
@@ -593,6 +596,7 @@ pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
 /// What [`sum_pair_forces_kernel`] reads of a pair list, for one chunk of
 /// grains at a time ([`SecondSums::chunk`]).
 pub(crate) struct SecondSums<'a> {
+    first: &'a [u32],
     pf: &'a [PairForce],
     j: &'a [u32],
     second: &'a [u32],
@@ -602,7 +606,7 @@ pub(crate) struct SecondSums<'a> {
 impl<'a> SecondSums<'a> {
     /// The list's sums over a store of `n` grains.
     pub(crate) fn of(pairs: &'a PairList, n: usize) -> SecondSums<'a> {
-        let PairParts { force, j, second, second_pairs, .. } = pairs.parts();
+        let PairParts { force, j, second, second_pairs, first, .. } = pairs.parts();
         // The CSR by second grain is well formed by construction
         // (`PairParts::check`): nondecreasing offsets that end at the number of
         // pairs, pair indices inside the list, the pairs of each grain's range
@@ -615,12 +619,21 @@ impl<'a> SecondSums<'a> {
         );
         // Slices, not the Vecs: the pass's stores could alias a Vec's pointer
         // field as far as LLVM knows, and it reloaded the pointers every pair.
-        SecondSums { pf: &force[..], j: &j[..], second: &second[..], second_pairs: &second_pairs[..] }
+        SecondSums {
+            first: &first[..],
+            pf: &force[..],
+            j: &j[..],
+            second: &second[..],
+            second_pairs: &second_pairs[..],
+        }
     }
 
-    /// The work before each chunk of [`GRAIN_CHUNK`] grains, for [`owned_pieces_weighted`].
+    /// The work before each chunk of [`GRAIN_CHUNK`] grains, for
+    /// [`owned_pieces_weighted`]: by pairs as first grain, as the pair
+    /// kernel's, so that the two passes' ranges meet at the same grain
+    /// (`par::Lever::AlignCuts`; by pairs as second grain without it).
     pub(crate) fn work_before(&self) -> impl Fn(usize) -> u64 + 'a {
-        pair_work_before(self.second, GRAIN_CHUNK)
+        pair_work_before(if crate::par::Lever::AlignCuts.is_on() { self.first } else { self.second }, GRAIN_CHUNK)
     }
 
     /// The pair-force sums of the grains `base..base + force.len()` (the
@@ -628,7 +641,7 @@ impl<'a> SecondSums<'a> {
     /// their pairs as second grain subtracted, then the torques made `r sum(ft)`.
     #[inline(always)]
     pub(crate) fn chunk(&self, base: usize, force: &mut [DVec2], torque: &mut [f64], radius: &[f64]) {
-        let SecondSums { pf, j, second, second_pairs } = *self;
+        let SecondSums { pf, j, second, second_pairs, .. } = *self;
         let n = force.len();
         let torque = &mut torque[..n];
         for &q in &second_pairs[second[base] as usize..second[base + n] as usize] {
