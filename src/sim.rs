@@ -198,7 +198,9 @@ impl Simulation {
         // The core's forces and kick in one pass when no feature runs between them.
         let mut split = with_core(sys::Dem::Split);
         split.substep.initialize(&mut world).map_err(|e| format!("the particle-step schedule does not build: {e}"))?;
-        let sys::Schedules { step, substep } = match sys::Dem::for_substep(&split.substep) {
+        let core = sys::Dem::for_substep(&split.substep, sys::Dem::Split);
+        world.insert_resource(sys::Core(core));
+        let sys::Schedules { step, substep } = match core {
             sys::Dem::Split => split,
             fused @ sys::Dem::Fused { drift_ahead } => {
                 if drift_ahead {

@@ -229,7 +229,7 @@ impl saltecs::systems::Plugin for Idle {
 /// holds the set-up pass's forces without a kick, the wall's impulse, the
 /// gas's gain, the clock, and the drift of all but a gas step's last
 /// particle step). A system in `Agree` keeps the drift apart, one in
-/// `FluidForces` all of them.
+/// `FluidForces` all of them, also when added to the built run.
 #[test]
 fn the_fused_forces_and_kick_step_a_scene_as_the_separate_systems_do() {
     use saltecs::systems::SubstepSet;
@@ -241,11 +241,17 @@ fn the_fused_forces_and_kick_step_a_scene_as_the_separate_systems_do() {
     for (k, g) in grains.iter_mut().enumerate().skip(2).take(4) {
         g.pos = DVec2::new(0.001 + 0.0015 * k as f64, 0.99 * R);
     }
-    let run = |extra: &[&dyn saltecs::systems::Plugin]| {
+    // `later`: a system in that set added once the run is built, before its first step.
+    let run_with = |extra: &[&dyn saltecs::systems::Plugin], later: Option<SubstepSet>| {
         let mut sim = Simulation::new_with(&l, &grains, 2, extra, |_| {}).unwrap();
+        if let Some(set) = later {
+            use saltecs::bevy_ecs::schedule::IntoScheduleConfigs;
+            sim.substep_mut().add_systems((|| {}).in_set(set));
+        }
+        sim.advance(1);
         let list = names(&mut sim);
         let ahead = sim.world.get_resource::<saltecs::systems::integrate::DriftAhead>().is_some();
-        sim.advance(30);
+        sim.advance(29);
         let ledgers = (
             *sim.world.resource::<Clock>(),
             sim.world.resource::<WallLedger>().impulse_n_s,
@@ -253,6 +259,7 @@ fn the_fused_forces_and_kick_step_a_scene_as_the_separate_systems_do() {
         );
         (list, ahead, sim.snapshot(), ledgers)
     };
+    let run = |extra: &[&dyn saltecs::systems::Plugin]| run_with(extra, None);
     let (fused_list, ahead, fused, fused_ledgers) = run(&[]);
     assert!(fused_list.contains(&"forces_and_kick".to_string()) && ahead, "{fused_list:?}");
     assert_eq!(fused_ledgers.0.step, 30 * 5);
@@ -270,4 +277,11 @@ fn the_fused_forces_and_kick_step_a_scene_as_the_separate_systems_do() {
     }
     assert_eq!(first_diff(&grains_now), None, "split: grains differ from this one on");
     assert_eq!(ledgers, fused_ledgers, "split");
+    // Systems added to the built run take the core apart as far as they need.
+    let (list, ahead, grains_now, ledgers) = run_with(&[], Some(SubstepSet::FluidForces));
+    assert!(list.contains(&"kick".to_string()) && !ahead, "added later in FluidForces: {list:?}");
+    assert_eq!((first_diff(&grains_now), ledgers), (None, fused_ledgers), "added later in FluidForces");
+    let (list, ahead, grains_now, ledgers) = run_with(&[], Some(SubstepSet::Agree));
+    assert!(list.contains(&"forces_and_kick".to_string()) && !ahead, "added later in Agree: {list:?}");
+    assert_eq!((first_diff(&grains_now), ledgers), (None, fused_ledgers), "added later in Agree");
 }

@@ -171,6 +171,7 @@ pub fn run_substeps(world: &mut World, mut beside: Local<Option<GasBeside>>) {
     let gas = lagged.and_then(|g| Some((g, world.remove_resource::<GasField>()?)));
     let dt_gas = world.resource::<TimeSteps>().gas_step_s();
     world.resource_scope(|world, mut substep: Mut<SubstepSchedule>| {
+        keep_core_fused_as_allowed(&mut substep.0, world);
         let mut particles = |world: &mut World| {
             for k in 0..n {
                 if let Some(mut ahead) = world.get_resource_mut::<integrate::DriftAhead>() {
@@ -327,21 +328,60 @@ pub enum Dem {
 }
 
 impl Dem {
-    /// The core for a particle-step schedule built with [`Dem::Split`]
-    /// (initialised, so that its sets' systems are known): `Fused` when its
-    /// `Walls` set holds only the wall contacts, and `WallKind`,
-    /// `FluidForces`, and the rest of `Contacts` and `Kick` nothing; with
-    /// `drift_ahead` when besides `Agree` holds nothing and `Drift` only
-    /// the first half kick and drift.
-    pub fn for_substep(split: &Schedule) -> Dem {
-        let count = |set: SubstepSet| split.graph().systems_in_set(set.intern()).map_or(0, |s| s.len());
-        let alone = [(SubstepSet::Contacts, 2), (SubstepSet::Walls, 1), (SubstepSet::WallKind, 0)];
-        let mut alone = alone.into_iter().chain([(SubstepSet::FluidForces, 0), (SubstepSet::Kick, 1)]);
-        if !alone.all(|(set, n)| count(set) == n) {
+    /// The core a particle-step schedule allows (initialised, so that its
+    /// sets' systems are known) whose core is `now`: `Fused` when its sets
+    /// from `Contacts` to `Kick` hold nothing but the core's systems, with
+    /// `drift_ahead` when besides `Agree` holds nothing and `Drift` only the
+    /// first half kick and drift; else `Split`.
+    pub fn for_substep(schedule: &Schedule, now: Dem) -> Dem {
+        let count = |set: SubstepSet| schedule.graph().systems_in_set(set.intern()).map_or(0, |s| s.len());
+        // The core's own systems in each set: pair contacts and sums (or the fused pass), wall, kick.
+        let (walls, kick) = if now == Dem::Split { (1, 1) } else { (0, 0) };
+        let core = [(SubstepSet::Contacts, 2), (SubstepSet::Walls, walls), (SubstepSet::WallKind, 0)];
+        let mut core = core.into_iter().chain([(SubstepSet::FluidForces, 0), (SubstepSet::Kick, kick)]);
+        if !core.all(|(set, n)| count(set) == n) {
             return Dem::Split;
         }
         Dem::Fused { drift_ahead: count(SubstepSet::Agree) == 0 && count(SubstepSet::Drift) == 1 }
     }
+}
+
+/// The core's form in the run's particle-step schedule ([`Dem`]).
+#[derive(Resource, Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Core(pub Dem);
+
+/// Keeps the core fused only as far as the particle-step schedule allows,
+/// when a system was added to it after it was built (through
+/// `Simulation::substep_mut` or a later plugin): the fused pass goes back
+/// to the three systems when a system now runs between the forces and the
+/// kick, and stops drifting ahead when one runs between the kick and the
+/// next drift. Run before each gas step's particle steps; a look at a few
+/// sets when nothing changed.
+fn keep_core_fused_as_allowed(schedule: &mut Schedule, world: &mut World) {
+    let Some(&Core(now)) = world.get_resource::<Core>() else { return };
+    if now == Dem::Split {
+        return;
+    }
+    schedule.initialize(world).expect("the particle-step schedule builds");
+    // Only ever less fused: systems are added, not taken away.
+    let allowed = match Dem::for_substep(schedule, now) {
+        Dem::Fused { .. } if now == (Dem::Fused { drift_ahead: false }) => now,
+        allowed => allowed,
+    };
+    if allowed == now {
+        return;
+    }
+    if allowed == Dem::Split {
+        use bevy_ecs::schedule::ScheduleCleanupPolicy::RemoveSystemsOnly;
+        schedule.remove_systems_in_set(integrate::forces_and_kick, world, RemoveSystemsOnly).expect("the fused pass");
+        schedule.add_systems((
+            contact::sum_pair_forces.after(contact::pair_contacts).in_set(SubstepSet::Contacts),
+            contact::wall_contacts.in_set(SubstepSet::Walls),
+            integrate::kick.in_set(SubstepSet::Kick),
+        ));
+    }
+    world.remove_resource::<integrate::DriftAhead>();
+    world.insert_resource(Core(allowed));
 }
 
 impl Plugin for Dem {
