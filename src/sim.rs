@@ -48,13 +48,13 @@ pub fn dem_params(s: &Scenario, d: &Derived) -> DemParams {
     }
 }
 
-/// The features of a scene, as plugins of the step: sampling always (the
-/// granular core is added with them, [`sys::Dem::for_substep`]), then the wall kind, the gas model, its coupling and
+/// The features of a scene, as plugins of the step: the granular core and
+/// sampling always, then the wall kind, the gas model, its coupling and
 /// closure, and the Magnus force and fluid torque when they are on. A
 /// feature the scene does not use is not here, and schedules nothing.
 pub fn plugins(s: &Scenario) -> Vec<Box<dyn sys::Plugin>> {
     use saltecs_components::scenario::TurbulenceOrigin;
-    let mut p: Vec<Box<dyn sys::Plugin>> = vec![Box::new(sys::SampleInstants)];
+    let mut p: Vec<Box<dyn sys::Plugin>> = vec![Box::new(sys::Dem), Box::new(sys::SampleInstants)];
     if s.bottom_wall == BottomWall::Rough {
         p.push(Box::new(sys::RoughWall));
     }
@@ -188,27 +188,18 @@ impl Simulation {
         if model.is_gridded() {
             world.insert_resource(sys::fluid::DragLinearisation::default());
         }
-        let features = plugins(s);
-        let with_core = |dem: sys::Dem| {
-            let mut schedules = sys::schedules();
-            sys::Plugin::build(&dem, &mut schedules);
-            features.iter().map(|p| &**p).chain(extra.iter().copied()).for_each(|p| p.build(&mut schedules));
-            schedules
-        };
-        // The core's forces and kick in one pass when no feature runs between them.
-        let mut split = with_core(sys::Dem::Split);
-        split.substep.initialize(&mut world).map_err(|e| format!("the particle-step schedule does not build: {e}"))?;
-        let core = sys::Dem::for_substep(&split.substep, sys::Dem::Split);
-        world.insert_resource(sys::Core(core));
-        let sys::Schedules { step, substep } = match core {
-            sys::Dem::Split => split,
-            fused @ sys::Dem::Fused { drift_ahead } => {
-                if drift_ahead {
-                    world.insert_resource(sys::integrate::DriftAhead::default());
-                }
-                with_core(fused)
-            }
-        };
+        let mut schedules = sys::schedules();
+        for p in plugins(s) {
+            p.build(&mut schedules);
+        }
+        for p in extra {
+            p.build(&mut schedules);
+        }
+        let sys::Schedules { step, mut substep } = schedules;
+        // The core's pass fused, then taken apart as far as the other features need.
+        world.insert_resource(sys::Core::Fused);
+        world.insert_resource(sys::integrate::DriftAhead::default());
+        sys::fit_core(&mut substep, &mut world)?;
         world.insert_resource(sys::SubstepSchedule(substep));
         let mut writeback = Schedule::new(WritebackNow);
         writeback.add_systems(sys::writeback::write_back);

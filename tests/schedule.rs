@@ -42,7 +42,7 @@ const FORCES_AND_KICK: [&str; 3] = ["sum_pair_forces", "wall_contacts", "kick"];
 /// The core list with each `(after, extra)` system inserted after `after`, in
 /// the order given, and the gas solve `gas` in front. Nothing inserted
 /// after the wall contacts: the pair sums, the wall and the kick are one
-/// system (`Dem::Fused`).
+/// system (`Core::Fused`).
 fn expected(gas: &[&str], inserts: &[(&str, &str)]) -> Vec<String> {
     let fused = !inserts.iter().any(|(after, _)| *after == "wall_contacts");
     let mut v: Vec<String> = gas.iter().map(|s| s.to_string()).collect();

@@ -13,7 +13,7 @@
 //!    When no feature runs between the contact forces and the kick (no rough
 //!    wall, no log-profile wind, nothing a user added there), the pair
 //!    forces' sums, the wall and the second half kick are one pass in
-//!    `Contacts` ([`Dem::Fused`]: the same numbers, one meeting of the
+//!    `Contacts` ([`Dem`], [`Core`]: the same numbers, one meeting of the
 //!    threads fewer; their time is booked to contacts);
 //! 3. `Writeback -> Measure -> Accumulate -> Probe -> Output`: components,
 //!    the bed surface, the stress sums, the probes and the sample clock,
@@ -171,7 +171,7 @@ pub fn run_substeps(world: &mut World, mut beside: Local<Option<GasBeside>>) {
     let gas = lagged.and_then(|g| Some((g, world.remove_resource::<GasField>()?)));
     let dt_gas = world.resource::<TimeSteps>().gas_step_s();
     world.resource_scope(|world, mut substep: Mut<SubstepSchedule>| {
-        keep_core_fused_as_allowed(&mut substep.0, world);
+        fit_core(&mut substep.0, world).unwrap_or_else(|e| panic!("{e}"));
         let mut particles = |world: &mut World| {
             for k in 0..n {
                 if let Some(mut ahead) = world.get_resource_mut::<integrate::DriftAhead>() {
@@ -309,69 +309,69 @@ pub fn system_names(schedule: &Schedule) -> Vec<String> {
 
 // ---------------------------------------------------------------- plugins
 
-/// The granular core: drift, binning, pair and wall contacts, kick.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Dem {
-    /// The pair forces' sums, the wall and the second half kick as three
-    /// systems in their sets, so that a feature's systems can run between
-    /// them (`WallKind`, `FluidForces`).
-    Split,
-    /// The same three in one system, one pass over the grains in the
-    /// `Contacts` set ([`integrate::forces_and_kick`]; `Walls` and `Kick`
-    /// empty, their time booked to contacts): the same numbers, and one
-    /// meeting of the threads a particle step fewer. With `drift_ahead`
-    /// the pass also does the next particle step's first half kick and
-    /// drift when another follows in the gas step ([`integrate::DriftAhead`];
-    /// their time then booked to contacts too): one meeting fewer again.
-    /// For a particle step with nothing between them ([`Dem::for_substep`]).
-    Fused { drift_ahead: bool },
-}
-
-impl Dem {
-    /// The core a particle-step schedule allows (initialised, so that its
-    /// sets' systems are known) whose core is `now`: `Fused` when its sets
-    /// from `Contacts` to `Kick` hold nothing but the core's systems, with
-    /// `drift_ahead` when besides `Agree` holds nothing and `Drift` only the
-    /// first half kick and drift; else `Split`.
-    pub fn for_substep(schedule: &Schedule, now: Dem) -> Dem {
-        let count = |set: SubstepSet| schedule.graph().systems_in_set(set.intern()).map_or(0, |s| s.len());
-        // The core's own systems in each set: pair contacts and sums (or the fused pass), wall, kick.
-        let (walls, kick) = if now == Dem::Split { (1, 1) } else { (0, 0) };
-        let core = [(SubstepSet::Contacts, 2), (SubstepSet::Walls, walls), (SubstepSet::WallKind, 0)];
-        let mut core = core.into_iter().chain([(SubstepSet::FluidForces, 0), (SubstepSet::Kick, kick)]);
-        if !core.all(|(set, n)| count(set) == n) {
-            return Dem::Split;
-        }
-        Dem::Fused { drift_ahead: count(SubstepSet::Agree) == 0 && count(SubstepSet::Drift) == 1 }
+/// The granular core: drift, binning, pair contacts, and the pair forces'
+/// sums, the wall and the second half kick as one pass
+/// ([`integrate::forces_and_kick`], in `Contacts`: the same numbers as the
+/// three systems, and one meeting of the threads a particle step fewer).
+/// [`fit_core`] takes the pass apart as far as the scene's other systems need.
+pub struct Dem;
+impl Plugin for Dem {
+    fn build(&self, s: &mut Schedules) {
+        s.substep.add_systems((
+            integrate::kick_drift.in_set(SubstepSet::Drift),
+            neighbour::rebuild_neighbours.in_set(SubstepSet::Bin),
+            (contact::pair_contacts, integrate::forces_and_kick).chain().in_set(SubstepSet::Contacts),
+        ));
     }
 }
 
-/// The core's form in the run's particle-step schedule ([`Dem`]).
+/// The form of the core in a run's particle-step schedule (a resource).
 #[derive(Resource, Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Core(pub Dem);
+pub enum Core {
+    /// The pair forces' sums, the wall and the second half kick as three
+    /// systems in their sets (`Contacts`, `Walls`, `Kick`), so that a
+    /// feature's systems can run between them (`WallKind`, `FluidForces`).
+    Split,
+    /// The three as [`Dem`]'s one pass, their time booked to contacts; with
+    /// [`integrate::DriftAhead`] in the world, the pass also does the next
+    /// particle step's first half kick and drift (booked to contacts too).
+    Fused,
+}
 
-/// Keeps the core fused only as far as the particle-step schedule allows,
-/// when a system was added to it after it was built (through
-/// `Simulation::substep_mut` or a later plugin): the fused pass goes back
-/// to the three systems when a system now runs between the forces and the
-/// kick, and stops drifting ahead when one runs between the kick and the
-/// next drift. Run before each gas step's particle steps; a look at a few
-/// sets when nothing changed.
-fn keep_core_fused_as_allowed(schedule: &mut Schedule, world: &mut World) {
-    let Some(&Core(now)) = world.get_resource::<Core>() else { return };
-    if now == Dem::Split {
-        return;
+/// What a particle-step schedule with the fused core (initialised, so that
+/// its sets' systems are known) allows: None when its sets from `Contacts`
+/// to `Kick` hold more than the core's systems (the pass must be split);
+/// else whether the pass may drift ahead (`Agree` empty and `Drift` only the
+/// first half kick and drift).
+fn fused_allows(schedule: &Schedule) -> Option<bool> {
+    let count = |set: SubstepSet| schedule.graph().systems_in_set(set.intern()).map_or(0, |s| s.len());
+    // The fused core's own systems: the pair contacts and the pass.
+    let core = [(SubstepSet::Contacts, 2), (SubstepSet::Walls, 0), (SubstepSet::WallKind, 0)];
+    let mut core = core.into_iter().chain([(SubstepSet::FluidForces, 0), (SubstepSet::Kick, 0)]);
+    core.all(|(set, n)| count(set) == n).then(|| count(SubstepSet::Agree) == 0 && count(SubstepSet::Drift) == 1)
+}
+
+/// Makes the core of a run's particle-step schedule (built with [`Dem`],
+/// fused) no more fused than the schedule's other systems allow: the pass
+/// goes back to the three systems when a system runs between the forces
+/// and the kick (a rough wall, the log-profile wind, a user's), and stops
+/// drifting ahead ([`integrate::DriftAhead`] removed) when one runs between
+/// the kick and the next drift (MPI's `Agree`). Never more fused than it
+/// was: systems are added to a schedule, not taken away. Run when the run
+/// is built and before each gas step's particle steps, so that a system
+/// added later (`Simulation::substep_mut`, a later plugin) is seen before
+/// the next gas step; a look at a few sets when nothing changed. Fails when
+/// the schedule does not build (a cycle in the systems' order).
+pub fn fit_core(schedule: &mut Schedule, world: &mut World) -> Result<(), String> {
+    if world.get_resource::<Core>() != Some(&Core::Fused) {
+        return Ok(());
     }
-    schedule.initialize(world).expect("the particle-step schedule builds");
-    // Only ever less fused: systems are added, not taken away.
-    let allowed = match Dem::for_substep(schedule, now) {
-        Dem::Fused { .. } if now == (Dem::Fused { drift_ahead: false }) => now,
-        allowed => allowed,
-    };
-    if allowed == now {
-        return;
+    schedule.initialize(world).map_err(|e| format!("the particle-step schedule does not build: {e}"))?;
+    let allows = fused_allows(schedule);
+    if allows != Some(true) {
+        world.remove_resource::<integrate::DriftAhead>();
     }
-    if allowed == Dem::Split {
+    if allows.is_none() {
         use bevy_ecs::schedule::ScheduleCleanupPolicy::RemoveSystemsOnly;
         schedule.remove_systems_in_set(integrate::forces_and_kick, world, RemoveSystemsOnly).expect("the fused pass");
         schedule.add_systems((
@@ -379,28 +379,9 @@ fn keep_core_fused_as_allowed(schedule: &mut Schedule, world: &mut World) {
             contact::wall_contacts.in_set(SubstepSet::Walls),
             integrate::kick.in_set(SubstepSet::Kick),
         ));
+        world.insert_resource(Core::Split);
     }
-    world.remove_resource::<integrate::DriftAhead>();
-    world.insert_resource(Core(allowed));
-}
-
-impl Plugin for Dem {
-    fn build(&self, s: &mut Schedules) {
-        s.substep.add_systems((
-            integrate::kick_drift.in_set(SubstepSet::Drift),
-            neighbour::rebuild_neighbours.in_set(SubstepSet::Bin),
-        ));
-        match self {
-            Dem::Split => s.substep.add_systems((
-                (contact::pair_contacts, contact::sum_pair_forces).chain().in_set(SubstepSet::Contacts),
-                contact::wall_contacts.in_set(SubstepSet::Walls),
-                integrate::kick.in_set(SubstepSet::Kick),
-            )),
-            Dem::Fused { .. } => s
-                .substep
-                .add_systems((contact::pair_contacts, integrate::forces_and_kick).chain().in_set(SubstepSet::Contacts)),
-        };
-    }
+    Ok(())
 }
 
 /// What every run samples with: the write-back and the bed surface at the

@@ -548,7 +548,7 @@ pub struct FusedOutcome {
 /// pass over the grains, chunk by chunk (each chunk's sums, then its wall
 /// contacts, then its kick, and with [`Then::KickAndDrift`] the next
 /// particle step's first half kick and drift), for a particle step in which
-/// nothing runs between them (`schedule::Dem::Fused`). Each grain sees the
+/// nothing runs between them (`schedule::Core::Fused`). Each grain sees the
 /// same operations in the same order as through [`sum_pair_forces_kernel`],
 /// [`wall_kernel`], [`kick_kernel`] and [`kick_drift_kernel`], and the sums
 /// are folded in the same chunk order, so the numbers are the same to the
@@ -685,7 +685,7 @@ pub struct DriftAhead {
     pub done: bool,
 }
 
-/// System (`schedule::Dem::Fused`, after the pair contacts): the pair
+/// System (`schedule::Core::Fused`, after the pair contacts): the pair
 /// forces' sums, the bottom wall and the second half kick in one pass
 /// ([`forces_and_kick_kernel`]), with what `sum_pair_forces`,
 /// `wall_contacts` and `kick` do besides, and the next particle step's
