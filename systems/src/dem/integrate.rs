@@ -133,6 +133,17 @@ pub struct KickOutcome {
     pub fluid_force_n: DVec2,
 }
 
+impl KickOutcome {
+    /// The outcome of the chunks so far, then that of the next chunk
+    /// (folded in chunk order: the same sum for any thread count).
+    fn then(self, next: KickOutcome) -> KickOutcome {
+        KickOutcome {
+            non_finite: self.non_finite | next.non_finite,
+            fluid_force_n: self.fluid_force_n + next.fluid_force_n,
+        }
+    }
+}
+
 /// The half kick `v += (F/m + g) dt/2`, `omega += T/I dt/2` of one chunk of
 /// grains (all slices start at the chunk's first grain); fixed grains do not
 /// move. Returns true when a new velocity or spin is not finite.
@@ -230,15 +241,12 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> KickOutc
         .zip(torque.chunks_mut(GRAIN_CHUNK))
         .collect();
     let fluid = FluidChunk { fluid_force, fluid_torque, ghost };
-    let chunks: Vec<(bool, DVec2)> = owned_pieces(pieces, |c, (((vel, omega), force), torque)| {
+    let chunks = owned_pieces(pieces, |c, (((vel, omega), force), torque)| {
         let base = c * GRAIN_CHUNK;
         let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
         fluid.kick(base, vel, omega, force, torque, inv_mass, inv_inertia, g, half)
     });
-    chunks.iter().fold(KickOutcome::default(), |o, &(bad, gain)| KickOutcome {
-        non_finite: o.non_finite | bad,
-        fluid_force_n: o.fluid_force_n + gain,
-    })
+    chunks.into_iter().fold(KickOutcome::default(), KickOutcome::then)
 }
 
 /// The frozen fluid forces [N] and torques [N m] of a gridded gas, and which
@@ -254,8 +262,8 @@ impl FluidChunk<'_> {
     /// The half kick of the grains `base..base + vel.len()` (`vel`, `omega`,
     /// `force` and `torque` are the chunk's; `inv_mass` and `inv_inertia`
     /// start at its first grain) with the frozen fluid forces added to the
-    /// chunk's forces first. Returns (a value not finite, the fluid forces'
-    /// sum over the chunk's own grains [N]).
+    /// chunk's forces first; the outcome's fluid force is the sum over the
+    /// chunk's own grains.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn kick(
@@ -269,7 +277,7 @@ impl FluidChunk<'_> {
         inv_inertia: &[f64],
         g: DVec2,
         half: f64,
-    ) -> (bool, DVec2) {
+    ) -> KickOutcome {
         let n = vel.len();
         let (force, torque) = (&mut force[..n], &mut torque[..n]);
         let (ff, ft) = (&self.fluid_force[base..base + n], &self.fluid_torque[base..base + n]);
@@ -285,8 +293,8 @@ impl FluidChunk<'_> {
             Some(ghost) => ff.iter().zip(ghost).filter(|(_, g)| !**g).fold(DVec2::ZERO, |a, (&f, _)| a + f),
         };
         let (force, torque) = (&*force, &*torque);
-        let bad = kick_widest(vel, omega, force, torque, inv_mass, inv_inertia, g, half);
-        (bad, gain)
+        let non_finite = kick_widest(vel, omega, force, torque, inv_mass, inv_inertia, g, half);
+        KickOutcome { non_finite, fluid_force_n: gain }
     }
 }
 
@@ -637,13 +645,13 @@ fn forces_and_kick_with<L: ContactModel>(
                 return out;
             }
             let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
-            let (bad, gain) = if with_fluid {
+            out.kick = if with_fluid {
                 fluid.kick(base, vel, omega, force, torque, inv_mass, inv_inertia, g, half)
             } else {
-                (kick_widest(vel, omega, force, torque, inv_mass, inv_inertia, g, half), DVec2::ZERO)
+                let non_finite = kick_widest(vel, omega, force, torque, inv_mass, inv_inertia, g, half);
+                KickOutcome { non_finite, fluid_force_n: DVec2::ZERO }
             };
-            out.kick = KickOutcome { non_finite: bad, fluid_force_n: gain };
-            if then == Then::KickAndDrift && !bad {
+            if then == Then::KickAndDrift && !out.kick.non_finite {
                 let all = DriftChunk {
                     force,
                     torque,
@@ -661,10 +669,7 @@ fn forces_and_kick_with<L: ContactModel>(
     chunks.into_iter().fold(FusedOutcome { reach_frac2: drift.then_some(0.0), ..Default::default() }, |a, c| {
         FusedOutcome {
             wall: then_wall(a.wall, c.wall),
-            kick: KickOutcome {
-                non_finite: a.kick.non_finite | c.kick.non_finite,
-                fluid_force_n: a.kick.fluid_force_n + c.kick.fluid_force_n,
-            },
+            kick: a.kick.then(c.kick),
             reach_frac2: a.reach_frac2.map(|m| c.reach_frac2.map_or(m, |x| m.max(x))),
         }
     })
