@@ -102,66 +102,79 @@ fn radix_sort_from(keys: &[u32], perm: Vec<u32>) -> Vec<u32> {
 
 /// [`radix_sort_from`] with each pass over `parts` contiguous parts of
 /// `perm`: each part counts its digits (in parallel), each digit's places
-/// are handed out part after part (serially, 2^11 x parts), and each part
-/// moves its entries to its places (in parallel, into disjoint places).
+/// are handed out part after part (serially, 2^digit bits x parts), and
+/// each part moves its entries to its places (in parallel, into disjoint
+/// places). Each entry carries its key beside its index, so that a pass
+/// reads the digits in order, not through the index: 8000 keys sort in
+/// about 85 us on one thread of the 2-vCPU EPYC VM, 125 us before.
 /// Stable for any `parts`: a digit's entries keep their order within a
 /// part, and the parts theirs. The serial sort was about a third of a
 /// build's serial front on the peer's agitated bed (75 us of about 140),
 /// during which the other threads had nothing to do; at twice that they
 /// left the team for rayon's sleep (`par::SPIN_IDLE_LIMIT_S`).
-fn radix_sort_in_parts(keys: &[u32], mut perm: Vec<u32>, parts: usize) -> Vec<u32> {
-    const BITS: u32 = 11;
-    const RADIX: usize = 1 << BITS;
+fn radix_sort_in_parts(keys: &[u32], perm: Vec<u32>, parts: usize) -> Vec<u32> {
+    const MAX_BITS: u32 = 11;
     /// The pass's output, written by every part at its own places.
-    struct Places(*mut u32);
+    struct Places(*mut u64);
     // SAFETY: the parts write disjoint places (below), and the Vec behind
     // the pointer outlives the pass.
     unsafe impl Sync for Places {}
     impl Places {
         /// SAFETY: `at` is in bounds, and no other part writes it.
-        unsafe fn put(&self, at: usize, v: u32) {
+        unsafe fn put(&self, at: usize, v: u64) {
             unsafe { *self.0.add(at) = v };
         }
     }
+    /// The entry's digit at `shift`; a function of its arguments, since a
+    /// closure over the pass's shift was not inlined into the loops.
+    #[inline(always)]
+    fn digit(e: u64, shift: u32, mask: u64) -> usize {
+        ((e >> shift) & mask) as usize
+    }
     let n = perm.len();
-    let top = keys.iter().copied().max().unwrap_or(0);
+    let top = perm.iter().map(|&k| keys[k as usize]).max().unwrap_or(0);
     let bits = u32::BITS - top.leading_zeros();
+    // As few passes as 11-bit digits need, the bits split evenly between
+    // them (two passes of 8 bits for the peer's 16-bit keys, not 11 and 5).
+    let passes = bits.div_ceil(MAX_BITS);
+    let digit_bits = bits.div_ceil(passes.max(1));
+    let (radix, mask) = (1usize << digit_bits, (1u64 << digit_bits) - 1);
+    // Key in the high half, index in the low half.
+    let mut entries: Vec<u64> = perm.iter().map(|&k| (keys[k as usize] as u64) << 32 | k as u64).collect();
     let len = n.div_ceil(parts.max(1)).max(1);
-    let mut next = vec![0u32; n];
-    let mut shift = 0;
-    while shift < bits {
-        let digit = |k: u32| ((keys[k as usize] >> shift) as usize) & (RADIX - 1);
-        let mut starts: Vec<Vec<u32>> = perm
+    let mut next = vec![0u64; n];
+    for pass in 0..passes {
+        let shift = 32 + pass * digit_bits;
+        let mut starts: Vec<Vec<u32>> = entries
             .par_chunks(len)
             .map(|part| {
-                let mut count = vec![0u32; RADIX];
-                for &k in part {
-                    count[digit(k)] += 1;
+                let mut count = vec![0u32; radix];
+                for &e in part {
+                    count[digit(e, shift, mask)] += 1;
                 }
                 count
             })
             .collect();
         let mut sum = 0;
-        for d in 0..RADIX {
+        for d in 0..radix {
             for part in starts.iter_mut() {
                 (part[d], sum) = (sum, sum + part[d]);
             }
         }
         let places = Places(next.as_mut_ptr());
-        perm.par_chunks(len).zip(starts).for_each(|(part, mut start)| {
-            for &k in part {
-                let d = digit(k);
+        entries.par_chunks(len).zip(starts).for_each(|(part, mut start)| {
+            for &e in part {
+                let d = digit(e, shift, mask);
                 // SAFETY: this part's entries of digit d go to
                 // start[d].. (its count of them), which the hand-out above
                 // gave to no other part; the places are 0..n in all.
-                unsafe { places.put(start[d] as usize, k) };
+                unsafe { places.put(start[d] as usize, e) };
                 start[d] += 1;
             }
         });
-        std::mem::swap(&mut perm, &mut next);
-        shift += BITS;
+        std::mem::swap(&mut entries, &mut next);
     }
-    perm
+    entries.into_iter().map(|e| e as u32).collect()
 }
 
 /// The grains' cells in sorted order and the tables the pair search looks
@@ -682,6 +695,13 @@ mod tests {
                 let got = radix_sort_in_parts(&keys, (0..n as u32).collect(), parts);
                 assert_eq!(got, want, "{n} keys below {range} in {parts} parts");
             }
+            // From an order that is not the identity (the cell sort by id):
+            // ties keep their order in it.
+            let mut from: Vec<u32> = (0..n as u32).rev().collect();
+            from.rotate_left(n / 3);
+            let mut want = from.clone();
+            want.sort_by_key(|&k| keys[k as usize]);
+            assert_eq!(radix_sort_from(&keys, from), want, "{n} keys below {range} from another order");
         }
     }
 
