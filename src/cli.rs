@@ -269,6 +269,8 @@ enum LeverArg {
     DriftAhead,
     /// The pair kernel's and the force pass's threads' ranges cut at the same grain.
     AlignCuts,
+    /// The pair kernel's last pieces in each thread's range a quarter of the others' size.
+    EndPieces,
 }
 
 impl LeverArg {
@@ -278,6 +280,7 @@ impl LeverArg {
             LeverArg::Weights => saltecs_systems::par::Lever::Weights,
             LeverArg::DriftAhead => saltecs_systems::par::Lever::DriftAhead,
             LeverArg::AlignCuts => saltecs_systems::par::Lever::AlignCuts,
+            LeverArg::EndPieces => saltecs_systems::par::Lever::EndPieces,
         }
     }
 }

@@ -44,6 +44,23 @@ pub fn owned_pieces_weighted<T: Send, R: Send>(
     } else {
         (0..=threads).map(|t| t * count / threads).collect()
     };
+    owned_pieces_in_ranges(pieces, &cuts, f)
+}
+
+/// [`owned_pieces`] with the threads' ranges given: thread `t` owns the
+/// pieces `cuts[t]..cuts[t + 1]` (`cuts` has one more entry than the
+/// pool's threads, from 0 to the piece count, nondecreasing). For a pass
+/// whose pieces are cut to fit the ranges (smaller ones at a range's end).
+pub fn owned_pieces_in_ranges<T: Send, R: Send>(
+    pieces: Vec<T>,
+    cuts: &[usize],
+    f: impl Fn(usize, T) -> R + Sync,
+) -> Vec<R> {
+    let (count, threads) = (pieces.len(), rayon::current_num_threads());
+    if threads <= 1 || count < 2 * threads {
+        return pieces.into_iter().enumerate().map(|(c, p)| f(c, p)).collect();
+    }
+    assert!(cuts.len() == threads + 1 && cuts[0] == 0 && cuts[threads] == count, "ranges over every piece");
     // A piece is taken once (the ranges' cursors say who), so its lock is
     // never contended: it only lets a thread move the piece out safely.
     let slots: Vec<Mutex<Option<T>>> = pieces.into_iter().map(|p| Mutex::new(Some(p))).collect();
@@ -85,7 +102,7 @@ pub fn owned_pieces_weighted<T: Send, R: Send>(
 /// `t` starts at the first piece with at least `t / threads` of the work
 /// (`before`, as in [`owned_pieces_weighted`]) before it, so each range's
 /// work is its share to within one piece's.
-fn cuts_at_equal_work(count: usize, threads: usize, before: impl Fn(usize) -> u64) -> Vec<usize> {
+pub(crate) fn cuts_at_equal_work(count: usize, threads: usize, before: impl Fn(usize) -> u64) -> Vec<usize> {
     let total = before(count) as u128;
     let start = |t: usize| {
         let share = (t as u128 * total / threads as u128) as u64;
@@ -118,6 +135,11 @@ pub enum Lever {
     /// pass cuts by pairs as second grain, and the pair kernel at its own
     /// pieces, up to 1300 grains apart on the agitated bed.
     AlignCuts,
+    /// The pair kernel's last pieces in each thread's range a quarter of
+    /// the others' size, so that a range ends at most a small piece after
+    /// the other thread ran out of work, instead of a whole one (about
+    /// 9 us on the peer's beds).
+    EndPieces,
 }
 
 /// The levers switched off, one bit each.

@@ -22,7 +22,7 @@ use glam::DVec2;
 use saltecs_components::*;
 
 use crate::dem::integrate::GRAIN_CHUNK;
-use crate::par::{owned_pieces, owned_pieces_weighted};
+use crate::par::{owned_pieces, owned_pieces_in_ranges, owned_pieces_weighted};
 
 /// Pairs per pass of the pair kernel (its scratch arrays' length).
 pub const PAIR_CHUNK: usize = 512;
@@ -495,26 +495,22 @@ pub fn pair_kernel_with<L: ContactModel>(
         "the pair list is over {} grains, the store has {n}: rebuild it",
         first.len().max(1) - 1
     );
-    // The pair arrays cut at the tasks' grain boundaries (a few dozen slices a step).
-    let mut pieces = Vec::with_capacity(n.div_ceil(KERNEL_GRAINS));
+    // The pair arrays cut at the pieces' grain boundaries (a few dozen slices a step).
+    let (starts, ranges) = kernel_pieces(first, rayon::current_num_threads());
+    let mut pieces = Vec::with_capacity(starts.len() - 1);
     let (mut rest_f, mut rest_s) = (force, shear);
-    for g0 in (0..n).step_by(KERNEL_GRAINS) {
-        let g1 = (g0 + KERNEL_GRAINS).min(n);
+    let (mut rest_gf, mut rest_gt) = (&mut grain_force[..], &mut grain_torque[..]);
+    for w in starts.windows(2) {
+        let (g0, g1) = (w[0], w[1]);
         let len = (first[g1] - first[g0]) as usize;
         let (f, rf) = std::mem::take(&mut rest_f).split_at_mut(len);
         let (s, rs) = std::mem::take(&mut rest_s).split_at_mut(len);
-        (rest_f, rest_s) = (rf, rs);
-        pieces.push((f, s));
+        let (gf, rgf) = std::mem::take(&mut rest_gf).split_at_mut(g1 - g0);
+        let (gt, rgt) = std::mem::take(&mut rest_gt).split_at_mut(g1 - g0);
+        (rest_f, rest_s, rest_gf, rest_gt) = (rf, rs, rgf, rgt);
+        pieces.push((g0, f, s, gf, gt));
     }
-    let pieces: Vec<_> = pieces
-        .into_iter()
-        .zip(grain_force.chunks_mut(KERNEL_GRAINS))
-        .zip(grain_torque.chunks_mut(KERNEL_GRAINS))
-        .collect();
-    // The threads' shares cut by pairs: on the agitated bed the lower half
-    // of the grains held 58-65% of them.
-    owned_pieces_weighted(pieces, pair_work_before(first, KERNEL_GRAINS), |c, (((force, shear), gf), gt)| {
-        let g0 = c * KERNEL_GRAINS;
+    let run = |_, (g0, force, shear, gf, gt): (usize, &mut [PairForce], &mut [f64], &mut [DVec2], &mut [f64])| {
         gf.fill(DVec2::ZERO);
         gt.fill(0.0);
         let gt = &mut gt[..gf.len()];
@@ -542,10 +538,54 @@ pub fn pair_kernel_with<L: ContactModel>(
             }
         });
         (m_all, max_ov)
-    })
+    };
+    // The threads' shares cut by pairs: on the agitated bed the lower half
+    // of the grains held 58-65% of them. (A count and a maximum: the fold
+    // is the same for any pieces.)
+    match ranges {
+        Some(cuts) => owned_pieces_in_ranges(pieces, &cuts, run),
+        None => owned_pieces_weighted(pieces, pair_work_before(first, KERNEL_GRAINS), run),
+    }
     .into_iter()
     .fold((0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
 }
+
+/// The pair kernel's pieces over the grains of the pair list's CSR by
+/// first grain (`first`, one more entry than grains): their first grains
+/// (and the grain count after the last), and, with more than one thread
+/// (`par::Lever::EndPieces`, with `par::Lever::Weights`), the piece that
+/// starts each thread's range (and the piece count). The pieces are
+/// [`KERNEL_GRAINS`] grains, except the last two such in each thread's
+/// range, which go in pieces of [`END_GRAINS`]: at a phase's end the
+/// thread that ran out of work then waits for at most a small piece of
+/// the other's (a whole piece, about 9 us on the peer's beds, was the
+/// larger part of that wait). The ranges are the ones
+/// [`owned_pieces_weighted`] cuts from [`pair_work_before`], so they start
+/// at the same grains as the fused forces pass's.
+fn kernel_pieces(first: &[u32], threads: usize) -> (Vec<usize>, Option<Vec<usize>>) {
+    let n = first.len() - 1;
+    let uniform: Vec<usize> = (0..n).step_by(KERNEL_GRAINS).chain([n]).collect();
+    let count = uniform.len() - 1;
+    let on = crate::par::Lever::EndPieces.is_on() && crate::par::Lever::Weights.is_on();
+    if threads <= 1 || count < 2 * threads || !on {
+        return (uniform, None);
+    }
+    let cuts = crate::par::cuts_at_equal_work(count, threads, pair_work_before(first, KERNEL_GRAINS));
+    let mut starts = Vec::with_capacity(count + 8 * threads);
+    let mut ranges = vec![0];
+    for w in cuts.windows(2) {
+        let (a, b) = (uniform[w[0]], uniform[w[1]]);
+        let tail = b.saturating_sub(2 * KERNEL_GRAINS).max(a);
+        starts.extend((a..tail).step_by(KERNEL_GRAINS));
+        starts.extend((tail..b).step_by(END_GRAINS));
+        ranges.push(starts.len());
+    }
+    starts.push(n);
+    (starts, Some(ranges))
+}
+
+/// Grains per piece at the end of a thread's range in the pair kernel ([`kernel_pieces`]).
+const END_GRAINS: usize = KERNEL_GRAINS / 4;
 
 /// The work before piece `c` of a pass over a CSR pair table by grain
 /// (`offsets`, one more entry than grains) in pieces of `piece` grains: its
@@ -947,6 +987,43 @@ mod tests {
         // Newton's third law, up to round-off.
         let total: DVec2 = s.force.iter().copied().sum();
         assert!(total.length() <= tol * n as f64, "net force {total:?}");
+    }
+
+    /// The pair kernel in pieces cut to the threads' ranges (smaller ones at
+    /// each range's end, on 2 and 3 threads) gives the bits of the kernel
+    /// in uniform pieces on one thread: pair forces, histories, the first
+    /// grains' sums, the count and the largest overlap.
+    #[test]
+    fn the_pair_kernel_in_end_pieces_gives_the_one_thread_bits() {
+        let (mut s, p) = crate::test_lattice(40, 40, 1.65e-4, 4242);
+        let mut pairs = PairList::default();
+        crate::dem::neighbour::rebuild(&mut s, &mut pairs, &p, DT);
+        // Some history, so that the kernel's shear update is compared too.
+        pair_kernel(&mut s, &mut pairs, &p, DT);
+        let run = |threads: usize| {
+            let (mut s, mut pairs) = (s.clone(), pairs.clone());
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let out = pool.install(|| pair_kernel(&mut s, &mut pairs, &p, DT));
+            let parts = pairs.parts();
+            let f: Vec<_> = parts.force.iter().map(|f| (f.f.x.to_bits(), f.f.y.to_bits(), f.ft.to_bits())).collect();
+            let sh: Vec<_> = parts.shear.iter().map(|x| x.to_bits()).collect();
+            let g: Vec<_> =
+                s.force.iter().zip(&s.torque).map(|(f, t)| (f.x.to_bits(), f.y.to_bits(), t.to_bits())).collect();
+            (out.0, out.1.to_bits(), f, sh, g)
+        };
+        let one = run(1);
+        assert!(one.0 > 1000, "the lattice should be in contact: {} contacts", one.0);
+        for threads in [2, 3] {
+            // The pieces this thread count gets: smaller ones at each range's end.
+            let (starts, ranges) = kernel_pieces(&pairs.parts().first, threads);
+            let ranges = ranges.expect("pieces cut to the ranges");
+            assert_eq!(ranges.len(), threads + 1);
+            for w in ranges.windows(2) {
+                let last = starts[w[1]] - starts[w[1] - 1];
+                assert!(last <= END_GRAINS && w[1] - w[0] > 2, "{threads} threads: range {w:?} ends in {last} grains");
+            }
+            assert_eq!(run(threads), one, "{threads} threads");
+        }
     }
 
     /// The law in lanes, as LLVM vectorises it (two lanes, and four where the
