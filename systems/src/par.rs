@@ -98,11 +98,44 @@ pub fn owned_pieces_in_ranges<T: Send, R: Send>(
     results.into_iter().map(|r| r.into_inner().unwrap().expect("every piece ran")).collect()
 }
 
+/// The pieces of a pass over `n` items for [`owned_pieces_in_ranges`]: the
+/// ranges [`owned_pieces_weighted`] would cut from uniform pieces of
+/// `piece` items (`before(c)`: the work before the `c`-th of them, as
+/// there), each range's last `2 * piece` items in pieces of `end_piece`
+/// ([`Lever::EndPieces`]). A phase then ends at most a small piece after a
+/// thread ran out of work, not a whole one. Returns the pieces' first items
+/// (and `n` after the last) and the piece that starts each range (and the
+/// piece count); None where the uniform pieces run as they are: one thread,
+/// too few pieces, or the lever or [`Lever::Weights`] off. Only for a pass
+/// whose fold gives the same numbers for any pieces (a count, a maximum).
+pub fn pieces_with_small_ends(
+    n: usize,
+    piece: usize,
+    end_piece: usize,
+    before: impl Fn(usize) -> u64,
+) -> Option<(Vec<usize>, Vec<usize>)> {
+    let (count, threads) = (n.div_ceil(piece), rayon::current_num_threads());
+    if threads <= 1 || count < 2 * threads || !Lever::EndPieces.is_on() || !Lever::Weights.is_on() {
+        return None;
+    }
+    let cuts = cuts_at_equal_work(count, threads, before);
+    let (mut starts, mut ranges) = (Vec::with_capacity(count + 8 * threads), vec![0]);
+    for w in cuts.windows(2) {
+        let (a, b) = (w[0] * piece, (w[1] * piece).min(n));
+        let tail = b.saturating_sub(2 * piece).max(a);
+        starts.extend((a..tail).step_by(piece));
+        starts.extend((tail..b).step_by(end_piece));
+        ranges.push(starts.len());
+    }
+    starts.push(n);
+    Some((starts, ranges))
+}
+
 /// The `threads + 1` ends of the threads' ranges of `count` pieces: range
 /// `t` starts at the first piece with at least `t / threads` of the work
 /// (`before`, as in [`owned_pieces_weighted`]) before it, so each range's
 /// work is its share to within one piece's.
-pub(crate) fn cuts_at_equal_work(count: usize, threads: usize, before: impl Fn(usize) -> u64) -> Vec<usize> {
+fn cuts_at_equal_work(count: usize, threads: usize, before: impl Fn(usize) -> u64) -> Vec<usize> {
     let total = before(count) as u128;
     let start = |t: usize| {
         let share = (t as u128 * total / threads as u128) as u64;
@@ -887,6 +920,32 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// The pieces cut to the ranges: contiguous, over every item, each
+    /// range starting where `owned_pieces_weighted` would start it and ending
+    /// in pieces of at most `end_piece` items; none on one thread or with too
+    /// few pieces.
+    #[test]
+    fn pieces_with_small_ends_cover_the_items_and_end_each_range_small() {
+        let weight = |c: usize| (c * c % 7) as u64 + 1;
+        let before = |c: usize| (0..c).map(weight).sum::<u64>();
+        for (n, threads) in [(8000usize, 2usize), (8000, 3), (1000, 2), (1100, 4)] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let (starts, ranges) = pool.install(|| pieces_with_small_ends(n, 100, 25, before)).expect("pieces");
+            assert!(starts[0] == 0 && starts.windows(2).all(|w| w[0] < w[1]) && starts[starts.len() - 1] == n);
+            let want: Vec<usize> =
+                cuts_at_equal_work(n.div_ceil(100), threads, before).iter().map(|&c| (c * 100).min(n)).collect();
+            assert_eq!(ranges.iter().map(|&r| starts[r]).collect::<Vec<_>>(), want, "{n} items, {threads} threads");
+            for w in ranges.windows(2).filter(|w| w[1] > w[0]) {
+                let last = starts[w[1]] - starts[w[1] - 1];
+                assert!(last <= 25, "{n} items, {threads} threads: range {w:?} ends in {last} items");
+            }
+        }
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        assert_eq!(one.install(|| pieces_with_small_ends(8000, 100, 25, before)), None);
+        let few = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        assert_eq!(few.install(|| pieces_with_small_ends(300, 100, 25, before)), None);
     }
 
     /// Phases handed out through the team (`with_workers_awake`, as the

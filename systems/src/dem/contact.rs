@@ -22,7 +22,7 @@ use glam::DVec2;
 use saltecs_components::*;
 
 use crate::dem::integrate::GRAIN_CHUNK;
-use crate::par::{owned_pieces, owned_pieces_in_ranges, owned_pieces_weighted};
+use crate::par::{owned_pieces, owned_pieces_in_ranges, owned_pieces_weighted, pieces_with_small_ends};
 
 /// Pairs per pass of the pair kernel (its scratch arrays' length).
 pub const PAIR_CHUNK: usize = 512;
@@ -496,7 +496,13 @@ pub fn pair_kernel_with<L: ContactModel>(
         first.len().max(1) - 1
     );
     // The pair arrays cut at the pieces' grain boundaries (a few dozen slices a step).
-    let (starts, ranges) = kernel_pieces(first, rayon::current_num_threads());
+    // The pieces cut to the threads' ranges, smaller at their ends (the
+    // kernel's fold is a count and a maximum: the same for any pieces).
+    let (starts, ranges) =
+        match pieces_with_small_ends(n, KERNEL_GRAINS, END_GRAINS, pair_work_before(first, KERNEL_GRAINS)) {
+            Some((starts, ranges)) => (starts, Some(ranges)),
+            None => ((0..n).step_by(KERNEL_GRAINS).chain([n]).collect(), None),
+        };
     let mut pieces = Vec::with_capacity(starts.len() - 1);
     let (mut rest_f, mut rest_s) = (force, shear);
     let (mut rest_gf, mut rest_gt) = (&mut grain_force[..], &mut grain_torque[..]);
@@ -540,8 +546,7 @@ pub fn pair_kernel_with<L: ContactModel>(
         (m_all, max_ov)
     };
     // The threads' shares cut by pairs: on the agitated bed the lower half
-    // of the grains held 58-65% of them. (A count and a maximum: the fold
-    // is the same for any pieces.)
+    // of the grains held 58-65% of them.
     match ranges {
         Some(cuts) => owned_pieces_in_ranges(pieces, &cuts, run),
         None => owned_pieces_weighted(pieces, pair_work_before(first, KERNEL_GRAINS), run),
@@ -550,41 +555,9 @@ pub fn pair_kernel_with<L: ContactModel>(
     .fold((0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
 }
 
-/// The pair kernel's pieces over the grains of the pair list's CSR by
-/// first grain (`first`, one more entry than grains): their first grains
-/// (and the grain count after the last), and, with more than one thread
-/// (`par::Lever::EndPieces`, with `par::Lever::Weights`), the piece that
-/// starts each thread's range (and the piece count). The pieces are
-/// [`KERNEL_GRAINS`] grains, except the last two such in each thread's
-/// range, which go in pieces of [`END_GRAINS`]: at a phase's end the
-/// thread that ran out of work then waits for at most a small piece of
-/// the other's (a whole piece, about 9 us on the peer's beds, was the
-/// larger part of that wait). The ranges are the ones
-/// [`owned_pieces_weighted`] cuts from [`pair_work_before`], so they start
-/// at the same grains as the fused forces pass's.
-fn kernel_pieces(first: &[u32], threads: usize) -> (Vec<usize>, Option<Vec<usize>>) {
-    let n = first.len() - 1;
-    let uniform: Vec<usize> = (0..n).step_by(KERNEL_GRAINS).chain([n]).collect();
-    let count = uniform.len() - 1;
-    let on = crate::par::Lever::EndPieces.is_on() && crate::par::Lever::Weights.is_on();
-    if threads <= 1 || count < 2 * threads || !on {
-        return (uniform, None);
-    }
-    let cuts = crate::par::cuts_at_equal_work(count, threads, pair_work_before(first, KERNEL_GRAINS));
-    let mut starts = Vec::with_capacity(count + 8 * threads);
-    let mut ranges = vec![0];
-    for w in cuts.windows(2) {
-        let (a, b) = (uniform[w[0]], uniform[w[1]]);
-        let tail = b.saturating_sub(2 * KERNEL_GRAINS).max(a);
-        starts.extend((a..tail).step_by(KERNEL_GRAINS));
-        starts.extend((tail..b).step_by(END_GRAINS));
-        ranges.push(starts.len());
-    }
-    starts.push(n);
-    (starts, Some(ranges))
-}
-
-/// Grains per piece at the end of a thread's range in the pair kernel ([`kernel_pieces`]).
+/// Grains per piece at the end of a thread's range in the pair kernel
+/// (`par::pieces_with_small_ends`): a whole piece, about 9 us on the peer's
+/// beds, was most of a phase end's wait.
 const END_GRAINS: usize = KERNEL_GRAINS / 4;
 
 /// The work before piece `c` of a pass over a CSR pair table by grain
@@ -1015,13 +988,13 @@ mod tests {
         assert!(one.0 > 1000, "the lattice should be in contact: {} contacts", one.0);
         for threads in [2, 3] {
             // The pieces this thread count gets: smaller ones at each range's end.
-            let (starts, ranges) = kernel_pieces(&pairs.parts().first, threads);
-            let ranges = ranges.expect("pieces cut to the ranges");
-            assert_eq!(ranges.len(), threads + 1);
-            for w in ranges.windows(2) {
-                let last = starts[w[1]] - starts[w[1] - 1];
-                assert!(last <= END_GRAINS && w[1] - w[0] > 2, "{threads} threads: range {w:?} ends in {last} grains");
-            }
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let first = &pairs.parts().first;
+            let cut = pool.install(|| {
+                pieces_with_small_ends(s.len(), KERNEL_GRAINS, END_GRAINS, pair_work_before(first, KERNEL_GRAINS))
+            });
+            let (starts, ranges) = cut.expect("pieces cut to the ranges");
+            assert!(starts.windows(2).any(|w| w[1] - w[0] < KERNEL_GRAINS) && ranges.len() == threads + 1);
             assert_eq!(run(threads), one, "{threads} threads");
         }
     }
