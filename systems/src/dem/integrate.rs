@@ -249,8 +249,9 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> KickOutc
     chunks.into_iter().fold(KickOutcome::default(), KickOutcome::then)
 }
 
-/// The frozen fluid forces [N] and torques [N m] of a gridded gas, and which
-/// grains are ghosts (empty when the bed is not split), for the half kick
+/// The frozen fluid forces [N] and torques [N m] of a gridded gas (empty
+/// without one), and which grains are ghosts (empty when the bed is not
+/// split), for the half kick
 /// of one chunk at a time ([`FluidChunk::kick`]).
 struct FluidChunk<'a> {
     fluid_force: &'a [DVec2],
@@ -263,7 +264,8 @@ impl FluidChunk<'_> {
     /// `force` and `torque` are the chunk's; `inv_mass` and `inv_inertia`
     /// start at its first grain) with the frozen fluid forces added to the
     /// chunk's forces first; the outcome's fluid force is the sum over the
-    /// chunk's own grains.
+    /// chunk's own grains. Without fluid forces (no gridded gas), the plain
+    /// kick, with a fluid force of zero.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn kick(
@@ -279,6 +281,10 @@ impl FluidChunk<'_> {
         half: f64,
     ) -> KickOutcome {
         let n = vel.len();
+        if self.fluid_force.is_empty() {
+            let non_finite = kick_widest(vel, omega, force, torque, inv_mass, inv_inertia, g, half);
+            return KickOutcome { non_finite, fluid_force_n: DVec2::ZERO };
+        }
         let (force, torque) = (&mut force[..n], &mut torque[..n]);
         let (ff, ft) = (&self.fluid_force[base..base + n], &self.fluid_torque[base..base + n]);
         for l in 0..n {
@@ -645,12 +651,7 @@ fn forces_and_kick_with<L: ContactModel>(
                 return out;
             }
             let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
-            out.kick = if with_fluid {
-                fluid.kick(base, vel, omega, force, torque, inv_mass, inv_inertia, g, half)
-            } else {
-                let non_finite = kick_widest(vel, omega, force, torque, inv_mass, inv_inertia, g, half);
-                KickOutcome { non_finite, fluid_force_n: DVec2::ZERO }
-            };
+            out.kick = fluid.kick(base, vel, omega, force, torque, inv_mass, inv_inertia, g, half);
             if then == Then::KickAndDrift && !out.kick.non_finite {
                 let all = DriftChunk {
                     force,
