@@ -345,10 +345,10 @@ pub enum Core {
 /// first half kick and drift).
 fn fused_allows(schedule: &Schedule) -> Option<bool> {
     let count = |set: SubstepSet| schedule.graph().systems_in_set(set.intern()).map_or(0, |s| s.len());
+    use SubstepSet::*;
     // The fused core's own systems: the pair contacts and the pass.
-    let core = [(SubstepSet::Contacts, 2), (SubstepSet::Walls, 0), (SubstepSet::WallKind, 0)];
-    let mut core = core.into_iter().chain([(SubstepSet::FluidForces, 0), (SubstepSet::Kick, 0)]);
-    core.all(|(set, n)| count(set) == n).then(|| count(SubstepSet::Agree) == 0 && count(SubstepSet::Drift) == 1)
+    let core = [(Contacts, 2), (Walls, 0), (WallKind, 0), (FluidForces, 0), (Kick, 0)];
+    core.iter().all(|&(set, n)| count(set) == n).then(|| count(Agree) == 0 && count(Drift) == 1)
 }
 
 /// Makes the core of a run's particle-step schedule (built with [`Dem`],

@@ -132,15 +132,15 @@ fn radix_sort_in_parts(keys: &[u32], perm: Vec<u32>, parts: usize) -> Vec<u32> {
         ((e >> shift) & mask) as usize
     }
     let n = perm.len();
-    let top = perm.iter().map(|&k| keys[k as usize]).max().unwrap_or(0);
+    // Key in the high half, index in the low half.
+    let mut entries: Vec<u64> = perm.iter().map(|&k| (keys[k as usize] as u64) << 32 | k as u64).collect();
+    let top = entries.iter().map(|&e| (e >> 32) as u32).max().unwrap_or(0);
     let bits = u32::BITS - top.leading_zeros();
     // As few passes as 11-bit digits need, the bits split evenly between
     // them (two passes of 8 bits for the peer's 16-bit keys, not 11 and 5).
     let passes = bits.div_ceil(MAX_BITS);
     let digit_bits = bits.div_ceil(passes.max(1));
     let (radix, mask) = (1usize << digit_bits, (1u64 << digit_bits) - 1);
-    // Key in the high half, index in the low half.
-    let mut entries: Vec<u64> = perm.iter().map(|&k| (keys[k as usize] as u64) << 32 | k as u64).collect();
     let len = n.div_ceil(parts.max(1)).max(1);
     let mut next = vec![0u64; n];
     for pass in 0..passes {
