@@ -269,7 +269,7 @@ enum LeverArg {
     DriftAhead,
     /// The pair kernel's and the force pass's threads' ranges cut at the same grain.
     AlignCuts,
-    /// The pair kernel's last pieces in each thread's range a quarter of the others' size.
+    /// The last pieces in each thread's range a quarter of the others' size (pair kernel, fused forces pass).
     EndPieces,
 }
 

@@ -106,12 +106,16 @@ pub fn owned_pieces_in_ranges<T: Send, R: Send>(
 /// thread ran out of work, not a whole one. Returns the pieces' first items
 /// (and `n` after the last) and the piece that starts each range (and the
 /// piece count); None where the uniform pieces run as they are: one thread,
-/// too few pieces, or the lever or [`Lever::Weights`] off. Only for a pass
-/// whose fold gives the same numbers for any pieces (a count, a maximum).
+/// too few pieces, or the lever or [`Lever::Weights`] off. The items below
+/// `whole_below` stay in the uniform pieces (those whose fold depends on
+/// the pieces' shape: the fused pass's wall sums). Only for a pass whose
+/// fold gives the same numbers for any pieces above `whole_below` (a count,
+/// a maximum, sums of zeros).
 pub fn pieces_with_small_ends(
     n: usize,
     piece: usize,
     end_piece: usize,
+    whole_below: usize,
     before: impl Fn(usize) -> u64,
 ) -> Option<(Vec<usize>, Vec<usize>)> {
     let (count, threads) = (n.div_ceil(piece), rayon::current_num_threads());
@@ -122,7 +126,7 @@ pub fn pieces_with_small_ends(
     let (mut starts, mut ranges) = (Vec::with_capacity(count + 8 * threads), vec![0]);
     for w in cuts.windows(2) {
         let (a, b) = (w[0] * piece, (w[1] * piece).min(n));
-        let tail = b.saturating_sub(2 * piece).max(a);
+        let tail = b.saturating_sub(2 * piece).max(a).max(whole_below.next_multiple_of(piece)).min(b);
         starts.extend((a..tail).step_by(piece));
         starts.extend((tail..b).step_by(end_piece));
         ranges.push(starts.len());
@@ -168,10 +172,11 @@ pub enum Lever {
     /// pass cuts by pairs as second grain, and the pair kernel at its own
     /// pieces, up to 1300 grains apart on the agitated bed.
     AlignCuts,
-    /// The pair kernel's last pieces in each thread's range a quarter of
-    /// the others' size, so that a range ends at most a small piece after
-    /// the other thread ran out of work, instead of a whole one (about
-    /// 9 us on the peer's beds).
+    /// The last pieces in each thread's range a quarter of the others'
+    /// size, in the pair kernel and in the fused forces pass (there above
+    /// the wall's grains, without fluid forces), so that a range ends at
+    /// most a small piece after the other thread ran out of work, instead
+    /// of a whole one (about 9 and 7 us on the peer's beds).
     EndPieces,
 }
 
@@ -932,7 +937,7 @@ mod tests {
         let before = |c: usize| (0..c).map(weight).sum::<u64>();
         for (n, threads) in [(8000usize, 2usize), (8000, 3), (1000, 2), (1100, 4)] {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            let (starts, ranges) = pool.install(|| pieces_with_small_ends(n, 100, 25, before)).expect("pieces");
+            let (starts, ranges) = pool.install(|| pieces_with_small_ends(n, 100, 25, 0, before)).expect("pieces");
             assert!(starts[0] == 0 && starts.windows(2).all(|w| w[0] < w[1]) && starts[starts.len() - 1] == n);
             let want: Vec<usize> =
                 cuts_at_equal_work(n.div_ceil(100), threads, before).iter().map(|&c| (c * 100).min(n)).collect();
@@ -942,10 +947,19 @@ mod tests {
                 assert!(last <= 25, "{n} items, {threads} threads: range {w:?} ends in {last} items");
             }
         }
+        // Items below `whole_below` keep the uniform pieces, even where a range ends.
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        let whole = |below: usize| pool.install(|| pieces_with_small_ends(1000, 100, 25, below, |c| c as u64));
+        let (starts, _) = whole(0).expect("pieces");
+        assert!(starts.contains(&475), "{starts:?}");
+        let (starts, ranges) = whole(450).expect("pieces");
+        let below: Vec<usize> = starts.iter().copied().filter(|&s| s <= 500).collect();
+        assert_eq!(below, [0, 100, 200, 300, 400, 500], "{starts:?}");
+        assert_eq!(ranges.iter().map(|&r| starts[r]).collect::<Vec<_>>(), [0, 500, 1000]);
         let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-        assert_eq!(one.install(|| pieces_with_small_ends(8000, 100, 25, before)), None);
+        assert_eq!(one.install(|| pieces_with_small_ends(8000, 100, 25, 0, before)), None);
         let few = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-        assert_eq!(few.install(|| pieces_with_small_ends(300, 100, 25, before)), None);
+        assert_eq!(few.install(|| pieces_with_small_ends(300, 100, 25, 0, before)), None);
     }
 
     /// Phases handed out through the team (`with_workers_awake`, as the

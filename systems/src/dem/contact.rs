@@ -499,7 +499,7 @@ pub fn pair_kernel_with<L: ContactModel>(
     // The pieces cut to the threads' ranges, smaller at their ends (the
     // kernel's fold is a count and a maximum: the same for any pieces).
     let (starts, ranges) =
-        match pieces_with_small_ends(n, KERNEL_GRAINS, END_GRAINS, pair_work_before(first, KERNEL_GRAINS)) {
+        match pieces_with_small_ends(n, KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS)) {
             Some((starts, ranges)) => (starts, Some(ranges)),
             None => ((0..n).step_by(KERNEL_GRAINS).chain([n]).collect(), None),
         };
@@ -991,7 +991,7 @@ mod tests {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             let first = &pairs.parts().first;
             let cut = pool.install(|| {
-                pieces_with_small_ends(s.len(), KERNEL_GRAINS, END_GRAINS, pair_work_before(first, KERNEL_GRAINS))
+                pieces_with_small_ends(s.len(), KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS))
             });
             let (starts, ranges) = cut.expect("pieces cut to the ranges");
             assert!(starts.windows(2).any(|w| w[1] - w[0] < KERNEL_GRAINS) && ranges.len() == threads + 1);

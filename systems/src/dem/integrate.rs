@@ -6,7 +6,7 @@ use saltecs_components::*;
 
 use crate::dem::check::{self, Health};
 use crate::dem::contact::{ContactModel, Linear, SecondSums, WallChunk, WallSums, record_wall, then_wall, wall_chunk};
-use crate::par::{Lever, owned_pieces, owned_pieces_weighted};
+use crate::par::{Lever, owned_pieces, owned_pieces_in_ranges, owned_pieces_weighted, pieces_with_small_ends};
 use crate::schedule::SetupPass;
 
 /// Grains per piece of the per-grain passes (`par::owned_pieces`): large
@@ -587,6 +587,11 @@ pub fn forces_and_kick_kernel(
     }
 }
 
+/// One piece of the fused pass: its first grain, and its grains' force,
+/// torque, wall history, velocity, spin and position.
+type FusedPiece<'a> =
+    (usize, &'a mut [DVec2], &'a mut [f64], &'a mut [f64], &'a mut [DVec2], &'a mut [f64], &'a mut [DVec2]);
+
 /// [`forces_and_kick_kernel`] for one law.
 fn forces_and_kick_with<L: ContactModel>(
     store: &mut GrainStore,
@@ -628,44 +633,66 @@ fn forces_and_kick_with<L: ContactModel>(
     let fluid = FluidChunk { fluid_force, fluid_torque, ghost };
     let (radius, mass, inv_mass, inv_inertia) = (&radius[..], &mass[..], &inv_mass[..], &inv_inertia[..]);
     let (pos_at_build, inv_reach2) = (&pos_at_build[..], &inv_reach2[..]);
-    let pieces: Vec<_> = force
-        .chunks_mut(GRAIN_CHUNK)
-        .zip(torque.chunks_mut(GRAIN_CHUNK))
-        .zip(wall_shear.chunks_mut(GRAIN_CHUNK))
-        .zip(vel.chunks_mut(GRAIN_CHUNK))
-        .zip(omega.chunks_mut(GRAIN_CHUNK))
-        .zip(pos.chunks_mut(GRAIN_CHUNK))
-        .collect();
-    let chunks =
-        owned_pieces_weighted(pieces, sums.work_before(), |c, (((((force, torque), wall_shear), vel), omega), pos)| {
-            let (base, len) = (c * GRAIN_CHUNK, force.len());
-            sums.chunk(base, force, torque, radius);
-            let w = end.saturating_sub(base).min(len);
-            let mut out = FusedOutcome::default();
-            if w > 0 {
-                let (radius, mass) = (&radius[base..], &mass[base..]);
-                let grains = WallChunk { pos, vel, omega, radius, mass };
-                out.wall = wall_chunk(&law, p, dt_s, grains, &mut force[..w], &mut torque[..w], &mut wall_shear[..w]);
-            }
-            if then == Then::Stop {
-                return out;
-            }
-            let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
-            out.kick = fluid.kick(base, vel, omega, force, torque, inv_mass, inv_inertia, g, half);
-            if then == Then::KickAndDrift && !out.kick.non_finite {
-                let all = DriftChunk {
-                    force,
-                    torque,
-                    inv_inertia,
-                    radius: &radius[base..],
-                    pos_at_build: &pos_at_build[base..],
-                    inv_mass,
-                    inv_reach2: &inv_reach2[base..],
-                };
-                out.reach_frac2 = Some(kick_drift_widest(pos, vel, omega, &all.range(0, len), &step));
-            }
-            out
-        });
+    // Each thread's range ends in quarter chunks (`par::pieces_with_small_ends`):
+    // a whole chunk, about 7 us on the peer's beds, was most of the phase
+    // end's wait. Only above the wall's grains, whose sums are folded by
+    // chunk, and without fluid forces, whose sum is too (the fold is
+    // otherwise a count, a maximum and sums of zeros: the same numbers).
+    let small = if with_fluid {
+        None
+    } else {
+        pieces_with_small_ends(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, end, sums.work_before())
+    };
+    let (starts, ranges) = match small {
+        Some((starts, ranges)) => (starts, Some(ranges)),
+        None => ((0..n).step_by(GRAIN_CHUNK).chain([n]).collect(), None),
+    };
+    let mut pieces = Vec::with_capacity(starts.len() - 1);
+    let mut rest = (&mut force[..], &mut torque[..], &mut wall_shear[..], &mut vel[..], &mut omega[..], &mut pos[..]);
+    for w in starts.windows(2) {
+        let len = w[1] - w[0];
+        let (f, rf) = std::mem::take(&mut rest.0).split_at_mut(len);
+        let (t, rt) = std::mem::take(&mut rest.1).split_at_mut(len);
+        let (s, rs) = std::mem::take(&mut rest.2).split_at_mut(len);
+        let (v, rv) = std::mem::take(&mut rest.3).split_at_mut(len);
+        let (o, ro) = std::mem::take(&mut rest.4).split_at_mut(len);
+        let (x, rx) = std::mem::take(&mut rest.5).split_at_mut(len);
+        rest = (rf, rt, rs, rv, ro, rx);
+        pieces.push((w[0], f, t, s, v, o, x));
+    }
+    let run = |_, (base, force, torque, wall_shear, vel, omega, pos): FusedPiece| {
+        let len = force.len();
+        sums.chunk(base, force, torque, radius);
+        let w = end.saturating_sub(base).min(len);
+        let mut out = FusedOutcome::default();
+        if w > 0 {
+            let (radius, mass) = (&radius[base..], &mass[base..]);
+            let grains = WallChunk { pos, vel, omega, radius, mass };
+            out.wall = wall_chunk(&law, p, dt_s, grains, &mut force[..w], &mut torque[..w], &mut wall_shear[..w]);
+        }
+        if then == Then::Stop {
+            return out;
+        }
+        let (inv_mass, inv_inertia) = (&inv_mass[base..], &inv_inertia[base..]);
+        out.kick = fluid.kick(base, vel, omega, force, torque, inv_mass, inv_inertia, g, half);
+        if then == Then::KickAndDrift && !out.kick.non_finite {
+            let all = DriftChunk {
+                force,
+                torque,
+                inv_inertia,
+                radius: &radius[base..],
+                pos_at_build: &pos_at_build[base..],
+                inv_mass,
+                inv_reach2: &inv_reach2[base..],
+            };
+            out.reach_frac2 = Some(kick_drift_widest(pos, vel, omega, &all.range(0, len), &step));
+        }
+        out
+    };
+    let chunks = match ranges {
+        Some(cuts) => owned_pieces_in_ranges(pieces, &cuts, run),
+        None => owned_pieces_weighted(pieces, sums.work_before(), run),
+    };
     let drift = then == Then::KickAndDrift;
     chunks.into_iter().fold(FusedOutcome { reach_frac2: drift.then_some(0.0), ..Default::default() }, |a, c| {
         FusedOutcome {
@@ -861,6 +888,14 @@ mod tests {
                 ((a, FusedOutcome { wall, kick, reach_frac2: reach }), (b, out))
             });
             let what = format!("{law:?}, fluid {fluid}, {threads} threads, {then:?}");
+            if !fluid && threads > 1 {
+                // The pass's pieces: quarter chunks at each range's end, above the wall's grains.
+                let (end, work) = (s.wall_reach_end.expect("built"), SecondSums::of(&pairs, n).work_before());
+                let cut = pool.install(|| pieces_with_small_ends(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, end, work));
+                let (starts, _) = cut.expect("pieces cut to the ranges");
+                assert!(starts.windows(2).any(|w| w[1] - w[0] < GRAIN_CHUNK), "{what}: {starts:?}");
+                assert!(end > 0 && starts.iter().all(|&g| g >= end || g % GRAIN_CHUNK == 0), "{what}: {starts:?}");
+            }
             let ((a, split), (b, fused)) = (split, fused);
             assert!(split.wall.0 > 10, "{what}: the bed should lie on the wall ({} contacts)", split.wall.0);
             assert_eq!((split.wall.0, split.wall.1.to_bits()), (fused.wall.0, fused.wall.1.to_bits()), "{what}");
