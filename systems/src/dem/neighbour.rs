@@ -31,6 +31,12 @@ use saltecs_components::*;
 /// Grains per parallel task of the pair-list build.
 const BUILD_CHUNK: usize = 1024;
 
+/// Grains per task of the pair search ([`list_pairs`]): the build's largest
+/// part, whose tasks are uneven (denser lower in the bed); in tasks of
+/// [`BUILD_CHUNK`], about 90 us each on the agitated bed, the last one was
+/// a long wait for the other thread.
+const LIST_CHUNK: usize = 256;
+
 /// The binning grid: square-ish cells of at least one diameter plus skin.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CellGrid {
@@ -561,43 +567,63 @@ impl PairSearch<'_> {
 /// The new half pair list's CSR by first grain (`first`, `i`, `j`; the other
 /// arrays empty): own cell (later grains only) and the forward half of the 8
 /// neighbours for slow grains, a wider search for fast ones
-/// ([`PairSearch::pairs_of`]). Chunks of grains in parallel, joined in grain
-/// order: the same list for any thread count.
+/// ([`PairSearch::pairs_of`]). Chunks of grains in parallel, then copied
+/// into the list in parallel at their places in grain order: the same list
+/// for any thread count.
 fn list_pairs(search: &PairSearch) -> PairParts {
     let n = search.pos.len();
-    let mut new = PairParts::default();
-    new.first.reserve(n + 1);
-    new.first.push(0);
-    // (The second grains are collected first, branch-free; the first is the grain itself.)
-    let chunks: Vec<(Vec<u32>, Vec<u32>, Vec<u32>)> = (0..n.div_ceil(BUILD_CHUNK))
+    // Each chunk's second grains, collected branch-free, and where each of
+    // its grains' pairs end (the first grain is the grain itself).
+    let chunks: Vec<(Vec<u32>, Vec<u32>)> = (0..n.div_ceil(LIST_CHUNK))
         .into_par_iter()
         .map(|c| {
             let mut js = Vec::new();
-            let mut ends = Vec::with_capacity(BUILD_CHUNK);
-            let grains = c * BUILD_CHUNK..((c + 1) * BUILD_CHUNK).min(n);
-            for a in grains.clone() {
+            let mut ends = Vec::with_capacity(LIST_CHUNK);
+            for a in c * LIST_CHUNK..((c + 1) * LIST_CHUNK).min(n) {
                 search.pairs_of(a, &mut js);
                 ends.push(js.len() as u32);
             }
-            let mut is = Vec::with_capacity(js.len());
-            let mut start = 0;
-            for (a, &end) in grains.zip(&ends) {
-                is.extend(std::iter::repeat_n(a as u32, (end - start) as usize));
-                start = end;
-            }
-            (is, js, ends)
+            (js, ends)
         })
         .collect();
     let total: usize = chunks.iter().map(|c| c.0.len()).sum();
-    new.i.reserve(total);
-    new.j.reserve(total);
-    for (is, js, ends) in chunks {
-        let base = new.j.len() as u32;
-        new.first.extend(ends.iter().map(|e| base + e));
-        new.i.extend_from_slice(&is);
-        new.j.extend_from_slice(&js);
+    let (mut i, mut j, mut first) = (Vec::with_capacity(total), Vec::with_capacity(total), Vec::with_capacity(n + 1));
+    first.push(0);
+    // Each chunk's places in the three arrays, written by one task each.
+    let mut places = Vec::with_capacity(chunks.len());
+    let (mut ri, mut rj) = (&mut i.spare_capacity_mut()[..total], &mut j.spare_capacity_mut()[..total]);
+    let mut rf = &mut first.spare_capacity_mut()[..n];
+    let mut base = 0u32;
+    for (c, (js, ends)) in chunks.iter().enumerate() {
+        let (pi, rest_i) = std::mem::take(&mut ri).split_at_mut(js.len());
+        let (pj, rest_j) = std::mem::take(&mut rj).split_at_mut(js.len());
+        let (pf, rest_f) = std::mem::take(&mut rf).split_at_mut(ends.len());
+        (ri, rj, rf) = (rest_i, rest_j, rest_f);
+        places.push((c * LIST_CHUNK, base, pi, pj, pf, js, ends));
+        base += js.len() as u32;
     }
-    new
+    places.into_par_iter().for_each(|(a0, base, pi, pj, pf, js, ends)| {
+        let mut start = 0;
+        for (k, &end) in ends.iter().enumerate() {
+            for x in &mut pi[start as usize..end as usize] {
+                x.write((a0 + k) as u32);
+            }
+            pf[k].write(base + end);
+            start = end;
+        }
+        for (x, &b) in pj.iter_mut().zip(js) {
+            x.write(b);
+        }
+    });
+    // SAFETY: the chunks' places cover `0..total` of `i` and `j` and `1..=n`
+    // of `first` (their lengths sum to those), and each task wrote every
+    // place it was given.
+    unsafe {
+        i.set_len(total);
+        j.set_len(total);
+        first.set_len(n + 1);
+    }
+    PairParts { i, j, first, ..PairParts::default() }
 }
 
 /// The tangential history [m] of each new pair (`ni`, `nj`, new store
