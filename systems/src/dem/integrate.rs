@@ -335,6 +335,33 @@ mod avx2 {
         _mm256_blendv_pd(a, b, mask)
     }
 
+    /// The half kick of two grains' spins from `omega` on, `omega + torque
+    /// inv_inertia dt/2` (`half`: dt/2 in both lanes), stored where the grain
+    /// is not fixed (`inv_mass != 0`); returns the new spins, a fixed grain's
+    /// too, as the scalar code computes them. In lanes, not a loop over the
+    /// two grains: that loop's control was about 6 of a settled-bed particle
+    /// step's 382 instructions (callgrind).
+    ///
+    /// SAFETY: the four pointers are valid for two `f64`s each.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    unsafe fn kick_spins(
+        omega: *mut f64,
+        torque: *const f64,
+        inv_inertia: *const f64,
+        inv_mass: *const f64,
+        half: __m128d,
+    ) -> __m128d {
+        unsafe {
+            let (w0, t, ii) = (_mm_loadu_pd(omega), _mm_loadu_pd(torque), _mm_loadu_pd(inv_inertia));
+            let spin = _mm_add_pd(w0, _mm_mul_pd(_mm_mul_pd(t, ii), half));
+            // Not equal, unordered, as the scalar `!=`.
+            let live = _mm_cmpneq_pd(_mm_loadu_pd(inv_mass), _mm_setzero_pd());
+            _mm_storeu_pd(omega, _mm_blendv_pd(w0, spin, live));
+            spin
+        }
+    }
+
     /// `super::kick_drift_chunk`, two grains at a time (the last one of an
     /// odd chunk by the scalar code).
     #[target_feature(enable = "avx2")]
@@ -363,8 +390,9 @@ mod avx2 {
             let xs = _mm256_castsi256_pd(_mm256_setr_epi64x(-1, 0, -1, 0));
             let ys = _mm256_castsi256_pd(_mm256_setr_epi64x(0, -1, 0, -1));
             let (two, sign) = (_mm256_set1_pd(2.0), _mm256_set1_pd(-0.0));
-            let mut vmax = zero;
-            for l in (0..even).step_by(2) {
+            let (mut vmax, vhalf2) = (zero, _mm_set1_pd(half));
+            for k in 0..even / 2 {
+                let l = 2 * k;
                 let im = pair(*c.inv_mass.get_unchecked(l), *c.inv_mass.get_unchecked(l + 1));
                 let live = _mm256_cmp_pd::<_CMP_NEQ_UQ>(im, zero);
                 let (v0, f, p0) =
@@ -387,13 +415,8 @@ mod avx2 {
                 let x = select(live, x, p0);
                 _mm256_storeu_pd(vp.add(2 * l), select(live, v, v0));
                 _mm256_storeu_pd(pp.add(2 * l), x);
-                for k in [l, l + 1] {
-                    let spin =
-                        *omega.get_unchecked(k) + *c.torque.get_unchecked(k) * *c.inv_inertia.get_unchecked(k) * half;
-                    if *c.inv_mass.get_unchecked(k) != 0.0 {
-                        *omega.get_unchecked_mut(k) = spin;
-                    }
-                }
+                let (om, tq) = (omega.as_mut_ptr().add(l), c.torque.as_ptr().add(l));
+                kick_spins(om, tq, c.inv_inertia.as_ptr().add(l), c.inv_mass.as_ptr().add(l), vhalf2);
                 // (displacement since the build, x by minimum image)^2 / reach^2
                 let mut d = _mm256_sub_pd(x, _mm256_loadu_pd(bp.add(2 * l)));
                 let image = select(
@@ -445,21 +468,19 @@ mod avx2 {
             let (vp, fp) = (vel.as_mut_ptr() as *mut f64, force.as_ptr() as *const f64);
             let (vhalf, zero) = (_mm256_set1_pd(half), _mm256_setzero_pd());
             let vg = _mm256_setr_pd(g.x, g.y, g.x, g.y);
-            let mut probe = zero;
-            for l in (0..even).step_by(2) {
+            let (mut probe, vhalf2) = (zero, _mm_set1_pd(half));
+            for k in 0..even / 2 {
+                let l = 2 * k;
                 let im = pair(*inv_mass.get_unchecked(l), *inv_mass.get_unchecked(l + 1));
                 let live = _mm256_cmp_pd::<_CMP_NEQ_UQ>(im, zero);
                 let (v0, f) = (_mm256_loadu_pd(vp.add(2 * l)), _mm256_loadu_pd(fp.add(2 * l)));
                 let v = _mm256_add_pd(v0, _mm256_mul_pd(_mm256_add_pd(_mm256_mul_pd(f, im), vg), vhalf));
-                let mut spin = [0.0f64; 2];
-                for (s, k) in spin.iter_mut().zip([l, l + 1]) {
-                    *s = *omega.get_unchecked(k) + *torque.get_unchecked(k) * *inv_inertia.get_unchecked(k) * half;
-                    if *inv_mass.get_unchecked(k) != 0.0 {
-                        *omega.get_unchecked_mut(k) = *s;
-                    }
-                }
+                let (om, tq) = (omega.as_mut_ptr().add(l), torque.as_ptr().add(l));
+                let spin = kick_spins(om, tq, inv_inertia.as_ptr().add(l), inv_mass.as_ptr().add(l), vhalf2);
+                // Each grain's spin in its two lanes, as `pair` lays them out.
+                let spin = _mm256_permute4x64_pd::<0b01_01_00_00>(_mm256_castpd128_pd256(spin));
                 // (u + v) + omega in lanes 0 and 2; * 0: zero while finite.
-                let sum = _mm256_add_pd(_mm256_hadd_pd(v, v), pair(spin[0], spin[1]));
+                let sum = _mm256_add_pd(_mm256_hadd_pd(v, v), spin);
                 probe = _mm256_add_pd(probe, _mm256_mul_pd(sum, zero));
                 _mm256_storeu_pd(vp.add(2 * l), select(live, v, v0));
             }
@@ -1020,6 +1041,18 @@ mod tests {
             let b2 = unsafe { avx2::kick_chunk(&mut v2, &mut o2, &f, &torque, &inv_mass, &inv_inertia, g, 0.5 * dt) };
             assert_eq!((b1, b2), (nan_at.is_some(), nan_at.is_some()));
             assert_eq!(bits(&v1), bits(&v2), "NaN at {nan_at:?}");
+            assert_eq!(fbits(&o1), fbits(&o2));
+        }
+        // A NaN torque, in either lane of a pair of grains: the spins' probe finds it.
+        for k in [8, 9] {
+            let mut t = torque.clone();
+            t[k] = f64::NAN;
+            let (mut v1, mut o1, mut v2, mut o2) = (vel.clone(), omega.clone(), vel.clone(), omega.clone());
+            let b1 = kick_chunk(&mut v1, &mut o1, &force, &t, &inv_mass, &inv_inertia, g, 0.5 * dt);
+            // SAFETY: the CPU has AVX2 (checked above).
+            let b2 = unsafe { avx2::kick_chunk(&mut v2, &mut o2, &force, &t, &inv_mass, &inv_inertia, g, 0.5 * dt) };
+            assert_eq!((b1, b2), (true, true), "NaN torque at {k}");
+            assert_eq!(bits(&v1), bits(&v2));
             assert_eq!(fbits(&o1), fbits(&o2));
         }
     }
