@@ -364,7 +364,7 @@ impl Lanes {
         w: f64,
     ) -> usize {
         let np = ii.len().min(PAIR_CHUNK);
-        let (jj, shear, force) = (&jj[..np], &mut shear[..np], &mut force[..np]);
+        let (ii, jj, shear, force) = (&ii[..np], &jj[..np], &mut shear[..np], &mut force[..np]);
         let mut m = 0usize;
         for l in 0..np {
             let (a, b) = (ii[l] as usize, jj[l] as usize);
@@ -390,7 +390,9 @@ impl Lanes {
         }
         for q in 0..m.min(PAIR_CHUNK) {
             let l = self.pair[q] as usize;
-            let (a, b) = (ii[l] as usize, jj[l] as usize);
+            // SAFETY: the slots below m hold pair indices l < np (written
+            // above), and `ii` and `jj` hold at least np entries.
+            let (a, b) = unsafe { (*ii.get_unchecked(l) as usize, *jj.get_unchecked(l) as usize) };
             // SAFETY: as above.
             let (ra, rb, va, vb, wa, wb) = unsafe {
                 (
@@ -526,16 +528,24 @@ pub fn pair_kernel_with<L: ContactModel>(
             for (s, (force, shear)) in force.chunks_mut(PAIR_CHUNK).zip(shear.chunks_mut(PAIR_CHUNK)).enumerate() {
                 let (base, np) = (q0 + s * PAIR_CHUNK, force.len());
                 let (ii, jj) = (&i[base..base + np], &j[base..base + np]);
-                let m = lanes.gather::<L>(ii, jj, shear, force, pos, vel, omega, radius, mass, w);
+                // At most a chunk's pairs touch (bounded here, so that the lanes' indices need no checks).
+                let m = lanes.gather::<L>(ii, jj, shear, force, pos, vel, omega, radius, mass, w).min(PAIR_CHUNK);
                 law_in_lanes(lanes, &law, p, dt_s, m);
                 for q in 0..m {
                     let (l, f, ft) = (lanes.pair[q] as usize, DVec2::new(lanes.fx[q], lanes.fy[q]), lanes.ft[q]);
-                    force[l] = PairForce { f, ft };
-                    shear[l] = lanes.shear[q];
+                    // SAFETY: the gather wrote slot q < m with a pair index
+                    // l < np, the length of `force`, `shear` and `ii` (one
+                    // piece of the chunk's pairs each). These checks and the
+                    // gather's were 13 of the settled bed's 373 instructions
+                    // per particle step (callgrind).
+                    let (pf, sh, a) = unsafe {
+                        (force.get_unchecked_mut(l), shear.get_unchecked_mut(l), *ii.get_unchecked(l) as usize)
+                    };
+                    *pf = PairForce { f, ft };
+                    *sh = lanes.shear[q];
                     // a is a grain of this task (`first` agrees with `i`, by the
                     // list's invariant); indexed checked all the same, as it costs
                     // one predictable compare per touching pair (not measurable).
-                    let a = ii[l] as usize;
                     gf[a.wrapping_sub(g0)] += f;
                     gt[a.wrapping_sub(g0)] += ft;
                     max_ov = max_ov.max(lanes.delta[q]);
