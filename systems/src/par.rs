@@ -39,12 +39,17 @@ pub fn owned_pieces_weighted<T: Send, R: Send>(
     if threads <= 1 || count < 2 * threads {
         return pieces.into_iter().enumerate().map(|(c, p)| f(c, p)).collect();
     }
-    let cuts = if Lever::Weights.is_on() {
+    owned_pieces_in_ranges(pieces, &range_cuts(count, threads, before), f)
+}
+
+/// The threads' ranges of [`owned_pieces_weighted`]: at equal work
+/// (`before`), or at equal piece counts with [`Lever::Weights`] off.
+fn range_cuts(count: usize, threads: usize, before: impl Fn(usize) -> u64) -> Vec<usize> {
+    if Lever::Weights.is_on() {
         cuts_at_equal_work(count, threads, before)
     } else {
         (0..=threads).map(|t| t * count / threads).collect()
-    };
-    owned_pieces_in_ranges(pieces, &cuts, f)
+    }
 }
 
 /// [`owned_pieces`] with the threads' ranges given: thread `t` owns the
@@ -98,31 +103,32 @@ pub fn owned_pieces_in_ranges<T: Send, R: Send>(
     results.into_iter().map(|r| r.into_inner().unwrap().expect("every piece ran")).collect()
 }
 
-/// The pieces of a pass over `n` items for [`owned_pieces_in_ranges`]: the
-/// ranges [`owned_pieces_weighted`] would cut from uniform pieces of
-/// `piece` items (`before(c)`: the work before the `c`-th of them, as
-/// there), each range's last `2 * piece` items in pieces of `end_piece`
-/// ([`Lever::EndPieces`]). A phase then ends at most a small piece after a
-/// thread ran out of work, not a whole one. Returns the pieces' first items
-/// (and `n` after the last) and the piece that starts each range (and the
-/// piece count); None where the uniform pieces run as they are: one thread,
-/// too few pieces, or the lever or [`Lever::Weights`] off. The items below
-/// `whole_below` stay in the uniform pieces (those whose fold depends on
-/// the pieces' shape: the fused pass's wall sums). Only for a pass whose
-/// fold gives the same numbers for any pieces above `whole_below` (a count,
-/// a maximum, sums of zeros).
-pub fn pieces_with_small_ends(
+/// The pieces of a pass over `n` items and the threads' ranges of them,
+/// for [`owned_pieces_in_ranges`]: `(starts, cuts)`, the pieces' first
+/// items (and `n` after the last) and the piece that starts each range (and
+/// the piece count). The ranges are those [`owned_pieces_weighted`] cuts
+/// from uniform pieces of `piece` items (`before(c)`: the work before the
+/// `c`-th of them, as there); each range's last `2 * piece` items go in
+/// pieces of `end_piece` ([`Lever::EndPieces`]), so that a phase ends at
+/// most a small piece after a thread ran out of work, not a whole one. The
+/// pieces stay uniform on one thread, with too few pieces, with the lever
+/// or [`Lever::Weights`] off, and below `whole_below` (items whose fold
+/// depends on the pieces' shape: the fused pass's wall sums; `n` keeps
+/// every piece whole). Only for a pass whose fold gives the same numbers
+/// for any pieces above `whole_below` (a count, a maximum, sums of zeros).
+pub fn piece_layout(
     n: usize,
     piece: usize,
     end_piece: usize,
     whole_below: usize,
     before: impl Fn(usize) -> u64,
-) -> Option<(Vec<usize>, Vec<usize>)> {
+) -> (Vec<usize>, Vec<usize>) {
     let (count, threads) = (n.div_ceil(piece), rayon::current_num_threads());
-    if threads <= 1 || count < 2 * threads || !Lever::EndPieces.is_on() || !Lever::Weights.is_on() {
-        return None;
+    let cuts = range_cuts(count, threads, before);
+    let small = threads > 1 && count >= 2 * threads && Lever::EndPieces.is_on() && Lever::Weights.is_on();
+    if !small {
+        return ((0..n).step_by(piece).chain([n]).collect(), cuts);
     }
-    let cuts = cuts_at_equal_work(count, threads, before);
     let (mut starts, mut ranges) = (Vec::with_capacity(count + 8 * threads), vec![0]);
     for w in cuts.windows(2) {
         let (a, b) = (w[0] * piece, (w[1] * piece).min(n));
@@ -132,7 +138,22 @@ pub fn pieces_with_small_ends(
         ranges.push(starts.len());
     }
     starts.push(n);
-    Some((starts, ranges))
+    (starts, ranges)
+}
+
+/// `v` cut at `bounds` (nondecreasing offsets into `v`, the first 0 and the
+/// last `v.len()`): the slices between them, in order, without allocating.
+/// Several arrays cut at the same pieces' bounds and zipped give a pass's pieces.
+pub fn split_at_bounds<T>(v: &mut [T], bounds: impl IntoIterator<Item = usize>) -> impl Iterator<Item = &mut [T]> {
+    let mut bounds = bounds.into_iter();
+    let (mut rest, mut at) = (v, bounds.next().unwrap_or(0));
+    debug_assert_eq!(at, 0, "bounds start at 0");
+    std::iter::from_fn(move || {
+        let b = bounds.next()?;
+        let (piece, tail) = std::mem::take(&mut rest).split_at_mut(b - at);
+        (rest, at) = (tail, b);
+        Some(piece)
+    })
 }
 
 /// The `threads + 1` ends of the threads' ranges of `count` pieces: range
@@ -929,15 +950,15 @@ mod tests {
 
     /// The pieces cut to the ranges: contiguous, over every item, each
     /// range starting where `owned_pieces_weighted` would start it and ending
-    /// in pieces of at most `end_piece` items; none on one thread or with too
-    /// few pieces.
+    /// in pieces of at most `end_piece` items; uniform pieces on one thread
+    /// or with too few pieces.
     #[test]
-    fn pieces_with_small_ends_cover_the_items_and_end_each_range_small() {
+    fn piece_layout_covers_the_items_and_ends_each_range_small() {
         let weight = |c: usize| (c * c % 7) as u64 + 1;
         let before = |c: usize| (0..c).map(weight).sum::<u64>();
         for (n, threads) in [(8000usize, 2usize), (8000, 3), (1000, 2), (1100, 4)] {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            let (starts, ranges) = pool.install(|| pieces_with_small_ends(n, 100, 25, 0, before)).expect("pieces");
+            let (starts, ranges) = pool.install(|| piece_layout(n, 100, 25, 0, before));
             assert!(starts[0] == 0 && starts.windows(2).all(|w| w[0] < w[1]) && starts[starts.len() - 1] == n);
             let want: Vec<usize> =
                 cuts_at_equal_work(n.div_ceil(100), threads, before).iter().map(|&c| (c * 100).min(n)).collect();
@@ -949,17 +970,30 @@ mod tests {
         }
         // Items below `whole_below` keep the uniform pieces, even where a range ends.
         let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-        let whole = |below: usize| pool.install(|| pieces_with_small_ends(1000, 100, 25, below, |c| c as u64));
-        let (starts, _) = whole(0).expect("pieces");
+        let whole = |below: usize| pool.install(|| piece_layout(1000, 100, 25, below, |c| c as u64));
+        let (starts, _) = whole(0);
         assert!(starts.contains(&475), "{starts:?}");
-        let (starts, ranges) = whole(450).expect("pieces");
+        let (starts, ranges) = whole(450);
         let below: Vec<usize> = starts.iter().copied().filter(|&s| s <= 500).collect();
         assert_eq!(below, [0, 100, 200, 300, 400, 500], "{starts:?}");
         assert_eq!(ranges.iter().map(|&r| starts[r]).collect::<Vec<_>>(), [0, 500, 1000]);
+        // Uniform pieces on one thread and with too few pieces.
+        let uniform = |n: usize| (0..n).step_by(100).chain([n]).collect::<Vec<_>>();
         let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-        assert_eq!(one.install(|| pieces_with_small_ends(8000, 100, 25, 0, before)), None);
-        let few = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-        assert_eq!(few.install(|| pieces_with_small_ends(300, 100, 25, 0, before)), None);
+        assert_eq!(one.install(|| piece_layout(8000, 100, 25, 0, before)).0, uniform(8000));
+        assert_eq!(pool.install(|| piece_layout(300, 100, 25, 0, before)).0, uniform(300));
+    }
+
+    /// Slices cut at their bounds: each piece between two bounds, empty ones too.
+    #[test]
+    fn split_at_bounds_gives_the_slices_between_the_bounds() {
+        let mut v: Vec<u32> = (0..10).collect();
+        let pieces: Vec<Vec<u32>> = split_at_bounds(&mut v, [0, 3, 3, 7, 10]).map(|p| p.to_vec()).collect();
+        assert_eq!(pieces, [vec![0, 1, 2], vec![], vec![3, 4, 5, 6], vec![7, 8, 9]]);
+        for p in split_at_bounds(&mut v, [0, 5, 10]) {
+            p[0] = 99;
+        }
+        assert_eq!((v[0], v[5], v[1]), (99, 99, 1));
     }
 
     /// Phases handed out through the team (`with_workers_awake`, as the

@@ -22,7 +22,7 @@ use glam::DVec2;
 use saltecs_components::*;
 
 use crate::dem::integrate::GRAIN_CHUNK;
-use crate::par::{owned_pieces, owned_pieces_in_ranges, owned_pieces_weighted, pieces_with_small_ends};
+use crate::par::{owned_pieces, owned_pieces_in_ranges, owned_pieces_weighted, piece_layout, split_at_bounds};
 
 /// Pairs per pass of the pair kernel (its scratch arrays' length).
 pub const PAIR_CHUNK: usize = 512;
@@ -497,27 +497,19 @@ pub fn pair_kernel_with<L: ContactModel>(
         "the pair list is over {} grains, the store has {n}: rebuild it",
         first.len().max(1) - 1
     );
-    // The pair arrays cut at the pieces' grain boundaries (a few dozen slices a step).
     // The pieces cut to the threads' ranges, smaller at their ends (the
-    // kernel's fold is a count and a maximum: the same for any pieces).
-    let (starts, ranges) =
-        match pieces_with_small_ends(n, KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS)) {
-            Some((starts, ranges)) => (starts, Some(ranges)),
-            None => ((0..n).step_by(KERNEL_GRAINS).chain([n]).collect(), None),
-        };
-    let mut pieces = Vec::with_capacity(starts.len() - 1);
-    let (mut rest_f, mut rest_s) = (force, shear);
-    let (mut rest_gf, mut rest_gt) = (&mut grain_force[..], &mut grain_torque[..]);
-    for w in starts.windows(2) {
-        let (g0, g1) = (w[0], w[1]);
-        let len = (first[g1] - first[g0]) as usize;
-        let (f, rf) = std::mem::take(&mut rest_f).split_at_mut(len);
-        let (s, rs) = std::mem::take(&mut rest_s).split_at_mut(len);
-        let (gf, rgf) = std::mem::take(&mut rest_gf).split_at_mut(g1 - g0);
-        let (gt, rgt) = std::mem::take(&mut rest_gt).split_at_mut(g1 - g0);
-        (rest_f, rest_s, rest_gf, rest_gt) = (rf, rs, rgf, rgt);
-        pieces.push((g0, f, s, gf, gt));
-    }
+    // kernel's fold is a count and a maximum: the same for any pieces); the
+    // pair arrays cut at the pieces' first grains' pairs, the grain arrays at
+    // their grains (a few dozen slices a step).
+    let (starts, cuts) = piece_layout(n, KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS));
+    let pairs_at = || starts.iter().map(|&g| first[g] as usize);
+    let pieces: Vec<_> = (starts.iter().copied())
+        .zip(split_at_bounds(force, pairs_at()))
+        .zip(split_at_bounds(shear, pairs_at()))
+        .zip(split_at_bounds(grain_force, starts.iter().copied()))
+        .zip(split_at_bounds(grain_torque, starts.iter().copied()))
+        .map(|((((g0, f), s), gf), gt)| (g0, f, s, gf, gt))
+        .collect();
     let run = |_, (g0, force, shear, gf, gt): (usize, &mut [PairForce], &mut [f64], &mut [DVec2], &mut [f64])| {
         gf.fill(DVec2::ZERO);
         gt.fill(0.0);
@@ -557,12 +549,7 @@ pub fn pair_kernel_with<L: ContactModel>(
     };
     // The threads' shares cut by pairs: on the agitated bed the lower half
     // of the grains held 58-65% of them.
-    match ranges {
-        Some(cuts) => owned_pieces_in_ranges(pieces, &cuts, run),
-        None => owned_pieces_weighted(pieces, pair_work_before(first, KERNEL_GRAINS), run),
-    }
-    .into_iter()
-    .fold((0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
+    owned_pieces_in_ranges(pieces, &cuts, run).into_iter().fold((0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
 }
 
 /// Grains per piece at the end of a thread's range in the pair kernel
@@ -1000,10 +987,9 @@ mod tests {
             // The pieces this thread count gets: smaller ones at each range's end.
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             let first = &pairs.parts().first;
-            let cut = pool.install(|| {
-                pieces_with_small_ends(s.len(), KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS))
+            let (starts, ranges) = pool.install(|| {
+                piece_layout(s.len(), KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS))
             });
-            let (starts, ranges) = cut.expect("pieces cut to the ranges");
             assert!(starts.windows(2).any(|w| w[1] - w[0] < KERNEL_GRAINS) && ranges.len() == threads + 1);
             assert_eq!(run(threads), one, "{threads} threads");
         }

@@ -6,7 +6,7 @@ use saltecs_components::*;
 
 use crate::dem::check::{self, Health};
 use crate::dem::contact::{ContactModel, Linear, SecondSums, WallChunk, WallSums, record_wall, then_wall, wall_chunk};
-use crate::par::{Lever, owned_pieces, owned_pieces_in_ranges, owned_pieces_weighted, pieces_with_small_ends};
+use crate::par::{Lever, owned_pieces, owned_pieces_in_ranges, piece_layout, split_at_bounds};
 use crate::schedule::SetupPass;
 
 /// Grains per piece of the per-grain passes (`par::owned_pieces`): large
@@ -654,33 +654,23 @@ fn forces_and_kick_with<L: ContactModel>(
     let fluid = FluidChunk { fluid_force, fluid_torque, ghost };
     let (radius, mass, inv_mass, inv_inertia) = (&radius[..], &mass[..], &inv_mass[..], &inv_inertia[..]);
     let (pos_at_build, inv_reach2) = (&pos_at_build[..], &inv_reach2[..]);
-    // Each thread's range ends in quarter chunks (`par::pieces_with_small_ends`):
-    // a whole chunk, about 7 us on the peer's beds, was most of the phase
-    // end's wait. Only above the wall's grains, whose sums are folded by
-    // chunk, and without fluid forces, whose sum is too (the fold is
-    // otherwise a count, a maximum and sums of zeros: the same numbers).
-    let small = if with_fluid {
-        None
-    } else {
-        pieces_with_small_ends(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, end, sums.work_before())
-    };
-    let (starts, ranges) = match small {
-        Some((starts, ranges)) => (starts, Some(ranges)),
-        None => ((0..n).step_by(GRAIN_CHUNK).chain([n]).collect(), None),
-    };
-    let mut pieces = Vec::with_capacity(starts.len() - 1);
-    let mut rest = (&mut force[..], &mut torque[..], &mut wall_shear[..], &mut vel[..], &mut omega[..], &mut pos[..]);
-    for w in starts.windows(2) {
-        let len = w[1] - w[0];
-        let (f, rf) = std::mem::take(&mut rest.0).split_at_mut(len);
-        let (t, rt) = std::mem::take(&mut rest.1).split_at_mut(len);
-        let (s, rs) = std::mem::take(&mut rest.2).split_at_mut(len);
-        let (v, rv) = std::mem::take(&mut rest.3).split_at_mut(len);
-        let (o, ro) = std::mem::take(&mut rest.4).split_at_mut(len);
-        let (x, rx) = std::mem::take(&mut rest.5).split_at_mut(len);
-        rest = (rf, rt, rs, rv, ro, rx);
-        pieces.push((w[0], f, t, s, v, o, x));
-    }
+    // Each thread's range ends in quarter chunks (`par::piece_layout`): a
+    // whole chunk, about 7 us on the peer's beds, was most of the phase end's
+    // wait. Only above the wall's grains, whose sums are folded by chunk, and
+    // without fluid forces, whose sum is too (the fold is otherwise a count,
+    // a maximum and sums of zeros: the same numbers).
+    let whole_below = if with_fluid { n } else { end };
+    let (starts, cuts) = piece_layout(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, whole_below, sums.work_before());
+    let at = || starts.iter().copied();
+    let pieces: Vec<FusedPiece> = at()
+        .zip(split_at_bounds(force, at()))
+        .zip(split_at_bounds(torque, at()))
+        .zip(split_at_bounds(wall_shear, at()))
+        .zip(split_at_bounds(vel, at()))
+        .zip(split_at_bounds(omega, at()))
+        .zip(split_at_bounds(pos, at()))
+        .map(|((((((base, f), t), s), v), o), x)| (base, f, t, s, v, o, x))
+        .collect();
     let run = |_, (base, force, torque, wall_shear, vel, omega, pos): FusedPiece| {
         let len = force.len();
         sums.chunk(base, force, torque, radius);
@@ -710,10 +700,7 @@ fn forces_and_kick_with<L: ContactModel>(
         }
         out
     };
-    let chunks = match ranges {
-        Some(cuts) => owned_pieces_in_ranges(pieces, &cuts, run),
-        None => owned_pieces_weighted(pieces, sums.work_before(), run),
-    };
+    let chunks = owned_pieces_in_ranges(pieces, &cuts, run);
     let drift = then == Then::KickAndDrift;
     chunks.into_iter().fold(FusedOutcome { reach_frac2: drift.then_some(0.0), ..Default::default() }, |a, c| {
         FusedOutcome {
@@ -912,8 +899,7 @@ mod tests {
             if !fluid && threads > 1 {
                 // The pass's pieces: quarter chunks at each range's end, above the wall's grains.
                 let (end, work) = (s.wall_reach_end.expect("built"), SecondSums::of(&pairs, n).work_before());
-                let cut = pool.install(|| pieces_with_small_ends(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, end, work));
-                let (starts, _) = cut.expect("pieces cut to the ranges");
+                let (starts, _) = pool.install(|| piece_layout(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, end, work));
                 assert!(starts.windows(2).any(|w| w[1] - w[0] < GRAIN_CHUNK), "{what}: {starts:?}");
                 assert!(end > 0 && starts.iter().all(|&g| g >= end || g % GRAIN_CHUNK == 0), "{what}: {starts:?}");
             }
