@@ -28,6 +28,8 @@ use glam::DVec2;
 use rayon::prelude::*;
 use saltecs_components::*;
 
+use crate::par::split_at_bounds;
+
 /// Grains per parallel task of the pair-list build.
 const BUILD_CHUNK: usize = 1024;
 
@@ -586,23 +588,27 @@ fn list_pairs(search: &PairSearch) -> PairParts {
             (js, ends)
         })
         .collect();
-    let total: usize = chunks.iter().map(|c| c.0.len()).sum();
+    // Where each chunk's pairs start in the list (and the total after the last).
+    let ends_at = chunks.iter().scan(0, |s, (js, _)| {
+        *s += js.len();
+        Some(*s)
+    });
+    let at: Vec<usize> = std::iter::once(0).chain(ends_at).collect();
+    let total = at[chunks.len()];
     let (mut i, mut j, mut first) = (Vec::with_capacity(total), Vec::with_capacity(total), Vec::with_capacity(n + 1));
     first.push(0);
     // Each chunk's places in the three arrays, written by one task each.
-    let mut places = Vec::with_capacity(chunks.len());
-    let (mut ri, mut rj) = (&mut i.spare_capacity_mut()[..total], &mut j.spare_capacity_mut()[..total]);
-    let mut rf = &mut first.spare_capacity_mut()[..n];
-    let mut base = 0u32;
-    for (c, (js, ends)) in chunks.iter().enumerate() {
-        let (pi, rest_i) = std::mem::take(&mut ri).split_at_mut(js.len());
-        let (pj, rest_j) = std::mem::take(&mut rj).split_at_mut(js.len());
-        let (pf, rest_f) = std::mem::take(&mut rf).split_at_mut(ends.len());
-        (ri, rj, rf) = (rest_i, rest_j, rest_f);
-        places.push((c * LIST_CHUNK, base, pi, pj, pf, js, ends));
-        base += js.len() as u32;
-    }
-    places.into_par_iter().for_each(|(a0, base, pi, pj, pf, js, ends)| {
+    let grains_at = (0..=chunks.len()).map(|c| (c * LIST_CHUNK).min(n));
+    let places: Vec<_> = chunks
+        .iter()
+        .zip(&at)
+        .zip(split_at_bounds(&mut i.spare_capacity_mut()[..total], at.iter().copied()))
+        .zip(split_at_bounds(&mut j.spare_capacity_mut()[..total], at.iter().copied()))
+        .zip(split_at_bounds(&mut first.spare_capacity_mut()[..n], grains_at))
+        .enumerate()
+        .collect();
+    places.into_par_iter().for_each(|(c, (((((js, ends), &base), pi), pj), pf))| {
+        let (a0, base) = (c * LIST_CHUNK, base as u32);
         let mut start = 0;
         for (k, &end) in ends.iter().enumerate() {
             for x in &mut pi[start as usize..end as usize] {
@@ -777,6 +783,43 @@ mod tests {
         }
         assert_eq!(got, want);
         assert!(want.contains(&(0, 2)), "the seam pair is found");
+    }
+
+    /// A list over many search tasks, built on two threads (the tasks'
+    /// pairs copied into the list side by side): well formed, the one-thread
+    /// list to the entry, and holding every touching pair (brute force over
+    /// all pairs, with the minimum image).
+    #[test]
+    fn a_list_over_many_tasks_is_the_one_thread_list_and_holds_every_touching_pair() {
+        let (base, p) = crate::test_lattice(40, 40, 1.65e-4, 99);
+        assert!(base.len() > 4 * LIST_CHUNK, "several search tasks");
+        let build = |threads: usize| {
+            let (mut s, mut pairs) = (base.clone(), PairList::default());
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| rebuild(&mut s, &mut pairs, &p, TimeSteps::PAPER_PARTICLE_STEP_S));
+            (s, pairs)
+        };
+        let (s1, one) = build(1);
+        let (s2, two) = build(2);
+        two.parts().check().expect("a well-formed list");
+        let (a, b) = (one.parts(), two.parts());
+        assert_eq!((&a.first, &a.i, &a.j), (&b.first, &b.i, &b.j), "the same list on one thread and two");
+        assert_eq!(s1.id, s2.id);
+        let listed: std::collections::HashSet<(u32, u32)> = pairs_by_id(&s2, &two).iter().map(|x| (x.0, x.1)).collect();
+        let n = s2.len();
+        let mut touching = 0;
+        for x in 0..n {
+            for y in x + 1..n {
+                let mut d = s2.pos[y] - s2.pos[x];
+                d.x = crate::min_image_x(d.x, p.width_m);
+                if d.length() < s2.radius[x] + s2.radius[y] {
+                    touching += 1;
+                    let (ix, iy) = (s2.id[x], s2.id[y]);
+                    assert!(listed.contains(&(ix.min(iy), ix.max(iy))), "touching pair {ix}-{iy} not listed");
+                }
+            }
+        }
+        assert!(touching > n, "the lattice should be in contact: {touching} touching pairs");
     }
 
     #[test]
