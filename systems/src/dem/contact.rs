@@ -553,7 +553,7 @@ pub fn pair_kernel_with<L: ContactModel>(
 }
 
 /// Grains per piece at the end of a thread's range in the pair kernel
-/// (`par::pieces_with_small_ends`): a whole piece, about 9 us on the peer's
+/// (`par::piece_layout`): a whole piece, about 9 us on the peer's
 /// beds, was most of a phase end's wait.
 const END_GRAINS: usize = KERNEL_GRAINS / 4;
 
