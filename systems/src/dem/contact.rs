@@ -503,13 +503,17 @@ pub fn pair_kernel_with<L: ContactModel>(
     // their grains (a few dozen slices a step).
     let (starts, cuts) = piece_layout(n, KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS));
     let pairs_at = || starts.iter().map(|&g| first[g] as usize);
-    let pieces: Vec<_> = (starts.iter().copied())
-        .zip(split_at_bounds(force, pairs_at()))
-        .zip(split_at_bounds(shear, pairs_at()))
-        .zip(split_at_bounds(grain_force, starts.iter().copied()))
-        .zip(split_at_bounds(grain_torque, starts.iter().copied()))
-        .map(|((((g0, f), s), gf), gt)| (g0, f, s, gf, gt))
-        .collect();
+    // Sized at once: the zipped slicers do not tell their length, and the
+    // vector's growth from empty was a chain of reallocations every step.
+    let mut pieces = Vec::with_capacity(starts.len() - 1);
+    pieces.extend(
+        (starts.iter().copied())
+            .zip(split_at_bounds(force, pairs_at()))
+            .zip(split_at_bounds(shear, pairs_at()))
+            .zip(split_at_bounds(grain_force, starts.iter().copied()))
+            .zip(split_at_bounds(grain_torque, starts.iter().copied()))
+            .map(|((((g0, f), s), gf), gt)| (g0, f, s, gf, gt)),
+    );
     let run = |_, (g0, force, shear, gf, gt): (usize, &mut [PairForce], &mut [f64], &mut [DVec2], &mut [f64])| {
         gf.fill(DVec2::ZERO);
         gt.fill(0.0);

@@ -662,15 +662,17 @@ fn forces_and_kick_with<L: ContactModel>(
     let whole_below = if with_fluid { n } else { end };
     let (starts, cuts) = piece_layout(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, whole_below, sums.work_before());
     let at = || starts.iter().copied();
-    let pieces: Vec<FusedPiece> = at()
-        .zip(split_at_bounds(force, at()))
-        .zip(split_at_bounds(torque, at()))
-        .zip(split_at_bounds(wall_shear, at()))
-        .zip(split_at_bounds(vel, at()))
-        .zip(split_at_bounds(omega, at()))
-        .zip(split_at_bounds(pos, at()))
-        .map(|((((((base, f), t), s), v), o), x)| (base, f, t, s, v, o, x))
-        .collect();
+    // Sized at once, as in the pair kernel.
+    let mut pieces: Vec<FusedPiece> = Vec::with_capacity(starts.len() - 1);
+    pieces.extend(
+        at().zip(split_at_bounds(force, at()))
+            .zip(split_at_bounds(torque, at()))
+            .zip(split_at_bounds(wall_shear, at()))
+            .zip(split_at_bounds(vel, at()))
+            .zip(split_at_bounds(omega, at()))
+            .zip(split_at_bounds(pos, at()))
+            .map(|((((((base, f), t), s), v), o), x)| (base, f, t, s, v, o, x)),
+    );
     let run = |_, (base, force, torque, wall_shear, vel, omega, pos): FusedPiece| {
         let len = force.len();
         sums.chunk(base, force, torque, radius);
