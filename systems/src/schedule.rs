@@ -286,11 +286,18 @@ pub fn schedules() -> Schedules {
     Schedules { step, substep }
 }
 
-/// A lap after each of `sets` (chained sets, in their order) and before the
-/// next one (or before `then` after the last), booking its set's time to its phase.
+/// A lap after each run of `sets` (chained sets, in their order) booked to
+/// one phase, and before the next set (or before `then` after the last),
+/// booking the run's time to its phase. One lap per run, not per set: each
+/// lap is a system the executor runs every particle step, and three of the
+/// particle step's nine sets share their phase with the set before.
 fn add_laps(schedule: &mut Schedule, sets: &[(InternedSystemSet, Phase)], then: Option<InternedSystemSet>) {
     for (i, &(set, phase)) in sets.iter().enumerate() {
         let next = sets.get(i + 1).map(|n| n.0).or(then);
+        if sets.get(i + 1).is_some_and(|n| n.1 == phase) {
+            // The next set's lap books this one's time too.
+            continue;
+        }
         match next {
             Some(next) => schedule.add_systems(lap(phase).after(set).before(next)),
             None => schedule.add_systems(lap(phase).after(set)),
