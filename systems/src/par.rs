@@ -68,9 +68,10 @@ pub fn owned_pieces_in_ranges<T: Send, R: Send>(
     assert!(cuts.len() == threads + 1 && cuts[0] == 0 && cuts[threads] == count, "ranges over every piece");
     // Each piece is moved out once, by whoever takes its index from the
     // ranges' cursors, and its result written to its own place: no lock or
-    // per-piece allocation (a lock and an `Option` per piece and per result,
-    // and their collects, were about 2% of the leader's time on the settled
-    // bed, 6% on the agitated one).
+    // per-piece allocation. A lock and an `Option` per piece and per
+    // result, their collects, and the callers' piece lists grown from
+    // empty were 3-4% of the leader's samples on the peer's beds (perf),
+    // time the other threads wait; 1-2% since.
     let mut pieces = pieces;
     let mut results: Vec<R> = Vec::with_capacity(count);
     let places = Places { pieces: pieces.as_mut_ptr(), results: results.as_mut_ptr() };
