@@ -284,4 +284,20 @@ fn the_fused_forces_and_kick_step_a_scene_as_the_separate_systems_do() {
     let (list, ahead, grains_now, ledgers) = run_with(&[], Some(SubstepSet::Agree));
     assert!(list.contains(&"forces_and_kick".to_string()) && !ahead, "added later in Agree: {list:?}");
     assert_eq!((first_diff(&grains_now), ledgers), (None, fused_ledgers), "added later in Agree");
+    // Added after the run stepped fused, and the schedule listed (so
+    // initialised) before the next gas step: that step still takes the
+    // core apart (the fit looks again when the schedule holds more systems
+    // than at its last look, not only when it was rebuilt).
+    let mut sim = Simulation::new_with(&l, &grains, 2, &[], |_| {}).unwrap();
+    sim.advance(1);
+    {
+        use saltecs::bevy_ecs::schedule::IntoScheduleConfigs;
+        sim.substep_mut().add_systems((|| {}).in_set(SubstepSet::FluidForces));
+    }
+    let listed = names(&mut sim);
+    assert!(listed.contains(&"forces_and_kick".to_string()), "split before the next gas step: {listed:?}");
+    sim.advance(1);
+    let list = names(&mut sim);
+    assert!(list.contains(&"kick".to_string()) && !list.contains(&"forces_and_kick".to_string()), "{list:?}");
+    assert!(sim.world.get_resource::<saltecs::systems::integrate::DriftAhead>().is_none(), "{list:?}");
 }
