@@ -295,7 +295,7 @@ fn the_fused_forces_and_kick_step_a_scene_as_the_separate_systems_do() {
         sim.substep_mut().add_systems((|| {}).in_set(SubstepSet::FluidForces));
     }
     let listed = names(&mut sim);
-    assert!(listed.contains(&"forces_and_kick".to_string()), "split before the next gas step: {listed:?}");
+    assert!(listed.contains(&"forces_and_kick".to_string()), "split before the next gas step began: {listed:?}");
     sim.advance(1);
     let list = names(&mut sim);
     assert!(list.contains(&"kick".to_string()) && !list.contains(&"forces_and_kick".to_string()), "{list:?}");

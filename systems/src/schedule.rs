@@ -293,12 +293,12 @@ pub fn schedules() -> Schedules {
 /// particle step's nine sets share their phase with the set before.
 fn add_laps(schedule: &mut Schedule, sets: &[(InternedSystemSet, Phase)], then: Option<InternedSystemSet>) {
     for (i, &(set, phase)) in sets.iter().enumerate() {
-        let next = sets.get(i + 1).map(|n| n.0).or(then);
-        if sets.get(i + 1).is_some_and(|n| n.1 == phase) {
+        let following = sets.get(i + 1);
+        if following.is_some_and(|n| n.1 == phase) {
             // The next set's lap books this one's time too.
             continue;
         }
-        match next {
+        match following.map(|n| n.0).or(then) {
             Some(next) => schedule.add_systems(lap(phase).after(set).before(next)),
             None => schedule.add_systems(lap(phase).after(set)),
         };
@@ -345,12 +345,12 @@ pub enum Core {
     Fused,
 }
 
-/// How many systems the particle-step schedule held when [`fit_core`] last
-/// looked at it (a resource): systems are only added, so the same count is
-/// the same schedule.
+/// How many systems the particle-step schedule's graph held when
+/// [`fit_core`] last looked at it (a resource): systems are only added, so
+/// the same count is the same schedule.
 #[derive(Resource, Clone, Copy, Debug, PartialEq, Eq)]
-pub struct CoreFitted {
-    pub systems: usize,
+struct CoreFitted {
+    systems: usize,
 }
 
 /// What a particle-step schedule with the fused core (initialised, so that
@@ -386,8 +386,10 @@ pub fn fit_core(schedule: &mut Schedule, world: &mut World) -> Result<(), String
     schedule.initialize(world).map_err(|e| format!("the particle-step schedule does not build: {e}"))?;
     // Counted, not taken from `initialize`'s answer: a schedule initialised
     // elsewhere since a system was added (to list its systems) says it did
-    // not change.
-    let systems = schedule.systems_len();
+    // not change. The graph's count, which one definition gives whether or
+    // not the executor has run since (`Schedule::systems_len` switches to
+    // the executor's).
+    let systems = schedule.graph().systems.len();
     if world.get_resource::<CoreFitted>().is_some_and(|f| f.systems == systems) {
         return Ok(());
     }
