@@ -164,10 +164,15 @@ pub fn piece_layout(
     before: impl Fn(usize) -> u64,
 ) -> (Vec<usize>, Vec<usize>) {
     let (count, threads) = (n.div_ceil(piece), rayon::current_num_threads());
+    let uniform = || (0..n).step_by(piece).chain([n]).collect();
+    if threads <= 1 || count < 2 * threads {
+        // A plain loop in `owned_pieces_in_ranges`: no ranges to weigh (on
+        // one thread this ran every step for nothing).
+        return (uniform(), (0..=threads).map(|t| t * count / threads).collect());
+    }
     let cuts = range_cuts(count, threads, before);
-    let small = threads > 1 && count >= 2 * threads && Lever::EndPieces.is_on() && Lever::Weights.is_on();
-    if !small {
-        return ((0..n).step_by(piece).chain([n]).collect(), cuts);
+    if !(Lever::EndPieces.is_on() && Lever::Weights.is_on()) {
+        return (uniform(), cuts);
     }
     let (mut starts, mut ranges) = (Vec::with_capacity(count + 8 * threads), vec![0]);
     for w in cuts.windows(2) {
