@@ -300,7 +300,7 @@ fn only_the_chosen_gas_model_is_scheduled() {
         sim.scheduled_systems()
     };
     let none = names(GasModel::None, false);
-    assert!(none.iter().any(|n| n.contains("pair_contacts")), "{none:?}");
+    assert!(none.iter().any(|n| n.contains("contacts_and_kick")), "{none:?}");
     assert!(!none.iter().any(|n| n.contains("fluid") || n.contains("gas") || n.contains("couple")), "{none:?}");
     let log = names(GasModel::LogProfile, true);
     assert!(log.iter().any(|n| n.contains("log_profile_forces")), "{log:?}");

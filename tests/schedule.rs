@@ -35,9 +35,9 @@ fn names(sim: &mut Simulation) -> Vec<String> {
     sim.scheduled_systems().iter().map(|n| n.rsplit("::").next().unwrap().to_string()).collect()
 }
 
-/// What the core runs between its pair contacts and the next particle
-/// step, as three systems when a feature's system runs between them.
-const FORCES_AND_KICK: [&str; 3] = ["sum_pair_forces", "wall_contacts", "kick"];
+/// What the core runs from its pair contacts to the next particle step, as
+/// four systems when a feature's system runs between them.
+const CONTACTS_AND_KICK: [&str; 4] = ["pair_contacts", "sum_pair_forces", "wall_contacts", "kick"];
 
 /// The core list with each `(after, extra)` system inserted after `after`, in
 /// the order given, and the gas solve `gas` in front. Nothing inserted
@@ -47,9 +47,9 @@ fn expected(gas: &[&str], inserts: &[(&str, &str)]) -> Vec<String> {
     let fused = !inserts.iter().any(|(after, _)| *after == "wall_contacts");
     let mut v: Vec<String> = gas.iter().map(|s| s.to_string()).collect();
     for c in CORE {
-        if fused && FORCES_AND_KICK.contains(&c) {
-            if c == FORCES_AND_KICK[0] {
-                v.push("forces_and_kick".to_string());
+        if fused && CONTACTS_AND_KICK.contains(&c) {
+            if c == CONTACTS_AND_KICK[0] {
+                v.push("contacts_and_kick".to_string());
             }
             continue;
         }
@@ -231,7 +231,7 @@ impl saltecs::systems::Plugin for Idle {
 /// particle step). A system in `Agree` keeps the drift apart, one in
 /// `FluidForces` all of them, also when added to the built run.
 #[test]
-fn the_fused_forces_and_kick_step_a_scene_as_the_separate_systems_do() {
+fn the_fused_contacts_and_kick_step_a_scene_as_the_separate_systems_do() {
     use saltecs::systems::SubstepSet;
     let (l, mut grains) = small_scene(GasModel::Column, true);
     let mut s = l.scenario.clone();
@@ -261,18 +261,18 @@ fn the_fused_forces_and_kick_step_a_scene_as_the_separate_systems_do() {
     };
     let run = |extra: &[&dyn saltecs::systems::Plugin]| run_with(extra, None);
     let (fused_list, ahead, fused, fused_ledgers) = run(&[]);
-    assert!(fused_list.contains(&"forces_and_kick".to_string()) && ahead, "{fused_list:?}");
+    assert!(fused_list.contains(&"contacts_and_kick".to_string()) && ahead, "{fused_list:?}");
     assert_eq!(fused_ledgers.0.step, 30 * 5);
     assert!(fused_ledgers.1.y > 0.0, "the bed should push on the wall: {:?}", fused_ledgers.1);
     // The first grain that differs (None: none).
     let first_diff =
         |a: &[GrainState]| (a.len() != fused.len()).then_some(0).or(a.iter().zip(&fused).position(|(x, y)| x != y));
     let (list, ahead, grains_now, ledgers) = run(&[&Idle(SubstepSet::Agree)]);
-    assert!(list.contains(&"forces_and_kick".to_string()) && !ahead, "{list:?}");
+    assert!(list.contains(&"contacts_and_kick".to_string()) && !ahead, "{list:?}");
     assert_eq!(first_diff(&grains_now), None, "fused, no drift ahead: grains differ from this one on");
     assert_eq!(ledgers, fused_ledgers, "fused, no drift ahead");
     let (list, ahead, grains_now, ledgers) = run(&[&Idle(SubstepSet::FluidForces)]);
-    for c in FORCES_AND_KICK {
+    for c in CONTACTS_AND_KICK {
         assert!(list.contains(&c.to_string()) && !ahead, "{c} not in {list:?}");
     }
     assert_eq!(first_diff(&grains_now), None, "split: grains differ from this one on");
@@ -282,7 +282,7 @@ fn the_fused_forces_and_kick_step_a_scene_as_the_separate_systems_do() {
     assert!(list.contains(&"kick".to_string()) && !ahead, "added later in FluidForces: {list:?}");
     assert_eq!((first_diff(&grains_now), ledgers), (None, fused_ledgers), "added later in FluidForces");
     let (list, ahead, grains_now, ledgers) = run_with(&[], Some(SubstepSet::Agree));
-    assert!(list.contains(&"forces_and_kick".to_string()) && !ahead, "added later in Agree: {list:?}");
+    assert!(list.contains(&"contacts_and_kick".to_string()) && !ahead, "added later in Agree: {list:?}");
     assert_eq!((first_diff(&grains_now), ledgers), (None, fused_ledgers), "added later in Agree");
     // Added after the run stepped fused, and the schedule listed (so
     // initialised) before the next gas step: that step still takes the
@@ -295,9 +295,9 @@ fn the_fused_forces_and_kick_step_a_scene_as_the_separate_systems_do() {
         sim.substep_mut().add_systems((|| {}).in_set(SubstepSet::FluidForces));
     }
     let listed = names(&mut sim);
-    assert!(listed.contains(&"forces_and_kick".to_string()), "split before the next gas step began: {listed:?}");
+    assert!(listed.contains(&"contacts_and_kick".to_string()), "split before the next gas step began: {listed:?}");
     sim.advance(1);
     let list = names(&mut sim);
-    assert!(list.contains(&"kick".to_string()) && !list.contains(&"forces_and_kick".to_string()), "{list:?}");
+    assert!(list.contains(&"kick".to_string()) && !list.contains(&"contacts_and_kick".to_string()), "{list:?}");
     assert!(sim.world.get_resource::<saltecs::systems::integrate::DriftAhead>().is_none(), "{list:?}");
 }

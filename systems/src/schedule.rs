@@ -316,10 +316,10 @@ pub fn system_names(schedule: &Schedule) -> Vec<String> {
 
 // ---------------------------------------------------------------- plugins
 
-/// The granular core: drift, binning, pair contacts, and the pair forces'
-/// sums, the wall and the second half kick as one pass
-/// ([`integrate::forces_and_kick`], in `Contacts`: the same numbers as the
-/// three systems, and one meeting of the threads a particle step fewer).
+/// The granular core: drift, binning, and the pair contacts, the pair
+/// forces' sums, the wall and the second half kick as one pass
+/// ([`integrate::contacts_and_kick`], in `Contacts`: the same numbers as the
+/// four systems, and two meetings of the threads a particle step fewer).
 /// [`fit_core`] takes the pass apart as far as the scene's other systems need.
 pub struct Dem;
 impl Plugin for Dem {
@@ -327,7 +327,7 @@ impl Plugin for Dem {
         s.substep.add_systems((
             integrate::kick_drift.in_set(SubstepSet::Drift),
             neighbour::rebuild_neighbours.in_set(SubstepSet::Bin),
-            (contact::pair_contacts, integrate::forces_and_kick).chain().in_set(SubstepSet::Contacts),
+            integrate::contacts_and_kick.in_set(SubstepSet::Contacts),
         ));
     }
 }
@@ -335,11 +335,12 @@ impl Plugin for Dem {
 /// The form of the core in a run's particle-step schedule (a resource).
 #[derive(Resource, Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Core {
-    /// The pair forces' sums, the wall and the second half kick as three
-    /// systems in their sets (`Contacts`, `Walls`, `Kick`), so that a
-    /// feature's systems can run between them (`WallKind`, `FluidForces`).
+    /// The pair contacts, the pair forces' sums, the wall and the second
+    /// half kick as four systems in their sets (`Contacts`, `Walls`,
+    /// `Kick`), so that a feature's systems can run between them
+    /// (`WallKind`, `FluidForces`).
     Split,
-    /// The three as [`Dem`]'s one pass, their time booked to contacts; with
+    /// The four as [`Dem`]'s one pass, their time booked to contacts; with
     /// [`integrate::DriftAhead`] in the world, the pass also does the next
     /// particle step's first half kick and drift (booked to contacts too).
     Fused,
@@ -361,14 +362,14 @@ struct CoreFitted {
 fn fused_allows(schedule: &Schedule) -> Option<bool> {
     let count = |set: SubstepSet| schedule.graph().systems_in_set(set.intern()).map_or(0, |s| s.len());
     use SubstepSet::*;
-    // The fused core's own systems: the pair contacts and the pass.
-    let core = [(Contacts, 2), (Walls, 0), (WallKind, 0), (FluidForces, 0), (Kick, 0)];
+    // The fused core's own system: the pass.
+    let core = [(Contacts, 1), (Walls, 0), (WallKind, 0), (FluidForces, 0), (Kick, 0)];
     core.iter().all(|&(set, n)| count(set) == n).then(|| count(Agree) == 0 && count(Drift) == 1)
 }
 
 /// Makes the core of a run's particle-step schedule (built with [`Dem`],
 /// fused) no more fused than the schedule's other systems allow: the pass
-/// goes back to the three systems when a system runs between the forces
+/// goes back to the four systems when a system runs between the forces
 /// and the kick (a rough wall, the log-profile wind, a user's), and stops
 /// drifting ahead ([`integrate::DriftAhead`] removed) when one runs between
 /// the kick and the next drift (MPI's `Agree`). Never more fused than it
@@ -400,9 +401,9 @@ pub fn fit_core(schedule: &mut Schedule, world: &mut World) -> Result<(), String
     }
     if allows.is_none() {
         use bevy_ecs::schedule::ScheduleCleanupPolicy::RemoveSystemsOnly;
-        schedule.remove_systems_in_set(integrate::forces_and_kick, world, RemoveSystemsOnly).expect("the fused pass");
+        schedule.remove_systems_in_set(integrate::contacts_and_kick, world, RemoveSystemsOnly).expect("the fused pass");
         schedule.add_systems((
-            contact::sum_pair_forces.after(contact::pair_contacts).in_set(SubstepSet::Contacts),
+            (contact::pair_contacts, contact::sum_pair_forces).chain().in_set(SubstepSet::Contacts),
             contact::wall_contacts.in_set(SubstepSet::Walls),
             integrate::kick.in_set(SubstepSet::Kick),
         ));
