@@ -594,11 +594,17 @@ impl<L: ContactModel> PairPass<'_, L> {
                     };
                     *pf = PairForce { f, ft };
                     *sh = lanes.shear[q];
-                    // a is a grain of this task (`first` agrees with `i`, by the
-                    // list's invariant); indexed checked all the same, as it costs
-                    // one predictable compare per touching pair (not measurable).
-                    gf[a.wrapping_sub(g0)] += f;
-                    gt[a.wrapping_sub(g0)] += ft;
+                    // SAFETY: a is a grain of this piece, g0 <= a < g0 + gf.len()
+                    // (`first` agrees with `i`, by the list's invariant), and
+                    // gt is as long as gf. Checked, the two compares were 1.7
+                    // of the settled bed's 366 instructions per particle step
+                    // (callgrind) once the piece was made from raw parts.
+                    let k = a.wrapping_sub(g0);
+                    debug_assert!(k < gf.len());
+                    unsafe {
+                        *gf.get_unchecked_mut(k) += f;
+                        *gt.get_unchecked_mut(k) += ft;
+                    }
                     max_ov = max_ov.max(lanes.delta[q]);
                 }
                 m_all += m as u64;
