@@ -271,9 +271,6 @@ enum LeverArg {
     AlignCuts,
     /// The last pieces in each thread's range a quarter of the others' size (pair kernel, fused forces pass).
     EndPieces,
-    /// The pair kernel and the fused forces pass in one hand-out, a piece of
-    /// the second starting when the first's pieces it needs are done.
-    OneHandOut,
 }
 
 impl LeverArg {
@@ -284,7 +281,6 @@ impl LeverArg {
             LeverArg::DriftAhead => saltecs_systems::par::Lever::DriftAhead,
             LeverArg::AlignCuts => saltecs_systems::par::Lever::AlignCuts,
             LeverArg::EndPieces => saltecs_systems::par::Lever::EndPieces,
-            LeverArg::OneHandOut => saltecs_systems::par::Lever::OneHandOut,
         }
     }
 }

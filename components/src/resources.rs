@@ -199,42 +199,8 @@ impl GrainStore {
 #[derive(Resource, Clone, Debug, Default)]
 pub struct PairList {
     parts: PairParts,
-    /// How far apart in the store a pair's two grains can be.
-    spread: Spread,
     /// Number of builds so far.
     pub builds: u64,
-}
-
-/// How far apart in store index a list's pairs' grains lie: every pair
-/// `(i, j)` has `i - below <= j <= i + above`. In a store sorted by cell
-/// this is about a row of cells; a pass that runs beside the pair kernel
-/// (the fused forces pass, `par::two_passes_in_ranges`) knows from it which
-/// of the kernel's pieces touch a grain's pairs.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct Spread {
-    /// The most a pair's second grain lies above its first.
-    pub above: u32,
-    /// The most a pair's second grain lies below its first (a pair across
-    /// the periodic seam, whose second grain's cell comes first in its row).
-    pub below: u32,
-}
-
-impl Spread {
-    /// The spread of the pairs `(i[q], j[q])`.
-    pub fn of(i: &[u32], j: &[u32]) -> Spread {
-        i.iter().zip(j).fold(Spread::default(), |s, (&a, &b)| s.with(a, b))
-    }
-
-    /// This spread widened to take in the pair `(a, b)`.
-    #[inline(always)]
-    pub fn with(self, a: u32, b: u32) -> Spread {
-        Spread { above: self.above.max(b.saturating_sub(a)), below: self.below.max(a.saturating_sub(b)) }
-    }
-
-    /// The wider of two spreads.
-    pub fn max(self, o: Spread) -> Spread {
-        Spread { above: self.above.max(o.above), below: self.below.max(o.below) }
-    }
 }
 
 /// The arrays of a [`PairList`], for building one and taking one apart.
@@ -322,29 +288,19 @@ impl PairList {
     /// A list from its arrays, checked ([`PairParts::check`]).
     pub fn from_parts(parts: PairParts, builds: u64) -> Result<PairList, String> {
         parts.check()?;
-        let spread = Spread::of(&parts.i, &parts.j);
-        Ok(PairList { parts, spread, builds })
+        Ok(PairList { parts, builds })
     }
 
     /// A list from its arrays, unchecked in release builds (checked in debug
     /// builds): the pair-list build, whose every build would otherwise pay
     /// for passes over all pairs that prove what its construction already does.
     ///
-    /// `spread` is the pairs' [`Spread`], which the build finds as it lists them.
-    ///
     /// # Safety
     /// `parts` must pass [`PairParts::check`]: the contact kernels read grains
-    /// by the list's indices without bounds checks. `spread` must take in
-    /// every pair: the fused forces pass runs beside the pair kernel by it.
-    pub unsafe fn from_parts_unchecked(parts: PairParts, spread: Spread, builds: u64) -> PairList {
+    /// by the list's indices without bounds checks.
+    pub unsafe fn from_parts_unchecked(parts: PairParts, builds: u64) -> PairList {
         debug_assert_eq!(parts.check(), Ok(()));
-        debug_assert!(spread.max(Spread::of(&parts.i, &parts.j)) == spread, "the spread takes in every pair");
-        PairList { parts, spread, builds }
-    }
-
-    /// How far apart in the store the pairs' grains lie.
-    pub fn spread(&self) -> Spread {
-        self.spread
+        PairList { parts, builds }
     }
 
     /// The arrays, given up (e.g. to reuse their memory in the next build).
@@ -370,15 +326,7 @@ impl PairList {
     /// structure to read: what the kernel that evaluates the pairs needs.
     pub fn state_mut(&mut self) -> PairStateMut<'_> {
         let p = &mut self.parts;
-        PairStateMut {
-            i: &p.i,
-            j: &p.j,
-            first: &p.first,
-            second: &p.second,
-            second_pairs: &p.second_pairs,
-            shear: &mut p.shear,
-            force: &mut p.force,
-        }
+        PairStateMut { i: &p.i, j: &p.j, first: &p.first, shear: &mut p.shear, force: &mut p.force }
     }
 }
 
@@ -388,9 +336,6 @@ pub struct PairStateMut<'a> {
     pub i: &'a [u32],
     pub j: &'a [u32],
     pub first: &'a [u32],
-    /// The CSR by second grain (as [`PairParts::second`] and [`PairParts::second_pairs`]).
-    pub second: &'a [u32],
-    pub second_pairs: &'a [u32],
     /// Tangential spring displacement [m] of each pair (as [`PairParts::shear`]).
     pub shear: &'a mut [f64],
     pub force: &'a mut [PairForce],
@@ -643,16 +588,8 @@ mod tests {
     fn a_well_formed_list_is_taken_and_the_empty_one_too() {
         let list = PairList::from_parts(parts(), 7).unwrap();
         assert_eq!((list.len(), list.builds), (3, 7));
-        assert_eq!(list.spread(), Spread { above: 2, below: 0 }, "(0, 2) the widest");
         assert_eq!(list.into_parts().0, parts());
         assert!(PairList::from_parts(PairParts::default(), 0).unwrap().is_empty());
-    }
-
-    /// A pair whose second grain comes first (across the periodic seam) widens `below`.
-    #[test]
-    fn the_spread_takes_in_pairs_either_way_round() {
-        assert_eq!(Spread::of(&[5, 3, 9], &[2, 7, 9]), Spread { above: 4, below: 3 });
-        assert_eq!(Spread::of(&[], &[]), Spread::default());
     }
 
     #[test]

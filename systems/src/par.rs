@@ -14,7 +14,7 @@
 
 use std::cell::{Cell, UnsafeCell};
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
 /// Runs `f(c, piece)` for every piece `c` on the current rayon pool, each
 /// thread first on its own range of pieces (above), and returns the results
@@ -79,7 +79,7 @@ pub fn owned_pieces_in_ranges<T: Send, R: Send>(
     // vector keeps its buffer and only frees it, and a piece not read before
     // a panic is leaked, never dropped twice.
     unsafe { pieces.set_len(0) };
-    let ranges = ranges_of(cuts);
+    let ranges: Vec<Range> = cuts.windows(2).map(|w| Range::new(w[0], w[1])).collect();
     let run = |c: usize| {
         // SAFETY: c < count (the ranges cover `0..count`), and the ranges'
         // cursors hand out each index once, so piece c is read once and
@@ -90,26 +90,21 @@ pub fn owned_pieces_in_ranges<T: Send, R: Send>(
     };
     let work = || {
         let me = rayon::current_thread_index().unwrap_or(0) % threads;
-        drain(&ranges, me, false, |c| {
+        while let Some(c) = ranges[me].take_front() {
             run(c);
-            true
-        });
+        }
+        for k in 1..threads {
+            let other = &ranges[(me + k) % threads];
+            while let Some(c) = other.take_back() {
+                run(c);
+            }
+        }
     };
-    hand_out(threads, &work);
-    // SAFETY: `hand_out` returns only when every piece has run, so every
-    // result is written.
-    unsafe { results.set_len(count) };
-    results
-}
-
-/// Runs `work` on `threads` threads of the current pool, the calling
-/// thread's among them, and returns when every one has returned from it.
-/// The calling thread's team, when all its other workers wait on it: they
-/// see the job within a cache-line transfer. Otherwise one rayon job per
-/// other thread; the calling thread works too, and a job that no other
-/// thread picked up finds nothing left when the scope runs it here.
-fn hand_out(threads: usize, work: &(dyn Fn() + Sync)) {
-    if !Team::run_on_current(threads, work) {
+    // The calling thread's team, when all its other workers wait on it:
+    // they see the job within a cache-line transfer. Otherwise one rayon job
+    // per other thread; the calling thread works too, and a job that no
+    // other thread picked up finds nothing left when the scope runs it here.
+    if !Team::run_on_current(threads, &work) {
         rayon::scope(|s| {
             for _ in 1..threads {
                 s.spawn(|_| work());
@@ -117,171 +112,11 @@ fn hand_out(threads: usize, work: &(dyn Fn() + Sync)) {
             work();
         });
     }
-}
-
-/// Takes the indices of the threads' `ranges` for thread `me` and runs
-/// `run` on each: its own range first (from the front, or from the back
-/// with `own_from_back`), then the others' from the other end. Stops early,
-/// false, when `run` says false.
-fn drain(ranges: &[Range], me: usize, own_from_back: bool, mut run: impl FnMut(usize) -> bool) -> bool {
-    while let Some(c) = ranges[me].take(own_from_back) {
-        if !run(c) {
-            return false;
-        }
-    }
-    for k in 1..ranges.len() {
-        let other = &ranges[(me + k) % ranges.len()];
-        while let Some(c) = other.take(!own_from_back) {
-            if !run(c) {
-                return false;
-            }
-        }
-    }
-    true
-}
-
-/// Two passes over the same items in one hand-out, without the threads
-/// meeting between them: pass A's pieces (`fa(c)`, ranges `cuts_a`), then
-/// pass B's (`fb(c)`, ranges `cuts_b`), B's piece `c` starting once A's
-/// pieces `needs(c)` are done, instead of once all of them are. For a pass
-/// B that reads what A writes, and writes what A reads, only near the
-/// items of its own piece (the fused forces pass after the pair kernel:
-/// within the pair list's index spread). Returns the results of each pass
-/// in piece order, as two [`owned_pieces_in_ranges`] calls would: a piece
-/// sees the same inputs either way, so the numbers are the same.
-///
-/// The threads meeting between the two passes cost the leader the other
-/// thread's last piece of A (the pair kernel's phase end, 6-7 us in two
-/// thirds of the steps) and its own serial code between the two (2-3 us
-/// of a 230 us step on the peer's beds). Here a thread goes from its A
-/// pieces to its B pieces; it takes its own B range from the back, whose
-/// pieces need only A pieces of its own range (B's piece needs A's below
-/// and just above it), and the others' B ranges from the front. It goes to
-/// B only when every A piece is taken, so a B piece waits only for A
-/// pieces that are running: no deadlock. A panic in an A piece stops the
-/// waits and reaches the caller.
-///
-/// # Safety
-/// Whatever B's piece `c` reads that A writes, or writes that A reads,
-/// must be touched by A's pieces `needs(c)` only (a range of A's pieces);
-/// the closures' own access to shared data is theirs to make sound.
-pub unsafe fn two_passes_in_ranges<RA: Send, RB: Send>(
-    cuts_a: &[usize],
-    fa: impl Fn(usize) -> RA + Sync,
-    cuts_b: &[usize],
-    fb: impl Fn(usize) -> RB + Sync,
-    needs: impl Fn(usize) -> std::ops::Range<usize> + Sync,
-) -> (Vec<RA>, Vec<RB>) {
-    let threads = rayon::current_num_threads();
-    let (ca, cb) = (cuts_a.last().copied().unwrap_or(0), cuts_b.last().copied().unwrap_or(0));
-    if threads <= 1 || ca < 2 * threads || cb < 2 * threads || !Lever::OneHandOut.is_on() {
-        // One pass after the other (each a plain loop, or its own hand-out).
-        let ra = owned_pieces_in_ranges((0..ca).collect(), cuts_a, |c, _| fa(c));
-        let rb = owned_pieces_in_ranges((0..cb).collect(), cuts_b, |c, _| fb(c));
-        return (ra, rb);
-    }
-    for (cuts, count) in [(cuts_a, ca), (cuts_b, cb)] {
-        assert!(cuts.len() == threads + 1 && cuts[0] == 0 && cuts[threads] == count, "ranges over every piece");
-    }
-    let (mut ra, mut rb): (Vec<RA>, Vec<RB>) = (Vec::with_capacity(ca), Vec::with_capacity(cb));
-    let (out_a, out_b) = (Places::<(), RA>::results(ra.as_mut_ptr()), Places::<(), RB>::results(rb.as_mut_ptr()));
-    let done: Vec<AtomicBool> = (0..ca).map(|_| AtomicBool::new(false)).collect();
-    let failed = AtomicBool::new(false);
-    let (ranges_a, ranges_b) = (ranges_of(cuts_a), ranges_of(cuts_b));
-    /// Marks an A piece done when it returns, or the pass failed when it unwinds.
-    struct Finish<'a>(&'a AtomicBool, &'a AtomicBool);
-    impl Drop for Finish<'_> {
-        fn drop(&mut self) {
-            if std::thread::panicking() {
-                self.1.store(true, Ordering::Release)
-            } else {
-                self.0.store(true, Ordering::Release)
-            }
-        }
-    }
-    let run_a = |c: usize| {
-        let _finish = Finish(&done[c], &failed);
-        // SAFETY: c < ca, taken once (the ranges' cursors).
-        unsafe { out_a.put(c, fa(c)) };
-        true
-    };
-    let run_b = |c: usize| {
-        for k in needs(c) {
-            while !done[k].load(Ordering::Acquire) {
-                if failed.load(Ordering::Acquire) {
-                    return false;
-                }
-                std::hint::spin_loop();
-            }
-        }
-        // SAFETY: c < cb, taken once.
-        unsafe { out_b.put(c, fb(c)) };
-        true
-    };
-    let work = || {
-        let me = rayon::current_thread_index().unwrap_or(0) % threads;
-        if drain(&ranges_a, me, false, run_a) {
-            drain(&ranges_b, me, true, run_b);
-        }
-    };
-    hand_out(threads, &work);
-    // SAFETY: `hand_out` returns only when every piece of both passes has
-    // run (a thread stops early only after a panic, which `hand_out` passes
-    // on before this), so every result is written.
-    unsafe {
-        ra.set_len(ca);
-        rb.set_len(cb);
-    }
-    (ra, rb)
-}
-
-/// An array that [`two_passes_in_ranges`]'s pieces cut into their own
-/// slices as they run, where one pass writes what the other reads: its
-/// buffer and length, borrowed for the passes.
-pub struct Shared<'a, T> {
-    ptr: *mut T,
-    len: usize,
-    _borrow: std::marker::PhantomData<&'a mut [T]>,
-}
-
-// SAFETY: a `Shared` hands out slices only through its unsafe methods, whose
-// callers promise that no two threads' slices overlap while one writes.
-unsafe impl<T: Send + Sync> Sync for Shared<'_, T> {}
-
-impl<'a, T> Shared<'a, T> {
-    /// The array `v`, borrowed for as long as the `Shared` lives.
-    pub fn new(v: &'a mut [T]) -> Shared<'a, T> {
-        Shared { ptr: v.as_mut_ptr(), len: v.len(), _borrow: std::marker::PhantomData }
-    }
-
-    /// Items `r` to read.
-    ///
-    /// # Safety
-    /// Nothing writes the items of `r` that this slice reads while it lives,
-    /// and it reads none that were written since it was made.
-    #[inline(always)]
-    pub unsafe fn slice(&self, r: std::ops::Range<usize>) -> &'a [T] {
-        assert!(r.start <= r.end && r.end <= self.len, "items {r:?} of {}", self.len);
-        // SAFETY: in bounds (above); the caller's promise for the rest.
-        unsafe { std::slice::from_raw_parts(self.ptr.add(r.start), r.end - r.start) }
-    }
-
-    /// Items `r` to write.
-    ///
-    /// # Safety
-    /// Nothing else reads or writes the items of `r` while this slice lives.
-    #[inline(always)]
-    #[allow(clippy::mut_from_ref)]
-    pub unsafe fn slice_mut(&self, r: std::ops::Range<usize>) -> &'a mut [T] {
-        assert!(r.start <= r.end && r.end <= self.len, "items {r:?} of {}", self.len);
-        // SAFETY: in bounds (above); the caller's promise for the rest.
-        unsafe { std::slice::from_raw_parts_mut(self.ptr.add(r.start), r.end - r.start) }
-    }
-}
-
-/// The threads' ranges of pieces between `cuts`.
-fn ranges_of(cuts: &[usize]) -> Vec<Range> {
-    cuts.windows(2).map(|w| Range::new(w[0], w[1])).collect()
+    // SAFETY: both ways above return only when every piece has run (the
+    // leader emptied every range, and the team's close or the scope waited
+    // for the pieces the others took), so every result is written.
+    unsafe { results.set_len(count) };
+    results
 }
 
 /// Where [`owned_pieces_in_ranges`]'s threads read the pieces and write the
@@ -295,13 +130,6 @@ struct Places<T, R> {
 // only (the ranges' cursors), so sharing the pointers moves a T and an R to
 // that thread and nothing more.
 unsafe impl<T: Send, R: Send> Sync for Places<T, R> {}
-
-impl<R> Places<(), R> {
-    /// Only results, written by index into the buffer at `results`.
-    fn results(results: *mut R) -> Places<(), R> {
-        Places { pieces: std::ptr::null_mut(), results }
-    }
-}
 
 impl<T, R> Places<T, R> {
     /// Moves piece `c` out. SAFETY: `c` is in bounds, and each `c` is taken once.
@@ -416,9 +244,6 @@ pub enum Lever {
     /// most a small piece after the other thread ran out of work, instead
     /// of a whole one (about 9 and 7 us on the peer's beds).
     EndPieces,
-    /// The pair kernel and the fused forces pass in one hand-out
-    /// ([`two_passes_in_ranges`]), not two, the threads meeting between them.
-    OneHandOut,
 }
 
 /// The levers switched off, one bit each.
@@ -552,12 +377,10 @@ impl Range {
         }
     }
 
-    #[cfg(test)]
     fn take_front(&self) -> Option<usize> {
         self.take(false)
     }
 
-    #[cfg(test)]
     fn take_back(&self) -> Option<usize> {
         self.take(true)
     }
@@ -1255,69 +1078,6 @@ mod tests {
         let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
         assert_eq!(one.install(|| piece_layout(8000, 100, 25, 0, before)).0, uniform(8000));
         assert_eq!(pool.install(|| piece_layout(300, 100, 25, 0, before)).0, uniform(300));
-    }
-
-    /// Two passes in one hand-out: every piece of each runs once, results in
-    /// piece order; a B piece runs only after the A pieces it needs are done,
-    /// and not after all of them: with A's first piece held until a B piece
-    /// has run, the B pieces that do not need it run meanwhile (with a
-    /// barrier between the passes, the hold would time out). A panic in an
-    /// A piece stops the B pieces that wait for it and reaches the caller.
-    #[test]
-    fn the_second_pass_waits_for_the_pieces_it_needs_only() {
-        use std::time::{Duration, Instant};
-        for threads in [1, 2, 3] {
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            let (ca, cb) = (24, 17);
-            let cuts = |count: usize| (0..=threads).map(|t| t * count / threads).collect::<Vec<_>>();
-            let (cuts_a, cuts_b) = (cuts(ca), cuts(cb));
-            // B's piece c needs A's pieces over the same share of the items, widened by one.
-            let needs = |c: usize| (c * ca / cb).saturating_sub(1)..((c + 1) * ca).div_ceil(cb).min(ca);
-            let a_done: Vec<AtomicBool> = (0..ca).map(|_| AtomicBool::new(false)).collect();
-            let (a_runs, b_runs): (Vec<AtomicUsize>, Vec<AtomicUsize>) =
-                (0..ca).map(|_| (AtomicUsize::new(0), AtomicUsize::new(0))).unzip();
-            let b_ran = AtomicBool::new(false);
-            let held = AtomicBool::new(false);
-            let (ra, rb) = pool.install(|| unsafe {
-                two_passes_in_ranges(
-                    &cuts_a,
-                    |c| {
-                        if c == 0 && threads > 1 {
-                            // Held until a B piece has run (at most 20 s).
-                            let t0 = Instant::now();
-                            while !b_ran.load(Ordering::Acquire) && t0.elapsed() < Duration::from_secs(20) {
-                                std::thread::sleep(Duration::from_micros(100));
-                            }
-                            held.store(b_ran.load(Ordering::Acquire), Ordering::Relaxed);
-                        }
-                        a_runs[c].fetch_add(1, Ordering::Relaxed);
-                        a_done[c].store(true, Ordering::Release);
-                        10 * c
-                    },
-                    &cuts_b,
-                    |c| {
-                        let seen = needs(c).all(|k| a_done[k].load(Ordering::Acquire));
-                        b_runs[c].fetch_add(1, Ordering::Relaxed);
-                        b_ran.store(true, Ordering::Release);
-                        (c, seen)
-                    },
-                    needs,
-                )
-            });
-            let what = format!("{threads} threads");
-            assert_eq!(ra, (0..ca).map(|c| 10 * c).collect::<Vec<_>>(), "{what}");
-            assert_eq!(rb.iter().map(|r| r.0).collect::<Vec<_>>(), (0..cb).collect::<Vec<_>>(), "{what}");
-            assert!(rb.iter().all(|r| r.1), "{what}: a B piece ran before an A piece it needs: {rb:?}");
-            assert!(a_runs[..ca].iter().chain(&b_runs[..cb]).all(|r| r.load(Ordering::Relaxed) == 1), "{what}");
-            assert_eq!(held.load(Ordering::Relaxed), threads > 1, "{what}: B pieces ran while A's first was held");
-            // A panic in an A piece that B pieces wait for.
-            let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                pool.install(|| unsafe {
-                    two_passes_in_ranges(&cuts_a, |c| assert!(c != 5, "piece 5 fails"), &cuts_b, |_| (), needs)
-                })
-            }));
-            assert!(caught.is_err(), "{what}: the panic reaches the caller");
-        }
     }
 
     /// Slices cut at their bounds: each piece between two bounds, empty ones too.

@@ -483,7 +483,7 @@ pub fn pair_kernel_with<L: ContactModel>(
     const { assert!(L::HISTORY == 1, "the pair list stores one history scalar per pair") };
     let w = p.width_m;
     let GrainStore { pos, vel, omega, radius, mass, force: grain_force, torque: grain_torque, .. } = store;
-    let PairStateMut { i, j, first, shear, force, .. } = pairs.state_mut();
+    let PairStateMut { i, j, first, shear, force } = pairs.state_mut();
     let n = pos.len();
     assert!(vel.len() == n && omega.len() == n && radius.len() == n && mass.len() == n);
     assert!(grain_force.len() == n && grain_torque.len() == n);
@@ -501,7 +501,7 @@ pub fn pair_kernel_with<L: ContactModel>(
     // kernel's fold is a count and a maximum: the same for any pieces); the
     // pair arrays cut at the pieces' first grains' pairs, the grain arrays at
     // their grains (a few dozen slices a step).
-    let (starts, cuts) = pair_layout(first);
+    let (starts, cuts) = piece_layout(n, KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS));
     let pairs_at = || starts.iter().map(|&g| first[g] as usize);
     // Sized at once: the zipped slicers do not tell their length, and the
     // vector's growth from empty was a chain of reallocations every step.
@@ -514,62 +514,7 @@ pub fn pair_kernel_with<L: ContactModel>(
             .zip(split_at_bounds(grain_torque, starts.iter().copied()))
             .map(|((((g0, f), s), gf), gt)| (g0, f, s, gf, gt)),
     );
-    let (pos, vel, omega, radius, mass) = (&pos[..], &vel[..], &omega[..], &radius[..], &mass[..]);
-    let pass = PairPass { law: &law, p, dt_s, w, i, j, first, pos, vel, omega, radius, mass };
     let run = |_, (g0, force, shear, gf, gt): (usize, &mut [PairForce], &mut [f64], &mut [DVec2], &mut [f64])| {
-        pass.piece(g0, force, shear, gf, gt)
-    };
-    // The threads' shares cut by pairs: on the agitated bed the lower half
-    // of the grains held 58-65% of them.
-    fold_pair_pieces(owned_pieces_in_ranges(pieces, &cuts, run))
-}
-
-/// The pair kernel's pieces and the threads' ranges of them
-/// (`par::piece_layout`) over the grains of the CSR by first grain `first`.
-pub(crate) fn pair_layout(first: &[u32]) -> (Vec<usize>, Vec<usize>) {
-    let n = first.len() - 1;
-    piece_layout(n, KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS))
-}
-
-/// The pair kernel's pieces' (contacts, largest overlap [m]) folded: a
-/// count and a maximum, the same for any pieces.
-pub(crate) fn fold_pair_pieces(pieces: Vec<(u64, f64)>) -> (u64, f64) {
-    pieces.into_iter().fold((0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
-}
-
-/// What the pair kernel's pieces read: the law and the list's structure,
-/// and the grains' state (`pos`, `vel`, `omega` of every grain).
-#[derive(Clone, Copy)]
-pub(crate) struct PairPass<'a, L> {
-    pub(crate) law: &'a L,
-    pub(crate) p: &'a DemParams,
-    pub(crate) dt_s: f64,
-    pub(crate) w: f64,
-    pub(crate) i: &'a [u32],
-    pub(crate) j: &'a [u32],
-    pub(crate) first: &'a [u32],
-    pub(crate) pos: &'a [DVec2],
-    pub(crate) vel: &'a [DVec2],
-    pub(crate) omega: &'a [f64],
-    pub(crate) radius: &'a [f64],
-    pub(crate) mass: &'a [f64],
-}
-
-impl<L: ContactModel> PairPass<'_, L> {
-    /// One piece: the pairs with first grains `g0..g0 + gf.len()` (`force`
-    /// and `shear` are theirs), their forces and histories written, and the
-    /// grains' force and torque sums as first grain (`gf`, `gt`) started.
-    /// Returns (contacts, largest overlap [m]).
-    #[inline(always)]
-    pub(crate) fn piece(
-        &self,
-        g0: usize,
-        force: &mut [PairForce],
-        shear: &mut [f64],
-        gf: &mut [DVec2],
-        gt: &mut [f64],
-    ) -> (u64, f64) {
-        let PairPass { law, p, dt_s, w, i, j, first, pos, vel, omega, radius, mass } = *self;
         gf.fill(DVec2::ZERO);
         gt.fill(0.0);
         let gt = &mut gt[..gf.len()];
@@ -581,7 +526,7 @@ impl<L: ContactModel> PairPass<'_, L> {
                 let (ii, jj) = (&i[base..base + np], &j[base..base + np]);
                 // At most a chunk's pairs touch (bounded here, so that the lanes' indices need no checks).
                 let m = lanes.gather::<L>(ii, jj, shear, force, pos, vel, omega, radius, mass, w).min(PAIR_CHUNK);
-                law_in_lanes(lanes, law, p, dt_s, m);
+                law_in_lanes(lanes, &law, p, dt_s, m);
                 for q in 0..m {
                     let (l, f, ft) = (lanes.pair[q] as usize, DVec2::new(lanes.fx[q], lanes.fy[q]), lanes.ft[q]);
                     // SAFETY: the gather wrote slot q < m with a pair index
@@ -596,9 +541,9 @@ impl<L: ContactModel> PairPass<'_, L> {
                     *sh = lanes.shear[q];
                     // SAFETY: a is a grain of this piece, g0 <= a < g0 + gf.len()
                     // (`first` agrees with `i`, by the list's invariant), and
-                    // gt is as long as gf. Checked, the two compares were 1.7
-                    // of the settled bed's 366 instructions per particle step
-                    // (callgrind) once the piece was made from raw parts.
+                    // gt is as long as gf. Checked, the two compares cost the
+                    // settled bed 1.7-11 of its 360 instructions per particle
+                    // step (callgrind), as their code kept LLVM from others.
                     let k = a.wrapping_sub(g0);
                     debug_assert!(k < gf.len());
                     unsafe {
@@ -611,7 +556,10 @@ impl<L: ContactModel> PairPass<'_, L> {
             }
         });
         (m_all, max_ov)
-    }
+    };
+    // The threads' shares cut by pairs: on the agitated bed the lower half
+    // of the grains held 58-65% of them.
+    owned_pieces_in_ranges(pieces, &cuts, run).into_iter().fold((0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
 }
 
 /// Grains per piece at the end of a thread's range in the pair kernel
@@ -665,14 +613,8 @@ pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
     });
 }
 
-/// [`SecondSums::work_before`] of a list with CSR tables `first` and `second`.
-pub(crate) fn sums_work_before<'a>(first: &'a [u32], second: &'a [u32]) -> impl Fn(usize) -> u64 + 'a {
-    pair_work_before(if crate::par::Lever::AlignCuts.is_on() { first } else { second }, GRAIN_CHUNK)
-}
-
 /// What [`sum_pair_forces_kernel`] reads of a pair list, for one chunk of
 /// grains at a time ([`SecondSums::chunk`]).
-#[derive(Clone, Copy)]
 pub(crate) struct SecondSums<'a> {
     first: &'a [u32],
     pf: &'a [PairForce],
@@ -685,32 +627,25 @@ impl<'a> SecondSums<'a> {
     /// The list's sums over a store of `n` grains.
     pub(crate) fn of(pairs: &'a PairList, n: usize) -> SecondSums<'a> {
         let PairParts { force, j, second, second_pairs, first, .. } = pairs.parts();
-        SecondSums::new(first, force, j, second, second_pairs, n)
-    }
-
-    /// The sums of a list given by its arrays (those of one [`PairList`]:
-    /// `pf` its pair forces), over a store of `n` grains.
-    pub(crate) fn new(
-        first: &'a [u32],
-        pf: &'a [PairForce],
-        j: &'a [u32],
-        second: &'a [u32],
-        second_pairs: &'a [u32],
-        n: usize,
-    ) -> SecondSums<'a> {
         // The CSR by second grain is well formed by construction
         // (`PairParts::check`): nondecreasing offsets that end at the number of
         // pairs, pair indices inside the list, the pairs of each grain's range
         // having that grain second. So the pass can index unchecked once the
         // list is known to be over this store's grains.
         assert!(
-            second.len() == n + 1 && pf.len() == j.len(),
+            second.len() == n + 1,
             "the pair list is over {} grains, the store has {n}: rebuild it",
             second.len().max(1) - 1
         );
         // Slices, not the Vecs: the pass's stores could alias a Vec's pointer
         // field as far as LLVM knows, and it reloaded the pointers every pair.
-        SecondSums { first, pf, j, second, second_pairs }
+        SecondSums {
+            first: &first[..],
+            pf: &force[..],
+            j: &j[..],
+            second: &second[..],
+            second_pairs: &second_pairs[..],
+        }
     }
 
     /// The work before each chunk of [`GRAIN_CHUNK`] grains, for
@@ -718,7 +653,7 @@ impl<'a> SecondSums<'a> {
     /// kernel's, so that the two passes' ranges meet at the same grain
     /// (`par::Lever::AlignCuts`; by pairs as second grain without it).
     pub(crate) fn work_before(&self) -> impl Fn(usize) -> u64 + 'a {
-        sums_work_before(self.first, self.second)
+        pair_work_before(if crate::par::Lever::AlignCuts.is_on() { self.first } else { self.second }, GRAIN_CHUNK)
     }
 
     /// The pair-force sums of the grains `base..base + force.len()` (the

@@ -5,13 +5,8 @@ use bevy_ecs::prelude::*;
 use saltecs_components::*;
 
 use crate::dem::check::{self, Health};
-use crate::dem::contact::{
-    ContactModel, Linear, PairPass, SecondSums, WallChunk, WallSums, fold_pair_pieces, pair_layout, record_wall,
-    sums_work_before, then_wall, wall_chunk,
-};
-use crate::par::{
-    Lever, Shared, owned_pieces, owned_pieces_in_ranges, piece_layout, split_at_bounds, two_passes_in_ranges,
-};
+use crate::dem::contact::{ContactModel, Linear, SecondSums, WallChunk, WallSums, record_wall, then_wall, wall_chunk};
+use crate::par::{Lever, owned_pieces, owned_pieces_in_ranges, piece_layout, split_at_bounds};
 use crate::schedule::SetupPass;
 
 /// Grains per piece of the per-grain passes (`par::owned_pieces`): large
@@ -258,7 +253,6 @@ pub fn kick_kernel(store: &mut GrainStore, p: &DemParams, dt_s: f64) -> KickOutc
 /// without one), and which grains are ghosts (empty when the bed is not
 /// split), for the half kick
 /// of one chunk at a time ([`FluidChunk::kick`]).
-#[derive(Clone, Copy)]
 struct FluidChunk<'a> {
     fluid_force: &'a [DVec2],
     fluid_torque: &'a [f64],
@@ -660,23 +654,13 @@ fn forces_and_kick_with<L: ContactModel>(
     let fluid = FluidChunk { fluid_force, fluid_torque, ghost };
     let (radius, mass, inv_mass, inv_inertia) = (&radius[..], &mass[..], &inv_mass[..], &inv_inertia[..]);
     let (pos_at_build, inv_reach2) = (&pos_at_build[..], &inv_reach2[..]);
-    let pass = FusedPass {
-        law: &law,
-        p,
-        dt_s,
-        then,
-        step,
-        end,
-        sums,
-        fluid,
-        radius,
-        mass,
-        inv_mass,
-        inv_inertia,
-        pos_at_build,
-        inv_reach2,
-    };
-    let (starts, cuts) = fused_layout(n, with_fluid, end, sums.work_before());
+    // Each thread's range ends in quarter chunks (`par::piece_layout`): a
+    // whole chunk, about 7 us on the peer's beds, was most of the phase end's
+    // wait. Only above the wall's grains, whose sums are folded by chunk, and
+    // without fluid forces, whose sum is too (the fold is otherwise a count,
+    // a maximum and sums of zeros: the same numbers).
+    let whole_below = if with_fluid { n } else { end };
+    let (starts, cuts) = piece_layout(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, whole_below, sums.work_before());
     let at = || starts.iter().copied();
     // Sized at once, as in the pair kernel.
     let mut pieces: Vec<FusedPiece> = Vec::with_capacity(starts.len() - 1);
@@ -690,73 +674,6 @@ fn forces_and_kick_with<L: ContactModel>(
             .map(|((((((base, f), t), s), v), o), x)| (base, f, t, s, v, o, x)),
     );
     let run = |_, (base, force, torque, wall_shear, vel, omega, pos): FusedPiece| {
-        pass.piece(base, force, torque, wall_shear, vel, omega, pos)
-    };
-    fold_fused(owned_pieces_in_ranges(pieces, &cuts, run), then)
-}
-
-/// The fused pass's pieces and the threads' ranges of them over `n` grains,
-/// the wall's grains before `end`. Each thread's range ends in quarter
-/// chunks (`par::piece_layout`): a whole chunk, about 7 us on the peer's
-/// beds, was most of the phase end's wait. Only above the wall's grains,
-/// whose sums are folded by chunk, and without fluid forces, whose sum is
-/// too (the fold is otherwise a count, a maximum and sums of zeros: the
-/// same numbers).
-fn fused_layout(n: usize, with_fluid: bool, end: usize, work: impl Fn(usize) -> u64) -> (Vec<usize>, Vec<usize>) {
-    let whole_below = if with_fluid { n } else { end };
-    piece_layout(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, whole_below, work)
-}
-
-/// The fused pass's pieces' outcomes folded in piece order.
-fn fold_fused(chunks: Vec<FusedOutcome>, then: Then) -> FusedOutcome {
-    let drift = then == Then::KickAndDrift;
-    chunks.into_iter().fold(FusedOutcome { reach_frac2: drift.then_some(0.0), ..Default::default() }, |a, c| {
-        FusedOutcome {
-            wall: then_wall(a.wall, c.wall),
-            kick: a.kick.then(c.kick),
-            reach_frac2: a.reach_frac2.map(|m| c.reach_frac2.map_or(m, |x| m.max(x))),
-        }
-    })
-}
-
-/// What the fused pass's pieces read: the law, the step, the pair list's
-/// sums, and the grains' fixed arrays (every grain's).
-#[derive(Clone, Copy)]
-struct FusedPass<'a, L> {
-    law: &'a L,
-    p: &'a DemParams,
-    dt_s: f64,
-    then: Then,
-    step: DriftStep,
-    /// The wall pass's grains: those before this one.
-    end: usize,
-    sums: SecondSums<'a>,
-    fluid: FluidChunk<'a>,
-    radius: &'a [f64],
-    mass: &'a [f64],
-    inv_mass: &'a [f64],
-    inv_inertia: &'a [f64],
-    pos_at_build: &'a [DVec2],
-    inv_reach2: &'a [f64],
-}
-
-impl<L: ContactModel> FusedPass<'_, L> {
-    /// One piece: the grains `base..base + force.len()` (the slices are
-    /// theirs), their pair sums, wall contacts, kick and drift as `then` says.
-    #[inline(always)]
-    #[allow(clippy::too_many_arguments)]
-    fn piece(
-        &self,
-        base: usize,
-        force: &mut [DVec2],
-        torque: &mut [f64],
-        wall_shear: &mut [f64],
-        vel: &mut [DVec2],
-        omega: &mut [f64],
-        pos: &mut [DVec2],
-    ) -> FusedOutcome {
-        let FusedPass { law, p, dt_s, then, step, end, sums, fluid, radius, mass, inv_mass, inv_inertia, .. } = *self;
-        let (g, half) = (step.g, step.half);
         let len = force.len();
         sums.chunk(base, force, torque, radius);
         let w = end.saturating_sub(base).min(len);
@@ -764,7 +681,7 @@ impl<L: ContactModel> FusedPass<'_, L> {
         if w > 0 {
             let (radius, mass) = (&radius[base..], &mass[base..]);
             let grains = WallChunk { pos, vel, omega, radius, mass };
-            out.wall = wall_chunk(law, p, dt_s, grains, &mut force[..w], &mut torque[..w], &mut wall_shear[..w]);
+            out.wall = wall_chunk(&law, p, dt_s, grains, &mut force[..w], &mut torque[..w], &mut wall_shear[..w]);
         }
         if then == Then::Stop {
             return out;
@@ -777,179 +694,23 @@ impl<L: ContactModel> FusedPass<'_, L> {
                 torque,
                 inv_inertia,
                 radius: &radius[base..],
-                pos_at_build: &self.pos_at_build[base..],
+                pos_at_build: &pos_at_build[base..],
                 inv_mass,
-                inv_reach2: &self.inv_reach2[base..],
+                inv_reach2: &inv_reach2[base..],
             };
             out.reach_frac2 = Some(kick_drift_widest(pos, vel, omega, &all.range(0, len), &step));
         }
         out
-    }
-}
-
-/// The pair contacts ([`pair_kernel`]) and then [`forces_and_kick_kernel`]
-/// in one hand-out (`par::two_passes_in_ranges`): a piece of the fused pass
-/// starts as soon as the pair kernel's pieces whose pairs reach its grains
-/// (the list's [`Spread`]) are done, not when all of them are, and the
-/// leader runs no serial code between the two. The same pieces, each with
-/// the same inputs, so the same numbers as the two kernels one after the
-/// other. Returns (pair contacts, largest pair overlap [m]) and the fused
-/// pass's outcome.
-///
-/// [`pair_kernel`]: crate::dem::contact::pair_kernel
-pub fn contacts_and_kick_kernel(
-    store: &mut GrainStore,
-    pairs: &mut PairList,
-    p: &DemParams,
-    dt_s: f64,
-    then: Then,
-) -> ((u64, f64), FusedOutcome) {
-    match p.law {
-        ContactLaw::Linear => contacts_and_kick_with(store, pairs, p, dt_s, then, Linear),
-        ContactLaw::HertzMindlin(h) => contacts_and_kick_with(store, pairs, p, dt_s, then, h),
-    }
-}
-
-/// [`contacts_and_kick_kernel`] for one law.
-fn contacts_and_kick_with<L: ContactModel>(
-    store: &mut GrainStore,
-    pairs: &mut PairList,
-    p: &DemParams,
-    dt_s: f64,
-    then: Then,
-    law: L,
-) -> ((u64, f64), FusedOutcome) {
-    const { assert!(L::HISTORY == 1, "one history scalar per pair and per wall contact") };
-    let (half, g) = (0.5 * dt_s, p.gravity_m_s2);
-    let step = DriftStep { w: p.width_m, h: p.height_m, dt: dt_s, g, half };
-    let spread = pairs.spread();
-    let GrainStore {
-        pos,
-        vel,
-        omega,
-        radius,
-        mass,
-        inv_mass,
-        inv_inertia,
-        force,
-        torque,
-        wall_shear,
-        wall_reach_end,
-        fluid_force,
-        fluid_torque,
-        ghost,
-        pos_at_build,
-        inv_reach2,
-        ..
-    } = store;
-    let PairStateMut { i, j, first, second, second_pairs, shear, force: pair_force } = pairs.state_mut();
-    let (n, np) = (pos.len(), i.len());
-    assert!(vel.len() == n && omega.len() == n && radius.len() == n && mass.len() == n);
-    assert!(force.len() == n && torque.len() == n && wall_shear.len() == n);
-    assert!(inv_mass.len() == n && inv_inertia.len() == n && pos_at_build.len() == n && inv_reach2.len() == n);
-    // As in the two kernels: with these checks every index in the list is a
-    // grain of this store (`PairParts::check`).
-    assert!(
-        first.len() == n + 1 && second.len() == n + 1,
-        "the pair list is over {} grains, the store has {n}: rebuild it",
-        first.len().max(1) - 1
-    );
-    let with_fluid = !fluid_force.is_empty();
-    assert!(!with_fluid || (fluid_force.len() == n && fluid_torque.len() == n));
-    let end = wall_reach_end.unwrap_or(usize::MAX).min(n);
-    let fluid = FluidChunk { fluid_force, fluid_torque, ghost };
-    let (radius, mass, inv_mass, inv_inertia) = (&radius[..], &mass[..], &inv_mass[..], &inv_inertia[..]);
-    let (pos_at_build, inv_reach2) = (&pos_at_build[..], &inv_reach2[..]);
-    // Both passes' pieces, as each kernel cuts them.
-    let (starts_a, cuts_a) = pair_layout(first);
-    let (starts_b, cuts_b) = fused_layout(n, with_fluid, end, sums_work_before(first, second));
-    // The arrays that one pass writes and the other reads, cut by each
-    // piece as it runs.
-    let (pos, vel, omega) = (Shared::new(pos), Shared::new(vel), Shared::new(omega));
-    let (force, torque, wall_shear) = (Shared::new(force), Shared::new(torque), Shared::new(wall_shear));
-    let (pair_force, shear) = (Shared::new(pair_force), Shared::new(shear));
-    let w = p.width_m;
-    let pair_piece = |c: usize| {
-        let (g0, g1) = (starts_a[c], starts_a[c + 1]);
-        let (q0, q1) = (first[g0] as usize, first[g1] as usize);
-        // SAFETY: the piece's pairs and grains are its own (the pieces cut
-        // the grains, and the pairs by first grain); it reads the grains of
-        // its pairs, which no fused piece writes while it runs
-        // (`two_passes_in_ranges`'s `needs` below), and the slices are made
-        // after every write to them.
-        unsafe {
-            let (pos, vel, omega) = (pos.slice(0..n), vel.slice(0..n), omega.slice(0..n));
-            let pass = PairPass { law: &law, p, dt_s, w, i, j, first, pos, vel, omega, radius, mass };
-            let (pf, sh) = (pair_force.slice_mut(q0..q1), shear.slice_mut(q0..q1));
-            pass.piece(g0, pf, sh, force.slice_mut(g0..g1), torque.slice_mut(g0..g1))
+    };
+    let chunks = owned_pieces_in_ranges(pieces, &cuts, run);
+    let drift = then == Then::KickAndDrift;
+    chunks.into_iter().fold(FusedOutcome { reach_frac2: drift.then_some(0.0), ..Default::default() }, |a, c| {
+        FusedOutcome {
+            wall: then_wall(a.wall, c.wall),
+            kick: a.kick.then(c.kick),
+            reach_frac2: a.reach_frac2.map(|m| c.reach_frac2.map_or(m, |x| m.max(x))),
         }
-    };
-    let fused_piece = |c: usize| {
-        let (a, b) = (starts_b[c], starts_b[c + 1]);
-        // SAFETY: the piece's grains are its own (the pieces cut the
-        // grains); the pair forces it reads, those of its grains' pairs as
-        // second grain, were written by the pair pieces it waited for, and
-        // the slice of them is made after.
-        unsafe {
-            let sums = SecondSums::new(first, pair_force.slice(0..np), j, second, second_pairs, n);
-            let pass = FusedPass {
-                law: &law,
-                p,
-                dt_s,
-                then,
-                step,
-                end,
-                sums,
-                fluid,
-                radius,
-                mass,
-                inv_mass,
-                inv_inertia,
-                pos_at_build,
-                inv_reach2,
-            };
-            let (f, t, s) = (force.slice_mut(a..b), torque.slice_mut(a..b), wall_shear.slice_mut(a..b));
-            pass.piece(a, f, t, s, vel.slice_mut(a..b), omega.slice_mut(a..b), pos.slice_mut(a..b))
-        }
-    };
-    // A fused piece over grains a..b reads the forces of pairs whose second
-    // grain is among them and writes the grains' state, which the pair pieces
-    // read for pairs with either grain among them: so it waits for the pair
-    // pieces over first grains a - above .. b + below.
-    let needs = |c: usize| {
-        let lo = starts_b[c].saturating_sub(spread.above as usize);
-        let hi = (starts_b[c + 1] + spread.below as usize).min(n);
-        starts_a.partition_point(|&s| s <= lo) - 1..starts_a.partition_point(|&s| s < hi)
-    };
-    // SAFETY: `needs` takes in every pair piece that touches what a fused
-    // piece reads or writes (above).
-    let (a, b) = unsafe { two_passes_in_ranges(&cuts_a, pair_piece, &cuts_b, fused_piece, needs) };
-    (fold_pair_pieces(a), fold_fused(b, then))
-}
-
-/// System (`schedule::Core::Fused`): the pair contacts, the pair forces'
-/// sums, the bottom wall and the second half kick in one pass
-/// ([`contacts_and_kick_kernel`]), with what `pair_contacts`,
-/// `sum_pair_forces`, `wall_contacts` and `kick` do besides, and the next
-/// particle step's first half kick and drift when [`DriftAhead`] allows; in
-/// the set-up pass, no kick.
-#[allow(clippy::too_many_arguments)]
-pub fn contacts_and_kick(
-    mut store: ResMut<GrainStore>,
-    mut pairs: ResMut<PairList>,
-    params: Res<DemParams>,
-    steps: Res<TimeSteps>,
-    mut stats: ResMut<StepStats>,
-    wall_ledger: Option<ResMut<WallLedger>>,
-    (mut clock, mut health, ledger): (ResMut<Clock>, ResMut<Health>, Option<ResMut<CouplingLedger>>),
-    (setup, ahead, mut nb): (Option<Res<SetupPass>>, Option<ResMut<DriftAhead>>, ResMut<NeighbourState>),
-) {
-    let dt = steps.particle_step_s;
-    let then = fused_then(&setup, &ahead);
-    let ((contacts, overlap), out) = contacts_and_kick_kernel(&mut store, &mut pairs, &params, dt, then);
-    stats.pair_contacts = contacts;
-    stats.max_overlap_m = overlap;
-    after_fused(out, then, &store, dt, &mut stats, wall_ledger, (&mut clock, &mut health, ledger), ahead, &mut nb);
+    })
 }
 
 /// The next particle step's first half kick and drift, done ahead by the
@@ -967,33 +728,53 @@ pub struct DriftAhead {
     pub done: bool,
 }
 
-/// How far the fused pass goes: no kick in the set-up pass, and the next
-/// particle step's drift ahead when [`DriftAhead`] allows.
-fn fused_then(setup: &Option<Res<SetupPass>>, ahead: &Option<ResMut<DriftAhead>>) -> Then {
-    match (setup, ahead) {
+/// The pair contacts ([`pair_kernel`]), then [`forces_and_kick_kernel`]:
+/// the fused core's particle step after the drift and the build, in one
+/// system. Returns (pair contacts, largest pair overlap [m]) and the fused
+/// pass's outcome.
+///
+/// [`pair_kernel`]: crate::dem::contact::pair_kernel
+pub fn contacts_and_kick_kernel(
+    store: &mut GrainStore,
+    pairs: &mut PairList,
+    p: &DemParams,
+    dt_s: f64,
+    then: Then,
+) -> ((u64, f64), FusedOutcome) {
+    let contacts = crate::dem::contact::pair_kernel(store, pairs, p, dt_s);
+    (contacts, forces_and_kick_kernel(store, pairs, p, dt_s, then))
+}
+
+/// System (`schedule::Core::Fused`): the pair contacts, the pair forces'
+/// sums, the bottom wall and the second half kick ([`contacts_and_kick_kernel`]),
+/// with what `pair_contacts`, `sum_pair_forces`, `wall_contacts` and `kick`
+/// do besides, and the next particle step's first half kick and drift when
+/// [`DriftAhead`] allows; in the set-up pass, no kick. One system, not the
+/// pair contacts and the fused pass: the executor's switch between two was
+/// about 0.7 us of the leader's serial time a particle step.
+#[allow(clippy::too_many_arguments)]
+pub fn contacts_and_kick(
+    mut store: ResMut<GrainStore>,
+    mut pairs: ResMut<PairList>,
+    params: Res<DemParams>,
+    steps: Res<TimeSteps>,
+    mut stats: ResMut<StepStats>,
+    wall_ledger: Option<ResMut<WallLedger>>,
+    (mut clock, mut health, ledger): (ResMut<Clock>, ResMut<Health>, Option<ResMut<CouplingLedger>>),
+    (setup, ahead, mut nb): (Option<Res<SetupPass>>, Option<ResMut<DriftAhead>>, ResMut<NeighbourState>),
+) {
+    let dt = steps.particle_step_s;
+    let then = match (&setup, &ahead) {
         (Some(_), _) => Then::Stop,
         (None, Some(a)) if a.another_follows && Lever::DriftAhead.is_on() => Then::KickAndDrift,
         (None, _) => Then::Kick,
-    }
-}
-
-/// What the fused pass's systems do with its outcome: the wall's record,
-/// the kick's checks, and the drift ahead's reach for the next build check.
-#[allow(clippy::too_many_arguments)]
-fn after_fused(
-    out: FusedOutcome,
-    then: Then,
-    store: &GrainStore,
-    dt: f64,
-    stats: &mut StepStats,
-    wall_ledger: Option<ResMut<WallLedger>>,
-    (clock, health, ledger): (&mut Clock, &mut Health, Option<ResMut<CouplingLedger>>),
-    ahead: Option<ResMut<DriftAhead>>,
-    nb: &mut NeighbourState,
-) {
-    record_wall(stats, wall_ledger, out.wall, dt);
+    };
+    let ((contacts, overlap), out) = contacts_and_kick_kernel(&mut store, &mut pairs, &params, dt, then);
+    stats.pair_contacts = contacts;
+    stats.max_overlap_m = overlap;
+    record_wall(&mut stats, wall_ledger, out.wall, dt);
     if then != Then::Stop {
-        after_kick(out.kick, store, dt, clock, health, ledger);
+        after_kick(out.kick, &store, dt, &mut clock, &mut health, ledger);
     }
     if let (Some(d2), Some(mut ahead)) = (out.reach_frac2, ahead) {
         nb.max_reach_frac2 = d2;
@@ -1124,17 +905,9 @@ mod tests {
             }
             let mut pairs = PairList::default();
             crate::dem::neighbour::rebuild(&mut s, &mut pairs, &p, dt);
-            // Pairs across the periodic seam, whose second grain comes first.
-            let spread = pairs.spread();
-            assert!(spread.below > 0 && spread.above > spread.below, "{spread:?}");
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            // The pair kernel and the fused pass in one hand-out, from the same state.
-            let (mut c, mut c_pairs) = (s.clone(), pairs.clone());
-            let (c_contacts, c_out) = pool.install(|| contacts_and_kick_kernel(&mut c, &mut c_pairs, &p, dt, then));
             let (split, fused) = pool.install(|| {
-                let contacts = pair_kernel(&mut s, &mut pairs, &p, dt);
-                assert_eq!(contacts.0, c_contacts.0, "pair contacts");
-                assert_eq!(contacts.1.to_bits(), c_contacts.1.to_bits(), "largest overlap");
+                pair_kernel(&mut s, &mut pairs, &p, dt);
                 let mut a = s.clone();
                 sum_pair_forces_kernel(&mut a, &pairs);
                 let wall = wall_kernel(&mut a, &p, dt);
@@ -1153,16 +926,6 @@ mod tests {
                 assert!(end > 0 && starts.iter().all(|&g| g >= end || g % GRAIN_CHUNK == 0), "{what}: {starts:?}");
             }
             let ((a, split), (b, fused)) = (split, fused);
-            // The one hand-out: the same pair state, grains and outcome as the fused pass after the pair kernel.
-            let (pp, cp) = (pairs.parts(), c_pairs.parts());
-            assert!(pp.force == cp.force && fbits(&pp.shear) == fbits(&cp.shear), "{what}: pair forces, histories");
-            assert_eq!(first_diff(bits(&c.force), bits(&b.force)), None, "{what}: one hand-out's forces");
-            assert_eq!(first_diff(fbits(&c.torque), fbits(&b.torque)), None, "{what}: one hand-out's torques");
-            assert_eq!(first_diff(bits(&c.vel), bits(&b.vel)), None, "{what}: one hand-out's velocities");
-            assert_eq!(first_diff(fbits(&c.omega), fbits(&b.omega)), None, "{what}: one hand-out's spins");
-            assert_eq!(first_diff(bits(&c.pos), bits(&b.pos)), None, "{what}: one hand-out's positions");
-            assert_eq!(first_diff(fbits(&c.wall_shear), fbits(&b.wall_shear)), None, "{what}: one hand-out's walls");
-            assert_eq!(format!("{c_out:?}"), format!("{fused:?}"), "{what}: one hand-out's outcome");
             assert!(split.wall.0 > 10, "{what}: the bed should lie on the wall ({} contacts)", split.wall.0);
             assert_eq!((split.wall.0, split.wall.1.to_bits()), (fused.wall.0, fused.wall.1.to_bits()), "{what}");
             assert_eq!(bits(&[split.wall.2]), bits(&[fused.wall.2]), "{what}: wall force");

@@ -295,7 +295,7 @@ pub fn rebuild_from(
     let (old, builds) = std::mem::take(pairs).into_parts();
     let search =
         PairSearch { grid, tables: &tables, pos: &store.pos, radius: &store.radius, width_m: p.width_m, r_max };
-    let (mut new, spread) = list_pairs(&search);
+    let mut new = list_pairs(&search);
     // The history (parallel) and the CSR by second grain (serial) side by side.
     let back: Vec<u32>;
     let to_old = match origin {
@@ -316,9 +316,8 @@ pub fn rebuild_from(
     // SAFETY: the list is well formed by construction: `first` counts each
     // grain's pairs in grain order, with that grain as `i` and a store index
     // as `j`; `second` and `second_pairs` count and list every pair once by
-    // its `j`; every per-pair array has `np` entries; the spread takes in
-    // every pair (each task's, widened over all of them). Checked in debug builds.
-    *pairs = unsafe { PairList::from_parts_unchecked(new, spread, builds + 1) };
+    // its `j`; every per-pair array has `np` entries (checked in debug builds).
+    *pairs = unsafe { PairList::from_parts_unchecked(new, builds + 1) };
     perm
 }
 
@@ -573,7 +572,7 @@ impl PairSearch<'_> {
 /// ([`PairSearch::pairs_of`]). Chunks of grains in parallel, then copied
 /// into the list in parallel at their places in grain order: the same list
 /// for any thread count.
-fn list_pairs(search: &PairSearch) -> (PairParts, Spread) {
+fn list_pairs(search: &PairSearch) -> PairParts {
     let n = search.pos.len();
     // Each chunk's second grains, collected branch-free, and where each of
     // its grains' pairs end (the first grain is the grain itself).
@@ -608,28 +607,20 @@ fn list_pairs(search: &PairSearch) -> (PairParts, Spread) {
         .zip(split_at_bounds(&mut first.spare_capacity_mut()[..n], grains_at))
         .enumerate()
         .collect();
-    // Each task finds its pairs' spread as it writes them (a pass of its own
-    // over the list would be serial time at every build).
-    let spread = places
-        .into_par_iter()
-        .map(|(c, (((((js, ends), &base), pi), pj), pf))| {
-            let (a0, base) = (c * LIST_CHUNK, base as u32);
-            let (mut start, mut spread) = (0, Spread::default());
-            for (k, &end) in ends.iter().enumerate() {
-                let a = (a0 + k) as u32;
-                for (x, &b) in pi[start as usize..end as usize].iter_mut().zip(&js[start as usize..end as usize]) {
-                    x.write(a);
-                    spread = spread.with(a, b);
-                }
-                pf[k].write(base + end);
-                start = end;
+    places.into_par_iter().for_each(|(c, (((((js, ends), &base), pi), pj), pf))| {
+        let (a0, base) = (c * LIST_CHUNK, base as u32);
+        let mut start = 0;
+        for (k, &end) in ends.iter().enumerate() {
+            for x in &mut pi[start as usize..end as usize] {
+                x.write((a0 + k) as u32);
             }
-            for (x, &b) in pj.iter_mut().zip(js) {
-                x.write(b);
-            }
-            spread
-        })
-        .reduce(Spread::default, Spread::max);
+            pf[k].write(base + end);
+            start = end;
+        }
+        for (x, &b) in pj.iter_mut().zip(js) {
+            x.write(b);
+        }
+    });
     // SAFETY: the chunks' places cover `0..total` of `i` and `j` and `1..=n`
     // of `first` (their lengths sum to those), and each task wrote every
     // place it was given.
@@ -638,7 +629,7 @@ fn list_pairs(search: &PairSearch) -> (PairParts, Spread) {
         j.set_len(total);
         first.set_len(n + 1);
     }
-    (PairParts { i, j, first, ..PairParts::default() }, spread)
+    PairParts { i, j, first, ..PairParts::default() }
 }
 
 /// The tangential history [m] of each new pair (`ni`, `nj`, new store
