@@ -316,10 +316,11 @@ pub fn system_names(schedule: &Schedule) -> Vec<String> {
 
 // ---------------------------------------------------------------- plugins
 
-/// The granular core: drift, binning, and the pair contacts, the pair
-/// forces' sums, the wall and the second half kick as one pass
-/// ([`integrate::contacts_and_kick`], in `Contacts`: the same numbers as the
-/// four systems, and two meetings of the threads a particle step fewer).
+/// The granular core: drift, binning, and one system in `Contacts`
+/// ([`integrate::contacts_and_kick`]) for the pair contacts, then the pair
+/// forces' sums, the wall and the second half kick as one pass: the same
+/// numbers as the four systems, one meeting of the threads a particle step
+/// fewer, and no switch of systems between the two passes.
 /// [`fit_core`] takes the pass apart as far as the scene's other systems need.
 pub struct Dem;
 impl Plugin for Dem {
@@ -340,7 +341,8 @@ pub enum Core {
     /// `Kick`), so that a feature's systems can run between them
     /// (`WallKind`, `FluidForces`).
     Split,
-    /// The four as [`Dem`]'s one pass, their time booked to contacts; with
+    /// The four as [`Dem`]'s one system (the pair kernel, then one pass),
+    /// their time booked to contacts; with
     /// [`integrate::DriftAhead`] in the world, the pass also does the next
     /// particle step's first half kick and drift (booked to contacts too).
     Fused,
@@ -362,7 +364,7 @@ struct CoreFitted {
 fn fused_allows(schedule: &Schedule) -> Option<bool> {
     let count = |set: SubstepSet| schedule.graph().systems_in_set(set.intern()).map_or(0, |s| s.len());
     use SubstepSet::*;
-    // The fused core's own system: the pass.
+    // The fused core's own system.
     let core = [(Contacts, 1), (Walls, 0), (WallKind, 0), (FluidForces, 0), (Kick, 0)];
     core.iter().all(|&(set, n)| count(set) == n).then(|| count(Agree) == 0 && count(Drift) == 1)
 }

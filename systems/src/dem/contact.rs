@@ -541,9 +541,9 @@ pub fn pair_kernel_with<L: ContactModel>(
                     *sh = lanes.shear[q];
                     // SAFETY: a is a grain of this piece, g0 <= a < g0 + gf.len()
                     // (`first` agrees with `i`, by the list's invariant), and
-                    // gt is as long as gf. Checked, the two compares cost the
-                    // settled bed 1.7-11 of its 360 instructions per particle
-                    // step (callgrind), as their code kept LLVM from others.
+                    // gt is as long as gf. Checked, they cost the settled bed
+                    // 11 of its 360 instructions per particle step (callgrind):
+                    // 1.7 for the compares, the rest in the code around them.
                     let k = a.wrapping_sub(g0);
                     debug_assert!(k < gf.len());
                     unsafe {
