@@ -24,6 +24,15 @@ pub fn owned_pieces<T: Send, R: Send>(pieces: Vec<T>, f: impl Fn(usize, T) -> R 
     owned_pieces_weighted(pieces, |c| c as u64, f)
 }
 
+/// Whether a pass of `count` pieces on `threads` threads runs as a plain
+/// loop on the calling thread: on one thread, or with fewer than two pieces
+/// a thread (a piece of a few microseconds is not worth a hand-out). One
+/// test for the hand-out and for [`piece_layout`], which then weighs no
+/// ranges.
+fn plain_loop(count: usize, threads: usize) -> bool {
+    threads <= 1 || count < 2 * threads
+}
+
 /// [`owned_pieces`] with the threads' ranges cut at equal shares of the
 /// work, not of the pieces: `before(c)` is the work of the pieces before
 /// `c`, for `c` in `0..=count` (nondecreasing, 0 at 0; `before(count)` is
@@ -36,7 +45,7 @@ pub fn owned_pieces_weighted<T: Send, R: Send>(
     f: impl Fn(usize, T) -> R + Sync,
 ) -> Vec<R> {
     let (count, threads) = (pieces.len(), rayon::current_num_threads());
-    if threads <= 1 || count < 2 * threads {
+    if plain_loop(count, threads) {
         return pieces.into_iter().enumerate().map(|(c, p)| f(c, p)).collect();
     }
     owned_pieces_in_ranges(pieces, &range_cuts(count, threads, before), f)
@@ -62,7 +71,7 @@ pub fn owned_pieces_in_ranges<T: Send, R: Send>(
     f: impl Fn(usize, T) -> R + Sync,
 ) -> Vec<R> {
     let (count, threads) = (pieces.len(), rayon::current_num_threads());
-    if threads <= 1 || count < 2 * threads {
+    if plain_loop(count, threads) {
         return pieces.into_iter().enumerate().map(|(c, p)| f(c, p)).collect();
     }
     assert!(cuts.len() == threads + 1 && cuts[0] == 0 && cuts[threads] == count, "ranges over every piece");
@@ -165,7 +174,7 @@ pub fn piece_layout(
 ) -> (Vec<usize>, Vec<usize>) {
     let (count, threads) = (n.div_ceil(piece), rayon::current_num_threads());
     let uniform = || (0..n).step_by(piece).chain([n]).collect();
-    if threads <= 1 || count < 2 * threads {
+    if plain_loop(count, threads) {
         // A plain loop in `owned_pieces_in_ranges`: no ranges to weigh (on
         // one thread this ran every step for nothing).
         return (uniform(), (0..=threads).map(|t| t * count / threads).collect());

@@ -542,8 +542,8 @@ pub fn pair_kernel_with<L: ContactModel>(
                     // SAFETY: a is a grain of this piece, g0 <= a < g0 + gf.len()
                     // (`first` agrees with `i`, by the list's invariant), and
                     // gt is as long as gf. Checked, they cost the settled bed
-                    // 11 of its 360 instructions per particle step (callgrind):
-                    // 1.7 for the compares, the rest in the code around them.
+                    // 13 of its 360 instructions per particle step (callgrind,
+                    // one thread: 359.9 -> 346.5), more than their compares.
                     let k = a.wrapping_sub(g0);
                     debug_assert!(k < gf.len());
                     unsafe {
@@ -791,7 +791,12 @@ pub fn pair_contacts(
     steps: Res<TimeSteps>,
     mut stats: ResMut<StepStats>,
 ) {
-    let (n, ov) = pair_kernel(&mut store, &mut pairs, &params, steps.particle_step_s);
+    record_pairs(&mut stats, pair_kernel(&mut store, &mut pairs, &params, steps.particle_step_s));
+}
+
+/// The pair kernel's (contacts, largest overlap [m]) into the step's
+/// statistics (before the wall's).
+pub(crate) fn record_pairs(stats: &mut StepStats, (n, ov): (u64, f64)) {
     stats.pair_contacts = n;
     stats.max_overlap_m = ov;
 }

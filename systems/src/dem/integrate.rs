@@ -5,7 +5,10 @@ use bevy_ecs::prelude::*;
 use saltecs_components::*;
 
 use crate::dem::check::{self, Health};
-use crate::dem::contact::{ContactModel, Linear, SecondSums, WallChunk, WallSums, record_wall, then_wall, wall_chunk};
+use crate::dem::contact::{
+    ContactModel, Linear, SecondSums, WallChunk, WallSums, pair_kernel, record_pairs, record_wall, then_wall,
+    wall_chunk,
+};
 use crate::par::{Lever, owned_pieces, owned_pieces_in_ranges, piece_layout, split_at_bounds};
 use crate::schedule::SetupPass;
 
@@ -728,30 +731,15 @@ pub struct DriftAhead {
     pub done: bool,
 }
 
-/// The pair contacts ([`pair_kernel`]), then [`forces_and_kick_kernel`]:
-/// the fused core's particle step after the drift and the build, in one
-/// system. Returns (pair contacts, largest pair overlap [m]) and the fused
-/// pass's outcome.
-///
-/// [`pair_kernel`]: crate::dem::contact::pair_kernel
-pub fn contacts_and_kick_kernel(
-    store: &mut GrainStore,
-    pairs: &mut PairList,
-    p: &DemParams,
-    dt_s: f64,
-    then: Then,
-) -> ((u64, f64), FusedOutcome) {
-    let contacts = crate::dem::contact::pair_kernel(store, pairs, p, dt_s);
-    (contacts, forces_and_kick_kernel(store, pairs, p, dt_s, then))
-}
-
 /// System (`schedule::Core::Fused`): the pair contacts, the pair forces'
-/// sums, the bottom wall and the second half kick ([`contacts_and_kick_kernel`]),
-/// with what `pair_contacts`, `sum_pair_forces`, `wall_contacts` and `kick`
+/// sums, the bottom wall and the second half kick ([`pair_kernel`], then
+/// [`forces_and_kick_kernel`]), with what `pair_contacts`, `sum_pair_forces`, `wall_contacts` and `kick`
 /// do besides, and the next particle step's first half kick and drift when
 /// [`DriftAhead`] allows; in the set-up pass, no kick. One system, not the
 /// pair contacts and the fused pass: the executor's switch between two was
 /// about 0.7 us of the leader's serial time a particle step.
+///
+/// [`pair_kernel`]: crate::dem::contact::pair_kernel
 #[allow(clippy::too_many_arguments)]
 pub fn contacts_and_kick(
     mut store: ResMut<GrainStore>,
@@ -769,9 +757,8 @@ pub fn contacts_and_kick(
         (None, Some(a)) if a.another_follows && Lever::DriftAhead.is_on() => Then::KickAndDrift,
         (None, _) => Then::Kick,
     };
-    let ((contacts, overlap), out) = contacts_and_kick_kernel(&mut store, &mut pairs, &params, dt, then);
-    stats.pair_contacts = contacts;
-    stats.max_overlap_m = overlap;
+    record_pairs(&mut stats, pair_kernel(&mut store, &mut pairs, &params, dt));
+    let out = forces_and_kick_kernel(&mut store, &pairs, &params, dt, then);
     record_wall(&mut stats, wall_ledger, out.wall, dt);
     if then != Then::Stop {
         after_kick(out.kick, &store, dt, &mut clock, &mut health, ledger);
