@@ -271,6 +271,8 @@ enum LeverArg {
     AlignCuts,
     /// The last pieces in each thread's range a quarter of the others' size (pair kernel, fused forces pass).
     EndPieces,
+    /// The pair-list build's parallel parts handed to the spinning workers, not through rayon's queues.
+    BuildTeam,
 }
 
 impl LeverArg {
@@ -281,6 +283,7 @@ impl LeverArg {
             LeverArg::DriftAhead => saltecs_systems::par::Lever::DriftAhead,
             LeverArg::AlignCuts => saltecs_systems::par::Lever::AlignCuts,
             LeverArg::EndPieces => saltecs_systems::par::Lever::EndPieces,
+            LeverArg::BuildTeam => saltecs_systems::par::Lever::BuildTeam,
         }
     }
 }

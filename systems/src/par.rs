@@ -24,6 +24,72 @@ pub fn owned_pieces<T: Send, R: Send>(pieces: Vec<T>, f: impl Fn(usize, T) -> R 
     owned_pieces_weighted(pieces, |c| c as u64, f)
 }
 
+/// `rayon::join(a, b)` through the calling thread's team ([`Team`]) when
+/// it leads one: a spinning worker takes `b` within a cache-line transfer,
+/// and the caller, done with `a`, waits for it spinning. Through rayon, the
+/// worker saw the job only at its next look at rayon's queues, and a
+/// caller that finished first could fall asleep on the join's latch and
+/// take tens of microseconds to wake: the build's join of its cell tables
+/// and permutes took 14-44 us more than its longer side on the agitated
+/// bed (two threads), 8-13 us through the team. Otherwise (no team, or one
+/// thread) `rayon::join`.
+pub fn join<A, B, RA, RB>(a: A, b: B) -> (RA, RB)
+where
+    A: FnOnce() -> RA + Send,
+    B: FnOnce() -> RB + Send,
+    RA: Send,
+    RB: Send,
+{
+    let threads = rayon::current_num_threads();
+    if threads < 2 {
+        return (a(), b());
+    }
+    let (task_a, task_b) = (Mutex::new(Some(a)), Mutex::new(Some(b)));
+    let (out_a, out_b) = (Mutex::new(None), Mutex::new(None));
+    let next = AtomicUsize::new(0);
+    // The first to come takes `a` (most often the caller, which opened the
+    // job), the next `b`; any further spinner finds nothing.
+    let work = || loop {
+        match next.fetch_add(1, Ordering::Relaxed) {
+            0 => {
+                let f = task_a.lock().unwrap().take().expect("taken once");
+                let r = f();
+                *out_a.lock().unwrap() = Some(r);
+            }
+            1 => {
+                let f = task_b.lock().unwrap().take().expect("taken once");
+                let r = f();
+                *out_b.lock().unwrap() = Some(r);
+            }
+            _ => break,
+        }
+    };
+    if Team::run_on_current(threads, &work) {
+        // Both ran: the team's close waits for every spinner in the job.
+        return (inner(out_a, "the team ran both"), inner(out_b, "the team ran both"));
+    }
+    rayon::join(inner(task_a, "not run"), inner(task_b, "not run"))
+}
+
+/// The value left in `cell` by [`join`].
+fn inner<T>(cell: Mutex<Option<T>>, what: &str) -> T {
+    cell.into_inner().unwrap().expect(what)
+}
+
+/// Runs `f` as if the calling thread led no [`Team`]: its
+/// [`owned_pieces`] and [`join`] go through rayon's queues (a benchmark's
+/// [`Lever::BuildTeam`] off).
+pub fn outside_team<R>(f: impl FnOnce() -> R) -> R {
+    struct Restore(Option<*const Team>);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            LED.with(|l| l.set(self.0));
+        }
+    }
+    let _restore = Restore(LED.with(|l| l.replace(None)));
+    f()
+}
+
 /// Whether a pass of `count` pieces on `threads` threads runs as a plain
 /// loop on the calling thread: on one thread, or with fewer than two pieces
 /// a thread (a piece of a few microseconds is not worth a hand-out). One
@@ -253,6 +319,10 @@ pub enum Lever {
     /// most a small piece after the other thread ran out of work, instead
     /// of a whole one (about 9 and 7 us on the peer's beds).
     EndPieces,
+    /// The pair-list build's parallel parts handed to the [`Team`]
+    /// ([`owned_pieces`], [`join`]); without it they go through rayon's
+    /// queues ([`outside_team`]), as the build's parallel iterators did.
+    BuildTeam,
 }
 
 /// The levers switched off, one bit each.
@@ -1182,5 +1252,58 @@ mod tests {
                 });
             });
         }
+    }
+
+    /// `join` runs its two closures at the same time on two of the team's
+    /// threads (the first waits until the second has started, which a
+    /// serial run could never see), gives both results back, passes a panic
+    /// of either on, and outside a team or on one thread is `rayon::join`.
+    #[test]
+    fn join_runs_both_sides_at_once_on_the_team() {
+        let patience = std::time::Duration::from_secs(30);
+        use std::sync::atomic::AtomicBool;
+        let meet = |started: &AtomicBool| {
+            let t0 = std::time::Instant::now();
+            while !started.load(Ordering::Acquire) && t0.elapsed() < patience {
+                std::hint::spin_loop();
+            }
+            started.load(Ordering::Acquire)
+        };
+        for threads in [2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| {
+                let me = rayon::current_thread_index().unwrap();
+                with_workers_awake_for(std::time::Duration::from_secs(3600), || {
+                    for k in 0..200 {
+                        let started = AtomicBool::new(false);
+                        let ((met, on_a), (x, on_b)) = join(
+                            || (meet(&started), rayon::current_thread_index()),
+                            || {
+                                started.store(true, Ordering::Release);
+                                (k * 2, rayon::current_thread_index())
+                            },
+                        );
+                        assert!(met, "call {k}: the second side had not started while the first ran");
+                        assert_eq!(x, 2 * k);
+                        // Either side may be the caller's: whoever comes first takes the first.
+                        assert!(on_a != on_b && (on_a == Some(me) || on_b == Some(me)), "call {k}: {on_a:?} {on_b:?}");
+                    }
+                    for bad in [0, 1] {
+                        let caught = std::panic::catch_unwind(|| {
+                            join(
+                                || assert!(bad != 0, "the first side fails"),
+                                || assert!(bad != 1, "the second side fails"),
+                            )
+                        });
+                        assert!(caught.is_err(), "the panic of side {bad} reaches the caller");
+                    }
+                    assert_eq!(join(|| 1, || 2), (1, 2), "the team still works after the panics");
+                });
+                // No team: rayon's join.
+                assert_eq!(join(|| "a", || "b"), ("a", "b"));
+            });
+        }
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        assert_eq!(one.install(|| join(|| 3, || 4)), (3, 4));
     }
 }

@@ -25,10 +25,10 @@
 
 use bevy_ecs::prelude::*;
 use glam::DVec2;
-use rayon::prelude::*;
 use saltecs_components::*;
+use std::mem::MaybeUninit;
 
-use crate::par::split_at_bounds;
+use crate::par::{owned_pieces, split_at_bounds};
 
 /// Grains per parallel task of the pair-list build.
 const BUILD_CHUNK: usize = 1024;
@@ -99,12 +99,18 @@ fn radix_sort_by_key(keys: &[u32]) -> Vec<u32> {
 const SORT_PART: usize = 2048;
 
 /// The stable sort of `perm` (indices into `keys`) by key: ties keep their
-/// order in `perm`. In parts of [`SORT_PART`] entries, up to four a thread
-/// and one on one thread ([`radix_sort_in_parts`]); the order is the same
-/// for any number of parts.
+/// order in `perm`. In parts of about [`SORT_PART`] entries, two to four a
+/// thread (below a quarter part a thread: one part), and one on one thread
+/// ([`radix_sort_in_parts`]); the order is the same for any number of
+/// parts. Two a thread at least, so that the peer's 8000 keys are handed
+/// out (three parts on two threads would be a plain loop).
 fn radix_sort_from(keys: &[u32], perm: Vec<u32>) -> Vec<u32> {
     let threads = rayon::current_num_threads();
-    let parts = if threads > 1 { (perm.len() / SORT_PART).clamp(1, 4 * threads) } else { 1 };
+    let parts = if threads > 1 && perm.len() >= 2 * threads * SORT_PART / 4 {
+        (perm.len() / SORT_PART).clamp(2 * threads, 4 * threads)
+    } else {
+        1
+    };
     radix_sort_in_parts(keys, perm, parts)
 }
 
@@ -153,16 +159,13 @@ fn radix_sort_in_parts(keys: &[u32], perm: Vec<u32>, parts: usize) -> Vec<u32> {
     let mut next = vec![0u64; n];
     for pass in 0..passes {
         let shift = 32 + pass * digit_bits;
-        let mut starts: Vec<Vec<u32>> = entries
-            .par_chunks(len)
-            .map(|part| {
-                let mut count = vec![0u32; radix];
-                for &e in part {
-                    count[digit(e, shift, mask)] += 1;
-                }
-                count
-            })
-            .collect();
+        let mut starts: Vec<Vec<u32>> = owned_pieces(entries.chunks(len).collect(), |_, part| {
+            let mut count = vec![0u32; radix];
+            for &e in part {
+                count[digit(e, shift, mask)] += 1;
+            }
+            count
+        });
         let mut sum = 0;
         for d in 0..radix {
             for part in starts.iter_mut() {
@@ -170,7 +173,7 @@ fn radix_sort_in_parts(keys: &[u32], perm: Vec<u32>, parts: usize) -> Vec<u32> {
             }
         }
         let places = Places(next.as_mut_ptr());
-        entries.par_chunks(len).zip(starts).for_each(|(part, mut start)| {
+        owned_pieces(entries.chunks(len).zip(starts).collect(), |_, (part, mut start)| {
             for &e in part {
                 let d = digit(e, shift, mask);
                 // SAFETY: this part's entries of digit d go to
@@ -279,6 +282,22 @@ pub fn rebuild_from(
     opts: BuildOptions,
     origin: Option<&[u32]>,
 ) -> Vec<u32> {
+    if crate::par::Lever::BuildTeam.is_on() {
+        build(store, pairs, p, dt_s, opts, origin)
+    } else {
+        crate::par::outside_team(|| build(store, pairs, p, dt_s, opts, origin))
+    }
+}
+
+/// [`rebuild_from`]'s work.
+fn build(
+    store: &mut GrainStore,
+    pairs: &mut PairList,
+    p: &DemParams,
+    dt_s: f64,
+    opts: BuildOptions,
+    origin: Option<&[u32]>,
+) -> Vec<u32> {
     let n = store.len();
     let r_max = store.radius.iter().cloned().fold(opts.r_max_m, f64::max);
     let grid = CellGrid::new(p.width_m, p.height_m, r_max, p.skin_m);
@@ -286,10 +305,32 @@ pub fn rebuild_from(
     let s0 = 0.5 * p.skin_m;
     let s_cap = 4.0 * r_max;
     let reach_of = |v: DVec2| (v.length() * dt_s * p.adaptive_skin_steps).clamp(s0, s_cap.max(s0));
-    // Per grain, in parallel (as the cells below): the serial front of a
-    // build is time the other threads wait.
-    let reach: Vec<f64> = store.vel.par_iter().with_min_len(BUILD_CHUNK).map(|&v| reach_of(v)).collect();
-    let (perm, tables) = sort_by_cell(store, &grid, &reach, s0, opts.part_of_bed);
+    // Per grain, in parallel: the serial front of a build is time the other
+    // threads wait. The reach, the cell and its key in one pass, one hand-out
+    // (three were three starts and ends of a few microseconds each, and the
+    // reach alone ran slower on two threads than on one).
+    // Keys only where they fit in a u32 (the radix sort's); a domain of more
+    // cells sorts by the packed key itself (`sort_by_cell`).
+    let few_cells = ((grid.nx * grid.ny) as u64) < 1 << 32;
+    let mut reach = vec![0.0f64; n];
+    let mut cells = vec![(0u32, 0u32); n];
+    let mut keys = vec![0u32; n];
+    let (pos, vel) = (&store.pos, &store.vel);
+    let pieces: Vec<_> =
+        reach.chunks_mut(BUILD_CHUNK).zip(cells.chunks_mut(BUILD_CHUNK)).zip(keys.chunks_mut(BUILD_CHUNK)).collect();
+    owned_pieces(pieces, |c, ((reach, cells), keys)| {
+        let base = c * BUILD_CHUNK;
+        for (k, ((r, cell), key)) in reach.iter_mut().zip(cells.iter_mut()).zip(keys.iter_mut()).enumerate() {
+            *r = reach_of(vel[base + k]);
+            let (cx, cy) = grid.cell_of(pos[base + k]);
+            *cell = (cx as u32, cy as u32);
+            if few_cells {
+                *key = grid.key(*cell) as u32;
+            }
+        }
+    });
+    let (perm, tables) =
+        sort_by_cell(store, &grid, &reach, cells, few_cells.then_some(&keys[..]), s0, opts.part_of_bed);
     mark_wall_reach(store, &tables.reach);
 
     let (old, builds) = std::mem::take(pairs).into_parts();
@@ -305,8 +346,7 @@ pub fn rebuild_from(
             &back
         }
     };
-    let (shear, (second, second_pairs)) =
-        rayon::join(|| carry_history(&old, to_old, &new.i, &new.j), || by_second_grain(&new.j, n));
+    let (shear, (second, second_pairs)) = history_and_by_second(&old, to_old, &new.i, &new.j, n);
     (new.shear, new.second, new.second_pairs) = (shear, second, second_pairs);
     // The old list's force array, resized: the pair kernel writes every entry
     // before anything reads one, and a fresh zeroed array was 6% of a build.
@@ -338,13 +378,17 @@ fn mark_wall_reach(store: &mut GrainStore, reach: &[f64]) {
 /// sit close in memory, and makes the cell tables of the sorted grains from
 /// their cells and `reach` [m] (store order before the sort; a grain is fast
 /// above `s0` [m]). Sets `inv_reach2` [1/m^2] and `pos_at_build` for the
-/// drift check. `by_id`: a cell's grains in id order (else in their order
+/// drift check. `old_cells` and `keys` are each grain's cell and its key
+/// before the sort (`keys` None where the cells are too many for a u32: a
+/// comparison sort then). `by_id`: a cell's grains in id order (else in their order
 /// before the sort). Returns the permutation (new index -> old index), which
 /// [`carry_history`] maps the new pairs back through.
 fn sort_by_cell(
     store: &mut GrainStore,
     grid: &CellGrid,
     reach: &[f64],
+    old_cells: Vec<(u32, u32)>,
+    keys: Option<&[u32]>,
     s0: f64,
     by_id: bool,
 ) -> (Vec<u32>, CellTables) {
@@ -354,24 +398,13 @@ fn sort_by_cell(
     // Only occupied cells are stored, so a tall, mostly empty domain costs nothing.
     // Each grain's cell (column, row) is kept beside its key: the pair search
     // works with rows and columns.
-    let old_cells: Vec<(u32, u32)> = store
-        .pos
-        .par_iter()
-        .with_min_len(BUILD_CHUNK)
-        .map(|&x| {
-            let (cx, cy) = grid.cell_of(x);
-            (cx as u32, cy as u32)
-        })
-        .collect();
-    let few_cells = ((grid.nx * grid.ny) as u64) < 1 << 32;
-    let perm: Vec<u32> = if few_cells {
-        let keys: Vec<u32> = old_cells.par_iter().with_min_len(BUILD_CHUNK).map(|&c| grid.key(c) as u32).collect();
+    let perm: Vec<u32> = if let Some(keys) = keys {
         if by_id {
             // By id, then stably by cell: (cell, id), the same relative
             // order for any subset of the bed.
-            radix_sort_from(&keys, radix_sort_by_key(&store.id))
+            radix_sort_from(keys, radix_sort_by_key(&store.id))
         } else {
-            radix_sort_by_key(&keys)
+            radix_sort_by_key(keys)
         }
     } else if by_id {
         let mut perm: Vec<u32> = (0..n as u32).collect();
@@ -408,7 +441,7 @@ fn sort_by_cell(
     // The cell tables (serial scans) on one side of a join, the permutation of
     // the arrays on the other: about the same work each (before, the tables and
     // the reach ran alone after the permutes, ~15% of a build by the timers).
-    let (tables, ()) = rayon::join(
+    let (tables, ()) = crate::par::join(
         || {
             let cells: Vec<(u32, u32)> = perm.iter().map(|&o| old_cells[o as usize]).collect();
             let reach: Vec<f64> = perm.iter().map(|&o| reach[o as usize]).collect();
@@ -576,18 +609,15 @@ fn list_pairs(search: &PairSearch) -> PairParts {
     let n = search.pos.len();
     // Each chunk's second grains, collected branch-free, and where each of
     // its grains' pairs end (the first grain is the grain itself).
-    let chunks: Vec<(Vec<u32>, Vec<u32>)> = (0..n.div_ceil(LIST_CHUNK))
-        .into_par_iter()
-        .map(|c| {
-            let mut js = Vec::new();
-            let mut ends = Vec::with_capacity(LIST_CHUNK);
-            for a in c * LIST_CHUNK..((c + 1) * LIST_CHUNK).min(n) {
-                search.pairs_of(a, &mut js);
-                ends.push(js.len() as u32);
-            }
-            (js, ends)
-        })
-        .collect();
+    let chunks: Vec<(Vec<u32>, Vec<u32>)> = owned_pieces((0..n.div_ceil(LIST_CHUNK)).collect(), |_, c| {
+        let mut js = Vec::new();
+        let mut ends = Vec::with_capacity(LIST_CHUNK);
+        for a in c * LIST_CHUNK..((c + 1) * LIST_CHUNK).min(n) {
+            search.pairs_of(a, &mut js);
+            ends.push(js.len() as u32);
+        }
+        (js, ends)
+    });
     // Where each chunk's pairs start in the list (and the total after the last).
     let ends_at = chunks.iter().scan(0, |s, (js, _)| {
         *s += js.len();
@@ -607,7 +637,7 @@ fn list_pairs(search: &PairSearch) -> PairParts {
         .zip(split_at_bounds(&mut first.spare_capacity_mut()[..n], grains_at))
         .enumerate()
         .collect();
-    places.into_par_iter().for_each(|(c, (((((js, ends), &base), pi), pj), pf))| {
+    owned_pieces(places, |_, (c, (((((js, ends), &base), pi), pj), pf))| {
         let (a0, base) = (c * LIST_CHUNK, base as u32);
         let mut start = 0;
         for (k, &end) in ends.iter().enumerate() {
@@ -632,34 +662,70 @@ fn list_pairs(search: &PairSearch) -> PairParts {
     PairParts { i, j, first, ..PairParts::default() }
 }
 
-/// The tangential history [m] of each new pair (`ni`, `nj`, new store
-/// indices): its two grains mapped back to their indices at the last build
+/// Writes into `out` the tangential history [m] of each new pair (`ni`, `nj`, new store
+/// indices, as long as `out`): its two grains mapped back to their indices at the last build
 /// through `perm` (new index -> old index, [`NEW_ENTRY`]: none), and the pair looked up among the
 /// old pairs of those two grains (a handful each); 0 for a pair that is new.
 /// The scalar needs no sign change when the pair's orientation flips: n, t
 /// and the relative velocity all flip, so the displacement along t is the
 /// same number.
-fn carry_history(old: &PairParts, perm: &[u32], ni: &[u32], nj: &[u32]) -> Vec<f64> {
-    let np = ni.len();
+fn carry_history(old: &PairParts, perm: &[u32], ni: &[u32], nj: &[u32], out: &mut [MaybeUninit<f64>]) {
     if old.shear.is_empty() {
-        return vec![0.0; np];
+        out.fill(MaybeUninit::new(0.0));
+        return;
     }
-    (0..np)
-        .into_par_iter()
-        .map(|q| {
-            let (oa, ob) = (perm[ni[q] as usize], perm[nj[q] as usize]);
-            if oa == NEW_ENTRY || ob == NEW_ENTRY {
-                return 0.0; // an entry the last build did not see
-            }
-            let (oa, ob) = (oa as usize, ob as usize);
-            let find = |from: usize, to: usize| {
-                (old.first[from] as usize..old.first[from + 1] as usize)
-                    .find(|&r| old.j[r] as usize == to)
-                    .map(|r| old.shear[r])
-            };
-            find(oa, ob).or_else(|| find(ob, oa)).unwrap_or(0.0)
-        })
-        .collect()
+    for (q, x) in out.iter_mut().enumerate() {
+        let (oa, ob) = (perm[ni[q] as usize], perm[nj[q] as usize]);
+        if oa == NEW_ENTRY || ob == NEW_ENTRY {
+            x.write(0.0); // an entry the last build did not see
+            continue;
+        }
+        let (oa, ob) = (oa as usize, ob as usize);
+        let find = |from: usize, to: usize| {
+            (old.first[from] as usize..old.first[from + 1] as usize)
+                .find(|&r| old.j[r] as usize == to)
+                .map(|r| old.shear[r])
+        };
+        x.write(find(oa, ob).or_else(|| find(ob, oa)).unwrap_or(0.0));
+    }
+}
+
+/// Pairs per piece of [`history_and_by_second`]'s history.
+const HISTORY_CHUNK: usize = 1024;
+
+/// The new pairs' history ([`carry_history`], in pieces) and their CSR by
+/// second grain ([`by_second_grain`], serial) in one hand-out: the CSR is
+/// the first piece, and the history's pieces follow it, so that the thread
+/// that takes it does less of the history. Through rayon (a join of the
+/// two, the history split by rayon within it) the section ran only 1.3-1.4x
+/// faster on two threads than on one on the agitated bed.
+fn history_and_by_second(
+    old: &PairParts,
+    perm: &[u32],
+    ni: &[u32],
+    nj: &[u32],
+    n: usize,
+) -> (Vec<f64>, (Vec<u32>, Vec<u32>)) {
+    enum Piece<'a> {
+        BySecond,
+        History(usize, &'a mut [MaybeUninit<f64>]),
+    }
+    let np = ni.len();
+    let mut shear: Vec<f64> = Vec::with_capacity(np);
+    let mut pieces = vec![Piece::BySecond];
+    let chunks = shear.spare_capacity_mut()[..np].chunks_mut(HISTORY_CHUNK);
+    pieces.extend(chunks.enumerate().map(|(c, out)| Piece::History(c * HISTORY_CHUNK, out)));
+    let csr = owned_pieces(pieces, |_, piece| match piece {
+        Piece::BySecond => Some(by_second_grain(nj, n)),
+        Piece::History(q0, out) => {
+            let q1 = q0 + out.len();
+            carry_history(old, perm, &ni[q0..q1], &nj[q0..q1], out);
+            None
+        }
+    });
+    // SAFETY: the history's pieces cover `0..np` and each wrote every place.
+    unsafe { shear.set_len(np) };
+    (shear, csr.into_iter().flatten().next().expect("the CSR is a piece"))
 }
 
 /// The CSR by second grain of pairs whose second grains are `nj`, over `n`
