@@ -247,6 +247,16 @@ pub struct AgainstOne {
     /// With `without`: the speed-up the lever gives all threads in each
     /// round (the call without it over the call with it); quartiles.
     pub lever_quartiles: Option<[f64; 3]>,
+    /// One-way time of a cache line between two cores ([`line_transfer_s`],
+    /// the median of nine batches every tenth round, counted for it and the nine after)
+    /// [s]: quartiles over the rounds (None where it could not be measured
+    /// once: two spinning threads did not get two cores).
+    pub transfer_quartiles: Option<[f64; 3]>,
+    /// Median speed-up of all threads over one in the rounds whose
+    /// transfer was at or below the median, and in those above it.
+    pub speedup_by_transfer: Option<(f64, f64)>,
+    /// The same for the copies' ceiling (without `without`).
+    pub ceiling_by_transfer: Option<(f64, f64)>,
     /// Wall time per phase [s] on all threads and on one.
     pub phase_seconds: Vec<(&'static str, f64, f64)>,
     /// Where the threads' time went in the calls on all threads, their
@@ -289,12 +299,25 @@ pub fn dem_against_one(
     let rounds = steps.div_ceil(2 * per_call).max(2) as usize;
     let (mut wall, mut phases) = ([0.0f64; 2], [[0.0f64; Phase::ALL.len()]; 2]);
     let (mut speedup, mut ceiling, mut share, mut lever) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut transfer, mut last_transfer): (Vec<Option<f64>>, Option<f64>) = (Vec::new(), None);
     // Counted in the calls on all threads only.
     HandOut::start();
     HandOut::count(false);
     for round in 0..rounds {
         // [all threads, one thread, the copies at once] [s]
         let mut secs = [0.0; 3];
+        // Every tenth round, before its calls (the spinners that leave
+        // during it cost the first call a wake, whose side rotates): the
+        // host moves the vCPUs over minutes, not seconds.
+        if round % 10 == 0 {
+            // The median of nine short batches: a batch that the host
+            // interrupted (microseconds a hand-over) does not count, nor
+            // one that ran out of patience (a spinner on the same core).
+            let batches: Vec<f64> =
+                (0..9).filter_map(|_| line_transfer_s(250, std::time::Duration::from_millis(20))).collect();
+            last_transfer = (batches.len() >= 5).then(|| quartiles(batches)[1]);
+        }
+        transfer.push(last_transfer);
         for k in 0..3 {
             let side = (k + round) % 3;
             let t0 = Instant::now();
@@ -340,7 +363,22 @@ pub fn dem_against_one(
     }
     let n = sim.n_grains;
     let rate = |w: f64| (rounds as u64 * per_call) as f64 * n as f64 / w;
+    // The rounds split at the median transfer: what the cores' distance does
+    // to the threads, and to the copies, which share nothing.
+    let measured: Vec<f64> = transfer.iter().flatten().copied().collect();
+    let split = (measured.len() == rounds).then(|| quartiles(measured.clone())[1]);
+    let by_transfer = |v: &[f64]| {
+        let t = split?;
+        let half = |near: bool| {
+            let x: Vec<f64> = v.iter().zip(&measured).filter(|(_, m)| (**m <= t) == near).map(|(x, _)| *x).collect();
+            (!x.is_empty()).then(|| quartiles(x)[1])
+        };
+        Some((half(true)?, half(false)?))
+    };
     Ok(AgainstOne {
+        transfer_quartiles: split.map(|_| quartiles(measured.clone())),
+        speedup_by_transfer: by_transfer(&speedup),
+        ceiling_by_transfer: if without.is_none() { by_transfer(&ceiling) } else { None },
         grains: n,
         threads,
         rounds,
@@ -359,6 +397,47 @@ pub fn dem_against_one(
         hand_out: HandOut::take(),
         all_steps: rounds as u64 * per_call,
         all_wall_s: wall[0],
+    })
+}
+
+/// One-way time of a cache line between two threads spinning on two cores
+/// [s]: half the mean round trip of `trips` hand-overs of a counter on its
+/// own line (each thread waits for the other's write, then writes). On
+/// the 2-vCPU VM this ranged from 46 to 240 ns from one hour to the next (the
+/// host places the vCPUs), and the threads' speed-up with it; the copies,
+/// which share nothing, do not see it. None if it took longer than
+/// `patience` (two threads on one core: each hand-over waits for a time
+/// slice).
+pub fn line_transfer_s(trips: u64, patience: std::time::Duration) -> Option<f64> {
+    use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+    #[repr(align(128))]
+    struct Line(AtomicU64);
+    let (flag, give_up) = (Line(AtomicU64::new(0)), AtomicBool::new(false));
+    let both = std::sync::Barrier::new(2);
+    std::thread::scope(|s| {
+        s.spawn(|| {
+            both.wait();
+            for i in 0..trips {
+                while flag.0.load(Ordering::Acquire) != 2 * i + 1 {
+                    if give_up.load(Ordering::Relaxed) {
+                        return;
+                    }
+                }
+                flag.0.store(2 * i + 2, Ordering::Release);
+            }
+        });
+        both.wait();
+        let t0 = Instant::now();
+        for i in 0..trips {
+            flag.0.store(2 * i + 1, Ordering::Release);
+            while flag.0.load(Ordering::Acquire) != 2 * i + 2 {
+                if t0.elapsed() > patience {
+                    give_up.store(true, Ordering::Relaxed);
+                    return None;
+                }
+            }
+        }
+        Some(t0.elapsed().as_secs_f64() / trips as f64 / 2.0)
     })
 }
 

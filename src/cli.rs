@@ -705,6 +705,23 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
                 if let (Some(l), Some(w)) = (a.lever_quartiles, without) {
                     println!("  speed-up of {threads} threads with {w:?} over without  {}", q(l));
                 }
+                if let Some([lo, mid, hi]) = a.transfer_quartiles {
+                    let ns = |x: f64| x * 1e9;
+                    println!(
+                        "  a cache line between two cores, one way [ns]  {:.0} {:.0} {:.0}",
+                        ns(lo),
+                        ns(mid),
+                        ns(hi)
+                    );
+                    if let Some((near, far)) = a.speedup_by_transfer {
+                        println!(
+                            "  speed-up in the rounds of the nearer and farther half of transfers  {near:.3} {far:.3}"
+                        );
+                    }
+                    if let Some((near, far)) = a.ceiling_by_transfer {
+                        println!("  the copies' ceiling in the same two halves  {near:.3} {far:.3}");
+                    }
+                }
                 print_hand_out(&a.hand_out, threads, a.all_steps, a.all_wall_s);
                 println!("particle_steps_per_s_all={:.4e}", a.all_rate);
                 println!("particle_steps_per_s_one={:.4e}", a.one_rate);
@@ -714,6 +731,9 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
                 }
                 if let Some(l) = a.lever_quartiles {
                     println!("lever_median={:.4}", l[1]);
+                }
+                if let Some(t) = a.transfer_quartiles {
+                    println!("line_transfer_ns_median={:.1}", t[1] * 1e9);
                 }
                 return Ok(());
             }
