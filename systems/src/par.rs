@@ -76,6 +76,11 @@ fn inner<T>(cell: Mutex<Option<T>>, what: &str) -> T {
     cell.into_inner().unwrap().expect(what)
 }
 
+/// Whether the calling thread leads a [`Team`] (inside [`with_workers_awake`]).
+pub fn leads_team() -> bool {
+    LED.with(|l| l.get().is_some())
+}
+
 /// Runs `f` as if the calling thread led no [`Team`]: its
 /// [`owned_pieces`] and [`join`] go through rayon's queues (a benchmark's
 /// [`Lever::BuildTeam`] off).

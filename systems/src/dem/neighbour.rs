@@ -282,22 +282,10 @@ pub fn rebuild_from(
     opts: BuildOptions,
     origin: Option<&[u32]>,
 ) -> Vec<u32> {
-    if crate::par::Lever::BuildTeam.is_on() {
-        build(store, pairs, p, dt_s, opts, origin)
-    } else {
-        crate::par::outside_team(|| build(store, pairs, p, dt_s, opts, origin))
+    if !crate::par::Lever::BuildTeam.is_on() && crate::par::leads_team() {
+        // The benchmark's lever off: the same build with rayon's queues.
+        return crate::par::outside_team(|| rebuild_from(store, pairs, p, dt_s, opts, origin));
     }
-}
-
-/// [`rebuild_from`]'s work.
-fn build(
-    store: &mut GrainStore,
-    pairs: &mut PairList,
-    p: &DemParams,
-    dt_s: f64,
-    opts: BuildOptions,
-    origin: Option<&[u32]>,
-) -> Vec<u32> {
     let n = store.len();
     let r_max = store.radius.iter().cloned().fold(opts.r_max_m, f64::max);
     let grid = CellGrid::new(p.width_m, p.height_m, r_max, p.skin_m);
