@@ -857,4 +857,15 @@ fn print_hand_out(h: &bench::HandOut, threads: usize, steps: u64, wall_s: f64) {
         h.spinner_leaves,
         h.recalls
     );
+    if h.ranged_passes > 0 {
+        let per = |x: u64| x as f64 / h.ranged_passes as f64;
+        println!(
+            "  passes in ranges of pieces {:.2} per particle step, {:.1} pieces each; taken from another's range {:.2} (from lower ranges {:.2}, higher {:.2})",
+            h.ranged_passes as f64 / steps,
+            per(h.ranged_pieces),
+            per(h.pieces_from_lower + h.pieces_from_higher),
+            per(h.pieces_from_lower),
+            per(h.pieces_from_higher)
+        );
+    }
 }

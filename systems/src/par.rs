@@ -145,27 +145,42 @@ pub fn owned_pieces_in_ranges<T: Send, R: Send>(
     if plain_loop(count, threads) {
         return pieces.into_iter().enumerate().map(|(c, p)| f(c, p)).collect();
     }
-    assert!(cuts.len() == threads + 1 && cuts[0] == 0 && cuts[threads] == count, "ranges over every piece");
-    // Each piece is moved out once, by whoever takes its index from the
-    // ranges' cursors, and its result written to its own place: no lock or
-    // per-piece allocation. A lock and an `Option` per piece and per
-    // result, their collects, and the callers' piece lists grown from
-    // empty were 3-4% of the leader's samples on the peer's beds (perf),
-    // time the other threads wait; 1-2% since.
+    // Each piece is moved out once, by whoever takes its index: no lock or
+    // per-piece `Option`. A lock and an `Option` per piece and per result,
+    // their collects, and the callers' piece lists grown from empty were
+    // 3-4% of the leader's samples on the peer's beds (perf), time the
+    // other threads wait; 1-2% since.
     let mut pieces = pieces;
-    let mut results: Vec<R> = Vec::with_capacity(count);
-    let places = Places { pieces: pieces.as_mut_ptr(), results: results.as_mut_ptr() };
-    // SAFETY: the pieces are read out through `places` from here on; the
+    let slots = Slots(pieces.as_mut_ptr());
+    // SAFETY: the pieces are read out through `slots` from here on; the
     // vector keeps its buffer and only frees it, and a piece not read before
     // a panic is leaked, never dropped twice.
     unsafe { pieces.set_len(0) };
+    // SAFETY: c < count, and `indices_in_ranges` runs each index once.
+    indices_in_ranges(count, cuts, |c| f(c, unsafe { slots.take(c) }))
+}
+
+/// [`owned_pieces_in_ranges`] over the indices `0..count` alone: `f(c)`
+/// finds piece `c`'s items itself (a pass over arrays cut at known bounds,
+/// [`SharedSlice`]), so that the leading thread does not first build a list of
+/// the pieces' slices that the other threads then read from its cache
+/// (the pair kernel's list was about 5 800 of the leader's instructions a
+/// particle step on the agitated bed, its pieces' own cuts 650, callgrind).
+pub fn indices_in_ranges<R: Send>(count: usize, cuts: &[usize], f: impl Fn(usize) -> R + Sync) -> Vec<R> {
+    let threads = rayon::current_num_threads();
+    if plain_loop(count, threads) {
+        return (0..count).map(f).collect();
+    }
+    assert!(cuts.len() == threads + 1 && cuts[0] == 0 && cuts[threads] == count, "ranges over every piece");
+    // Each result is written to its own place by whoever ran its index.
+    let mut results: Vec<R> = Vec::with_capacity(count);
+    let places = Slots(results.as_mut_ptr());
     let ranges: Vec<Range> = cuts.windows(2).map(|w| Range::new(w[0], w[1])).collect();
     let run = |c: usize| {
+        let r = f(c);
         // SAFETY: c < count (the ranges cover `0..count`), and the ranges'
-        // cursors hand out each index once, so piece c is read once and
-        // result c written once, by one thread.
-        let piece = unsafe { places.take(c) };
-        let r = f(c, piece);
+        // cursors hand out each index once, so result c is written once,
+        // by one thread.
         unsafe { places.put(c, r) };
     };
     let work = || {
@@ -173,13 +188,24 @@ pub fn owned_pieces_in_ranges<T: Send, R: Send>(
         while let Some(c) = ranges[me].take_front() {
             run(c);
         }
+        // Pieces taken from other threads' ranges, those below this one's and above.
+        let mut across = [0u64; 2];
         for k in 1..threads {
-            let other = &ranges[(me + k) % threads];
-            while let Some(c) = other.take_back() {
+            let o = (me + k) % threads;
+            while let Some(c) = ranges[o].take_back() {
                 run(c);
+                across[(o > me) as usize] += 1;
             }
         }
+        if HandOut::counting() {
+            HAND_OUT_NS[FROM_LOWER].fetch_add(across[0], Ordering::Relaxed);
+            HAND_OUT_NS[FROM_HIGHER].fetch_add(across[1], Ordering::Relaxed);
+        }
     };
+    if HandOut::counting() {
+        HAND_OUT_NS[RANGED_PASSES].fetch_add(1, Ordering::Relaxed);
+        HAND_OUT_NS[RANGED_PIECES].fetch_add(count as u64, Ordering::Relaxed);
+    }
     // The calling thread's team, when all its other workers wait on it:
     // they see the job within a cache-line transfer. Otherwise one rayon job
     // per other thread; the calling thread works too, and a job that no
@@ -192,34 +218,62 @@ pub fn owned_pieces_in_ranges<T: Send, R: Send>(
             work();
         });
     }
-    // SAFETY: both ways above return only when every piece has run (the
+    // SAFETY: both ways above return only when every index has run (the
     // leader emptied every range, and the team's close or the scope waited
-    // for the pieces the others took), so every result is written.
+    // for the indices the others took), so every result is written.
     unsafe { results.set_len(count) };
     results
 }
 
-/// Where [`owned_pieces_in_ranges`]'s threads read the pieces and write the
-/// results, by index.
-struct Places<T, R> {
-    pieces: *mut T,
-    results: *mut R,
-}
+/// Where [`owned_pieces_in_ranges`]'s threads read the pieces, and
+/// [`indices_in_ranges`]'s write the results, by index.
+struct Slots<T>(*mut T);
 
-// SAFETY: each index's piece is read, and its result written, by one thread
-// only (the ranges' cursors), so sharing the pointers moves a T and an R to
-// that thread and nothing more.
-unsafe impl<T: Send, R: Send> Sync for Places<T, R> {}
+// SAFETY: each index's slot is read, or written, by one thread only (the
+// ranges' cursors), so sharing the pointer moves a T to that thread and
+// nothing more.
+unsafe impl<T: Send> Sync for Slots<T> {}
 
-impl<T, R> Places<T, R> {
-    /// Moves piece `c` out. SAFETY: `c` is in bounds, and each `c` is taken once.
+impl<T> Slots<T> {
+    /// Moves item `c` out. SAFETY: `c` is in bounds, and each `c` is taken once.
     unsafe fn take(&self, c: usize) -> T {
-        unsafe { self.pieces.add(c).read() }
+        unsafe { self.0.add(c).read() }
     }
 
-    /// Writes result `c`. SAFETY: `c` is in bounds, and each `c` is put once.
-    unsafe fn put(&self, c: usize, r: R) {
-        unsafe { self.results.add(c).write(r) }
+    /// Writes item `c`. SAFETY: `c` is in bounds, and each `c` is put once.
+    unsafe fn put(&self, c: usize, r: T) {
+        unsafe { self.0.add(c).write(r) }
+    }
+}
+
+/// A mutable array that a pass's pieces cut their own disjoint ranges from
+/// by index, on any thread ([`indices_in_ranges`]).
+pub struct SharedSlice<'a, T> {
+    ptr: *mut T,
+    len: usize,
+    _array: std::marker::PhantomData<&'a mut [T]>,
+}
+
+// SAFETY: the ranges handed out are disjoint (`SharedSlice::range`'s
+// contract), so each item is reached from one thread at a time, as through
+// `&mut` slices sent to them.
+unsafe impl<T: Send> Sync for SharedSlice<'_, T> {}
+
+impl<'a, T> SharedSlice<'a, T> {
+    pub fn new(v: &'a mut [T]) -> SharedSlice<'a, T> {
+        SharedSlice { ptr: v.as_mut_ptr(), len: v.len(), _array: std::marker::PhantomData }
+    }
+
+    /// Items `a..b` (checked to be in the array).
+    ///
+    /// # Safety
+    /// No other range of this array taken while `'a` lasts overlaps `a..b`:
+    /// the pieces of one pass, each taken once, at nondecreasing bounds.
+    #[allow(clippy::mut_from_ref)]
+    pub unsafe fn range(&self, a: usize, b: usize) -> &'a mut [T] {
+        assert!(a <= b && b <= self.len, "range {a}..{b} of an array of {}", self.len);
+        // SAFETY: in bounds (above), and not aliased (the caller's contract).
+        unsafe { std::slice::from_raw_parts_mut(self.ptr.add(a), b - a) }
     }
 }
 
@@ -379,11 +433,21 @@ pub struct HandOut {
     pub spinner_leaves: u64,
     /// Times the leader asked the workers that left back ([`Team::recall`]).
     pub recalls: u64,
+    /// Passes of pieces in the threads' ranges ([`owned_pieces_in_ranges`],
+    /// on several threads) and their pieces.
+    pub ranged_passes: u64,
+    pub ranged_pieces: u64,
+    /// Of those pieces, the ones a thread took from the end of another's
+    /// range once its own was done: from a range below its own, and from
+    /// one above. Many one way, pass after pass, say the ranges' weights
+    /// misjudge the work; a few each way are what the end pieces are for.
+    pub pieces_from_lower: u64,
+    pub pieces_from_higher: u64,
 }
 
 /// The [`HandOut`] counters [ns], and whether they count.
 static HAND_OUT_ON: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
-static HAND_OUT_NS: [AtomicU64; 7] = [const { AtomicU64::new(0) }; 7];
+static HAND_OUT_NS: [AtomicU64; 11] = [const { AtomicU64::new(0) }; 11];
 const PHASES: usize = 0;
 const PHASE_NS: usize = 1;
 const LEADER_WAIT_NS: usize = 2;
@@ -391,6 +455,10 @@ const SPINNER_NS: usize = 3;
 const SPINNER_WORK_NS: usize = 4;
 const SPINNER_LEAVES: usize = 5;
 const RECALLS: usize = 6;
+const RANGED_PASSES: usize = 7;
+const RANGED_PIECES: usize = 8;
+const FROM_LOWER: usize = 9;
+const FROM_HIGHER: usize = 10;
 
 impl HandOut {
     /// Zeroes the counters and starts counting.
@@ -416,6 +484,10 @@ impl HandOut {
             spinner_work_s: s(SPINNER_WORK_NS),
             spinner_leaves: ns(SPINNER_LEAVES),
             recalls: ns(RECALLS),
+            ranged_passes: ns(RANGED_PASSES),
+            ranged_pieces: ns(RANGED_PIECES),
+            pieces_from_lower: ns(FROM_LOWER),
+            pieces_from_higher: ns(FROM_HIGHER),
         }
     }
 

@@ -22,7 +22,7 @@ use glam::DVec2;
 use saltecs_components::*;
 
 use crate::dem::integrate::GRAIN_CHUNK;
-use crate::par::{owned_pieces, owned_pieces_in_ranges, owned_pieces_weighted, piece_layout, split_at_bounds};
+use crate::par::{SharedSlice, indices_in_ranges, owned_pieces, owned_pieces_weighted, piece_layout};
 
 /// Pairs per pass of the pair kernel (its scratch arrays' length).
 pub const PAIR_CHUNK: usize = 512;
@@ -498,23 +498,22 @@ pub fn pair_kernel_with<L: ContactModel>(
         first.len().max(1) - 1
     );
     // The pieces cut to the threads' ranges, smaller at their ends (the
-    // kernel's fold is a count and a maximum: the same for any pieces); the
-    // pair arrays cut at the pieces' first grains' pairs, the grain arrays at
-    // their grains (a few dozen slices a step).
+    // kernel's fold is a count and a maximum: the same for any pieces); each
+    // piece cuts its grains from the grain arrays and their pairs as first
+    // grain from the pair arrays itself.
     let (starts, cuts) = piece_layout(n, KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS));
-    let pairs_at = || starts.iter().map(|&g| first[g] as usize);
-    // Sized at once: the zipped slicers do not tell their length, and the
-    // vector's growth from empty was a chain of reallocations every step.
-    let mut pieces = Vec::with_capacity(starts.len() - 1);
-    pieces.extend(
-        (starts.iter().copied())
-            .zip(split_at_bounds(force, pairs_at()))
-            .zip(split_at_bounds(shear, pairs_at()))
-            .zip(split_at_bounds(grain_force, starts.iter().copied()))
-            .zip(split_at_bounds(grain_torque, starts.iter().copied()))
-            .map(|((((g0, f), s), gf), gt)| (g0, f, s, gf, gt)),
-    );
-    let run = |_, (g0, force, shear, gf, gt): (usize, &mut [PairForce], &mut [f64], &mut [DVec2], &mut [f64])| {
+    let (force, shear) = (SharedSlice::new(force), SharedSlice::new(shear));
+    let (grain_force, grain_torque) = (SharedSlice::new(grain_force), SharedSlice::new(grain_torque));
+    let piece = |c: usize| {
+        let (g0, g1) = (starts[c], starts[c + 1]);
+        let (q0, q1) = (first[g0] as usize, first[g1] as usize);
+        // SAFETY: piece c's grains and pairs are its own: the starts
+        // increase, `first` does not decrease (the list's invariant), and
+        // each piece runs once.
+        unsafe { (g0, force.range(q0, q1), shear.range(q0, q1), grain_force.range(g0, g1), grain_torque.range(g0, g1)) }
+    };
+    let run = |c| {
+        let (g0, force, shear, gf, gt) = piece(c);
         gf.fill(DVec2::ZERO);
         gt.fill(0.0);
         let gt = &mut gt[..gf.len()];
@@ -559,7 +558,7 @@ pub fn pair_kernel_with<L: ContactModel>(
     };
     // The threads' shares cut by pairs: on the agitated bed the lower half
     // of the grains held 58-65% of them.
-    owned_pieces_in_ranges(pieces, &cuts, run).into_iter().fold((0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
+    indices_in_ranges(starts.len() - 1, &cuts, run).into_iter().fold((0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
 }
 
 /// Grains per piece at the end of a thread's range in the pair kernel

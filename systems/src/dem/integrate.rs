@@ -9,7 +9,7 @@ use crate::dem::contact::{
     ContactModel, Linear, SecondSums, WallChunk, WallSums, pair_kernel, record_pairs, record_wall, then_wall,
     wall_chunk,
 };
-use crate::par::{Lever, owned_pieces, owned_pieces_in_ranges, piece_layout, split_at_bounds};
+use crate::par::{Lever, owned_pieces, owned_pieces_in_ranges, piece_layout};
 use crate::schedule::SetupPass;
 
 /// Grains per piece of the per-grain passes (`par::owned_pieces`): large
@@ -664,18 +664,25 @@ fn forces_and_kick_with<L: ContactModel>(
     // a maximum and sums of zeros: the same numbers).
     let whole_below = if with_fluid { n } else { end };
     let (starts, cuts) = piece_layout(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, whole_below, sums.work_before());
-    let at = || starts.iter().copied();
-    // Sized at once, as in the pair kernel.
+    // Sized at once, and cut in a plain loop: six zipped `split_at_bounds`
+    // were about 200 instructions a piece of the leader's serial time
+    // (callgrind, agitated bed), this is about 100. Cut by each piece itself
+    // from shared arrays, as the pair kernel's are, the pass took about 1 000
+    // instructions a piece more on one thread (not the cutting: the body's
+    // code came out worse, where, not found).
     let mut pieces: Vec<FusedPiece> = Vec::with_capacity(starts.len() - 1);
-    pieces.extend(
-        at().zip(split_at_bounds(force, at()))
-            .zip(split_at_bounds(torque, at()))
-            .zip(split_at_bounds(wall_shear, at()))
-            .zip(split_at_bounds(vel, at()))
-            .zip(split_at_bounds(omega, at()))
-            .zip(split_at_bounds(pos, at()))
-            .map(|((((((base, f), t), s), v), o), x)| (base, f, t, s, v, o, x)),
-    );
+    let mut rest = (&mut force[..], &mut torque[..], &mut wall_shear[..], &mut vel[..], &mut omega[..], &mut pos[..]);
+    for w in starts.windows(2) {
+        let len = w[1] - w[0];
+        let (f, t, s, v, o, x);
+        (f, rest.0) = std::mem::take(&mut rest.0).split_at_mut(len);
+        (t, rest.1) = std::mem::take(&mut rest.1).split_at_mut(len);
+        (s, rest.2) = std::mem::take(&mut rest.2).split_at_mut(len);
+        (v, rest.3) = std::mem::take(&mut rest.3).split_at_mut(len);
+        (o, rest.4) = std::mem::take(&mut rest.4).split_at_mut(len);
+        (x, rest.5) = std::mem::take(&mut rest.5).split_at_mut(len);
+        pieces.push((w[0], f, t, s, v, o, x));
+    }
     let run = |_, (base, force, torque, wall_shear, vel, omega, pos): FusedPiece| {
         let len = force.len();
         sums.chunk(base, force, torque, radius);
