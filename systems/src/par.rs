@@ -320,6 +320,64 @@ pub fn piece_layout(
     (starts, ranges)
 }
 
+/// A pass's [`piece_layout`], kept from one particle step to the next on
+/// the thread that leads it: the layout is a function of the pass's pair
+/// list (the same from one build to the next), its grains, its
+/// `whole_below`, the pool's threads and the levers, so it is cut again
+/// only when one of them changed. Cutting it was about 1 700 of the
+/// leader's instructions a pass (callgrind, agitated bed, two threads).
+#[derive(Default)]
+pub struct LayoutCache(Option<(LayoutKey, std::rc::Rc<Layout>)>);
+
+/// A [`piece_layout`]: the pieces' first items, and the piece that starts each thread's range.
+pub type Layout = (Vec<usize>, Vec<usize>);
+
+/// What a [`LayoutCache`]'s layout was cut for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct LayoutKey {
+    /// The pair list's CSR table (its address) and its build count.
+    table: usize,
+    builds: u64,
+    n: usize,
+    whole_below: usize,
+    threads: usize,
+    levers_off: usize,
+}
+
+impl LayoutCache {
+    /// The layout of a pass over the `n` grains of the list whose CSR table
+    /// by grain is `table`, at its `builds`-th build: the kept one if it was
+    /// cut for the same, else `cut()`'s, kept. A layout kept for another
+    /// list at the same address and build count is still a valid one for
+    /// these `n` grains and `whole_below` (the pass's numbers do not depend
+    /// on it), only not weighed for them.
+    pub fn get(
+        &mut self,
+        table: &[u32],
+        builds: u64,
+        n: usize,
+        whole_below: usize,
+        cut: impl FnOnce() -> Layout,
+    ) -> std::rc::Rc<Layout> {
+        let key = LayoutKey {
+            table: table.as_ptr() as usize,
+            builds,
+            n,
+            whole_below,
+            threads: rayon::current_num_threads(),
+            levers_off: LEVERS_OFF.load(Ordering::Relaxed),
+        };
+        match &self.0 {
+            Some((k, layout)) if *k == key => layout.clone(),
+            _ => {
+                let layout = std::rc::Rc::new(cut());
+                self.0 = Some((key, layout.clone()));
+                layout
+            }
+        }
+    }
+}
+
 /// `v` cut at `bounds` (nondecreasing offsets into `v`, the first 0 and the
 /// last `v.len()`): the slices between them, in order, without allocating.
 /// Several arrays cut at the same pieces' bounds and zipped give a pass's pieces.

@@ -22,7 +22,7 @@ use glam::DVec2;
 use saltecs_components::*;
 
 use crate::dem::integrate::GRAIN_CHUNK;
-use crate::par::{SharedSlice, indices_in_ranges, owned_pieces, owned_pieces_weighted, piece_layout};
+use crate::par::{LayoutCache, SharedSlice, indices_in_ranges, owned_pieces, owned_pieces_weighted, piece_layout};
 
 /// Pairs per pass of the pair kernel (its scratch arrays' length).
 pub const PAIR_CHUNK: usize = 512;
@@ -313,6 +313,8 @@ struct Lanes {
 
 thread_local! {
     static LANES: std::cell::RefCell<Box<Lanes>> = std::cell::RefCell::new(Lanes::boxed());
+    /// The pair kernel's last piece layout, on the thread that led it.
+    static KERNEL_LAYOUT: std::cell::RefCell<LayoutCache> = std::cell::RefCell::default();
 }
 
 impl Lanes {
@@ -483,6 +485,7 @@ pub fn pair_kernel_with<L: ContactModel>(
     const { assert!(L::HISTORY == 1, "the pair list stores one history scalar per pair") };
     let w = p.width_m;
     let GrainStore { pos, vel, omega, radius, mass, force: grain_force, torque: grain_torque, .. } = store;
+    let builds = pairs.builds;
     let PairStateMut { i, j, first, shear, force } = pairs.state_mut();
     let n = pos.len();
     assert!(vel.len() == n && omega.len() == n && radius.len() == n && mass.len() == n);
@@ -501,7 +504,12 @@ pub fn pair_kernel_with<L: ContactModel>(
     // kernel's fold is a count and a maximum: the same for any pieces); each
     // piece cuts its grains from the grain arrays and their pairs as first
     // grain from the pair arrays itself.
-    let (starts, cuts) = piece_layout(n, KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS));
+    let layout = KERNEL_LAYOUT.with_borrow_mut(|kept| {
+        kept.get(first, builds, n, 0, || {
+            piece_layout(n, KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS))
+        })
+    });
+    let (starts, cuts) = (&layout.0, &layout.1);
     let (force, shear) = (SharedSlice::new(force), SharedSlice::new(shear));
     let (grain_force, grain_torque) = (SharedSlice::new(grain_force), SharedSlice::new(grain_torque));
     let piece = |c: usize| {
@@ -558,7 +566,7 @@ pub fn pair_kernel_with<L: ContactModel>(
     };
     // The threads' shares cut by pairs: on the agitated bed the lower half
     // of the grains held 58-65% of them.
-    indices_in_ranges(starts.len() - 1, &cuts, run).into_iter().fold((0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
+    indices_in_ranges(starts.len() - 1, cuts, run).into_iter().fold((0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
 }
 
 /// Grains per piece at the end of a thread's range in the pair kernel

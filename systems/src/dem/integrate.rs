@@ -9,7 +9,7 @@ use crate::dem::contact::{
     ContactModel, Linear, SecondSums, WallChunk, WallSums, pair_kernel, record_pairs, record_wall, then_wall,
     wall_chunk,
 };
-use crate::par::{Lever, owned_pieces, owned_pieces_in_ranges, piece_layout};
+use crate::par::{LayoutCache, Lever, owned_pieces, owned_pieces_in_ranges, piece_layout};
 use crate::schedule::SetupPass;
 
 /// Grains per piece of the per-grain passes (`par::owned_pieces`): large
@@ -616,6 +616,11 @@ pub fn forces_and_kick_kernel(
 type FusedPiece<'a> =
     (usize, &'a mut [DVec2], &'a mut [f64], &'a mut [f64], &'a mut [DVec2], &'a mut [f64], &'a mut [DVec2]);
 
+thread_local! {
+    /// The fused pass's last piece layout, on the thread that led it.
+    static FUSED_LAYOUT: std::cell::RefCell<LayoutCache> = std::cell::RefCell::default();
+}
+
 /// [`forces_and_kick_kernel`] for one law.
 fn forces_and_kick_with<L: ContactModel>(
     store: &mut GrainStore,
@@ -663,7 +668,11 @@ fn forces_and_kick_with<L: ContactModel>(
     // without fluid forces, whose sum is too (the fold is otherwise a count,
     // a maximum and sums of zeros: the same numbers).
     let whole_below = if with_fluid { n } else { end };
-    let (starts, cuts) = piece_layout(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, whole_below, sums.work_before());
+    let layout = FUSED_LAYOUT.with_borrow_mut(|kept| {
+        let cut = || piece_layout(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, whole_below, sums.work_before());
+        kept.get(&pairs.parts().first, pairs.builds, n, whole_below, cut)
+    });
+    let (starts, cuts) = (&layout.0, &layout.1);
     // Sized at once, and cut in a plain loop: six zipped `split_at_bounds`
     // were about 200 instructions a piece of the leader's serial time
     // (callgrind, agitated bed), this is about 100. Cut by each piece itself
@@ -712,7 +721,7 @@ fn forces_and_kick_with<L: ContactModel>(
         }
         out
     };
-    let chunks = owned_pieces_in_ranges(pieces, &cuts, run);
+    let chunks = owned_pieces_in_ranges(pieces, cuts, run);
     let drift = then == Then::KickAndDrift;
     chunks.into_iter().fold(FusedOutcome { reach_frac2: drift.then_some(0.0), ..Default::default() }, |a, c| {
         FusedOutcome {
