@@ -366,9 +366,9 @@ pub fn dem_against_one(
     // The rounds split at the median transfer: what the cores' distance does
     // to the threads, and to the copies, which share nothing.
     let measured: Vec<f64> = transfer.iter().flatten().copied().collect();
-    let split = (measured.len() == rounds).then(|| quartiles(measured.clone())[1]);
+    let transfer_quartiles = (measured.len() == rounds).then(|| quartiles(measured.clone()));
     let by_transfer = |v: &[f64]| {
-        let t = split?;
+        let t = transfer_quartiles?[1];
         let half = |near: bool| {
             let x: Vec<f64> = v.iter().zip(&measured).filter(|(_, m)| (**m <= t) == near).map(|(x, _)| *x).collect();
             (!x.is_empty()).then(|| quartiles(x)[1])
@@ -376,7 +376,7 @@ pub fn dem_against_one(
         Some((half(true)?, half(false)?))
     };
     Ok(AgainstOne {
-        transfer_quartiles: split.map(|_| quartiles(measured.clone())),
+        transfer_quartiles,
         speedup_by_transfer: by_transfer(&speedup),
         ceiling_by_transfer: if without.is_none() { by_transfer(&ceiling) } else { None },
         grains: n,

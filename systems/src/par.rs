@@ -1294,6 +1294,63 @@ mod tests {
         assert_eq!(pool.install(|| piece_layout(300, 100, 25, 0, before)).0, uniform(300));
     }
 
+    /// `indices_in_ranges` runs every index once and gives the results in
+    /// index order, handed out (23 indices) and as a plain loop (3 indices,
+    /// fewer than two a thread), on one, two and three threads; each piece
+    /// of a `SharedSlice` cut by its index writes only its own items.
+    #[test]
+    fn indices_in_ranges_runs_each_index_once_in_order() {
+        for threads in [1, 2, 3] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            for count in [23, 3] {
+                let runs: Vec<AtomicUsize> = (0..count).map(|_| AtomicUsize::new(0)).collect();
+                let mut items = vec![0usize; 4 * count];
+                let cuts: Vec<usize> = (0..=threads).map(|t| t * count / threads).collect();
+                let out = pool.install(|| {
+                    let shared = SharedSlice::new(&mut items);
+                    indices_in_ranges(count, &cuts, |c| {
+                        runs[c].fetch_add(1, Ordering::Relaxed);
+                        // SAFETY: index c's four items are its own, and c runs once.
+                        unsafe { shared.range(4 * c, 4 * c + 4) }.fill(c + 1);
+                        10 * c
+                    })
+                });
+                assert_eq!(out, (0..count).map(|c| 10 * c).collect::<Vec<_>>(), "{threads} threads, {count}");
+                assert!(runs.iter().all(|r| r.load(Ordering::Relaxed) == 1), "{threads} threads, {count}: once each");
+                assert!(items.iter().enumerate().all(|(k, &x)| x == k / 4 + 1), "{threads} threads, {count}: items");
+            }
+        }
+        let mut v = [0u8; 4];
+        let shared = SharedSlice::new(&mut v);
+        // SAFETY: one range, past the end: it must panic before any access.
+        let past = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| unsafe { shared.range(2, 5) }.len()));
+        assert!(past.is_err(), "a range past the array's end is refused");
+    }
+
+    /// A `LayoutCache` cuts once for the same list, build, grains and
+    /// `whole_below`, and again when any of them changes. (The threads and
+    /// the levers are in its key too; a cache is not `Send`, and the levers
+    /// are the process's, so the test leaves those two alone.)
+    #[test]
+    fn layout_cache_cuts_again_only_when_its_inputs_change() {
+        let (table, other) = (vec![0u32; 9], vec![0u32; 9]);
+        let cuts = std::cell::Cell::new(0);
+        let cut = || {
+            cuts.set(cuts.get() + 1);
+            (vec![0, 8], vec![0, 1])
+        };
+        let mut kept = LayoutCache::default();
+        let first = kept.get(&table, 3, 8, 0, cut);
+        let again = kept.get(&table, 3, 8, 0, cut);
+        assert!(std::rc::Rc::ptr_eq(&first, &again) && cuts.get() == 1, "the same inputs: the kept layout");
+        for (t, builds, n, whole_below) in [(&other, 3, 8, 0), (&table, 4, 8, 0), (&table, 4, 7, 0), (&table, 4, 7, 5)]
+        {
+            let before = cuts.get();
+            kept.get(t, builds, n, whole_below, cut);
+            assert_eq!(cuts.get(), before + 1, "changed inputs ({builds}, {n}, {whole_below}): cut again");
+        }
+    }
+
     /// Slices cut at their bounds: each piece between two bounds, empty ones too.
     #[test]
     fn split_at_bounds_gives_the_slices_between_the_bounds() {

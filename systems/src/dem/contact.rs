@@ -512,20 +512,18 @@ pub fn pair_kernel_with<L: ContactModel>(
     let (starts, cuts) = (&layout.0, &layout.1);
     let (force, shear) = (SharedSlice::new(force), SharedSlice::new(shear));
     let (grain_force, grain_torque) = (SharedSlice::new(grain_force), SharedSlice::new(grain_torque));
-    let piece = |c: usize| {
+    let run = |c: usize| {
         let (g0, g1) = (starts[c], starts[c + 1]);
         let (q0, q1) = (first[g0] as usize, first[g1] as usize);
         // SAFETY: piece c's grains and pairs are its own: the starts
         // increase, `first` does not decrease (the list's invariant), and
         // each piece runs once.
-        unsafe { (g0, force.range(q0, q1), shear.range(q0, q1), grain_force.range(g0, g1), grain_torque.range(g0, g1)) }
-    };
-    let run = |c| {
-        let (g0, force, shear, gf, gt) = piece(c);
+        let (force, shear, gf, gt) = unsafe {
+            (force.range(q0, q1), shear.range(q0, q1), grain_force.range(g0, g1), grain_torque.range(g0, g1))
+        };
         gf.fill(DVec2::ZERO);
         gt.fill(0.0);
         let gt = &mut gt[..gf.len()];
-        let q0 = first[g0] as usize;
         let (mut m_all, mut max_ov) = (0u64, 0.0f64);
         LANES.with_borrow_mut(|lanes| {
             for (s, (force, shear)) in force.chunks_mut(PAIR_CHUNK).zip(shear.chunks_mut(PAIR_CHUNK)).enumerate() {
