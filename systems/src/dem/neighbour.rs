@@ -91,52 +91,59 @@ fn permute<T: Copy>(v: &mut Vec<T>, perm: &[u32]) {
 /// it replaced: a comparison sort of the packed pairs was the largest serial
 /// part of a build (137 us of ~730 for the agitated bed's 8030 grains).
 fn radix_sort_by_key(keys: &[u32]) -> Vec<u32> {
-    radix_sort_from(keys, (0..keys.len() as u32).collect())
+    radix_sort_from(keys, None)
 }
 
 /// Entries per part of the radix sort's parallel passes (fewer: one part,
 /// the serial sort).
 const SORT_PART: usize = 2048;
 
-/// The stable sort of `perm` (indices into `keys`) by key: ties keep their
-/// order in `perm`. In parts of about [`SORT_PART`] entries, two to four a
-/// thread (below a quarter part a thread: one part), and one on one thread
-/// ([`radix_sort_in_parts`]); the order is the same for any number of
-/// parts. Two a thread at least, so that the peer's 8000 keys are handed
-/// out (three parts on two threads would be a plain loop).
-fn radix_sort_from(keys: &[u32], perm: Vec<u32>) -> Vec<u32> {
-    let threads = rayon::current_num_threads();
-    let parts = if threads > 1 && perm.len() >= 2 * threads * SORT_PART / 4 {
-        (perm.len() / SORT_PART).clamp(2 * threads, 4 * threads)
+/// The stable sort by key of `from` (indices into `keys`, all of them, in
+/// some order; None: `0..n`): ties keep their order in `from`. In parts of
+/// about [`SORT_PART`] entries, two to four a thread (below a quarter part
+/// a thread: one part), and one on one thread ([`radix_sort_in_parts`]);
+/// the order is the same for any number of parts. Two a thread at least,
+/// so that the peer's 8000 keys are handed out (three parts on two threads
+/// would be a plain loop).
+fn radix_sort_from(keys: &[u32], from: Option<&[u32]>) -> Vec<u32> {
+    let (n, threads) = (keys.len(), rayon::current_num_threads());
+    let parts = if threads > 1 && n >= 2 * threads * SORT_PART / 4 {
+        (n / SORT_PART).clamp(2 * threads, 4 * threads)
     } else {
         1
     };
-    radix_sort_in_parts(keys, perm, parts)
+    radix_sort_in_parts(keys, from, parts)
 }
 
-/// [`radix_sort_from`] with each pass over `parts` contiguous parts of
-/// `perm`: each part counts its digits (in parallel), each digit's places
+/// [`radix_sort_from`] with each pass over `parts` contiguous parts of the
+/// entries: each part counts its digits (in parallel), each digit's places
 /// are handed out part after part (serially, 2^digit bits x parts), and
 /// each part moves its entries to its places (in parallel, into disjoint
 /// places). Each entry carries its key beside its index, so that a pass
 /// reads the digits in order, not through the index: 8000 keys sort in
-/// about 85 us on one thread of the 2-vCPU EPYC VM, 125 us before.
+/// about 85 us on one thread of the 2-vCPU EPYC VM, 125 us before. The
+/// first pass makes the entries from `keys` and `from` as it reads them,
+/// and the last writes the indices alone: made and unpacked in serial
+/// passes of their own (with `0..n` for `from`), the agitated bed's sort
+/// took 55 us a build on one thread and 49-54 us on two, against 51 and
+/// 41-46 us now (timed in process, both sorts of each build).
 /// Stable for any `parts`: a digit's entries keep their order within a
-/// part, and the parts theirs. The serial sort was about a third of a
-/// build's serial front on the peer's agitated bed (75 us of about 140),
-/// during which the other threads had nothing to do; at twice that they
-/// left the team for rayon's sleep (`par::SPIN_IDLE_LIMIT_S`).
-fn radix_sort_in_parts(keys: &[u32], perm: Vec<u32>, parts: usize) -> Vec<u32> {
+/// part, and the parts theirs. The parts give little on two threads (one
+/// part there was as fast as four): a part's run of one digit is about 8
+/// entries, one cache line, which the next part's run shares: the cores
+/// probably pass those lines to and fro (not measured).
+fn radix_sort_in_parts(keys: &[u32], from: Option<&[u32]>, parts: usize) -> Vec<u32> {
     const MAX_BITS: u32 = 11;
-    /// The pass's output, written by every part at its own places.
-    struct Places(*mut u64);
+    /// A pass's output, written by every part at its own places.
+    struct Places<T>(*mut T);
     // SAFETY: the parts write disjoint places (below), and the Vec behind
     // the pointer outlives the pass.
-    unsafe impl Sync for Places {}
-    impl Places {
+    unsafe impl<T: Send> Sync for Places<T> {}
+    impl<T> Places<T> {
         /// SAFETY: `at` is in bounds, and no other part writes it.
-        unsafe fn put(&self, at: usize, v: u64) {
-            unsafe { *self.0.add(at) = v };
+        #[inline(always)]
+        unsafe fn put(&self, at: usize, v: T) {
+            unsafe { self.0.add(at).write(v) };
         }
     }
     /// The entry's digit at `shift`; a function of its arguments, since a
@@ -145,47 +152,98 @@ fn radix_sort_in_parts(keys: &[u32], perm: Vec<u32>, parts: usize) -> Vec<u32> {
     fn digit(e: u64, shift: u32, mask: u64) -> usize {
         ((e >> shift) & mask) as usize
     }
-    let n = perm.len();
-    // Key in the high half, index in the low half.
-    let mut entries: Vec<u64> = perm.iter().map(|&k| (keys[k as usize] as u64) << 32 | k as u64).collect();
-    let top = entries.iter().map(|&e| (e >> 32) as u32).max().unwrap_or(0);
+    /// Each digit's count among the entries `read(a..b)`.
+    #[inline(always)]
+    fn count(a: usize, b: usize, read: impl Fn(usize) -> u64, shift: u32, mask: u64) -> Vec<u32> {
+        let mut count = vec![0u32; mask as usize + 1];
+        for k in a..b {
+            count[digit(read(k), shift, mask)] += 1;
+        }
+        count
+    }
+    /// The entries `read(a..b)` to their places (`start`: each digit's next).
+    #[inline(always)]
+    fn place(
+        a: usize,
+        b: usize,
+        read: impl Fn(usize) -> u64,
+        mut start: Vec<u32>,
+        shift: u32,
+        mask: u64,
+        put: impl Fn(usize, u64),
+    ) {
+        for k in a..b {
+            let e = read(k);
+            let d = digit(e, shift, mask);
+            put(start[d] as usize, e);
+            start[d] += 1;
+        }
+    }
+    let n = keys.len();
+    assert!(from.is_none_or(|f| f.len() == n), "every key sorted once");
+    let top = keys.iter().copied().max().unwrap_or(0);
     let bits = u32::BITS - top.leading_zeros();
     // As few passes as 11-bit digits need, the bits split evenly between
     // them (two passes of 8 bits for the peer's 16-bit keys, not 11 and 5).
     let passes = bits.div_ceil(MAX_BITS);
-    let digit_bits = bits.div_ceil(passes.max(1));
-    let (radix, mask) = (1usize << digit_bits, (1u64 << digit_bits) - 1);
+    if passes == 0 {
+        // Every key 0: the order stays.
+        return from.map_or_else(|| (0..n as u32).collect(), <[u32]>::to_vec);
+    }
+    let digit_bits = bits.div_ceil(passes);
+    let mask = (1u64 << digit_bits) - 1;
     let len = n.div_ceil(parts.max(1)).max(1);
-    let mut next = vec![0u64; n];
+    let bounds = |q: usize| (q * len, ((q + 1) * len).min(n));
+    let part_list = || (0..n.div_ceil(len)).collect::<Vec<usize>>();
+    // Key in the high half, index in the low half: the first pass's entry k.
+    let first = |k: usize| {
+        let o = from.map_or(k as u32, |f| f[k]);
+        (keys[o as usize] as u64) << 32 | o as u64
+    };
+    let (mut entries, mut next): (Vec<u64>, Vec<u64>) = (Vec::new(), Vec::new());
+    let mut sorted: Vec<u32> = Vec::with_capacity(n);
     for pass in 0..passes {
         let shift = 32 + pass * digit_bits;
-        let mut starts: Vec<Vec<u32>> = owned_pieces(entries.chunks(len).collect(), |_, part| {
-            let mut count = vec![0u32; radix];
-            for &e in part {
-                count[digit(e, shift, mask)] += 1;
-            }
-            count
+        let (is_first, is_last) = (pass == 0, pass + 1 == passes);
+        let mut starts: Vec<Vec<u32>> = owned_pieces(part_list(), |_, q| {
+            let (a, b) = bounds(q);
+            if is_first { count(a, b, first, shift, mask) } else { count(a, b, |k| entries[k], shift, mask) }
         });
         let mut sum = 0;
-        for d in 0..radix {
+        for d in 0..=mask as usize {
             for part in starts.iter_mut() {
                 (part[d], sum) = (sum, sum + part[d]);
             }
         }
-        let places = Places(next.as_mut_ptr());
-        owned_pieces(entries.chunks(len).zip(starts).collect(), |_, (part, mut start)| {
-            for &e in part {
-                let d = digit(e, shift, mask);
-                // SAFETY: this part's entries of digit d go to
-                // start[d].. (its count of them), which the hand-out above
-                // gave to no other part; the places are 0..n in all.
-                unsafe { places.put(start[d] as usize, e) };
-                start[d] += 1;
+        if !is_last {
+            // Written in full below (no zeroing first: a serial pass).
+            next.reserve_exact(n.saturating_sub(next.len()));
+        }
+        let (to_next, to_sorted) = (Places(next.as_mut_ptr()), Places(sorted.as_mut_ptr()));
+        owned_pieces(starts.into_iter().enumerate().collect(), |_, (q, start)| {
+            let (a, b) = bounds(q);
+            // SAFETY: this part's entries of digit d go to start[d].. (its
+            // count of them), which the hand-out above gave to no other
+            // part; the places are 0..n in all, within `next`'s length and
+            // `sorted`'s capacity.
+            let put_next = |at: usize, e: u64| unsafe { to_next.put(at, e) };
+            let put_sorted = |at: usize, e: u64| unsafe { to_sorted.put(at, e as u32) };
+            match (is_first, is_last) {
+                (true, true) => place(a, b, first, start, shift, mask, put_sorted),
+                (true, false) => place(a, b, first, start, shift, mask, put_next),
+                (false, true) => place(a, b, |k| entries[k], start, shift, mask, put_sorted),
+                (false, false) => place(a, b, |k| entries[k], start, shift, mask, put_next),
             }
         });
+        if !is_last {
+            // SAFETY: the pass wrote each of the places 0..n once (above).
+            unsafe { next.set_len(n) };
+        }
         std::mem::swap(&mut entries, &mut next);
     }
-    entries.into_iter().map(|e| e as u32).collect()
+    // SAFETY: the last pass wrote each of the places 0..n once (above).
+    unsafe { sorted.set_len(n) };
+    sorted
 }
 
 /// The grains' cells in sorted order and the tables the pair search looks
@@ -287,7 +345,7 @@ pub fn rebuild_from(
         return crate::par::outside_team(|| rebuild_from(store, pairs, p, dt_s, opts, origin));
     }
     let n = store.len();
-    let r_max = store.radius.iter().cloned().fold(opts.r_max_m, f64::max);
+    let r_max = largest(&store.radius, opts.r_max_m);
     let grid = CellGrid::new(p.width_m, p.height_m, r_max, p.skin_m);
     // Reach of each grain (module docs); fixed grains never move.
     let s0 = 0.5 * p.skin_m;
@@ -349,6 +407,21 @@ pub fn rebuild_from(
     perm
 }
 
+/// The largest of `v` and `floor`, in four lanes: a fold's one chain of
+/// dependent maxima took about 4 cycles a grain, a serial part of every
+/// build (8 us on one of the 2-vCPU EPYC VM's threads, agitated bed).
+fn largest(v: &[f64], floor: f64) -> f64 {
+    let mut m = [floor; 4];
+    let lanes = v.chunks_exact(4);
+    let rest = lanes.remainder();
+    for c in lanes {
+        for l in 0..4 {
+            m[l] = m[l].max(c[l]);
+        }
+    }
+    rest.iter().fold(m[0].max(m[1]).max(m[2].max(m[3])), |a, &b| a.max(b))
+}
+
 /// Sets `store.wall_reach_end` from the sorted grains' `reach` [m]: one past
 /// the last grain whose gap to the bottom wall (y = 0) is below its reach.
 /// A grain after it cannot touch the wall before the next build (it moves
@@ -390,7 +463,7 @@ fn sort_by_cell(
         if by_id {
             // By id, then stably by cell: (cell, id), the same relative
             // order for any subset of the bed.
-            radix_sort_from(keys, radix_sort_by_key(&store.id))
+            radix_sort_from(keys, Some(&radix_sort_by_key(&store.id)))
         } else {
             radix_sort_by_key(keys)
         }
@@ -778,7 +851,7 @@ mod tests {
             assert_eq!(radix_sort_by_key(&keys), want, "{n} keys below {range}");
             // In parts, as on more threads or a larger bed: the same order.
             for parts in [2, 3, 7] {
-                let got = radix_sort_in_parts(&keys, (0..n as u32).collect(), parts);
+                let got = radix_sort_in_parts(&keys, None, parts);
                 assert_eq!(got, want, "{n} keys below {range} in {parts} parts");
             }
             // From an order that is not the identity (the cell sort by id):
@@ -787,7 +860,11 @@ mod tests {
             from.rotate_left(n / 3);
             let mut want = from.clone();
             want.sort_by_key(|&k| keys[k as usize]);
-            assert_eq!(radix_sort_from(&keys, from), want, "{n} keys below {range} from another order");
+            assert_eq!(radix_sort_from(&keys, Some(&from)), want, "{n} keys below {range} from another order");
+            for parts in [2, 3, 7] {
+                let got = radix_sort_in_parts(&keys, Some(&from), parts);
+                assert_eq!(got, want, "{n} keys below {range} from another order in {parts} parts");
+            }
         }
     }
 
