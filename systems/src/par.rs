@@ -226,8 +226,9 @@ pub fn indices_in_ranges<R: Send>(count: usize, cuts: &[usize], f: impl Fn(usize
 }
 
 /// Where [`owned_pieces_in_ranges`]'s threads read the pieces, and
-/// [`indices_in_ranges`]'s write the results, by index.
-struct Slots<T>(*mut T);
+/// [`indices_in_ranges`]'s (and the radix sort's parts) write the results,
+/// by index.
+pub(crate) struct Slots<T>(pub(crate) *mut T);
 
 // SAFETY: each index's slot is read, or written, by one thread only (the
 // ranges' cursors), so sharing the pointer moves a T to that thread and
@@ -241,7 +242,8 @@ impl<T> Slots<T> {
     }
 
     /// Writes item `c`. SAFETY: `c` is in bounds, and each `c` is put once.
-    unsafe fn put(&self, c: usize, r: T) {
+    #[inline(always)]
+    pub(crate) unsafe fn put(&self, c: usize, r: T) {
         unsafe { self.0.add(c).write(r) }
     }
 }

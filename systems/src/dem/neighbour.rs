@@ -28,7 +28,7 @@ use glam::DVec2;
 use saltecs_components::*;
 use std::mem::MaybeUninit;
 
-use crate::par::{owned_pieces, split_at_bounds};
+use crate::par::{Slots, owned_pieces, split_at_bounds};
 
 /// Grains per parallel task of the pair-list build.
 const BUILD_CHUNK: usize = 1024;
@@ -120,13 +120,10 @@ fn radix_sort_from(keys: &[u32], from: Option<&[u32]>) -> Vec<u32> {
 /// are handed out part after part (serially, 2^digit bits x parts), and
 /// each part moves its entries to its places (in parallel, into disjoint
 /// places). Each entry carries its key beside its index, so that a pass
-/// reads the digits in order, not through the index: 8000 keys sort in
-/// about 85 us on one thread of the 2-vCPU EPYC VM, 125 us before. The
-/// first pass makes the entries from `keys` and `from` as it reads them,
-/// and the last writes the indices alone: made and unpacked in serial
-/// passes of their own (with `0..n` for `from`), the agitated bed's sort
-/// took 55 us a build on one thread and 49-54 us on two, against 51 and
-/// 41-46 us now (timed in process, both sorts of each build).
+/// reads the digits in order, not through the index. The first pass makes
+/// the entries from `keys` and `from` as it reads them, and the last writes
+/// the indices alone: made and unpacked in serial passes of their own, they
+/// cost the agitated bed's builds 6-8 us each (of 49-54 on two threads).
 /// Stable for any `parts`: a digit's entries keep their order within a
 /// part, and the parts theirs. The parts give little on two threads (one
 /// part there was as fast as four): a part's run of one digit is about 8
@@ -134,18 +131,6 @@ fn radix_sort_from(keys: &[u32], from: Option<&[u32]>) -> Vec<u32> {
 /// probably pass those lines to and fro (not measured).
 fn radix_sort_in_parts(keys: &[u32], from: Option<&[u32]>, parts: usize) -> Vec<u32> {
     const MAX_BITS: u32 = 11;
-    /// A pass's output, written by every part at its own places.
-    struct Places<T>(*mut T);
-    // SAFETY: the parts write disjoint places (below), and the Vec behind
-    // the pointer outlives the pass.
-    unsafe impl<T: Send> Sync for Places<T> {}
-    impl<T> Places<T> {
-        /// SAFETY: `at` is in bounds, and no other part writes it.
-        #[inline(always)]
-        unsafe fn put(&self, at: usize, v: T) {
-            unsafe { self.0.add(at).write(v) };
-        }
-    }
     /// The entry's digit at `shift`; a function of its arguments, since a
     /// closure over the pass's shift was not inlined into the loops.
     #[inline(always)]
@@ -219,13 +204,14 @@ fn radix_sort_in_parts(keys: &[u32], from: Option<&[u32]>, parts: usize) -> Vec<
             // Written in full below (no zeroing first: a serial pass).
             next.reserve_exact(n.saturating_sub(next.len()));
         }
-        let (to_next, to_sorted) = (Places(next.as_mut_ptr()), Places(sorted.as_mut_ptr()));
+        // Each pass's output, written by every part at its own places.
+        let (to_next, to_sorted) = (Slots(next.as_mut_ptr()), Slots(sorted.as_mut_ptr()));
         owned_pieces(starts.into_iter().enumerate().collect(), |_, (q, start)| {
             let (a, b) = bounds(q);
             // SAFETY: this part's entries of digit d go to start[d].. (its
             // count of them), which the hand-out above gave to no other
-            // part; the places are 0..n in all, within `next`'s length and
-            // `sorted`'s capacity.
+            // part; the places are 0..n in all, within the capacity of
+            // `next` (reserved above) and of `sorted`. Both outlive the pass.
             let put_next = |at: usize, e: u64| unsafe { to_next.put(at, e) };
             let put_sorted = |at: usize, e: u64| unsafe { to_sorted.put(at, e as u32) };
             match (is_first, is_last) {
@@ -866,6 +852,21 @@ mod tests {
                 assert_eq!(got, want, "{n} keys below {range} from another order in {parts} parts");
             }
         }
+    }
+
+    #[test]
+    fn largest_in_lanes_is_the_folds_maximum() {
+        // Lengths around the four lanes, the largest in each lane and in the
+        // remainder, and a floor above every value.
+        for n in 0..11 {
+            for top in 0..n {
+                let v: Vec<f64> = (0..n).map(|k| if k == top { 9.5 } else { k as f64 * 0.25 }).collect();
+                for floor in [0.0, 20.0] {
+                    assert_eq!(largest(&v, floor), v.iter().copied().fold(floor, f64::max), "{n} values, top {top}");
+                }
+            }
+        }
+        assert_eq!(largest(&[], 3.0), 3.0);
     }
 
     fn params() -> DemParams {
