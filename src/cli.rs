@@ -273,6 +273,8 @@ enum LeverArg {
     EndPieces,
     /// The pair-list build's parallel parts handed to the spinning workers, not through rayon's queues.
     BuildTeam,
+    /// The pair kernel's and the fused forces pass's threads' ranges moved at each pair-list build by what the threads took from each other's ranges since the last.
+    Rebalance,
 }
 
 impl LeverArg {
@@ -284,6 +286,7 @@ impl LeverArg {
             LeverArg::AlignCuts => saltecs_systems::par::Lever::AlignCuts,
             LeverArg::EndPieces => saltecs_systems::par::Lever::EndPieces,
             LeverArg::BuildTeam => saltecs_systems::par::Lever::BuildTeam,
+            LeverArg::Rebalance => saltecs_systems::par::Lever::Rebalance,
         }
     }
 }

@@ -14,7 +14,7 @@
 
 use std::cell::{Cell, UnsafeCell};
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicI64, AtomicU64, AtomicUsize, Ordering};
 
 /// Runs `f(c, piece)` for every piece `c` on the current rayon pool, each
 /// thread first on its own range of pieces (above), and returns the results
@@ -141,6 +141,17 @@ pub fn owned_pieces_in_ranges<T: Send, R: Send>(
     cuts: &[usize],
     f: impl Fn(usize, T) -> R + Sync,
 ) -> Vec<R> {
+    pieces_in_ranges(pieces, cuts, None, f)
+}
+
+/// [`owned_pieces_in_ranges`], the items each thread took from the others'
+/// ranges added to `tally` (a [`Layout`]'s passes).
+fn pieces_in_ranges<T: Send, R: Send>(
+    pieces: Vec<T>,
+    cuts: &[usize],
+    tally: Option<&Tally>,
+    f: impl Fn(usize, T) -> R + Sync,
+) -> Vec<R> {
     let (count, threads) = (pieces.len(), rayon::current_num_threads());
     if plain_loop(count, threads) {
         return pieces.into_iter().enumerate().map(|(c, p)| f(c, p)).collect();
@@ -157,7 +168,7 @@ pub fn owned_pieces_in_ranges<T: Send, R: Send>(
     // a panic is leaked, never dropped twice.
     unsafe { pieces.set_len(0) };
     // SAFETY: c < count, and `indices_in_ranges` runs each index once.
-    indices_in_ranges(count, cuts, |c| f(c, unsafe { slots.take(c) }))
+    ranged(count, cuts, tally, |c| f(c, unsafe { slots.take(c) }))
 }
 
 /// [`owned_pieces_in_ranges`] over the indices `0..count` alone: `f(c)`
@@ -167,6 +178,21 @@ pub fn owned_pieces_in_ranges<T: Send, R: Send>(
 /// (the pair kernel's list was about 5 800 of the leader's instructions a
 /// particle step on the agitated bed, its pieces' own cuts 650, callgrind).
 pub fn indices_in_ranges<R: Send>(count: usize, cuts: &[usize], f: impl Fn(usize) -> R + Sync) -> Vec<R> {
+    ranged(count, cuts, None, f)
+}
+
+/// The items of a [`Layout`]'s pieces that each thread took from the other
+/// threads' ranges, kept in the layout for its next cut.
+struct Tally<'a> {
+    /// The pieces' first items (the layout's `starts`).
+    starts: &'a [usize],
+    /// Per range: its items run by other threads, less the items its own
+    /// thread ran of the others' ranges.
+    excess: &'a [AtomicI64],
+}
+
+/// [`indices_in_ranges`], the items taken from other ranges added to `tally`.
+fn ranged<R: Send>(count: usize, cuts: &[usize], tally: Option<&Tally>, f: impl Fn(usize) -> R + Sync) -> Vec<R> {
     let threads = rayon::current_num_threads();
     if plain_loop(count, threads) {
         return (0..count).map(f).collect();
@@ -192,9 +218,17 @@ pub fn indices_in_ranges<R: Send>(count: usize, cuts: &[usize], f: impl Fn(usize
         let mut across = [0u64; 2];
         for k in 1..threads {
             let o = (me + k) % threads;
+            let mut items = 0;
             while let Some(c) = ranges[o].take_back() {
                 run(c);
                 across[(o > me) as usize] += 1;
+                if let Some(t) = tally {
+                    items += t.starts[c + 1] - t.starts[c];
+                }
+            }
+            if let Some(t) = tally.filter(|_| items > 0) {
+                t.excess[o].fetch_add(items as i64, Ordering::Relaxed);
+                t.excess[me].fetch_sub(items as i64, Ordering::Relaxed);
             }
         }
         if HandOut::counting() {
@@ -279,47 +313,148 @@ impl<'a, T> SharedSlice<'a, T> {
     }
 }
 
-/// The pieces of a pass over `n` items and the threads' ranges of them,
-/// for [`owned_pieces_in_ranges`]: `(starts, cuts)`, the pieces' first
-/// items (and `n` after the last) and the piece that starts each range (and
-/// the piece count). The ranges are those [`owned_pieces_weighted`] cuts
-/// from uniform pieces of `piece` items (`before(c)`: the work before the
-/// `c`-th of them, as there); each range's last `2 * piece` items go in
-/// pieces of `end_piece` ([`Lever::EndPieces`]), so that a phase ends at
-/// most a small piece after a thread ran out of work, not a whole one. The
-/// pieces stay uniform on one thread, with too few pieces, with the lever
-/// or [`Lever::Weights`] off, and below `whole_below` (items whose fold
-/// depends on the pieces' shape: the fused pass's wall sums; `n` keeps
-/// every piece whole). Only for a pass whose fold gives the same numbers
-/// for any pieces above `whole_below` (a count, a maximum, sums of zeros).
+/// The pieces of a pass over `n` items and the threads' ranges of them, for
+/// [`Layout::pieces`] and [`Layout::indices`]. The ranges are those
+/// [`owned_pieces_weighted`] cuts from uniform pieces of `piece` items
+/// (`before(c)`: the work before the `c`-th of them, as there), each start
+/// then moved by `moves` (items; one a range, the first 0: a
+/// [`LayoutCache`]'s correction from the last layout's passes,
+/// [`Lever::Rebalance`]; empty for none). Each range's last `2 * piece`
+/// items go in pieces of `end_piece` ([`Lever::EndPieces`]), so that a
+/// phase ends at most a small piece after a thread ran out of work, not a
+/// whole one. The pieces stay uniform on one thread, with too few pieces,
+/// with the lever or [`Lever::Weights`] off, and below `whole_below` (items
+/// whose fold depends on the pieces' shape: the fused pass's wall sums; `n`
+/// keeps every piece whole, and no range start moves below it). Only for a
+/// pass whose fold gives the same numbers for any pieces above
+/// `whole_below` (a count, a maximum, sums of zeros).
 pub fn piece_layout(
     n: usize,
     piece: usize,
     end_piece: usize,
     whole_below: usize,
     before: impl Fn(usize) -> u64,
-) -> (Vec<usize>, Vec<usize>) {
+    moves: &[i64],
+) -> Layout {
     let (count, threads) = (n.div_ceil(piece), rayon::current_num_threads());
     let uniform = || (0..n).step_by(piece).chain([n]).collect();
     if plain_loop(count, threads) {
         // A plain loop in `owned_pieces_in_ranges`: no ranges to weigh (on
         // one thread this ran every step for nothing).
-        return (uniform(), (0..=threads).map(|t| t * count / threads).collect());
+        return Layout::new(uniform(), (0..=threads).map(|t| t * count / threads).collect(), vec![0; threads]);
     }
     let cuts = range_cuts(count, threads, before);
     if !(Lever::EndPieces.is_on() && Lever::Weights.is_on()) {
-        return (uniform(), cuts);
+        return Layout::new(uniform(), cuts, vec![0; threads]);
+    }
+    // The ranges' first items, moved; never below the whole pieces (where a
+    // cut stays at its piece), and in order.
+    let whole = whole_below.next_multiple_of(piece).min(n);
+    let mut bounds: Vec<usize> = cuts.iter().map(|&c| (c * piece).min(n)).collect();
+    let mut moved = vec![0i64; threads];
+    if moves.len() == threads && Lever::Rebalance.is_on() {
+        for t in 1..threads {
+            let at = bounds[t];
+            let to = (at as i64 + moves[t]).clamp(bounds[t - 1] as i64, bounds[t + 1] as i64) as usize;
+            // Multiples of 8 items: whole cache lines of the f64 arrays.
+            let to = if at < whole { at } else { (to / 8 * 8).max(whole).max(bounds[t - 1]) };
+            (bounds[t], moved[t]) = (to, to as i64 - at as i64);
+        }
     }
     let (mut starts, mut ranges) = (Vec::with_capacity(count + 8 * threads), vec![0]);
-    for w in cuts.windows(2) {
-        let (a, b) = (w[0] * piece, (w[1] * piece).min(n));
-        let tail = b.saturating_sub(2 * piece).max(a).max(whole_below.next_multiple_of(piece)).min(b);
+    for w in bounds.windows(2) {
+        let (a, b) = (w[0], w[1]);
+        let tail = b.saturating_sub(2 * piece).max(a).max(whole).min(b);
         starts.extend((a..tail).step_by(piece));
         starts.extend((tail..b).step_by(end_piece));
         ranges.push(starts.len());
     }
     starts.push(n);
-    (starts, ranges)
+    Layout::new(starts, ranges, moved)
+}
+
+/// A pass's pieces and the threads' ranges of them ([`piece_layout`]), and
+/// how evenly its passes found the ranges' work: a thread that ran out of
+/// its own range took pieces from the back of another's, and the items it
+/// took, summed over the passes, move the ranges' ends at the next cut
+/// ([`LayoutCache`]). The pairs a range is weighed by miss part of the
+/// work: on the agitated bed, two threads took 3-10 of the other's pieces
+/// (of 28 and 44) every pass of the pair kernel and of the fused pass,
+/// mostly one way, which way changing from run to run (the fused pass's
+/// wall grains are all in the lowest range). The pieces taken cross between
+/// the cores, and back at the next pass; with the ranges moved, 1.1-1.3 a
+/// pass were taken.
+pub struct Layout {
+    /// The pieces' first items, and `n` after the last.
+    pub starts: Vec<usize>,
+    /// The piece that starts each thread's range, and the piece count after the last.
+    pub ranges: Vec<usize>,
+    /// The items each range's start was moved by ([`piece_layout`]'s `moves`, as made).
+    moved: Vec<i64>,
+    /// Per range, over the passes run on the layout: its items run by
+    /// other threads, less the items its own thread ran of others' ranges.
+    excess: Vec<AtomicI64>,
+    /// Passes run on the layout in ranges.
+    passes: AtomicU64,
+}
+
+impl Layout {
+    fn new(starts: Vec<usize>, ranges: Vec<usize>, moved: Vec<i64>) -> Layout {
+        let excess = moved.iter().map(|_| AtomicI64::new(0)).collect();
+        Layout { starts, ranges, moved, excess, passes: AtomicU64::new(0) }
+    }
+
+    /// The items each range's start was moved by from the cut at equal work.
+    pub fn moved(&self) -> &[i64] {
+        &self.moved
+    }
+
+    /// The pieces' count.
+    pub fn count(&self) -> usize {
+        self.starts.len() - 1
+    }
+
+    /// [`indices_in_ranges`] over the layout's pieces, counting what the threads took from each other.
+    pub fn indices<R: Send>(&self, f: impl Fn(usize) -> R + Sync) -> Vec<R> {
+        ranged(self.count(), &self.ranges, self.tally().as_ref(), f)
+    }
+
+    /// [`owned_pieces_in_ranges`] over the layout's pieces (`pieces`, one
+    /// each), counting what the threads took from each other.
+    pub fn pieces<T: Send, R: Send>(&self, pieces: Vec<T>, f: impl Fn(usize, T) -> R + Sync) -> Vec<R> {
+        assert_eq!(pieces.len(), self.count(), "one piece per piece of the layout");
+        pieces_in_ranges(pieces, &self.ranges, self.tally().as_ref(), f)
+    }
+
+    /// Where a pass's threads add what they took, when it runs in ranges
+    /// (the same test as `ranged`'s, so that `passes` counts those passes only).
+    fn tally(&self) -> Option<Tally<'_>> {
+        let threads = rayon::current_num_threads();
+        if plain_loop(self.count(), threads) || self.excess.len() != threads {
+            return None;
+        }
+        self.passes.fetch_add(1, Ordering::Relaxed);
+        Some(Tally { starts: &self.starts, excess: &self.excess })
+    }
+
+    /// The moves of the ranges' starts for the next cut: each start moved
+    /// again by half the items a pass took across it on average (the excess
+    /// of the ranges below it), so that a change of the work's spread is
+    /// followed within a few cuts without a cut's noise making the ends
+    /// swing. The same moves where no pass ran in ranges.
+    fn next_moves(&self) -> Vec<i64> {
+        let passes = self.passes.load(Ordering::Relaxed);
+        if passes == 0 {
+            return self.moved.clone();
+        }
+        let mut below = 0i64;
+        let mut moves = vec![0i64; self.moved.len()];
+        for t in 1..moves.len() {
+            below += self.excess[t - 1].load(Ordering::Relaxed);
+            moves[t] = self.moved[t] - (below as f64 / passes as f64 / 2.0).round() as i64;
+        }
+        moves
+    }
 }
 
 /// A pass's [`piece_layout`], kept from one particle step to the next on
@@ -328,11 +463,10 @@ pub fn piece_layout(
 /// `whole_below`, the pool's threads and the levers, so it is cut again
 /// only when one of them changed. Cutting it was about 1 700 of the
 /// leader's instructions a pass (callgrind, agitated bed, two threads).
+/// A new cut for the same grains, threads and levers moves the ranges by
+/// what the kept layout's passes found ([`Layout::next_moves`]).
 #[derive(Default)]
 pub struct LayoutCache(Option<(LayoutKey, std::rc::Rc<Layout>)>);
-
-/// A [`piece_layout`]: the pieces' first items, and the piece that starts each thread's range.
-pub type Layout = (Vec<usize>, Vec<usize>);
 
 /// What a [`LayoutCache`]'s layout was cut for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -349,17 +483,19 @@ struct LayoutKey {
 impl LayoutCache {
     /// The layout of a pass over the `n` grains of the list whose CSR table
     /// by grain is `table`, at its `builds`-th build: the kept one if it was
-    /// cut for the same, else `cut()`'s, kept. A layout kept for another
-    /// list at the same address and build count is still a valid one for
-    /// these `n` grains and `whole_below` (the pass's numbers do not depend
-    /// on it), only not weighed for them.
+    /// cut for the same, else `cut(moves)`'s, kept, where `moves` are the
+    /// kept layout's [`Layout::next_moves`] when it was cut for the same
+    /// threads and levers (else none), for [`piece_layout`]. A layout kept
+    /// for another list at the same address and build count is still a
+    /// valid one for these `n` grains and `whole_below` (the pass's numbers
+    /// do not depend on it), only not weighed for them.
     pub fn get(
         &mut self,
         table: &[u32],
         builds: u64,
         n: usize,
         whole_below: usize,
-        cut: impl FnOnce() -> Layout,
+        cut: impl FnOnce(&[i64]) -> Layout,
     ) -> std::rc::Rc<Layout> {
         let key = LayoutKey {
             table: table.as_ptr() as usize,
@@ -371,8 +507,13 @@ impl LayoutCache {
         };
         match &self.0 {
             Some((k, layout)) if *k == key => layout.clone(),
-            _ => {
-                let layout = std::rc::Rc::new(cut());
+            kept => {
+                let same = |k: &LayoutKey| k.threads == key.threads && k.levers_off == key.levers_off;
+                let moves = match kept {
+                    Some((k, layout)) if same(k) => layout.next_moves(),
+                    _ => Vec::new(),
+                };
+                let layout = std::rc::Rc::new(cut(&moves));
                 self.0 = Some((key, layout.clone()));
                 layout
             }
@@ -430,7 +571,9 @@ pub enum Lever {
     /// `integrate::GRAIN_CHUNK`), so that the grains between two cuts do not
     /// cross between the cores twice a particle step; without it the forces
     /// pass cuts by pairs as second grain, and the pair kernel at its own
-    /// pieces, up to 1300 grains apart on the agitated bed.
+    /// pieces, up to 1300 grains apart on the agitated bed. (Each pass's
+    /// [`Lever::Rebalance`] then moves its ranges by what its own passes
+    /// found.)
     AlignCuts,
     /// The last pieces in each thread's range a quarter of the others'
     /// size, in the pair kernel and in the fused forces pass (there above
@@ -442,6 +585,11 @@ pub enum Lever {
     /// ([`owned_pieces`], [`join`]); without it they go through rayon's
     /// queues ([`outside_team`]), as the build's parallel iterators did.
     BuildTeam,
+    /// The threads' ranges of the pair kernel and the fused forces pass
+    /// moved at each cut by the items the threads took from each other's
+    /// ranges in the last layout's passes ([`Layout`]); without it they
+    /// stay at equal pairs.
+    Rebalance,
 }
 
 /// The levers switched off, one bit each.
@@ -1270,7 +1418,8 @@ mod tests {
         let before = |c: usize| (0..c).map(weight).sum::<u64>();
         for (n, threads) in [(8000usize, 2usize), (8000, 3), (1000, 2), (1100, 4)] {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            let (starts, ranges) = pool.install(|| piece_layout(n, 100, 25, 0, before));
+            let layout = pool.install(|| piece_layout(n, 100, 25, 0, before, &[]));
+            let (starts, ranges) = (&layout.starts, &layout.ranges);
             assert!(starts[0] == 0 && starts.windows(2).all(|w| w[0] < w[1]) && starts[starts.len() - 1] == n);
             let want: Vec<usize> =
                 cuts_at_equal_work(n.div_ceil(100), threads, before).iter().map(|&c| (c * 100).min(n)).collect();
@@ -1282,18 +1431,69 @@ mod tests {
         }
         // Items below `whole_below` keep the uniform pieces, even where a range ends.
         let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-        let whole = |below: usize| pool.install(|| piece_layout(1000, 100, 25, below, |c| c as u64));
-        let (starts, _) = whole(0);
+        let whole = |below: usize| pool.install(|| piece_layout(1000, 100, 25, below, |c| c as u64, &[]));
+        let starts = whole(0).starts;
         assert!(starts.contains(&475), "{starts:?}");
-        let (starts, ranges) = whole(450);
+        let Layout { starts, ranges, .. } = whole(450);
         let below: Vec<usize> = starts.iter().copied().filter(|&s| s <= 500).collect();
         assert_eq!(below, [0, 100, 200, 300, 400, 500], "{starts:?}");
         assert_eq!(ranges.iter().map(|&r| starts[r]).collect::<Vec<_>>(), [0, 500, 1000]);
         // Uniform pieces on one thread and with too few pieces.
         let uniform = |n: usize| (0..n).step_by(100).chain([n]).collect::<Vec<_>>();
         let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-        assert_eq!(one.install(|| piece_layout(8000, 100, 25, 0, before)).0, uniform(8000));
-        assert_eq!(pool.install(|| piece_layout(300, 100, 25, 0, before)).0, uniform(300));
+        assert_eq!(one.install(|| piece_layout(8000, 100, 25, 0, before, &[])).starts, uniform(8000));
+        assert_eq!(pool.install(|| piece_layout(300, 100, 25, 0, before, &[])).starts, uniform(300));
+    }
+
+    /// A layout's ranges move by what its passes took across them: half the
+    /// items a pass took on average, on top of the moves it was cut with,
+    /// in whole lines of 8 items, never below the whole pieces nor past the
+    /// next range's start; and the items the threads of a real pass took
+    /// from each other are counted once each way.
+    #[test]
+    fn a_layouts_ranges_move_by_what_its_passes_took() {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        let cut =
+            |below: usize, moves: &[i64]| pool.install(|| piece_layout(1000, 100, 25, below, |c| c as u64, moves));
+        let start = |l: &Layout| l.starts[l.ranges[1]];
+        let layout = cut(0, &[]);
+        assert_eq!((start(&layout), layout.next_moves()), (500, vec![0, 0]), "no pass: no move");
+        // Range 0's thread fell behind: the other took 300 of its items in two passes.
+        layout.excess[0].store(300, Ordering::Relaxed);
+        layout.excess[1].store(-300, Ordering::Relaxed);
+        layout.passes.store(2, Ordering::Relaxed);
+        assert_eq!(layout.next_moves(), [0, -75]);
+        let moved = cut(0, &layout.next_moves());
+        assert_eq!((start(&moved), &moved.moved[..]), (424, &[0, -76][..]), "down to a line of 8 items");
+        assert!(moved.starts.windows(2).all(|w| w[0] < w[1]) && moved.starts.last() == Some(&1000));
+        for w in moved.ranges.windows(2) {
+            assert!(moved.starts[w[1]] - moved.starts[w[1] - 1] <= 25, "ranges still end in small pieces");
+        }
+        // The moves add up from one cut to the next, and stop at the whole pieces and at the ends.
+        moved.excess[0].store(100, Ordering::Relaxed);
+        moved.passes.store(1, Ordering::Relaxed);
+        assert_eq!(moved.next_moves(), [0, -126]);
+        assert_eq!(start(&cut(450, &[0, -200])), 500, "not below the whole pieces");
+        assert_eq!(start(&cut(0, &[0, 900])), 1000, "not past the last item");
+        // A pass whose range 0 is slow on any thread: what was taken, and from where, adds up.
+        let layout = cut(0, &[]);
+        let out = pool.install(|| {
+            layout.indices(|c| {
+                if c < layout.ranges[1] {
+                    std::thread::sleep(std::time::Duration::from_millis(2));
+                }
+                c
+            })
+        });
+        assert_eq!(out, (0..layout.count()).collect::<Vec<_>>());
+        let excess: Vec<i64> = layout.excess.iter().map(|e| e.load(Ordering::Relaxed)).collect();
+        assert_eq!((excess.iter().sum::<i64>(), layout.passes.load(Ordering::Relaxed)), (0, 1), "{excess:?}");
+        assert!(excess[0].unsigned_abs() <= 500 && excess[0] % 25 == 0, "{excess:?}: whole pieces of one range");
+        // On one thread: a plain loop, nothing taken, no pass counted.
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+        let plain = one.install(|| piece_layout(1000, 100, 25, 0, |c| c as u64, &[]));
+        one.install(|| plain.indices(|c| c));
+        assert_eq!(plain.passes.load(Ordering::Relaxed), 0);
     }
 
     /// `indices_in_ranges` runs every index once and gives the results in
@@ -1337,9 +1537,9 @@ mod tests {
     fn layout_cache_cuts_again_only_when_its_inputs_change() {
         let (table, other) = (vec![0u32; 9], vec![0u32; 9]);
         let cuts = std::cell::Cell::new(0);
-        let cut = || {
+        let cut = |_: &[i64]| {
             cuts.set(cuts.get() + 1);
-            (vec![0, 8], vec![0, 1])
+            Layout::new(vec![0, 8], vec![0, 1], vec![0])
         };
         let mut kept = LayoutCache::default();
         let first = kept.get(&table, 3, 8, 0, cut);

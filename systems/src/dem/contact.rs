@@ -22,7 +22,7 @@ use glam::DVec2;
 use saltecs_components::*;
 
 use crate::dem::integrate::GRAIN_CHUNK;
-use crate::par::{LayoutCache, SharedSlice, indices_in_ranges, owned_pieces, owned_pieces_weighted, piece_layout};
+use crate::par::{LayoutCache, SharedSlice, owned_pieces, owned_pieces_weighted, piece_layout};
 
 /// Pairs per pass of the pair kernel (its scratch arrays' length).
 pub const PAIR_CHUNK: usize = 512;
@@ -505,11 +505,11 @@ pub fn pair_kernel_with<L: ContactModel>(
     // piece cuts its grains from the grain arrays and their pairs as first
     // grain from the pair arrays itself.
     let layout = KERNEL_LAYOUT.with_borrow_mut(|kept| {
-        kept.get(first, builds, n, 0, || {
-            piece_layout(n, KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS))
+        kept.get(first, builds, n, 0, |moves| {
+            piece_layout(n, KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS), moves)
         })
     });
-    let (starts, cuts) = (&layout.0, &layout.1);
+    let starts = &layout.starts;
     let (force, shear) = (SharedSlice::new(force), SharedSlice::new(shear));
     let (grain_force, grain_torque) = (SharedSlice::new(grain_force), SharedSlice::new(grain_torque));
     let run = |c: usize| {
@@ -564,7 +564,7 @@ pub fn pair_kernel_with<L: ContactModel>(
     };
     // The threads' shares cut by pairs: on the agitated bed the lower half
     // of the grains held 58-65% of them.
-    indices_in_ranges(starts.len() - 1, cuts, run).into_iter().fold((0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
+    layout.indices(run).into_iter().fold((0, 0.0), |x, y| (x.0 + y.0, x.1.max(y.1)))
 }
 
 /// Grains per piece at the end of a thread's range in the pair kernel
@@ -1007,11 +1007,36 @@ mod tests {
             // The pieces this thread count gets: smaller ones at each range's end.
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
             let first = &pairs.parts().first;
-            let (starts, ranges) = pool.install(|| {
-                piece_layout(s.len(), KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS))
+            let layout = pool.install(|| {
+                piece_layout(s.len(), KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS), &[])
             });
+            let (starts, ranges) = (&layout.starts, &layout.ranges);
             assert!(starts.windows(2).any(|w| w[1] - w[0] < KERNEL_GRAINS) && ranges.len() == threads + 1);
             assert_eq!(run(threads), one, "{threads} threads");
+        }
+        // Ranges moved off the equal-pair cut (as `par::Layout`'s passes move
+        // them), kept for this list so that the kernel runs on them.
+        for moves in [[0, -333, 0], [0, 200, 700]] {
+            let (mut s, mut pairs) = (s.clone(), pairs.clone());
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
+            let n = s.len();
+            let out = pool.install(|| {
+                let first = &pairs.parts().first;
+                let layout =
+                    piece_layout(n, KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS), &moves);
+                assert!(layout.moved()[1] != 0, "{moves:?}: {:?}", layout.moved());
+                KERNEL_LAYOUT.with_borrow_mut(|kept| {
+                    *kept = LayoutCache::default();
+                    kept.get(first, pairs.builds, n, 0, |_| layout);
+                });
+                pair_kernel(&mut s, &mut pairs, &p, DT)
+            });
+            let parts = pairs.parts();
+            let f: Vec<_> = parts.force.iter().map(|f| (f.f.x.to_bits(), f.f.y.to_bits(), f.ft.to_bits())).collect();
+            let sh: Vec<_> = parts.shear.iter().map(|x| x.to_bits()).collect();
+            let g: Vec<_> =
+                s.force.iter().zip(&s.torque).map(|(f, t)| (f.x.to_bits(), f.y.to_bits(), t.to_bits())).collect();
+            assert_eq!((out.0, out.1.to_bits(), f, sh, g), one, "ranges moved by {moves:?}");
         }
     }
 

@@ -9,7 +9,7 @@ use crate::dem::contact::{
     ContactModel, Linear, SecondSums, WallChunk, WallSums, pair_kernel, record_pairs, record_wall, then_wall,
     wall_chunk,
 };
-use crate::par::{LayoutCache, Lever, owned_pieces, owned_pieces_in_ranges, piece_layout};
+use crate::par::{LayoutCache, Lever, owned_pieces, piece_layout};
 use crate::schedule::SetupPass;
 
 /// Grains per piece of the per-grain passes (`par::owned_pieces`): large
@@ -669,10 +669,10 @@ fn forces_and_kick_with<L: ContactModel>(
     // a maximum and sums of zeros: the same numbers).
     let whole_below = if with_fluid { n } else { end };
     let layout = FUSED_LAYOUT.with_borrow_mut(|kept| {
-        let cut = || piece_layout(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, whole_below, sums.work_before());
+        let cut = |moves: &[i64]| piece_layout(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, whole_below, sums.work_before(), moves);
         kept.get(&pairs.parts().first, pairs.builds, n, whole_below, cut)
     });
-    let (starts, cuts) = (&layout.0, &layout.1);
+    let starts = &layout.starts;
     // Sized at once, and cut in a plain loop: six zipped `split_at_bounds`
     // were about 200 instructions a piece of the leader's serial time
     // (callgrind, agitated bed), this is about 100. Cut by each piece itself
@@ -721,7 +721,7 @@ fn forces_and_kick_with<L: ContactModel>(
         }
         out
     };
-    let chunks = owned_pieces_in_ranges(pieces, cuts, run);
+    let chunks = layout.pieces(pieces, run);
     let drift = then == Then::KickAndDrift;
     chunks.into_iter().fold(FusedOutcome { reach_frac2: drift.then_some(0.0), ..Default::default() }, |a, c| {
         FusedOutcome {
@@ -917,6 +917,18 @@ mod tests {
                 let kick = if then == Then::Stop { KickOutcome::default() } else { kick_kernel(&mut a, &p, dt) };
                 let reach = (then == Then::KickAndDrift).then(|| kick_drift_kernel(&mut a, &p, dt));
                 let mut b = s.clone();
+                if threads == 3 && !fluid {
+                    // Ranges moved off the equal-pair cut, as `par::Layout`'s
+                    // passes move them, kept for this list so that the pass runs on them.
+                    let end = s.wall_reach_end.unwrap_or(usize::MAX).min(n);
+                    let work = SecondSums::of(&pairs, n).work_before();
+                    let layout = piece_layout(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, end, work, &[0, -600, 400]);
+                    assert!(layout.moved()[1] != 0 && layout.moved()[2] != 0, "{:?}", layout.moved());
+                    FUSED_LAYOUT.with_borrow_mut(|kept| {
+                        *kept = LayoutCache::default();
+                        kept.get(&pairs.parts().first, pairs.builds, n, end, |_| layout);
+                    });
+                }
                 let out = forces_and_kick_kernel(&mut b, &pairs, &p, dt, then);
                 ((a, FusedOutcome { wall, kick, reach_frac2: reach }), (b, out))
             });
@@ -924,7 +936,7 @@ mod tests {
             if !fluid && threads > 1 {
                 // The pass's pieces: quarter chunks at each range's end, above the wall's grains.
                 let (end, work) = (s.wall_reach_end.expect("built"), SecondSums::of(&pairs, n).work_before());
-                let (starts, _) = pool.install(|| piece_layout(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, end, work));
+                let starts = pool.install(|| piece_layout(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, end, work, &[])).starts;
                 assert!(starts.windows(2).any(|w| w[1] - w[0] < GRAIN_CHUNK), "{what}: {starts:?}");
                 assert!(end > 0 && starts.iter().all(|&g| g >= end || g % GRAIN_CHUNK == 0), "{what}: {starts:?}");
             }
