@@ -463,10 +463,16 @@ impl Layout {
 /// `whole_below`, the pool's threads and the levers, so it is cut again
 /// only when one of them changed. Cutting it was about 1 700 of the
 /// leader's instructions a pass (callgrind, agitated bed, two threads).
-/// A new cut for the same grains, threads and levers moves the ranges by
-/// what the kept layout's passes found ([`Layout::next_moves`]).
+/// A new cut moves the ranges by what the passes of the last layout for
+/// the same threads and levers found ([`Layout::next_moves`]), kept across
+/// cuts for other threads or levers (the thread chooser's one-thread calls,
+/// `bench dem --against-one`'s rounds).
 #[derive(Default)]
-pub struct LayoutCache(Option<(LayoutKey, std::rc::Rc<Layout>)>);
+pub struct LayoutCache {
+    kept: Option<(LayoutKey, std::rc::Rc<Layout>)>,
+    /// The moves for the next cut, by threads and levers switched off.
+    moves: Vec<((usize, usize), Vec<i64>)>,
+}
 
 /// What a [`LayoutCache`]'s layout was cut for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -484,8 +490,8 @@ impl LayoutCache {
     /// The layout of a pass over the `n` grains of the list whose CSR table
     /// by grain is `table`, at its `builds`-th build: the kept one if it was
     /// cut for the same, else `cut(moves)`'s, kept, where `moves` are the
-    /// kept layout's [`Layout::next_moves`] when it was cut for the same
-    /// threads and levers (else none), for [`piece_layout`]. A layout kept
+    /// [`Layout::next_moves`] of the last layout cut for the same threads
+    /// and levers (none before one), for [`piece_layout`]. A layout kept
     /// for another list at the same address and build count is still a
     /// valid one for these `n` grains and `whole_below` (the pass's numbers
     /// do not depend on it), only not weighed for them.
@@ -505,19 +511,26 @@ impl LayoutCache {
             threads: rayon::current_num_threads(),
             levers_off: LEVERS_OFF.load(Ordering::Relaxed),
         };
-        match &self.0 {
-            Some((k, layout)) if *k == key => layout.clone(),
-            kept => {
-                let same = |k: &LayoutKey| k.threads == key.threads && k.levers_off == key.levers_off;
-                let moves = match kept {
-                    Some((k, layout)) if same(k) => layout.next_moves(),
-                    _ => Vec::new(),
-                };
-                let layout = std::rc::Rc::new(cut(&moves));
-                self.0 = Some((key, layout.clone()));
-                layout
+        self.get_keyed(key, cut)
+    }
+
+    /// [`LayoutCache::get`] for the inputs in `key`.
+    fn get_keyed(&mut self, key: LayoutKey, cut: impl FnOnce(&[i64]) -> Layout) -> std::rc::Rc<Layout> {
+        if let Some((k, layout)) = &self.kept {
+            if *k == key {
+                return layout.clone();
+            }
+            let (at, moves) = ((k.threads, k.levers_off), layout.next_moves());
+            match self.moves.iter_mut().find(|m| m.0 == at) {
+                Some(m) => m.1 = moves,
+                None => self.moves.push((at, moves)),
             }
         }
+        let at = (key.threads, key.levers_off);
+        let moves = self.moves.iter().find(|m| m.0 == at).map_or(&[][..], |m| &m.1[..]);
+        let layout = std::rc::Rc::new(cut(moves));
+        self.kept = Some((key, layout.clone()));
+        layout
     }
 }
 
@@ -1551,6 +1564,30 @@ mod tests {
             kept.get(t, builds, n, whole_below, cut);
             assert_eq!(cuts.get(), before + 1, "changed inputs ({builds}, {n}, {whole_below}): cut again");
         }
+        // The moves for two threads outlast a cut for one thread, and for other levers.
+        let key = |threads: usize, builds: u64, levers_off: usize| LayoutKey {
+            table: table.as_ptr() as usize,
+            builds,
+            n: 8,
+            whole_below: 0,
+            threads,
+            levers_off,
+        };
+        let seen = std::cell::RefCell::new(Vec::new());
+        let mut kept = LayoutCache::default();
+        let mut cut_for = |k: LayoutKey, moved: Vec<i64>| {
+            kept.get_keyed(k, |moves| {
+                seen.borrow_mut().push(moves.to_vec());
+                Layout::new(vec![0, 4, 8], vec![0, 1, 2][..k.threads + 1].to_vec(), moved)
+            });
+        };
+        cut_for(key(2, 1, 0), vec![0, -40]);
+        cut_for(key(1, 1, 0), vec![0]);
+        cut_for(key(2, 1, 1 << 3), vec![0, 16]);
+        cut_for(key(2, 2, 0), vec![0, -40]);
+        cut_for(key(2, 2, 1 << 3), vec![0, 16]);
+        let none: Vec<i64> = Vec::new();
+        assert_eq!(*seen.borrow(), [none.clone(), none.clone(), none, vec![0, -40], vec![0, 16]]);
     }
 
     /// Slices cut at their bounds: each piece between two bounds, empty ones too.
