@@ -555,8 +555,13 @@ pub fn pair_kernel_with<L: ContactModel>(
                         *gf.get_unchecked_mut(k) += f;
                         *gt.get_unchecked_mut(k) += ft;
                     }
-                    max_ov = max_ov.max(lanes.delta[q]);
                 }
+                // Folded pair by pair in the loop above, the largest overlap
+                // (a local the closure holds by reference, which the loop's
+                // writes through raw pointers might alias) was a load, a
+                // max and a store a pair in one chain: about a fifth of the
+                // settled bed's one-thread time (perf).
+                max_ov = crate::dem::neighbour::largest(&lanes.delta[..m], max_ov);
                 m_all += m as u64;
             }
         });

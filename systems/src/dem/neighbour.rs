@@ -396,7 +396,8 @@ pub fn rebuild_from(
 /// The largest of `v` and `floor`, in four lanes: a fold's one chain of
 /// dependent maxima took about 4 cycles a grain, a serial part of every
 /// build (8 us on one of the 2-vCPU EPYC VM's threads, agitated bed).
-fn largest(v: &[f64], floor: f64) -> f64 {
+/// Also the pair kernel's largest overlap ([`crate::dem::contact`]).
+pub(crate) fn largest(v: &[f64], floor: f64) -> f64 {
     let mut m = [floor; 4];
     let lanes = v.chunks_exact(4);
     let rest = lanes.remainder();
