@@ -628,7 +628,6 @@ pub fn sum_pair_forces_kernel(store: &mut GrainStore, pairs: &PairList) {
 pub(crate) struct SecondSums<'a> {
     first: &'a [u32],
     pf: &'a [PairForce],
-    j: &'a [u32],
     second: &'a [u32],
     second_pairs: &'a [u32],
 }
@@ -636,7 +635,7 @@ pub(crate) struct SecondSums<'a> {
 impl<'a> SecondSums<'a> {
     /// The list's sums over a store of `n` grains.
     pub(crate) fn of(pairs: &'a PairList, n: usize) -> SecondSums<'a> {
-        let PairParts { force, j, second, second_pairs, first, .. } = pairs.parts();
+        let PairParts { force, second, second_pairs, first, .. } = pairs.parts();
         // The CSR by second grain is well formed by construction
         // (`PairParts::check`): nondecreasing offsets that end at the number of
         // pairs, pair indices inside the list, the pairs of each grain's range
@@ -649,13 +648,7 @@ impl<'a> SecondSums<'a> {
         );
         // Slices, not the Vecs: the pass's stores could alias a Vec's pointer
         // field as far as LLVM knows, and it reloaded the pointers every pair.
-        SecondSums {
-            first: &first[..],
-            pf: &force[..],
-            j: &j[..],
-            second: &second[..],
-            second_pairs: &second_pairs[..],
-        }
+        SecondSums { first: &first[..], pf: &force[..], second: &second[..], second_pairs: &second_pairs[..] }
     }
 
     /// The work before each chunk of [`GRAIN_CHUNK`] grains, for
@@ -671,20 +664,28 @@ impl<'a> SecondSums<'a> {
     /// their pairs as second grain subtracted, then the torques made `r sum(ft)`.
     #[inline(always)]
     pub(crate) fn chunk(&self, base: usize, force: &mut [DVec2], torque: &mut [f64], radius: &[f64]) {
-        let SecondSums { pf, j, second, second_pairs, .. } = *self;
+        let SecondSums { pf, second, second_pairs, .. } = *self;
         let n = force.len();
         let torque = &mut torque[..n];
-        for &q in &second_pairs[second[base] as usize..second[base + n] as usize] {
-            // SAFETY: q < pf.len() = j.len() (second_pairs holds pair
-            // indices of this list: the list's invariant).
-            let (g, p) = unsafe { (*j.get_unchecked(q as usize) as usize, pf.get_unchecked(q as usize)) };
-            // j[q] is a grain of this chunk (the CSR agrees with `j`, by the
-            // list's invariant); indexed checked all the same (a predictable compare).
-            force[g.wrapping_sub(base)] -= p.f;
-            torque[g.wrapping_sub(base)] += p.ft;
-        }
-        for (t, r) in torque.iter_mut().zip(&radius[base..base + n]) {
-            *t *= r;
+        let (ends, radius) = (&second[base..=base + n], &radius[base..base + n]);
+        // Grain by grain, each sum held in registers over the grain's pairs
+        // (in the same order: the same bits). Subtracted pair by pair into
+        // the array, a grain's next pair waited on the store of its last
+        // (store-to-load forwarding in one chain): 2-3% of the whole
+        // one-thread step on the peer's beds and 4% of the two-thread one
+        // (in process), for about the same instructions.
+        for k in 0..n {
+            let (mut f, mut t) = (force[k], torque[k]);
+            for &q in &second_pairs[ends[k] as usize..ends[k + 1] as usize] {
+                // SAFETY: q < pf.len() (second_pairs holds pair indices of
+                // this list, the pairs of grain base + k as second grain:
+                // the list's invariant).
+                let p = unsafe { pf.get_unchecked(q as usize) };
+                f -= p.f;
+                t += p.ft;
+            }
+            force[k] = f;
+            torque[k] = t * radius[k];
         }
     }
 }
