@@ -935,7 +935,8 @@ mod tests {
     /// from their side) and across the periodic seam. Brute force over all
     /// pairs, each evaluated with its lower index as first grain; the kernel
     /// may list a pair the other way round, which changes only the order of
-    /// two additions in `v_t`, hence the round-off tolerance.
+    /// two additions in `v_t`, hence the round-off tolerance. The kernel's
+    /// largest overlap is the deepest pair's.
     #[test]
     fn grain_forces_are_the_law_summed_over_touching_pairs() {
         let (r, cols, rows) = (1.65e-4, 30usize, 40usize);
@@ -944,12 +945,13 @@ mod tests {
         assert!(dx < 2.0 * r && n > 4 * KERNEL_GRAINS && n > 2 * GRAIN_CHUNK);
         let mut pairs = PairList::default();
         crate::dem::neighbour::rebuild(&mut store, &mut pairs, &p, DT);
-        let (contacts, _) = pair_kernel(&mut store, &mut pairs, &p, DT);
+        let (contacts, widest) = pair_kernel(&mut store, &mut pairs, &p, DT);
         sum_pair_forces_kernel(&mut store, &pairs);
 
         // Brute force on the (re-sorted) store: a fresh list has no history.
         let s = &store;
         let (mut f, mut tq, mut touching, mut scale) = (vec![DVec2::ZERO; n], vec![0.0; n], 0u64, 0.0f64);
+        let mut deepest = 0.0f64;
         for a in 0..n {
             for b in a + 1..n {
                 let mut d = s.pos[b] - s.pos[a];
@@ -960,6 +962,7 @@ mod tests {
                 }
                 touching += 1;
                 let (nn, delta, dv) = (d / dist, 2.0 * r - dist, s.vel[a] - s.vel[b]);
+                deepest = deepest.max(delta);
                 let t = DVec2::new(-nn.y, nn.x);
                 let c = contact_law(&p, DT, delta, dv.dot(nn), dv.dot(t) + s.omega[a] * r + s.omega[b] * r, 0.0);
                 let fa = -c.fn_n * nn + c.ft_n * t;
@@ -970,6 +973,8 @@ mod tests {
         }
         assert!(touching > 2 * n as u64, "the lattice should be mostly in contact: {touching} pairs");
         assert_eq!(contacts, touching);
+        // The largest overlap, kept in lanes chunk by chunk, is the deepest pair's.
+        assert!((widest - deepest).abs() <= 1e-9 * deepest, "largest overlap {widest}, brute force {deepest}");
         let tol = 1e-12 * scale;
         for k in 0..n {
             assert!((s.force[k] - f[k]).length() <= tol, "grain {k}: force {:?}, brute force {:?}", s.force[k], f[k]);
