@@ -30,6 +30,22 @@ pub use sample::{measure, stress, writeback};
 
 pub use schedule::*;
 
+/// The largest of `v` and `floor`, in four lanes: a fold's one chain of
+/// dependent maxima took about 4 cycles a grain, a serial part of every
+/// build (8 us on one of the 2-vCPU EPYC VM's threads, agitated bed).
+/// Also the pair kernel's largest overlap, chunk by chunk.
+pub(crate) fn largest(v: &[f64], floor: f64) -> f64 {
+    let mut m = [floor; 4];
+    let lanes = v.chunks_exact(4);
+    let rest = lanes.remainder();
+    for c in lanes {
+        for l in 0..4 {
+            m[l] = m[l].max(c[l]);
+        }
+    }
+    rest.iter().fold(m[0].max(m[1]).max(m[2].max(m[3])), |a, &b| a.max(b))
+}
+
 /// The x separation `dx` [m] brought to its minimum image in a domain
 /// periodic with width `w` [m] (for |dx| < 1.5 w, which holds for grains
 /// wrapped into [0, w)). A select, not a branch: the kernels that use it are
@@ -118,5 +134,24 @@ mod tests {
         assert_eq!(super::min_image_x(-0.009, w), -0.009 + w);
         assert_eq!(super::min_image_x(0.004, w), 0.004); // within half a width: unchanged
         assert_eq!(super::min_image_x(-0.004, w), -0.004);
+    }
+
+    #[test]
+    fn largest_in_lanes_is_the_folds_maximum() {
+        // Lengths around the four lanes, the largest in each lane and in the
+        // remainder, and a floor above every value.
+        for n in 0..11 {
+            for top in 0..n {
+                let v: Vec<f64> = (0..n).map(|k| if k == top { 9.5 } else { k as f64 * 0.25 }).collect();
+                for floor in [0.0, 20.0] {
+                    assert_eq!(
+                        super::largest(&v, floor),
+                        v.iter().copied().fold(floor, f64::max),
+                        "{n} values, top {top}"
+                    );
+                }
+            }
+        }
+        assert_eq!(super::largest(&[], 3.0), 3.0);
     }
 }

@@ -561,7 +561,7 @@ pub fn pair_kernel_with<L: ContactModel>(
                 // writes through raw pointers might alias) was a load, a
                 // max and a store a pair in one chain: about a fifth of the
                 // settled bed's one-thread time (perf).
-                max_ov = crate::dem::neighbour::largest(&lanes.delta[..m], max_ov);
+                max_ov = crate::largest(&lanes.delta[..m], max_ov);
                 m_all += m as u64;
             }
         });

@@ -331,7 +331,7 @@ pub fn rebuild_from(
         return crate::par::outside_team(|| rebuild_from(store, pairs, p, dt_s, opts, origin));
     }
     let n = store.len();
-    let r_max = largest(&store.radius, opts.r_max_m);
+    let r_max = crate::largest(&store.radius, opts.r_max_m);
     let grid = CellGrid::new(p.width_m, p.height_m, r_max, p.skin_m);
     // Reach of each grain (module docs); fixed grains never move.
     let s0 = 0.5 * p.skin_m;
@@ -391,22 +391,6 @@ pub fn rebuild_from(
     // its `j`; every per-pair array has `np` entries (checked in debug builds).
     *pairs = unsafe { PairList::from_parts_unchecked(new, builds + 1) };
     perm
-}
-
-/// The largest of `v` and `floor`, in four lanes: a fold's one chain of
-/// dependent maxima took about 4 cycles a grain, a serial part of every
-/// build (8 us on one of the 2-vCPU EPYC VM's threads, agitated bed).
-/// Also the pair kernel's largest overlap ([`crate::dem::contact`]).
-pub(crate) fn largest(v: &[f64], floor: f64) -> f64 {
-    let mut m = [floor; 4];
-    let lanes = v.chunks_exact(4);
-    let rest = lanes.remainder();
-    for c in lanes {
-        for l in 0..4 {
-            m[l] = m[l].max(c[l]);
-        }
-    }
-    rest.iter().fold(m[0].max(m[1]).max(m[2].max(m[3])), |a, &b| a.max(b))
 }
 
 /// Sets `store.wall_reach_end` from the sorted grains' `reach` [m]: one past
@@ -853,21 +837,6 @@ mod tests {
                 assert_eq!(got, want, "{n} keys below {range} from another order in {parts} parts");
             }
         }
-    }
-
-    #[test]
-    fn largest_in_lanes_is_the_folds_maximum() {
-        // Lengths around the four lanes, the largest in each lane and in the
-        // remainder, and a floor above every value.
-        for n in 0..11 {
-            for top in 0..n {
-                let v: Vec<f64> = (0..n).map(|k| if k == top { 9.5 } else { k as f64 * 0.25 }).collect();
-                for floor in [0.0, 20.0] {
-                    assert_eq!(largest(&v, floor), v.iter().copied().fold(floor, f64::max), "{n} values, top {top}");
-                }
-            }
-        }
-        assert_eq!(largest(&[], 3.0), 3.0);
     }
 
     fn params() -> DemParams {
