@@ -189,6 +189,8 @@ struct Tally<'a> {
     /// Per range: its items run by other threads, less the items its own
     /// thread ran of the others' ranges.
     excess: &'a [AtomicI64],
+    /// Passes run in ranges (not as a plain loop).
+    passes: &'a AtomicU64,
 }
 
 /// [`indices_in_ranges`], the items taken from other ranges added to `tally`.
@@ -198,6 +200,10 @@ fn ranged<R: Send>(count: usize, cuts: &[usize], tally: Option<&Tally>, f: impl 
         return (0..count).map(f).collect();
     }
     assert!(cuts.len() == threads + 1 && cuts[0] == 0 && cuts[threads] == count, "ranges over every piece");
+    if let Some(t) = tally {
+        assert_eq!(t.excess.len(), threads, "a tally for each range");
+        t.passes.fetch_add(1, Ordering::Relaxed);
+    }
     // Each result is written to its own place by whoever ran its index.
     let mut results: Vec<R> = Vec::with_capacity(count);
     let places = Slots(results.as_mut_ptr());
@@ -416,25 +422,19 @@ impl Layout {
 
     /// [`indices_in_ranges`] over the layout's pieces, counting what the threads took from each other.
     pub fn indices<R: Send>(&self, f: impl Fn(usize) -> R + Sync) -> Vec<R> {
-        ranged(self.count(), &self.ranges, self.tally().as_ref(), f)
+        ranged(self.count(), &self.ranges, Some(&self.tally()), f)
     }
 
     /// [`owned_pieces_in_ranges`] over the layout's pieces (`pieces`, one
     /// each), counting what the threads took from each other.
     pub fn pieces<T: Send, R: Send>(&self, pieces: Vec<T>, f: impl Fn(usize, T) -> R + Sync) -> Vec<R> {
         assert_eq!(pieces.len(), self.count(), "one piece per piece of the layout");
-        pieces_in_ranges(pieces, &self.ranges, self.tally().as_ref(), f)
+        pieces_in_ranges(pieces, &self.ranges, Some(&self.tally()), f)
     }
 
-    /// Where a pass's threads add what they took, when it runs in ranges
-    /// (the same test as `ranged`'s, so that `passes` counts those passes only).
-    fn tally(&self) -> Option<Tally<'_>> {
-        let threads = rayon::current_num_threads();
-        if plain_loop(self.count(), threads) || self.excess.len() != threads {
-            return None;
-        }
-        self.passes.fetch_add(1, Ordering::Relaxed);
-        Some(Tally { starts: &self.starts, excess: &self.excess })
+    /// Where a pass's threads add what they took (a pass run in ranges).
+    fn tally(&self) -> Tally<'_> {
+        Tally { starts: &self.starts, excess: &self.excess, passes: &self.passes }
     }
 
     /// The moves of the ranges' starts for the next cut: each start moved
@@ -512,6 +512,16 @@ impl LayoutCache {
             levers_off: LEVERS_OFF.load(Ordering::Relaxed),
         };
         self.get_keyed(key, cut)
+    }
+
+    /// A cache that holds `layout` for these inputs, as [`LayoutCache::get`]
+    /// takes them, so that a pass's own `get` runs on it: tests of a pass on
+    /// a given layout.
+    #[cfg(test)]
+    pub(crate) fn holding(table: &[u32], builds: u64, n: usize, whole_below: usize, layout: Layout) -> LayoutCache {
+        let mut kept = LayoutCache::default();
+        kept.get(table, builds, n, whole_below, |_| layout);
+        kept
     }
 
     /// [`LayoutCache::get`] for the inputs in `key`.
