@@ -973,8 +973,27 @@ mod tests {
         }
         assert!(touching > 2 * n as u64, "the lattice should be mostly in contact: {touching} pairs");
         assert_eq!(contacts, touching);
-        // The largest overlap, kept in lanes chunk by chunk, is the deepest pair's.
-        assert!((widest - deepest).abs() <= 1e-9 * deepest, "largest overlap {widest}, brute force {deepest}");
+        // The largest overlap, kept in lanes chunk by chunk, is the deepest
+        // pair's: to round-off in the distance (1e-16 of 2r, about 5e-15 of
+        // the lattice's 7 um overlaps; 1e-9 leaves room for the kernel's
+        // other order of operations). More lattices below, so that the
+        // deepest pair is not always in a piece's last chunk.
+        let same_depth = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b;
+        assert!(same_depth(widest, deepest), "largest overlap {widest}, brute force {deepest}");
+        for seed in [1, 2, 3, 4] {
+            let (mut s, p) = crate::test_lattice(cols, rows, r, seed);
+            let mut pairs = PairList::default();
+            crate::dem::neighbour::rebuild(&mut s, &mut pairs, &p, DT);
+            let widest = pair_kernel(&mut s, &mut pairs, &p, DT).1;
+            let mut deepest = 0.0f64;
+            for a in 0..n {
+                for b in a + 1..n {
+                    let d = DVec2::new(crate::min_image_x(s.pos[b].x - s.pos[a].x, w), s.pos[b].y - s.pos[a].y);
+                    deepest = deepest.max(2.0 * r - d.length());
+                }
+            }
+            assert!(same_depth(widest, deepest), "lattice {seed}: largest overlap {widest}, brute force {deepest}");
+        }
         let tol = 1e-12 * scale;
         for k in 0..n {
             assert!((s.force[k] - f[k]).length() <= tol, "grain {k}: force {:?}, brute force {:?}", s.force[k], f[k]);
@@ -1001,10 +1020,23 @@ mod tests {
         crate::dem::neighbour::rebuild(&mut s, &mut pairs, &p, DT);
         // Some history, so that the kernel's shear update is compared too.
         pair_kernel(&mut s, &mut pairs, &p, DT);
-        let run = |threads: usize| {
+        // On `threads`, on the kernel's own layout or (`moves`) on ranges
+        // moved off the equal-pair cut, as `par::Layout`'s passes move them,
+        // kept for this list so that the kernel runs on them.
+        let run = |threads: usize, moves: &[i64]| {
             let (mut s, mut pairs) = (s.clone(), pairs.clone());
             let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
-            let out = pool.install(|| pair_kernel(&mut s, &mut pairs, &p, DT));
+            let n = s.len();
+            let out = pool.install(|| {
+                if !moves.is_empty() {
+                    let first = &pairs.parts().first;
+                    let layout =
+                        piece_layout(n, KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS), moves);
+                    assert!(layout.moved()[1] != 0, "{moves:?}: {:?}", layout.moved());
+                    KERNEL_LAYOUT.set(LayoutCache::holding(first, pairs.builds, n, 0, layout));
+                }
+                pair_kernel(&mut s, &mut pairs, &p, DT)
+            });
             let parts = pairs.parts();
             let f: Vec<_> = parts.force.iter().map(|f| (f.f.x.to_bits(), f.f.y.to_bits(), f.ft.to_bits())).collect();
             let sh: Vec<_> = parts.shear.iter().map(|x| x.to_bits()).collect();
@@ -1012,7 +1044,7 @@ mod tests {
                 s.force.iter().zip(&s.torque).map(|(f, t)| (f.x.to_bits(), f.y.to_bits(), t.to_bits())).collect();
             (out.0, out.1.to_bits(), f, sh, g)
         };
-        let one = run(1);
+        let one = run(1, &[]);
         assert!(one.0 > 1000, "the lattice should be in contact: {} contacts", one.0);
         for threads in [2, 3] {
             // The pieces this thread count gets: smaller ones at each range's end.
@@ -1023,31 +1055,10 @@ mod tests {
             });
             let (starts, ranges) = (&layout.starts, &layout.ranges);
             assert!(starts.windows(2).any(|w| w[1] - w[0] < KERNEL_GRAINS) && ranges.len() == threads + 1);
-            assert_eq!(run(threads), one, "{threads} threads");
+            assert_eq!(run(threads, &[]), one, "{threads} threads");
         }
-        // Ranges moved off the equal-pair cut (as `par::Layout`'s passes move
-        // them), kept for this list so that the kernel runs on them.
         for moves in [[0, -333, 0], [0, 200, 700]] {
-            let (mut s, mut pairs) = (s.clone(), pairs.clone());
-            let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
-            let n = s.len();
-            let out = pool.install(|| {
-                let first = &pairs.parts().first;
-                let layout =
-                    piece_layout(n, KERNEL_GRAINS, END_GRAINS, 0, pair_work_before(first, KERNEL_GRAINS), &moves);
-                assert!(layout.moved()[1] != 0, "{moves:?}: {:?}", layout.moved());
-                KERNEL_LAYOUT.with_borrow_mut(|kept| {
-                    *kept = LayoutCache::default();
-                    kept.get(first, pairs.builds, n, 0, |_| layout);
-                });
-                pair_kernel(&mut s, &mut pairs, &p, DT)
-            });
-            let parts = pairs.parts();
-            let f: Vec<_> = parts.force.iter().map(|f| (f.f.x.to_bits(), f.f.y.to_bits(), f.ft.to_bits())).collect();
-            let sh: Vec<_> = parts.shear.iter().map(|x| x.to_bits()).collect();
-            let g: Vec<_> =
-                s.force.iter().zip(&s.torque).map(|(f, t)| (f.x.to_bits(), f.y.to_bits(), t.to_bits())).collect();
-            assert_eq!((out.0, out.1.to_bits(), f, sh, g), one, "ranges moved by {moves:?}");
+            assert_eq!(run(3, &moves), one, "ranges moved by {moves:?}");
         }
     }
 

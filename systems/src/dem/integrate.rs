@@ -924,10 +924,7 @@ mod tests {
                     let work = SecondSums::of(&pairs, n).work_before();
                     let layout = piece_layout(n, GRAIN_CHUNK, GRAIN_CHUNK / 4, end, work, &[0, -600, 400]);
                     assert!(layout.moved()[1] != 0 && layout.moved()[2] != 0, "{:?}", layout.moved());
-                    FUSED_LAYOUT.with_borrow_mut(|kept| {
-                        *kept = LayoutCache::default();
-                        kept.get(&pairs.parts().first, pairs.builds, n, end, |_| layout);
-                    });
+                    FUSED_LAYOUT.set(LayoutCache::holding(&pairs.parts().first, pairs.builds, n, end, layout));
                 }
                 let out = forces_and_kick_kernel(&mut b, &pairs, &p, dt, then);
                 ((a, FusedOutcome { wall, kick, reach_frac2: reach }), (b, out))
