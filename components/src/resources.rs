@@ -659,7 +659,9 @@ impl StressSums {
     }
 
     /// The planes strictly between heights `a` and `b` (either order), as a range of indices:
-    /// plane p lies in `(min, max]`.
+    /// plane p lies in `(min, max]`. Inlined, so that each caller's
+    /// variant (the stress sums' AVX2 one) has its own `floor`s.
+    #[inline]
     pub fn planes_between(&self, a: f64, b: f64) -> std::ops::Range<usize> {
         let (lo, hi) = if a < b { (a, b) } else { (b, a) };
         // Plane p is at (p + 1/2) s: the first above lo is ceil(lo/s - 1/2), clamped.

@@ -16,7 +16,30 @@ pub fn sphere_slab_volume(yc: f64, r: f64, y0: f64, y1: f64) -> f64 {
 /// the wall up, over a box `width_m` wide and `depth_m` deep (the grain diameter
 /// in this 2D model), dimensionless. Each grain's volume is shared exactly
 /// between the slabs it cuts, so the profile does not depend on where the bins lie.
+///
+/// In AVX2 where the CPU has it (checked at run time), else in the generic
+/// x86-64 build's SSE2: the same operations in the same order either way,
+/// and no fused multiply-add (Rust contracts none), so the same bits. The
+/// slabs' two divisions each are most of the work, every gas step for the
+/// turbulence closure's bed surface, with the other threads waiting.
 pub fn solid_fraction_profile(store: &GrainStore, width_m: f64, depth_m: f64, bin_m: f64, bins: usize) -> Vec<f64> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { profile_avx2(store, width_m, depth_m, bin_m, bins) };
+    }
+    profile(store, width_m, depth_m, bin_m, bins)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn profile_avx2(store: &GrainStore, width_m: f64, depth_m: f64, bin_m: f64, bins: usize) -> Vec<f64> {
+    profile(store, width_m, depth_m, bin_m, bins)
+}
+
+/// [`solid_fraction_profile`]'s body, inlined into each variant.
+#[inline(always)]
+fn profile(store: &GrainStore, width_m: f64, depth_m: f64, bin_m: f64, bins: usize) -> Vec<f64> {
     let mut phi = vec![0.0; bins];
     let cell = width_m * depth_m * bin_m;
     // Split over MPI ranks: this rank's grains (their owners count the ghosts).
@@ -24,8 +47,12 @@ pub fn solid_fraction_profile(store: &GrainStore, width_m: f64, depth_m: f64, bi
         let (yc, r) = (store.pos[k].y, store.radius[k]);
         let lo = (((yc - r) / bin_m).floor().max(0.0)) as usize;
         let hi = (((yc + r) / bin_m).floor() as usize).min(bins.saturating_sub(1));
-        for (b, p) in phi.iter_mut().enumerate().take(hi + 1).skip(lo) {
-            *p += sphere_slab_volume(yc, r, b as f64 * bin_m, (b + 1) as f64 * bin_m) / cell;
+        if lo > hi {
+            continue;
+        }
+        for (j, p) in phi[lo..=hi].iter_mut().enumerate() {
+            let b = (lo + j) as f64;
+            *p += sphere_slab_volume(yc, r, b * bin_m, (b + 1.0) * bin_m) / cell;
         }
     }
     phi
@@ -140,6 +167,51 @@ mod tests {
             (0..10).map(|b| sphere_slab_volume(1e-4, r, b as f64 * 4e-5 - 1e-4, (b + 1) as f64 * 4e-5 - 1e-4)).sum();
         assert!((parts - whole).abs() < 1e-12 * whole.max(1e-30) + 1e-24, "{parts} vs {whole}");
         assert!((sphere_slab_volume(0.0, r, -1.0, 0.0) - 0.5 * whole).abs() < 1e-6 * whole);
+    }
+
+    /// The profile, in the CPU's widest variant and in the generic one,
+    /// against a plain loop over the grains and their bins (the same terms in
+    /// the same order: the same bits); and its total solid volume against the
+    /// grains' own, for a bed whose grains all lie inside the bins (analytic,
+    /// to round-off).
+    #[test]
+    fn the_profile_in_vectors_is_the_plain_loop_and_holds_every_grain() {
+        use glam::DVec2;
+        let (w, d, bin, bins) = (0.02, 3.3e-4, 3.3e-4 / 8.0, 800);
+        // Grains out of height order, from the wall to the top bin.
+        let n = 2345;
+        let mut state = 12345u64;
+        let mut unit = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let grains: Vec<(DVec2, f64)> = (0..n)
+            .map(|_| {
+                let r = 1.2e-4 + 0.6e-4 * unit();
+                (DVec2::new(w * unit(), r + (bins as f64 * bin - 2.0 * r) * unit()), r)
+            })
+            .collect();
+        let pos: Vec<DVec2> = grains.iter().map(|g| g.0).collect();
+        let store = GrainStore { radius: grains.iter().map(|g| g.1).collect(), ..crate::test_store(&pos, 1.5e-4) };
+        let mut plain = vec![0.0; bins];
+        let cell = w * d * bin;
+        for &(p, r) in &grains {
+            let lo = (((p.y - r) / bin).floor().max(0.0)) as usize;
+            let hi = (((p.y + r) / bin).floor() as usize).min(bins - 1);
+            for (b, x) in plain.iter_mut().enumerate().take(hi + 1).skip(lo) {
+                *x += sphere_slab_volume(p.y, r, b as f64 * bin, (b + 1) as f64 * bin) / cell;
+            }
+        }
+        for (name, phi) in [
+            ("dispatched", solid_fraction_profile(&store, w, d, bin, bins)),
+            ("generic", profile(&store, w, d, bin, bins)),
+        ] {
+            let same = phi.iter().zip(&plain).all(|(a, b)| a.to_bits() == b.to_bits());
+            assert!(same, "the {name} profile differs from the plain loop's");
+        }
+        let solid: f64 = plain.iter().sum::<f64>() * cell;
+        let spheres: f64 = grains.iter().map(|&(_, r)| 4.0 / 3.0 * std::f64::consts::PI * r * r * r).sum();
+        assert!((solid - spheres).abs() < 1e-9 * spheres, "{solid} vs {spheres}");
     }
 
     #[test]

@@ -43,16 +43,29 @@ fn at_height(faces: &[f64], dy: f64, y: f64) -> f64 {
     faces[j] * (1.0 - t) + faces[(j + 1).min(n)] * t
 }
 
-/// System (`StepSet::Accumulate`, every gas step): adds this gas step's crossings,
-/// contact forces and fluid stress to the [`StressSums`].
-pub fn accumulate_stress(
-    store: Res<GrainStore>,
-    pairs: Res<PairList>,
-    gas: Option<Res<GasParams>>,
-    field: Option<Res<GasField>>,
-    mut sums: ResMut<StressSums>,
-) {
-    let s = &mut *sums;
+/// The crossings of this gas step and the contact forces across each plane,
+/// added to `s` (see [`accumulate_stress`]). In AVX2 where the CPU has it
+/// (checked at run time), else in the generic x86-64 build's SSE2: the same
+/// operations either way (the planes' `floor`s are a libm call each without
+/// SSE4.1, and a pass over every pair every gas step), so the same bits.
+fn crossings_and_contacts(store: &GrainStore, pairs: &PairList, s: &mut StressSums) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { crossings_and_contacts_avx2(store, pairs, s) };
+    }
+    crossings_and_contacts_body(store, pairs, s)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn crossings_and_contacts_avx2(store: &GrainStore, pairs: &PairList, s: &mut StressSums) {
+    crossings_and_contacts_body(store, pairs, s)
+}
+
+/// [`crossings_and_contacts`]'s body, inlined into each variant.
+#[inline(always)]
+fn crossings_and_contacts_body(store: &GrainStore, pairs: &PairList, s: &mut StressSums) {
     for k in 0..store.len() {
         let (id, y) = (store.id[k] as usize, store.pos[k].y);
         // Grown as ids are first seen (rather than a scan for the largest id every gas step).
@@ -92,6 +105,19 @@ pub fn accumulate_stress(
             }
         }
     }
+}
+
+/// System (`StepSet::Accumulate`, every gas step): adds this gas step's crossings,
+/// contact forces and fluid stress to the [`StressSums`].
+pub fn accumulate_stress(
+    store: Res<GrainStore>,
+    pairs: Res<PairList>,
+    gas: Option<Res<GasParams>>,
+    field: Option<Res<GasField>>,
+    mut sums: ResMut<StressSums>,
+) {
+    let s = &mut *sums;
+    crossings_and_contacts(&store, &pairs, s);
     if let (Some(g), Some(f)) = (gas, field) {
         let faces = fluid_face_stress(&g, &f);
         if !faces.is_empty() {
@@ -116,6 +142,88 @@ mod tests {
         assert_eq!(s.planes_between(0.5, 0.6), 1..1, "a grain leaving a plane upwards was already above it");
         assert_eq!(s.planes_between(2.6, 0.7), 1..3);
         assert_eq!(s.planes_between(-10.0, 100.0), 0..10);
+    }
+
+    /// The crossings' and contacts' sums, in the CPU's widest variant and in
+    /// the generic one, against sums over the planes by direct comparison of
+    /// heights (plane b in `(min, max]`, not `planes_between`'s arithmetic):
+    /// a jostled lattice and its pairs with made-up forces, seen at two gas
+    /// steps with the grains moved between them. Each plane's terms come in
+    /// the same order all three ways, so the sums agree to the bit unless a
+    /// height sits on a plane to round-off; the tolerance, 1e-12 of a plane's
+    /// summed magnitudes, allows for that.
+    #[test]
+    fn the_plane_sums_in_vectors_are_the_sums_by_comparison() {
+        use glam::DVec2;
+        let (mut store, p) = crate::test_lattice(30, 20, 1.65e-4, 5);
+        let mut pairs = PairList::default();
+        crate::dem::neighbour::rebuild(&mut store, &mut pairs, &p, 1e-6);
+        assert!(pairs.len() > 500, "a bed with many pairs: {}", pairs.len());
+        let mut state = 777u64;
+        let mut unit = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for f in pairs.state_mut().force.iter_mut() {
+            // Some pairs apart (zero force), which the sums skip.
+            f.f = if unit() < 0.2 { DVec2::ZERO } else { DVec2::new(unit() - 0.5, unit()) };
+        }
+        // The second gas step's heights and velocities.
+        let (y0, n) = (store.pos.iter().map(|x| x.y).collect::<Vec<_>>(), store.len());
+        let y1: Vec<f64> = y0.iter().map(|y| y + 4e-4 * (unit() - 0.5)).collect();
+        let u1: Vec<f64> = (0..n).map(|_| unit() - 0.3).collect();
+        let (spacing, planes) = (1.3e-4, 60);
+        let run = |kernel: fn(&GrainStore, &PairList, &mut StressSums)| {
+            let (mut s, mut at) = (StressSums::new(spacing, planes), store.clone());
+            // The first call sees each grain for the first time: no crossing.
+            kernel(&at, &pairs, &mut s);
+            for k in 0..n {
+                (at.pos[k].y, at.vel[k].x) = (y1[k], u1[k]);
+            }
+            kernel(&at, &pairs, &mut s);
+            s
+        };
+        let (fast, generic) = (run(crossings_and_contacts), run(crossings_and_contacts_body));
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&fast.crossing_n_s), bits(&generic.crossing_n_s), "crossings");
+        assert_eq!(bits(&fast.contact_n), bits(&generic.contact_n), "contacts");
+        let parts = pairs.parts();
+        let between = |y: f64, a: f64, b: f64| a.min(b) < y && y <= a.max(b);
+        let mut checked = [0usize; 2];
+        for b in 0..planes {
+            let y = fast.plane_y_m(b);
+            let (mut crossing, mut size) = (0.0, 0.0);
+            for k in 0..n {
+                if between(y, y0[k], y1[k]) {
+                    let mu = store.mass[k] * u1[k];
+                    crossing += if y1[k] < y0[k] { mu } else { -mu };
+                    size += mu.abs();
+                }
+            }
+            let (mut contact, mut csize) = (0.0, 0.0);
+            for ys in [&y0, &y1] {
+                for q in 0..parts.i.len() {
+                    let (f, yi, yj) = (parts.force[q].f, ys[parts.i[q] as usize], ys[parts.j[q] as usize]);
+                    if f != DVec2::ZERO && between(y, yi, yj) {
+                        contact += if yi < yj { f.x } else { -f.x };
+                        csize += f.x.abs();
+                    }
+                }
+            }
+            assert!(
+                (fast.crossing_n_s[b] - crossing).abs() <= 1e-12 * size,
+                "plane {b}: crossings {} vs {crossing}",
+                fast.crossing_n_s[b]
+            );
+            assert!(
+                (fast.contact_n[b] - contact).abs() <= 1e-12 * csize,
+                "plane {b}: contacts {} vs {contact}",
+                fast.contact_n[b]
+            );
+            checked[0] += (size > 0.0) as usize;
+            checked[1] += (csize > 0.0) as usize;
+        }
+        assert!(checked[0] > 10 && checked[1] > 10, "planes with crossings and with contacts: {checked:?}");
     }
 
     #[test]
