@@ -47,8 +47,8 @@ fn profile(store: &GrainStore, width_m: f64, depth_m: f64, bin_m: f64, bins: usi
         let (yc, r) = (store.pos[k].y, store.radius[k]);
         let lo = (((yc - r) / bin_m).floor().max(0.0)) as usize;
         let hi = (((yc + r) / bin_m).floor() as usize).min(bins.saturating_sub(1));
-        if lo > hi {
-            continue;
+        if lo > hi || bins == 0 {
+            continue; // above the top bin, or no bins at all (an empty profile)
         }
         for (j, p) in phi[lo..=hi].iter_mut().enumerate() {
             let b = (lo + j) as f64;
@@ -209,6 +209,7 @@ mod tests {
             let same = phi.iter().zip(&plain).all(|(a, b)| a.to_bits() == b.to_bits());
             assert!(same, "the {name} profile differs from the plain loop's");
         }
+        assert!(solid_fraction_profile(&store, w, d, bin, 0).is_empty(), "no bins, no profile");
         let solid: f64 = plain.iter().sum::<f64>() * cell;
         let spheres: f64 = grains.iter().map(|&(_, r)| 4.0 / 3.0 * std::f64::consts::PI * r * r * r).sum();
         assert!((solid - spheres).abs() < 1e-9 * spheres, "{solid} vs {spheres}");
