@@ -33,7 +33,8 @@ pub use schedule::*;
 /// The largest of `v` and `floor`, in four lanes: a fold's one chain of
 /// dependent maxima took about 4 cycles a grain, a serial part of every
 /// build (8 us on one of the 2-vCPU EPYC VM's threads, agitated bed).
-/// Also the pair kernel's largest overlap, chunk by chunk.
+/// Also the pair kernel's largest overlap, chunk by chunk, and the bed
+/// surface's grain diameter every gas step.
 pub(crate) fn largest(v: &[f64], floor: f64) -> f64 {
     let mut m = [floor; 4];
     let lanes = v.chunks_exact(4);
@@ -86,6 +87,17 @@ pub(crate) fn test_store(pos: &[glam::DVec2], r: f64) -> saltecs_components::Gra
     }
 }
 
+/// Unit tests' fixed pseudo-random sequence in [0, 1) from `seed` (a 64-bit
+/// linear congruential generator, its top 53 bits): inputs that are the same
+/// on every run and machine.
+#[cfg(test)]
+pub(crate) fn test_unit(mut seed: u64) -> impl FnMut() -> f64 {
+    move || {
+        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        (seed >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
 /// Unit tests' bed: `cols` x `rows` grains of radius `r` [m] on a
 /// triangular lattice 2% tighter than touching, jittered, so that most
 /// neighbours overlap by a few micrometres and some do not touch, the bottom
@@ -97,15 +109,13 @@ pub(crate) fn test_lattice(
     cols: usize,
     rows: usize,
     r: f64,
-    mut seed: u64,
+    seed: u64,
 ) -> (saltecs_components::GrainStore, saltecs_components::DemParams) {
     use glam::DVec2;
     let w = cols as f64 * 0.98 * 2.0 * r;
     let p = saltecs_components::DemParams { skin_m: 0.2 * 2.0 * r, ..saltecs_components::DemParams::paper(w, 0.05) };
-    let mut rnd = move || {
-        seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-    };
+    let mut unit = test_unit(seed);
+    let mut rnd = move || unit() - 0.5;
     let (dx, dy) = (w / cols as f64, w / cols as f64 * 0.866);
     let mut pos = Vec::new();
     for row in 0..rows {

@@ -1069,11 +1069,8 @@ mod tests {
     #[test]
     fn law_in_lanes_is_the_scalar_law_to_the_bit() {
         let p = params();
-        let mut seed = 987654321u64;
-        let mut rnd = move || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut unit = crate::test_unit(987654321);
+        let mut rnd = move || unit() - 0.5;
         let m = PAIR_CHUNK - 3;
         let mut lanes = Lanes::boxed();
         for q in 0..m {

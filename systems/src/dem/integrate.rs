@@ -998,11 +998,7 @@ mod tests {
         let g = DVec2::new(0.3, -9.81);
         let n = 37;
         // A fixed pseudo-random sequence in [0, 1).
-        let mut seed = 12345u64;
-        let mut r = move || {
-            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut r = crate::test_unit(12345);
         let mut pos: Vec<DVec2> = (0..n).map(|_| DVec2::new(w * r(), h * r())).collect();
         let mut vel: Vec<DVec2> = (0..n).map(|_| DVec2::new(20.0 * r() - 10.0, 20.0 * r() - 10.0)).collect();
         for k in (0..n).step_by(3) {

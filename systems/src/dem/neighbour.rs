@@ -956,11 +956,7 @@ mod tests {
         // more than a row of cells: some of them can reach the wall from the second row.
         let p = DemParams { adaptive_skin_steps: 1e4, ..params() };
         let (r, dt) = (1.65e-4, TimeSteps::PAPER_PARTICLE_STEP_S);
-        let mut x = 99u64;
-        let mut next = || {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (x >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut next = crate::test_unit(99);
         let pos: Vec<DVec2> = (0..600).map(|_| DVec2::new(0.01 * next(), r * (0.97 + 12.0 * next()))).collect();
         let mut s = store(&pos);
         for k in 0..s.len() {

@@ -159,11 +159,7 @@ mod tests {
         let mut pairs = PairList::default();
         crate::dem::neighbour::rebuild(&mut store, &mut pairs, &p, 1e-6);
         assert!(pairs.len() > 500, "a bed with many pairs: {}", pairs.len());
-        let mut state = 777u64;
-        let mut unit = || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut unit = crate::test_unit(777);
         for f in pairs.state_mut().force.iter_mut() {
             // Some pairs apart (zero force), which the sums skip.
             f.f = if unit() < 0.2 { DVec2::ZERO } else { DVec2::new(unit() - 0.5, unit()) };
