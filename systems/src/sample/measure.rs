@@ -41,14 +41,17 @@ fn profile_avx2(store: &GrainStore, width_m: f64, depth_m: f64, bin_m: f64, bins
 #[inline(always)]
 fn profile(store: &GrainStore, width_m: f64, depth_m: f64, bin_m: f64, bins: usize) -> Vec<f64> {
     let mut phi = vec![0.0; bins];
+    if bins == 0 {
+        return phi;
+    }
     let cell = width_m * depth_m * bin_m;
     // Split over MPI ranks: this rank's grains (their owners count the ghosts).
     for k in (0..store.len()).filter(|&k| store.is_own(k)) {
         let (yc, r) = (store.pos[k].y, store.radius[k]);
         let lo = (((yc - r) / bin_m).floor().max(0.0)) as usize;
         let hi = (((yc + r) / bin_m).floor() as usize).min(bins.saturating_sub(1));
-        if lo > hi || bins == 0 {
-            continue; // above the top bin, or no bins at all (an empty profile)
+        if lo > hi {
+            continue; // above the top bin
         }
         for (j, p) in phi[lo..=hi].iter_mut().enumerate() {
             let b = (lo + j) as f64;
@@ -108,7 +111,7 @@ pub fn measure_bed(store: &GrainStore, params: &DemParams, time_s: f64) -> BedSu
 /// [`measure_bed`] of a bed split over ranks (`ranks`; `None`: every grain
 /// is here): the profile of each rank's grains, summed.
 pub fn measure_bed_over(store: &GrainStore, params: &DemParams, time_s: f64, ranks: Option<&RankSums>) -> BedSurface {
-    let mut d = store.radius.iter().copied().fold(0.0, f64::max) * 2.0;
+    let mut d = crate::largest(&store.radius, 0.0) * 2.0;
     if let Some(r) = ranks {
         d = (r.max)(d);
     }
@@ -180,11 +183,7 @@ mod tests {
         let (w, d, bin, bins) = (0.02, 3.3e-4, 3.3e-4 / 8.0, 800);
         // Grains out of height order, from the wall to the top bin.
         let n = 2345;
-        let mut state = 12345u64;
-        let mut unit = || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            (state >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut unit = crate::test_unit(12345);
         let grains: Vec<(DVec2, f64)> = (0..n)
             .map(|_| {
                 let r = 1.2e-4 + 0.6e-4 * unit();
@@ -212,7 +211,11 @@ mod tests {
         assert!(solid_fraction_profile(&store, w, d, bin, 0).is_empty(), "no bins, no profile");
         let solid: f64 = plain.iter().sum::<f64>() * cell;
         let spheres: f64 = grains.iter().map(|&(_, r)| 4.0 / 3.0 * std::f64::consts::PI * r * r * r).sum();
-        assert!((solid - spheres).abs() < 1e-9 * spheres, "{solid} vs {spheres}");
+        // Each slab's volume is exact to a few ulps of its sphere's (its
+        // cancellation near a pole loses digits of a tiny term only), and the
+        // sums add about 2e4 positive terms: at most ~2e4 x 1.1e-16 = 2.2e-12
+        // relative, 1e-11 with room (measured: 4e-16).
+        assert!((solid - spheres).abs() < 1e-11 * spheres, "{solid} vs {spheres}");
     }
 
     #[test]
