@@ -275,6 +275,8 @@ enum LeverArg {
     BuildTeam,
     /// The pair kernel's and the fused forces pass's threads' ranges moved at each pair-list build by what the threads took from each other's ranges since the last.
     Rebalance,
+    /// The pair kernel's touch test and contact law in AVX-512 where the CPU has it, not AVX2.
+    Avx512,
 }
 
 impl LeverArg {
@@ -287,6 +289,7 @@ impl LeverArg {
             LeverArg::EndPieces => saltecs_systems::par::Lever::EndPieces,
             LeverArg::BuildTeam => saltecs_systems::par::Lever::BuildTeam,
             LeverArg::Rebalance => saltecs_systems::par::Lever::Rebalance,
+            LeverArg::Avx512 => saltecs_systems::par::Lever::Avx512,
         }
     }
 }

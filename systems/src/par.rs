@@ -577,9 +577,11 @@ fn cuts_at_equal_work(count: usize, threads: usize, before: impl Fn(usize) -> u6
     (0..threads).map(start).chain(std::iter::once(count)).collect()
 }
 
-/// Parts of the hand-out, and of the fused pass, that a benchmark switches off to measure, in the
-/// same run, what each gives (`bench dem --against-one --without`). On by
-/// default; the numbers are the same either way (results in piece order).
+/// Parts of the hand-out, of the fused pass and of the pair kernel's
+/// vectors that a benchmark switches off to measure, in the same run, what
+/// each gives (`bench dem --against-one --without`). On by default; the
+/// numbers are the same either way (results in piece order, the same
+/// operations in every vector width).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Lever {
     /// Phases handed to the spinning workers through the [`Team`], not rayon's queues.
@@ -613,6 +615,10 @@ pub enum Lever {
     /// ranges in the last layout's passes ([`Layout`]); without it they
     /// stay at equal pairs.
     Rebalance,
+    /// The pair kernel's touch test and contact law in AVX-512's eight
+    /// lanes where the CPU has it (`contact::law_in_lanes`); without it,
+    /// AVX2's four and the touch test one pair at a time.
+    Avx512,
 }
 
 /// The levers switched off, one bit each.

@@ -367,29 +367,10 @@ impl Lanes {
     ) -> usize {
         let np = ii.len().min(PAIR_CHUNK);
         let (ii, jj, shear, force) = (&ii[..np], &jj[..np], &mut shear[..np], &mut force[..np]);
-        let mut m = 0usize;
-        for l in 0..np {
-            let (a, b) = (ii[l] as usize, jj[l] as usize);
-            // SAFETY: a, b < the store's length: the list's invariant, checked
-            // against this store by the caller.
-            let (pa, pb, ra, rb) = unsafe {
-                (*pos.get_unchecked(a), *pos.get_unchecked(b), *radius.get_unchecked(a), *radius.get_unchecked(b))
-            };
-            let mut d = pb - pa;
-            d.x = crate::min_image_x(d.x, w);
-            let rs = ra + rb;
-            // SAFETY: m <= l < np <= PAIR_CHUNK.
-            unsafe {
-                *self.pair.get_unchecked_mut(m) = l as u16;
-                *self.sep_x.get_unchecked_mut(m) = d.x;
-                *self.sep_y.get_unchecked_mut(m) = d.y;
-                *self.reach.get_unchecked_mut(m) = rs;
-                *self.history.get_unchecked_mut(m) = shear[l];
-            }
-            m += (d.length_squared() < rs * rs) as usize;
-            force[l] = PairForce::default();
-            shear[l] = 0.0;
-        }
+        // Eight pairs at a time in AVX-512 where the CPU has it (the same
+        // operations, so the same lanes), the rest one by one.
+        let done = touching_in_vectors(self, ii, jj, shear, force, pos, radius, w);
+        let m = self.touching_one_by_one(done, ii, jj, shear, force, pos, radius, w);
         for q in 0..m.min(PAIR_CHUNK) {
             let l = self.pair[q] as usize;
             // SAFETY: the slots below m hold pair indices l < np (written
@@ -413,6 +394,51 @@ impl Lanes {
                 let (ma, mb) = unsafe { (*mass.get_unchecked(a), *mass.get_unchecked(b)) };
                 (self.r_i[q], self.r_j[q], self.m_i[q], self.m_j[q]) = (ra, rb, ma, mb);
             }
+        }
+        m
+    }
+
+    /// [`Lanes::gather`]'s touch test one pair at a time, from pair `l0`
+    /// with `m0` touching pairs before it (`done`, what
+    /// [`touching_in_vectors`] did): each pair's separation, sum of radii and
+    /// history written to slot m, and m counted up if it touches; its force
+    /// and history cleared. Returns the touching pairs' count.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn touching_one_by_one(
+        &mut self,
+        (l0, m0): (usize, usize),
+        ii: &[u32],
+        jj: &[u32],
+        shear: &mut [f64],
+        force: &mut [PairForce],
+        pos: &[DVec2],
+        radius: &[f64],
+        w: f64,
+    ) -> usize {
+        let np = ii.len().min(jj.len()).min(shear.len()).min(force.len()).min(PAIR_CHUNK);
+        let mut m = m0.min(l0);
+        for l in l0..np {
+            let (a, b) = (ii[l] as usize, jj[l] as usize);
+            // SAFETY: a, b < the store's length: the list's invariant, checked
+            // against this store by the caller.
+            let (pa, pb, ra, rb) = unsafe {
+                (*pos.get_unchecked(a), *pos.get_unchecked(b), *radius.get_unchecked(a), *radius.get_unchecked(b))
+            };
+            let mut d = pb - pa;
+            d.x = crate::min_image_x(d.x, w);
+            let rs = ra + rb;
+            // SAFETY: m <= l < np <= PAIR_CHUNK.
+            unsafe {
+                *self.pair.get_unchecked_mut(m) = l as u16;
+                *self.sep_x.get_unchecked_mut(m) = d.x;
+                *self.sep_y.get_unchecked_mut(m) = d.y;
+                *self.reach.get_unchecked_mut(m) = rs;
+                *self.history.get_unchecked_mut(m) = shear[l];
+            }
+            m += (d.length_squared() < rs * rs) as usize;
+            force[l] = PairForce::default();
+            shear[l] = 0.0;
         }
         m
     }
@@ -445,18 +471,160 @@ impl Lanes {
     }
 }
 
-/// [`Lanes::law`] in the widest vectors this CPU runs well: four lanes of
-/// AVX2 where the CPU has it (checked at run time; std caches the answer),
-/// else SSE2's two, which every x86-64 has. The build stays generic x86-64.
-/// The same operations in the same order in each lane, and no fused
-/// multiply-add (Rust contracts none), so both give the same bits.
+/// The first of [`Lanes::gather`]'s loops on a prefix of the chunk's pairs in
+/// AVX-512 (eight pairs a step: their positions and radii gathered, the
+/// touching ones compressed into the lanes), where the CPU has it (checked at
+/// run time) and the store's indices fit the gathers' i32 offsets. Writes only
+/// the touching pairs' slots (the scalar loop also writes one stale slot past
+/// them, never read). Returns the pairs it did and their touching count:
+/// (0, 0) without AVX-512. One pair at a time (its loads, compare and
+/// stores), this loop and the velocities' gather were over half of a
+/// settled-bed particle step on one thread (perf).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn touching_in_vectors(
+    lanes: &mut Lanes,
+    ii: &[u32],
+    jj: &[u32],
+    shear: &mut [f64],
+    force: &mut [PairForce],
+    pos: &[DVec2],
+    radius: &[f64],
+    w: f64,
+) -> (usize, usize) {
+    #[cfg(target_arch = "x86_64")]
+    if pos.len() < 1 << 30 && avx512::available() {
+        // SAFETY: the CPU has the features (just checked); the callers' lists
+        // index `pos` and `radius` (the pair kernel's invariant), below 2^30.
+        return unsafe { avx512::touching(lanes, ii, jj, shear, force, pos, radius, w) };
+    }
+    let _ = (lanes, ii, jj, shear, force, pos, radius, w);
+    (0, 0)
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    use super::{DVec2, Lanes, PAIR_CHUNK, PairForce};
+
+    // A `DVec2` is two f64 (x, y); a `PairForce` three, all zero bits when cleared.
+    const _: () = assert!(std::mem::size_of::<DVec2>() == 16 && std::mem::offset_of!(DVec2, y) == 8);
+    const _: () = assert!(std::mem::size_of::<PairForce>() == 24);
+
+    /// Whether this CPU runs [`touching`] (std caches the answer), and the
+    /// benchmark's lever is on.
+    #[inline]
+    pub(super) fn available() -> bool {
+        crate::par::Lever::Avx512.is_on()
+            && is_x86_feature_detected!("avx512f")
+            && is_x86_feature_detected!("avx512vl")
+            && is_x86_feature_detected!("avx512bw")
+            && is_x86_feature_detected!("popcnt")
+    }
+
+    /// [`Lanes::gather`]'s touch test, compaction and clears on the pairs
+    /// `0..8k` (k whole groups of eight): per lane the scalar loop's
+    /// operations in its order (separation, minimum image in x, the sum of
+    /// radii, `d.x d.x + d.y d.y < rs rs`), so the same values. Returns
+    /// (8k, touching pairs).
+    ///
+    /// SAFETY: the CPU has AVX-512 F, VL and BW; every index of `ii` and
+    /// `jj` is below `pos.len()` and `radius.len()`, which are below 2^30;
+    /// `ii`, `jj`, `shear` and `force` are equally long, at most PAIR_CHUNK.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx512f,avx512vl,avx512bw,popcnt")]
+    pub(super) unsafe fn touching(
+        lanes: &mut Lanes,
+        ii: &[u32],
+        jj: &[u32],
+        shear: &mut [f64],
+        force: &mut [PairForce],
+        pos: &[DVec2],
+        radius: &[f64],
+        w: f64,
+    ) -> (usize, usize) {
+        let np = ii.len().min(jj.len()).min(shear.len()).min(force.len()).min(PAIR_CHUNK);
+        let groups = np / 8;
+        let (vw, nw, hw, nhw) =
+            (_mm512_set1_pd(w), _mm512_set1_pd(-w), _mm512_set1_pd(0.5 * w), _mm512_set1_pd(-(0.5 * w)));
+        let zero = _mm512_setzero_pd();
+        let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        let (px, py) = (pos.as_ptr() as *const f64, (pos.as_ptr() as *const f64).wrapping_add(1));
+        let mut m = 0usize;
+        for g in 0..groups {
+            let l = 8 * g;
+            // SAFETY: l + 8 <= np, the length of every per-pair slice; the
+            // gathers read entries the indices name (the caller's promise);
+            // the masked stores write the `count` slots from m, and m + count
+            // <= l + 8 <= PAIR_CHUNK.
+            unsafe {
+                let vi = _mm256_loadu_si256(ii.as_ptr().add(l) as *const __m256i);
+                let vj = _mm256_loadu_si256(jj.as_ptr().add(l) as *const __m256i);
+                let (i2, j2) = (_mm256_slli_epi32::<1>(vi), _mm256_slli_epi32::<1>(vj));
+                let (ax, ay) = (_mm512_i32gather_pd::<8>(i2, px), _mm512_i32gather_pd::<8>(i2, py));
+                let (bx, by) = (_mm512_i32gather_pd::<8>(j2, px), _mm512_i32gather_pd::<8>(j2, py));
+                let ra = _mm512_i32gather_pd::<8>(vi, radius.as_ptr());
+                let rb = _mm512_i32gather_pd::<8>(vj, radius.as_ptr());
+                let dx = _mm512_sub_pd(bx, ax);
+                let dy = _mm512_sub_pd(by, ay);
+                // `min_image_x`: dx - (w above w/2, -w below -w/2, else 0).
+                let above = _mm512_cmp_pd_mask::<_CMP_GT_OQ>(dx, hw);
+                let below = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(dx, nhw);
+                let shift = _mm512_mask_mov_pd(_mm512_maskz_mov_pd(below, nw), above, vw);
+                let dx = _mm512_sub_pd(dx, shift);
+                let rs = _mm512_add_pd(ra, rb);
+                let d2 = _mm512_add_pd(_mm512_mul_pd(dx, dx), _mm512_mul_pd(dy, dy));
+                let touch = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(d2, _mm512_mul_pd(rs, rs));
+                let hist = _mm512_loadu_pd(shear.as_ptr().add(l));
+                let count = touch.count_ones() as usize;
+                let keep = ((1u32 << count) - 1) as __mmask8;
+                let at = |a: &mut [f64; PAIR_CHUNK]| a.as_mut_ptr().add(m);
+                _mm512_mask_storeu_pd(at(&mut lanes.sep_x), keep, _mm512_maskz_compress_pd(touch, dx));
+                _mm512_mask_storeu_pd(at(&mut lanes.sep_y), keep, _mm512_maskz_compress_pd(touch, dy));
+                _mm512_mask_storeu_pd(at(&mut lanes.reach), keep, _mm512_maskz_compress_pd(touch, rs));
+                _mm512_mask_storeu_pd(at(&mut lanes.history), keep, _mm512_maskz_compress_pd(touch, hist));
+                let pairs = _mm256_add_epi32(_mm256_set1_epi32(l as i32), lane);
+                let pairs = _mm256_cvtepi32_epi16(_mm256_maskz_compress_epi32(touch, pairs));
+                _mm_mask_storeu_epi16(lanes.pair.as_mut_ptr().add(m) as *mut i16, keep, pairs);
+                // Every pair's force and history cleared (a pair apart has none).
+                _mm512_storeu_pd(shear.as_mut_ptr().add(l), zero);
+                let f = force.as_mut_ptr().add(l) as *mut f64;
+                _mm512_storeu_pd(f, zero);
+                _mm512_storeu_pd(f.add(8), zero);
+                _mm512_storeu_pd(f.add(16), zero);
+                m += count;
+            }
+        }
+        (8 * groups, m)
+    }
+}
+
+/// [`Lanes::law`] in the widest vectors this CPU runs well: eight lanes of
+/// AVX-512 where the CPU has it, else four of AVX2 (checked at run time; std
+/// caches the answer), else SSE2's two, which every x86-64 has. The build
+/// stays generic x86-64. The same operations in the same order in each lane,
+/// and no fused multiply-add (Rust contracts none), so all give the same
+/// bits. On the 2-vCPU AMD EPYC (Zen 5) VM, AVX-512's lanes made the
+/// particle step 4-7% faster than AVX2's (in process, two threads).
 #[inline(always)]
 fn law_in_lanes<L: ContactModel>(lanes: &mut Lanes, law: &L, p: &DemParams, dt_s: f64, m: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if crate::par::Lever::Avx512.is_on() && std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512 F (checked just above).
+        return unsafe { law_avx512(lanes, law, p, dt_s, m) };
+    }
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above).
         return unsafe { law_avx2(lanes, law, p, dt_s, m) };
     }
+    lanes.law(law, p, dt_s, m)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn law_avx512<L: ContactModel>(lanes: &mut Lanes, law: &L, p: &DemParams, dt_s: f64, m: usize) {
     lanes.law(law, p, dt_s, m)
 }
 
@@ -1062,10 +1230,11 @@ mod tests {
         }
     }
 
-    /// The law in lanes, as LLVM vectorises it (two lanes, and four where the
-    /// CPU has AVX2), against the law one contact at a time in plain scalar
-    /// code: the same bits, for both laws, sticking and sliding contacts, a
-    /// count that leaves a remainder after the vector body.
+    /// The law in lanes, as LLVM vectorises it (two lanes, four where the
+    /// CPU has AVX2, eight where it has AVX-512), against the law one contact
+    /// at a time in plain scalar code: the same bits, for both laws,
+    /// sticking and sliding contacts, a count that leaves a remainder after
+    /// the vector body.
     #[test]
     fn law_in_lanes_is_the_scalar_law_to_the_bit() {
         let p = params();
@@ -1090,9 +1259,26 @@ mod tests {
         fn check<L: ContactModel>(lanes: &mut Lanes, law: L, p: &DemParams, m: usize) {
             let bits = |l: &Lanes, q: usize| [l.fx[q], l.fy[q], l.ft[q], l.shear[q], l.delta[q]].map(f64::to_bits);
             let mut slid = 0;
-            lanes.law(&law, p, DT, m);
-            let two: Vec<_> = (0..m).map(|q| bits(lanes, q)).collect();
-            law_in_lanes(lanes, &law, p, DT, m);
+            // Each width this CPU has, and the dispatched one last.
+            let mut widths: Vec<(&str, Vec<_>)> = Vec::new();
+            let mut run = |name, lanes: &mut Lanes, f: &dyn Fn(&mut Lanes)| {
+                lanes.fx[..m].fill(f64::NAN);
+                f(lanes);
+                widths.push((name, (0..m).map(|q| bits(lanes, q)).collect()));
+            };
+            run("two lanes", lanes, &|l| l.law(&law, p, DT, m));
+            #[cfg(target_arch = "x86_64")]
+            {
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU has AVX2.
+                    run("AVX2", lanes, &|l| unsafe { law_avx2(l, &law, p, DT, m) });
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU has AVX-512 F.
+                    run("AVX-512", lanes, &|l| unsafe { law_avx512(l, &law, p, DT, m) });
+                }
+            }
+            run("dispatched", lanes, &|l| law_in_lanes(l, &law, p, DT, m));
             for q in 0..m {
                 let l = &*lanes;
                 let d = DVec2::new(l.sep_x[q], l.sep_y[q]);
@@ -1103,13 +1289,91 @@ mod tests {
                 let c = law.pair(p, DT, l.r_i[q], l.r_j[q], l.m_i[q], l.m_j[q], delta, vn, vt, l.history[q]);
                 let f = -c.fn_n * n + c.ft_n * t;
                 let scalar = [f.x, f.y, c.ft_n, c.shear_m, delta].map(f64::to_bits);
-                assert_eq!(two[q], scalar, "contact {q}, two lanes");
-                assert_eq!(bits(l, q), scalar, "contact {q}, the widest lanes");
+                for (name, width) in &widths {
+                    assert_eq!(width[q], scalar, "contact {q}, {name}");
+                }
                 slid += (c.ft_n.abs() >= p.mu * c.fn_n.abs()) as usize;
             }
             assert!(slid > m / 10 && slid < m - m / 10, "{slid} of {m} contacts slide");
         }
         check(&mut lanes, Linear, &p, m);
         check(&mut lanes, hertz, &p, m);
+    }
+    /// The touch test eight pairs at a time in AVX-512 (where the CPU has it)
+    /// against the test one pair at a time on the listed pairs of a bed
+    /// across the periodic seam: the same touching pairs in the same slots
+    /// with the same separations, sums of radii and histories, and every
+    /// pair's force and history cleared, for chunks of every length mod 8.
+    #[test]
+    fn the_touch_test_in_vectors_is_the_test_pair_by_pair() {
+        let (mut s, p) = crate::test_lattice(40, 40, 1.65e-4, 2024);
+        let mut pairs = PairList::default();
+        crate::dem::neighbour::rebuild(&mut s, &mut pairs, &p, DT);
+        // Histories and forces from one evaluation, so that the clears show;
+        // then the grains moved by up to a tenth of a radius each way, so
+        // that about half the listed pairs come apart.
+        pair_kernel(&mut s, &mut pairs, &p, DT);
+        let mut unit = crate::test_unit(77);
+        for x in &mut s.pos {
+            *x += 1.65e-5 * DVec2::new(2.0 * unit() - 1.0, 2.0 * unit() - 1.0);
+        }
+        let parts = pairs.parts();
+        let w = p.width_m;
+        let seam = |l: usize| (s.pos[parts.j[l] as usize].x - s.pos[parts.i[l] as usize].x).abs() > 0.5 * w;
+        assert!((0..parts.i.len()).any(seam), "some listed pairs should cross the periodic seam");
+        #[cfg(target_arch = "x86_64")]
+        if !avx512::available() {
+            eprintln!("this CPU has no AVX-512: only the pair-by-pair test runs");
+        }
+        let (mut touching, mut listed) = (0, 0);
+        for (q0, len) in [(0, PAIR_CHUNK), (PAIR_CHUNK, PAIR_CHUNK - 1), (2000, 203), (3000, 7), (4000, 1)] {
+            let range = q0..q0 + len;
+            let (ii, jj) = (&parts.i[range.clone()], &parts.j[range.clone()]);
+            let run = |vectors: bool| {
+                let mut lanes = Lanes::boxed();
+                let (mut shear, mut force) = (parts.shear[range.clone()].to_vec(), parts.force[range.clone()].to_vec());
+                let done = if vectors {
+                    touching_in_vectors(&mut lanes, ii, jj, &mut shear, &mut force, &s.pos, &s.radius, w)
+                } else {
+                    (0, 0)
+                };
+                let m = lanes.touching_one_by_one(done, ii, jj, &mut shear, &mut force, &s.pos, &s.radius, w);
+                let slots: Vec<_> = (0..m)
+                    .map(|q| {
+                        let f = [lanes.sep_x[q], lanes.sep_y[q], lanes.reach[q], lanes.history[q]];
+                        (lanes.pair[q], f.map(f64::to_bits))
+                    })
+                    .collect();
+                let cleared = shear.iter().all(|x| x.to_bits() == 0)
+                    && force.iter().all(|f| [f.f.x, f.f.y, f.ft].iter().all(|x| x.to_bits() == 0));
+                (slots, cleared)
+            };
+            let (one, cleared) = run(false);
+            assert!(cleared, "pairs {q0}..: the pair-by-pair test clears every pair");
+            let (vectors, cleared) = run(true);
+            assert!(cleared, "pairs {q0}..: the vectors clear every pair");
+            let differ = one.iter().zip(&vectors).position(|(a, b)| a != b);
+            assert!(
+                differ.is_none() && one.len() == vectors.len(),
+                "pairs {q0}..{}: {} and {} touching, first different slot {differ:?}",
+                q0 + len,
+                one.len(),
+                vectors.len()
+            );
+            // The pairs it found are the ones that touch, by the brute test.
+            let brute: Vec<u16> = (0..len)
+                .filter(|&l| {
+                    let (a, b) = (ii[l] as usize, jj[l] as usize);
+                    let d = DVec2::new(crate::min_image_x(s.pos[b].x - s.pos[a].x, w), s.pos[b].y - s.pos[a].y);
+                    d.length() < s.radius[a] + s.radius[b]
+                })
+                .map(|l| l as u16)
+                .collect();
+            assert_eq!(one.iter().map(|x| x.0).collect::<Vec<_>>(), brute, "pairs {q0}..");
+            assert!(parts.shear[range].iter().any(|&x| x != 0.0), "pairs {q0}..: some history to clear");
+            (touching, listed) = (touching + one.len(), listed + len);
+        }
+        // Both kinds in numbers, so that the compaction is tested.
+        assert!(touching > listed / 4 && touching < listed - listed / 8, "{touching} of {listed} pairs touch");
     }
 }
