@@ -354,6 +354,7 @@ impl Lanes {
     #[inline(always)]
     fn gather<L: ContactModel>(
         &mut self,
+        vectors: bool,
         ii: &[u32],
         jj: &[u32],
         shear: &mut [f64],
@@ -367,10 +368,7 @@ impl Lanes {
     ) -> usize {
         let np = ii.len().min(PAIR_CHUNK);
         let (ii, jj, shear, force) = (&ii[..np], &jj[..np], &mut shear[..np], &mut force[..np]);
-        // Eight pairs at a time in AVX-512 where the CPU has it (the same
-        // operations, so the same lanes), the rest one by one.
-        let done = touching_in_vectors(self, ii, jj, shear, force, pos, radius, w);
-        let m = self.touching_one_by_one(done, ii, jj, shear, force, pos, radius, w);
+        let m = self.touching(vectors, ii, jj, shear, force, pos, radius, w);
         for q in 0..m.min(PAIR_CHUNK) {
             let l = self.pair[q] as usize;
             // SAFETY: the slots below m hold pair indices l < np (written
@@ -398,16 +396,19 @@ impl Lanes {
         m
     }
 
-    /// [`Lanes::gather`]'s touch test one pair at a time, from pair `l0`
-    /// with `m0` touching pairs before it (`done`, what
-    /// [`touching_in_vectors`] did): each pair's separation, sum of radii and
-    /// history written to slot m, and m counted up if it touches; its force
-    /// and history cleared. Returns the touching pairs' count.
+    /// [`Lanes::gather`]'s touch test: each pair's separation, sum of radii
+    /// and history written to slot m, and m counted up if it touches; its
+    /// force and history cleared. Returns the touching pairs' count. With
+    /// `vectors` ([`touch_in_vectors`]) the whole groups of eight pairs go
+    /// through AVX-512 (the same operations, so the same lanes), the rest one
+    /// by one; one pair at a time (its loads, compare and stores), this loop
+    /// and the velocities' gather were over half of a settled-bed particle
+    /// step on one thread (perf).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn touching_one_by_one(
+    fn touching(
         &mut self,
-        (l0, m0): (usize, usize),
+        vectors: bool,
         ii: &[u32],
         jj: &[u32],
         shear: &mut [f64],
@@ -417,7 +418,17 @@ impl Lanes {
         w: f64,
     ) -> usize {
         let np = ii.len().min(jj.len()).min(shear.len()).min(force.len()).min(PAIR_CHUNK);
-        let mut m = m0.min(l0);
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `vectors` only where the CPU has the features and the
+        // store's indices fit the gathers' i32 offsets (`touch_in_vectors`);
+        // the callers' lists index `pos` and `radius` (the pair kernel's invariant).
+        let (l0, mut m) =
+            if vectors { unsafe { avx512::touching(self, ii, jj, shear, force, pos, radius, w) } } else { (0, 0) };
+        #[cfg(not(target_arch = "x86_64"))]
+        let (l0, mut m) = {
+            let _ = vectors;
+            (0, 0)
+        };
         for l in l0..np {
             let (a, b) = (ii[l] as usize, jj[l] as usize);
             // SAFETY: a, b < the store's length: the list's invariant, checked
@@ -471,35 +482,18 @@ impl Lanes {
     }
 }
 
-/// The first of [`Lanes::gather`]'s loops on a prefix of the chunk's pairs in
-/// AVX-512 (eight pairs a step: their positions and radii gathered, the
-/// touching ones compressed into the lanes), where the CPU has it (checked at
-/// run time) and the store's indices fit the gathers' i32 offsets. Writes only
-/// the touching pairs' slots (the scalar loop also writes one stale slot past
-/// them, never read). Returns the pairs it did and their touching count:
-/// (0, 0) without AVX-512. One pair at a time (its loads, compare and
-/// stores), this loop and the velocities' gather were over half of a
-/// settled-bed particle step on one thread (perf).
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn touching_in_vectors(
-    lanes: &mut Lanes,
-    ii: &[u32],
-    jj: &[u32],
-    shear: &mut [f64],
-    force: &mut [PairForce],
-    pos: &[DVec2],
-    radius: &[f64],
-    w: f64,
-) -> (usize, usize) {
+/// Whether [`Lanes::gather`]'s touch test runs eight pairs at a time in
+/// AVX-512 over a store of `grains`: where the CPU has it (checked at run
+/// time; std caches the answer), the benchmark's lever is on, and the
+/// store's indices fit the gathers' i32 offsets. Asked once a kernel call.
+fn touch_in_vectors(grains: usize) -> bool {
     #[cfg(target_arch = "x86_64")]
-    if pos.len() < 1 << 30 && avx512::available() {
-        // SAFETY: the CPU has the features (just checked); the callers' lists
-        // index `pos` and `radius` (the pair kernel's invariant), below 2^30.
-        return unsafe { avx512::touching(lanes, ii, jj, shear, force, pos, radius, w) };
+    return grains < 1 << 30 && avx512::available();
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = grains;
+        false
     }
-    let _ = (lanes, ii, jj, shear, force, pos, radius, w);
-    (0, 0)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -512,8 +506,7 @@ mod avx512 {
     const _: () = assert!(std::mem::size_of::<DVec2>() == 16 && std::mem::offset_of!(DVec2, y) == 8);
     const _: () = assert!(std::mem::size_of::<PairForce>() == 24);
 
-    /// Whether this CPU runs [`touching`] (std caches the answer), and the
-    /// benchmark's lever is on.
+    /// Whether this CPU runs [`touching`], and the benchmark's lever is on.
     #[inline]
     pub(super) fn available() -> bool {
         crate::par::Lever::Avx512.is_on()
@@ -678,6 +671,7 @@ pub fn pair_kernel_with<L: ContactModel>(
         })
     });
     let starts = &layout.starts;
+    let vectors = touch_in_vectors(n);
     let (force, shear) = (SharedSlice::new(force), SharedSlice::new(shear));
     let (grain_force, grain_torque) = (SharedSlice::new(grain_force), SharedSlice::new(grain_torque));
     let run = |c: usize| {
@@ -698,7 +692,8 @@ pub fn pair_kernel_with<L: ContactModel>(
                 let (base, np) = (q0 + s * PAIR_CHUNK, force.len());
                 let (ii, jj) = (&i[base..base + np], &j[base..base + np]);
                 // At most a chunk's pairs touch (bounded here, so that the lanes' indices need no checks).
-                let m = lanes.gather::<L>(ii, jj, shear, force, pos, vel, omega, radius, mass, w).min(PAIR_CHUNK);
+                let m =
+                    lanes.gather::<L>(vectors, ii, jj, shear, force, pos, vel, omega, radius, mass, w).min(PAIR_CHUNK);
                 law_in_lanes(lanes, &law, p, dt_s, m);
                 for q in 0..m {
                     let (l, f, ft) = (lanes.pair[q] as usize, DVec2::new(lanes.fx[q], lanes.fy[q]), lanes.ft[q]);
@@ -1262,7 +1257,10 @@ mod tests {
             // Each width this CPU has, and the dispatched one last.
             let mut widths: Vec<(&str, Vec<_>)> = Vec::new();
             let mut run = |name, lanes: &mut Lanes, f: &dyn Fn(&mut Lanes)| {
-                lanes.fx[..m].fill(f64::NAN);
+                // Every output stale, so that a width that leaves one unwritten fails.
+                for out in [&mut lanes.fx, &mut lanes.fy, &mut lanes.ft, &mut lanes.shear, &mut lanes.delta] {
+                    out[..m].fill(f64::NAN);
+                }
                 f(lanes);
                 widths.push((name, (0..m).map(|q| bits(lanes, q)).collect()));
             };
@@ -1321,8 +1319,7 @@ mod tests {
         let w = p.width_m;
         let seam = |l: usize| (s.pos[parts.j[l] as usize].x - s.pos[parts.i[l] as usize].x).abs() > 0.5 * w;
         assert!((0..parts.i.len()).any(seam), "some listed pairs should cross the periodic seam");
-        #[cfg(target_arch = "x86_64")]
-        if !avx512::available() {
+        if !touch_in_vectors(s.len()) {
             eprintln!("this CPU has no AVX-512: only the pair-by-pair test runs");
         }
         let (mut touching, mut listed) = (0, 0);
@@ -1332,12 +1329,8 @@ mod tests {
             let run = |vectors: bool| {
                 let mut lanes = Lanes::boxed();
                 let (mut shear, mut force) = (parts.shear[range.clone()].to_vec(), parts.force[range.clone()].to_vec());
-                let done = if vectors {
-                    touching_in_vectors(&mut lanes, ii, jj, &mut shear, &mut force, &s.pos, &s.radius, w)
-                } else {
-                    (0, 0)
-                };
-                let m = lanes.touching_one_by_one(done, ii, jj, &mut shear, &mut force, &s.pos, &s.radius, w);
+                let vectors = vectors && touch_in_vectors(s.len());
+                let m = lanes.touching(vectors, ii, jj, &mut shear, &mut force, &s.pos, &s.radius, w);
                 let slots: Vec<_> = (0..m)
                     .map(|q| {
                         let f = [lanes.sep_x[q], lanes.sep_y[q], lanes.reach[q], lanes.history[q]];
