@@ -84,17 +84,24 @@ fn log_law_simplec_k_epsilon_empty_channel_on_two_grids() {
 /// The quick bed under the paper's wind with the SIMPLEC gas on a 20 x 29 grid
 /// (cells 2 mm x 3.4 mm, as the paper's).
 fn coupled_quick(steps: u64) -> saltecs::sim::Simulation {
-    let path = saltecs::scenario::resolve_path("quick");
-    let sets: Vec<String> =
-        ["physics.gas=SimplecKEpsilon", "physics.magnus=true", "physics.fluid_torque=true", "gas.nx=20", "gas.ny=29"]
-            .iter()
-            .map(|s| s.to_string())
-            .collect();
-    let scene = saltecs::scenario::load(&path, &sets).unwrap();
-    let grains = saltecs::init::initial_state(&scene.scenario, &scene.base_dir).unwrap();
-    let mut sim = saltecs::sim::Simulation::new(&scene, &grains, 1).unwrap();
+    let mut sim = quick_with(&[
+        "physics.gas=SimplecKEpsilon",
+        "physics.magnus=true",
+        "physics.fluid_torque=true",
+        "gas.nx=20",
+        "gas.ny=29",
+    ]);
     sim.advance(steps);
     sim
+}
+
+/// The quick scene with `sets` applied, on one thread, at t = 0.
+fn quick_with(sets: &[&str]) -> saltecs::sim::Simulation {
+    let path = saltecs::scenario::resolve_path("quick");
+    let sets: Vec<String> = sets.iter().map(|s| s.to_string()).collect();
+    let scene = saltecs::scenario::load(&path, &sets).unwrap();
+    let grains = saltecs::init::initial_state(&scene.scenario, &scene.base_dir).unwrap();
+    saltecs::sim::Simulation::new(&scene, &grains, 1).unwrap()
 }
 
 fn checkerboard_content(f: &GasField) -> f64 {
@@ -220,4 +227,55 @@ fn simplec_gas_from_the_wall_makes_the_bed_a_roughness_as_tall_as_itself() {
     // roughness is of the bed's own height (printed), far above d/30.
     let y0 = static_bed_wall_roughness(GasModel::SimplecKEpsilon, 1e-2);
     assert!(y0 > 10.0 * D / 30.0, "y0 {y0} m");
+}
+
+#[test]
+fn the_gas_in_wide_loops_gives_the_bits_of_the_general_loops() {
+    // The SIMPLEC loops run in copies compiled for AVX-512 or AVX2 where the
+    // CPU has them (`saltecs_systems::wide`), their rows in a vectorised form
+    // (the inner columns apart from the periodic ends, the momentum
+    // equations' ordinary rows apart from the walls'). With the lever off
+    // they are the baseline build's general loops over the neighbour tables.
+    // The two must give the same numbers to the bit: no fused multiply-add,
+    // no reordered sum, the same arithmetic in the vectorised rows. 60 gas steps of the quick bed in saltation with
+    // the bed-surface closure (so the wall-function rows, the ordinary rows
+    // and the top all run), on a 20-column grid (vectorised rows) and a
+    // 4-column one (the tables' loop), once each way; the gas fields and the
+    // grains compared bit for bit.
+    use saltecs::systems::par::Lever;
+    let (avx512, avx2) = saltecs::systems::wide::vector_width();
+    if !avx512 && !avx2 {
+        eprintln!("this CPU has neither AVX-512 nor AVX2: both runs take the baseline copies");
+    }
+    for nx in ["gas.nx=20", "gas.nx=4"] {
+        let run = |wide: bool| {
+            Lever::WideGas.set(wide);
+            let mut sim = quick_with(&[
+                "physics.gas=SimplecKEpsilon",
+                "physics.magnus=true",
+                "gas.turbulence_origin=BedSurface",
+                nx,
+                "gas.ny=29",
+            ]);
+            let per_gas_step = sim.world.resource::<saltecs::components::TimeSteps>().substeps_per_gas_step as u64;
+            sim.advance(60 * per_gas_step);
+            Lever::WideGas.set(true);
+            let f = sim.world.resource::<GasField>().clone();
+            let store = sim.world.resource::<saltecs::components::GrainStore>();
+            let grains: Vec<u64> =
+                store.pos.iter().chain(&store.vel).flat_map(|v| [v.x.to_bits(), v.y.to_bits()]).collect();
+            (f, grains)
+        };
+        let (plain, plain_grains) = run(false);
+        let (wide, wide_grains) = run(true);
+        let bits = |f: &GasField| -> Vec<u64> {
+            [&f.u, &f.v, &f.p, &f.k, &f.eps, &f.mu_t, &f.u_east, &f.v_north]
+                .iter()
+                .flat_map(|v| v.iter().map(|x| x.to_bits()))
+                .collect()
+        };
+        assert!(plain.u.iter().any(|&u| u != 0.0), "{nx}: no wind");
+        assert_eq!(bits(&plain), bits(&wide), "{nx}: the wide gas differs from the baseline's");
+        assert_eq!(plain_grains, wide_grains, "{nx}: the grains differ");
+    }
 }

@@ -16,7 +16,9 @@
 
 // The layers of one gas step, each using only those before it: the
 // granular core, the gas and its coupling, the sample; the schedule wires
-// them into sets.
+// them into sets. `wide` first: its macro is used by the gas.
+#[macro_use]
+pub mod wide;
 pub mod dem;
 pub mod gas;
 pub mod par;

@@ -619,6 +619,12 @@ pub enum Lever {
     /// lanes where the CPU has it (`contact::law_in_lanes`); without it,
     /// AVX2's four and the touch test one pair at a time.
     Avx512,
+    /// The SIMPLEC gas's loops compiled for AVX-512 or AVX2 where the CPU
+    /// has them ([`crate::wide`]), and its rows' loops in their vectorised
+    /// form (the inner columns apart from the periodic ends; the momentum
+    /// equations' ordinary rows apart from the walls'); without it, the
+    /// build's baseline and the general loops, as the tests compare.
+    WideGas,
 }
 
 /// The levers switched off, one bit each.

@@ -158,6 +158,8 @@ impl Lines {
     }
 
     /// Factorises the matrix in `a`, `b`, `c` in place.
+    // Inlined into the wide loops that call it (`wide!`).
+    #[inline(always)]
     fn factorise(&mut self) {
         let (lanes, len) = (self.lanes, self.len);
         let last = (len - 1) * lanes;
@@ -212,6 +214,8 @@ impl Lines {
     }
 
     /// Forward elimination and back substitution of the non-periodic part.
+    // Inlined into the wide loops that call it (`wide!`).
+    #[inline(always)]
     fn solve_plain(&self, r: &mut [f64]) {
         let m = self.lanes;
         r[..m].iter_mut().zip(&self.inv_m[..m]).for_each(|(x, i)| *x *= i);
@@ -233,6 +237,8 @@ impl Lines {
     }
 
     /// Solves every line for the right-hand sides in `r`, in place.
+    // Inlined into the wide loops that call it (`wide!`).
+    #[inline(always)]
     fn solve(&mut self, r: &mut [f64]) {
         self.solve_plain(r);
         if self.sherman_morrison() {
@@ -307,6 +313,8 @@ impl LineSet {
 
     /// Gathers the lines' coefficients (and their couplings across) from `c`
     /// and factorises them.
+    // Inlined into the wide loops that call it (`wide!`).
+    #[inline(always)]
     fn fill(&mut self, c: &Coefs) {
         // Position-major, as the arrays are written: the reads stride instead.
         // Slices, not the `Vec`s: indexed through `self` the loops reloaded
@@ -341,6 +349,8 @@ impl LineSet {
 
     /// These lines' equations with the couplings across them taken from `x`,
     /// solved; the solution stays in `self.t` for [`LineSet::scatter`].
+    // Inlined into the wide loops that call it (`wide!`).
+    #[inline(always)]
     fn relax(&mut self, x: &[f64]) {
         let a = &self.across;
         let t = &mut self.t[..];
@@ -352,6 +362,8 @@ impl LineSet {
     }
 
     /// Writes the last solve's values into their cells of `x`.
+    // Inlined into the wide loops that call it (`wide!`).
+    #[inline(always)]
     fn scatter(&self, x: &mut [f64]) {
         for (v, &p) in self.t.iter().zip(&self.cells) {
             x[p as usize] = *v;
@@ -370,6 +382,8 @@ struct RowSums {
 }
 
 impl RowSums {
+    // Inlined into the wide loops that call it (`wide!`).
+    #[inline(always)]
     fn fill(&mut self, c: &Coefs, nx: usize, ny: usize) {
         let row = |v: &[f64], j: usize| sum(&v[j * nx..(j + 1) * nx]);
         self.a.resize(ny, 0.0);
@@ -414,16 +428,18 @@ fn sum(a: &[f64]) -> f64 {
     sum_pairs(a, a, |x, _| x)
 }
 
-/// Additive block correction (Hutchinson & Raithby 1986): one correction per
-/// row, from the equations summed along the row (the x couplings cancel), so
-/// that the row-averaged part of the solution, slow for line sweeps when the x
-/// coupling dominates, converges at once. `q` is scratch of the grid's size;
-/// the corrections are left in `r`.
-fn block_correction(c: &Coefs, sums: &RowSums, x: &[f64], q: &mut [f64], r: &mut Vec<f64>, nx: usize, ny: usize) {
-    apply_operator(c, x, q, nx, ny);
-    r.clear();
-    r.extend((0..ny).map(|j| sum_pairs(&c.b[j * nx..(j + 1) * nx], &q[j * nx..(j + 1) * nx], |b, q| b - q)));
-    crate::gas::column::solve_tridiagonal(&sums.a, &sums.b, &sums.c, r);
+wide! {
+    /// Additive block correction (Hutchinson & Raithby 1986): one correction per
+    /// row, from the equations summed along the row (the x couplings cancel), so
+    /// that the row-averaged part of the solution, slow for line sweeps when the x
+    /// coupling dominates, converges at once. `q` is scratch of the grid's size;
+    /// the corrections are left in `r`.
+    fn block_correction(c: &Coefs, sums: &RowSums, x: &[f64], q: &mut [f64], r: &mut Vec<f64>, nx: usize, ny: usize) {
+        apply_operator(c, x, q, nx, ny);
+        r.clear();
+        r.extend((0..ny).map(|j| sum_pairs(&c.b[j * nx..(j + 1) * nx], &q[j * nx..(j + 1) * nx], |b, q| b - q)));
+        crate::gas::column::solve_tridiagonal(&sums.a, &sums.b, &sums.c, r);
+    }
 }
 
 /// Alternating line relaxation, red-black: each sweep corrects the row means
@@ -464,15 +480,23 @@ impl Relaxation {
 
     /// `sweeps` sweeps of the equation `c` from the iterate in `x`.
     fn sweeps(&mut self, c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
+        relaxation_sweeps(self, c, x, nx, ny, sweeps);
+    }
+}
+
+wide! {
+    /// [`Relaxation::sweeps`], its line loops compiled as wide as the CPU allows
+    /// (the line sets' methods inlined into them).
+    fn relaxation_sweeps(r: &mut Relaxation, c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
         // The lines' matrices do not change between sweeps: factorise each once.
-        self.colours.par_iter_mut().flat_map(|sets| sets.par_iter_mut()).for_each(|s| s.fill(c));
-        self.sums.fill(c, nx, ny);
+        r.colours.par_iter_mut().flat_map(|sets| sets.par_iter_mut()).for_each(|s| s.fill(c));
+        r.sums.fill(c, nx, ny);
         for _ in 0..sweeps {
-            block_correction(c, &self.sums, x, &mut self.q, &mut self.corr, nx, ny);
-            for (row, d) in x.chunks_exact_mut(nx).zip(&self.corr) {
+            block_correction(c, &r.sums, x, &mut r.q, &mut r.corr, nx, ny);
+            for (row, d) in x.chunks_exact_mut(nx).zip(&r.corr) {
                 row.iter_mut().for_each(|v| *v += d);
             }
-            for sets in &mut self.colours {
+            for sets in &mut r.colours {
                 let from = &*x;
                 sets.par_iter_mut().for_each(|s| s.relax(from));
                 sets.iter().for_each(|s| s.scatter(x));
@@ -486,38 +510,40 @@ fn line_sweeps(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
     Relaxation::new(nx, ny).sweeps(c, x, nx, ny, sweeps);
 }
 
-/// `out = A v` for the five-point operator `a_P v_P - sum a_nb v_nb`, periodic
-/// in x. Row by row in slices (the first and last cell of each row apart, for
-/// the wrap), so that every inner loop vectorises. Used by the block
-/// correction of the relaxations and by the pressure CG. Serial: split over
-/// two threads, the same operator made the pressure solve slower (0.53 ->
-/// 0.64 s per 300 gas steps; a few microseconds of work per call, and the
-/// vectors then move between the cores' caches).
-fn apply_operator(c: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) {
-    out.chunks_mut(nx).enumerate().for_each(|(j, o)| {
-        let row = j * nx..(j + 1) * nx;
-        let vr = &v[row.clone()];
-        let (ap, ae, aw) = (&c.ap[row.clone()], &c.ae[row.clone()], &c.aw[row.clone()]);
-        if nx == 1 {
-            o[0] = (ap[0] - ae[0] - aw[0]) * vr[0];
-        } else {
-            o[0] = ap[0] * vr[0] - ae[0] * vr[1] - aw[0] * vr[nx - 1];
-            for i in 1..nx - 1 {
-                o[i] = ap[i] * vr[i] - ae[i] * vr[i + 1] - aw[i] * vr[i - 1];
+wide! {
+    /// `out = A v` for the five-point operator `a_P v_P - sum a_nb v_nb`, periodic
+    /// in x. Row by row in slices (the first and last cell of each row apart, for
+    /// the wrap), so that every inner loop vectorises. Used by the block
+    /// correction of the relaxations and by the pressure CG. Serial: split over
+    /// two threads, the same operator made the pressure solve slower (0.53 ->
+    /// 0.64 s per 300 gas steps; a few microseconds of work per call, and the
+    /// vectors then move between the cores' caches).
+    fn apply_operator(c: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) {
+        out.chunks_mut(nx).enumerate().for_each(|(j, o)| {
+            let row = j * nx..(j + 1) * nx;
+            let vr = &v[row.clone()];
+            let (ap, ae, aw) = (&c.ap[row.clone()], &c.ae[row.clone()], &c.aw[row.clone()]);
+            if nx == 1 {
+                o[0] = (ap[0] - ae[0] - aw[0]) * vr[0];
+            } else {
+                o[0] = ap[0] * vr[0] - ae[0] * vr[1] - aw[0] * vr[nx - 1];
+                for i in 1..nx - 1 {
+                    o[i] = ap[i] * vr[i] - ae[i] * vr[i + 1] - aw[i] * vr[i - 1];
+                }
+                o[nx - 1] = ap[nx - 1] * vr[nx - 1] - ae[nx - 1] * vr[0] - aw[nx - 1] * vr[nx - 2];
             }
-            o[nx - 1] = ap[nx - 1] * vr[nx - 1] - ae[nx - 1] * vr[0] - aw[nx - 1] * vr[nx - 2];
-        }
-        if j + 1 < ny {
-            for ((o, a), x) in o.iter_mut().zip(&c.an[row.clone()]).zip(&v[row.end..row.end + nx]) {
-                *o -= a * x;
+            if j + 1 < ny {
+                for ((o, a), x) in o.iter_mut().zip(&c.an[row.clone()]).zip(&v[row.end..row.end + nx]) {
+                    *o -= a * x;
+                }
             }
-        }
-        if j > 0 {
-            for ((o, a), x) in o.iter_mut().zip(&c.as_[row.clone()]).zip(&v[row.start - nx..row.start]) {
-                *o -= a * x;
+            if j > 0 {
+                for ((o, a), x) in o.iter_mut().zip(&c.as_[row.clone()]).zip(&v[row.start - nx..row.start]) {
+                    *o -= a * x;
+                }
             }
-        }
-    });
+        });
+    }
 }
 
 /// The pressure CG's preconditioner: the exact inverse of the row-averaged
@@ -580,6 +606,8 @@ impl RowMeanFourier {
     }
 
     /// The row means of `c`, and the modes' systems factorised.
+    // Inlined into the wide pressure solve (`wide!`).
+    #[inline(always)]
     fn fill(&mut self, c: &Coefs) {
         let (nx, ny) = (self.nx, self.ny);
         let lanes = 2 * self.modes;
@@ -604,6 +632,8 @@ impl RowMeanFourier {
     }
 
     /// `z = M^-1 r`, both in grid order.
+    // Inlined into the wide pressure solve (`wide!`).
+    #[inline(always)]
     fn apply(&mut self, r: &[f64], z: &mut [f64]) {
         let (nx, ny, pairs, modes) = (self.nx, self.ny, self.pairs, self.modes);
         let lanes = 2 * modes;
@@ -691,12 +721,16 @@ impl PressureSolver {
             q: vec![0.0; n],
         }
     }
+}
 
-    /// Solves `c` into `out` (grid order) to `tol` of the first residual (or
-    /// `abs_tol`), at most `max_iter` iterations; returns the iterations taken.
+wide! {
+    /// Solves `c` into `out` (grid order) by `solver`'s preconditioned CG to
+    /// `tol` of the first residual (or `abs_tol`), at most `max_iter`
+    /// iterations; returns the iterations taken. Compiled as wide as the CPU
+    /// allows (the preconditioner's and the operator's loops inlined into it).
     #[allow(clippy::too_many_arguments)]
-    fn solve(
-        &mut self,
+    fn pressure_solve(
+        solver: &mut PressureSolver,
         c: &Coefs,
         out: &mut [f64],
         nx: usize,
@@ -706,7 +740,7 @@ impl PressureSolver {
         max_iter: usize,
     ) -> usize {
         let n = nx * ny;
-        let PressureSolver { pre, x, r, z, p, q } = self;
+        let PressureSolver { pre, x, r, z, p, q } = solver;
         let (x, r, z, p, q) = (&mut x[..], &mut r[..], &mut z[..], &mut p[..], &mut q[..]);
         r.copy_from_slice(&c.b);
         let mean = sum(r) / n as f64;
@@ -751,6 +785,7 @@ impl PressureSolver {
 
 /// `x += a p`, `r -= a q`, and returns `r . r`: one pass instead of two (the
 /// CG is bound by moving its vectors through the cache).
+#[inline(always)]
 fn step_and_norm(a: f64, x: &mut [f64], r: &mut [f64], p: &[f64], q: &[f64]) -> f64 {
     let mut acc = [0.0; 8];
     let (mut xc, mut rc, mut pc, mut qc) =
@@ -775,12 +810,12 @@ fn step_and_norm(a: f64, x: &mut [f64], r: &mut [f64], p: &[f64], q: &[f64]) -> 
 
 #[cfg(test)]
 fn pressure_cg(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, tol: f64, abs_tol: f64, max_iter: usize) -> usize {
-    PressureSolver::new(nx, ny).solve(c, x, nx, ny, tol, abs_tol, max_iter)
+    pressure_solve(&mut PressureSolver::new(nx, ny), c, x, nx, ny, tol, abs_tol, max_iter)
 }
 
 /// QUICK face value minus the upwind one, for the deferred correction; `None`
 /// where the far upstream node is missing (next to the bottom or the top).
-#[inline]
+#[inline(always)]
 fn quick_minus_upwind(flux: f64, up2: Option<f64>, up: f64, down: f64, up_other: f64, down2: Option<f64>) -> f64 {
     // flux > 0: upstream `up` (far `up2`), downstream `down`.
     // flux < 0: upstream `down` (far `down2`), downstream `up`.
@@ -1027,6 +1062,73 @@ impl<'a> Grid<'a> {
     }
 }
 
+/// Row `j` of a grid-ordered field (`nx` values; the slice's length known
+/// to the loops that index it).
+#[inline(always)]
+fn row_of(v: &[f64], j: usize, nx: usize) -> &[f64] {
+    &v[j * nx..][..nx]
+}
+
+/// `each_column!(grid, |i, e, w| body)` runs `body` for every column `i` of
+/// a row, with its periodic east and west neighbours `e` and `w`: the first
+/// and the last column through the grid's tables, the ones between as
+/// `i + 1` and `i - 1`, so that their loop loads no table and vectorises.
+/// The same cells in the same order as a loop over the tables (which it is,
+/// with `par::Lever::WideGas` off, for the tests). A macro, not
+/// a function taking a closure: the closure was not inlined, and a call a
+/// cell does not vectorise.
+macro_rules! each_column {
+    ($grid:expr, |$i:ident, $e:ident, $w:ident, $ee:ident, $ww:ident| $body:block) => {{
+        // With the next neighbours `ee` and `ww` too: the first and the last
+        // two columns through the tables.
+        let nx = $grid.nx;
+        let at = |i: usize| ($grid.ea(i), $grid.we(i), $grid.ea($grid.ea(i)), $grid.we($grid.we(i)));
+        if nx < 5 || !$crate::par::Lever::WideGas.is_on() {
+            for $i in 0..nx {
+                let ($e, $w, $ee, $ww) = at($i);
+                $body
+            }
+        } else {
+            for $i in [0, 1] {
+                let ($e, $w, $ee, $ww) = at($i);
+                $body
+            }
+            for $i in 2..nx - 2 {
+                let ($e, $w, $ee, $ww) = ($i + 1, $i - 1, $i + 2, $i - 2);
+                $body
+            }
+            for $i in [nx - 2, nx - 1] {
+                let ($e, $w, $ee, $ww) = at($i);
+                $body
+            }
+        }
+    }};
+    ($grid:expr, |$i:ident, $e:ident, $w:ident| $body:block) => {{
+        let nx = $grid.nx;
+        if nx < 3 || !$crate::par::Lever::WideGas.is_on() {
+            for $i in 0..nx {
+                let ($e, $w) = ($grid.ea($i), $grid.we($i));
+                $body
+            }
+        } else {
+            {
+                let $i = 0;
+                let ($e, $w) = ($grid.ea($i), $grid.we($i));
+                $body
+            }
+            for $i in 1..nx - 1 {
+                let ($e, $w) = ($i + 1, $i - 1);
+                $body
+            }
+            {
+                let $i = nx - 1;
+                let ($e, $w) = ($grid.ea($i), $grid.we($i));
+                $body
+            }
+        }
+    }};
+}
+
 /// One gas step of the SIMPLEC k-epsilon model: `solver.outer_iterations`
 /// outer iterations of the parts below (the module comment's steps 1-4):
 /// `face_fluxes`, `pressure_differences`, `momentum_coefficients` and the
@@ -1139,334 +1241,599 @@ pub fn simplec_step(g: &GasParams, f: &mut GasField, w: &mut SimplecWork, dt_s: 
     alpha_prev.copy_from_slice(alpha);
 }
 
-/// Each cell's effective viscosity `mu + mu_t` [Pa s] (`mu_eff`), and from
-/// the face velocities the face mass fluxes per unit depth [kg/(m s)] and the
-/// diffusion conductances [kg/(m s)] of the east (`fe`, `de`) and north
-/// (`fnn`, `dn`) faces, which every equation of the step convects and
-/// diffuses with. The north faces of row j are row j + 1 of `fnn` (row 0,
-/// the bottom, is 0); the top's flux and conductance are 0.
+wide! {
+    /// Each cell's effective viscosity `mu + mu_t` [Pa s] (`mu_eff`), and from
+    /// the face velocities the face mass fluxes per unit depth [kg/(m s)] and the
+    /// diffusion conductances [kg/(m s)] of the east (`fe`, `de`) and north
+    /// (`fnn`, `dn`) faces, which every equation of the step convects and
+    /// diffuses with. The north faces of row j are row j + 1 of `fnn` (row 0,
+    /// the bottom, is 0); the top's flux and conductance are 0.
+    #[allow(clippy::too_many_arguments)]
+    fn face_fluxes(
+        grid: &Grid,
+        alpha: &[f64],
+        mu_t: &[f64],
+        u_east: &[f64],
+        v_north: &[f64],
+        mu_eff: &mut [f64],
+        fe: &mut [f64],
+        fnn: &mut [f64],
+        de: &mut [f64],
+        dn: &mut [f64],
+    ) {
+        let Grid { nx, ny, dx, dy, rho, mu, dy_dx, dx_dy, rows, .. } = *grid;
+        // By rows: a call a row from rayon's loop to the wide closure, not a call a cell.
+        mu_eff.par_chunks_mut(nx).zip(mu_t.par_chunks(nx)).for_each(|(m, t)| m.iter_mut().zip(t).for_each(|(m, t)| *m = mu + t));
+        let mu_eff = &*mu_eff;
+        fnn[..nx].iter_mut().for_each(|v| *v = 0.0);
+        (fe.par_chunks_mut(nx).zip(de.par_chunks_mut(nx)).zip(dn.par_chunks_mut(nx)).zip(fnn[nx..].par_chunks_mut(nx)))
+            .enumerate()
+            .with_min_len(rows)
+            .for_each(|(j, (((fe, de), dn), fnn))| {
+                for i in 0..nx {
+                    let p = grid.idx(i, j);
+                    let e = grid.idx(grid.ea(i), j);
+                    let ae = 0.5 * (alpha[p] + alpha[e]);
+                    fe[i] = rho * ae * u_east[p] * dy;
+                    de[i] = ae * 0.5 * (mu_eff[p] + mu_eff[e]) * dy_dx;
+                    if j + 1 < ny {
+                        let nn = grid.idx(i, j + 1);
+                        let an = 0.5 * (alpha[p] + alpha[nn]);
+                        fnn[i] = rho * an * v_north[(j + 1) * nx + i] * dx;
+                        dn[i] = an * 0.5 * (mu_eff[p] + mu_eff[nn]) * dx_dy;
+                    } else {
+                        (fnn[i], dn[i]) = (0.0, 0.0); // the top
+                    }
+                }
+            });
+    }
+}
+
+wide! {
+    /// Each cell's central pressure differences `(p_E - p_W) / 2` and
+    /// `(p_N - p_S) / 2` [Pa] (zero gradient at the bottom and the top), once:
+    /// the momentum sources and the Rhie-Chow faces both use them.
+    fn pressure_differences(grid: &Grid, pr: &[f64], gpx: &mut [f64], gpy: &mut [f64]) {
+        let Grid { nx, rows, .. } = *grid;
+        (gpx.par_chunks_mut(nx).zip(gpy.par_chunks_mut(nx))).enumerate().with_min_len(rows).for_each(|(j, (gx, gy))| {
+            for i in 0..nx {
+                gx[i] = (grid.pval(pr, grid.ea(i), j as isize) - grid.pval(pr, grid.we(i), j as isize)) / 2.0;
+                gy[i] = (grid.pval(pr, i, j as isize + 1) - grid.pval(pr, i, j as isize - 1)) / 2.0;
+            }
+        });
+    }
+}
+
+/// A cell's neighbours in its row (east, west and the next ones, periodic)
+/// and its row's place, with its four faces' mass fluxes, for [`deferred_quick`].
+struct Faces {
+    p: usize,
+    e: usize,
+    w: usize,
+    ee: usize,
+    ww: usize,
+    nx: usize,
+    j: usize,
+    ny: usize,
+    f_e: f64,
+    f_w: f64,
+    f_n: f64,
+    f_s: f64,
+}
+
+/// The deferred QUICK correction of a field `phi` at one cell: its four
+/// faces' QUICK values minus the upwind ones, times their fluxes. Inlined
+/// into the momentum loop: as a closure it was called out of line, twice a
+/// cell, and reloaded the grid through a pointer (most of that loop's time).
+#[inline(always)]
+fn deferred_quick(phi: &[f64], c: &Faces) -> f64 {
+    let Faces { p, e, w, ee, ww, nx, j, ny, f_e, f_w, f_n, f_s } = *c;
+    let (pp, pe, pw, pee, pww) = (phi[p], phi[e], phi[w], phi[ee], phi[ww]);
+    let east = quick_minus_upwind(f_e, Some(pw), pp, pe, pp, Some(pee));
+    let west = quick_minus_upwind(f_w, Some(pww), pw, pp, pw, Some(pe));
+    // (i, j +- m) is p +- m nx.
+    let n_up2 = if j >= 1 { Some(phi[p - nx]) } else { None };
+    let north = if j + 1 < ny {
+        let nn2 = if j + 2 < ny { Some(phi[p + 2 * nx]) } else { None };
+        quick_minus_upwind(f_n, n_up2, pp, phi[p + nx], pp, nn2)
+    } else {
+        0.0
+    };
+    let south = if j >= 1 {
+        let s2 = if j >= 2 { Some(phi[p - 2 * nx]) } else { None };
+        let up2 = if j + 1 < ny { Some(phi[p + nx]) } else { None };
+        quick_minus_upwind(f_s, s2, phi[p - nx], pp, phi[p - nx], up2)
+    } else {
+        0.0
+    };
+    -(f_e * east - f_w * west + f_n * north - f_s * south)
+}
+
+/// A cell's place in five rows of a field (rows j - 2 to j + 2, [`momentum_row`]):
+/// itself, its east, west, next east and next west, north, next north, south and next south.
+#[derive(Clone, Copy)]
+struct Window {
+    c: usize,
+    e: usize,
+    w: usize,
+    ee: usize,
+    ww: usize,
+    n: usize,
+    nn: usize,
+    s: usize,
+    ss: usize,
+}
+
+/// [`deferred_quick`] of a cell with every neighbour present, from its
+/// [`Window`] and its faces' fluxes.
+#[inline(always)]
+fn quick_in_window(phi: &[f64], at: &Window, f_e: f64, f_w: f64, f_n: f64, f_s: f64) -> f64 {
+    let (pp, pe, pw, pee, pww) = (phi[at.c], phi[at.e], phi[at.w], phi[at.ee], phi[at.ww]);
+    let (pn, pnn, ps, pss) = (phi[at.n], phi[at.nn], phi[at.s], phi[at.ss]);
+    let east = quick_minus_upwind(f_e, Some(pw), pp, pe, pp, Some(pee));
+    let west = quick_minus_upwind(f_w, Some(pww), pw, pp, pw, Some(pe));
+    let north = quick_minus_upwind(f_n, Some(ps), pp, pn, pp, Some(pnn));
+    let south = quick_minus_upwind(f_s, Some(pss), ps, pp, ps, Some(pn));
+    -(f_e * east - f_w * west + f_n * north - f_s * south)
+}
+
+/// The grid's constants one row of [`momentum_row`] needs.
+struct MomentumRow {
+    rho_vol_dt: f64,
+    vol: f64,
+    dx: f64,
+    dy: f64,
+}
+
+/// One row j of [`momentum_coefficients`] away from the bottom, the top and
+/// the bed surface (2 <= j < ny - 2, j and j + 1 not the wall row): u's
+/// coefficients into `u_*`, v's into `v_*`, the same arithmetic as the
+/// general loop there with every neighbour present. `u5` and `v5` are rows
+/// j - 2 to j + 2 of u and v, `fnn2` rows j and j + 1 of the north fluxes,
+/// `dn2` rows j - 1 and j of the north conductances; the rest row j. The
+/// slices are arguments, not captures, so that the compiler knows they do
+/// not overlap and vectorises the loop.
 #[allow(clippy::too_many_arguments)]
-fn face_fluxes(
+#[inline(always)]
+fn momentum_row(
+    r: &MomentumRow,
     grid: &Grid,
-    alpha: &[f64],
-    mu_t: &[f64],
-    u_east: &[f64],
-    v_north: &[f64],
-    mu_eff: &mut [f64],
-    fe: &mut [f64],
-    fnn: &mut [f64],
-    de: &mut [f64],
-    dn: &mut [f64],
+    u_ae: &mut [f64],
+    u_aw: &mut [f64],
+    u_an: &mut [f64],
+    u_as: &mut [f64],
+    u_ap: &mut [f64],
+    u_b: &mut [f64],
+    v_ae: &mut [f64],
+    v_aw: &mut [f64],
+    v_an: &mut [f64],
+    v_as: &mut [f64],
+    v_ap: &mut [f64],
+    v_b: &mut [f64],
+    al: &[f64],
+    u5: &[f64],
+    v5: &[f64],
+    u_old: &[f64],
+    v_old: &[f64],
+    drag: &[f64],
+    drag_up: &[DVec2],
+    magnus: &[DVec2],
+    fe: &[f64],
+    fnn2: &[f64],
+    de: &[f64],
+    dn2: &[f64],
+    gpx: &[f64],
+    gpy: &[f64],
 ) {
-    let Grid { nx, ny, dx, dy, rho, mu, dy_dx, dx_dy, rows, .. } = *grid;
-    mu_eff.par_iter_mut().zip(mu_t).for_each(|(m, t)| *m = mu + t);
-    let mu_eff = &*mu_eff;
-    fnn[..nx].iter_mut().for_each(|v| *v = 0.0);
-    (fe.par_chunks_mut(nx).zip(de.par_chunks_mut(nx)).zip(dn.par_chunks_mut(nx)).zip(fnn[nx..].par_chunks_mut(nx)))
-        .enumerate()
-        .with_min_len(rows)
-        .for_each(|(j, (((fe, de), dn), fnn))| {
+    let MomentumRow { rho_vol_dt, vol, dx, dy } = *r;
+    let nx = grid.nx;
+    let (c, n, nn, s, ss) = (2 * nx, 3 * nx, 4 * nx, nx, 0);
+    each_column!(grid, |i, e, w, ee, ww| {
+        let (f_e, f_w) = (fe[i], fe[w]);
+        let (f_n, f_s) = (fnn2[nx + i], fnn2[i]);
+        let a_e = de[i] + (-f_e).max(0.0);
+        let a_w = de[w] + f_w.max(0.0);
+        let a_n = dn2[nx + i] + (-f_n).max(0.0);
+        let a_s = dn2[i] + f_s.max(0.0);
+        let sum = a_e + a_w + a_n + a_s;
+        let a_p = sum + al[i] * rho_vol_dt + drag[i] * vol;
+        (u_ae[i], u_aw[i], u_an[i], u_as[i]) = (a_e, a_w, a_n, a_s);
+        (v_ae[i], v_aw[i], v_an[i], v_as[i]) = (a_e, a_w, a_n, a_s);
+        let transient = al[i] * rho_vol_dt;
+        let at =
+            Window { c: c + i, e: c + e, w: c + w, ee: c + ee, ww: c + ww, n: n + i, nn: nn + i, s: s + i, ss: ss + i };
+        let dc = |phi: &[f64]| quick_in_window(phi, &at, f_e, f_w, f_n, f_s);
+        u_b[i] = transient * u_old[i] + dc(u5) - al[i] * gpx[i] * dy + (drag_up[i].x + magnus[i].x) * vol;
+        v_b[i] = transient * v_old[i] + dc(v5) - al[i] * gpy[i] * dx + (drag_up[i].y + magnus[i].y) * vol;
+        (u_ap[i], v_ap[i]) = (a_p, a_p);
+    });
+}
+
+wide! {
+    /// The momentum predictor's equations for u (`cu`) and v (`cv`): upwind
+    /// implicit, QUICK as a deferred correction, the transient, the grains' drag
+    /// (implicit, and `drag_coef_up` explicit) and the Magnus reaction [N/m^3],
+    /// the pressure differences, the wall functions (the bottom or the bed
+    /// surface), `tau_top` [Pa] and no penetration at the bottom and the top.
+    /// The neighbour coefficients are shared by u and v apart from the bed
+    /// surface's.
+    #[allow(clippy::too_many_arguments)]
+    fn momentum_coefficients(
+        grid: &Grid,
+        alpha: &[f64],
+        u: &[f64],
+        v: &[f64],
+        k: &[f64],
+        u_old: &[f64],
+        v_old: &[f64],
+        drag_coef: &[f64],
+        drag_coef_up: &[DVec2],
+        magnus_reaction: &[DVec2],
+        mu_eff: &[f64],
+        fe: &[f64],
+        fnn: &[f64],
+        de: &[f64],
+        dn: &[f64],
+        gpx: &[f64],
+        gpy: &[f64],
+        cu: &mut Coefs,
+        cv: &mut Coefs,
+    ) {
+        let Grid { nx, ny, dx, dy, vol, rho_vol_dt, y_p, jw, rows, .. } = *grid;
+        let tau_top = grid.gas.tau_top_pa;
+        // Off with the lever (`par::Lever::WideGas`), so that the tests can
+        // compare these rows with the general loop.
+        let fast_rows = crate::par::Lever::WideGas.is_on();
+        cu.rows(nx).zip(cv.rows(nx)).enumerate().with_min_len(rows).for_each(|(j, (ru, rv))| {
+            // The rows away from the bottom, the top and the bed surface
+            // (every neighbour there, no wall function): one vectorised row.
+            if fast_rows && nx >= 5 && j >= 2 && j + 2 < ny && j != jw && j + 1 != jw {
+                momentum_row(
+                    &MomentumRow { rho_vol_dt, vol, dx, dy },
+                    grid,
+                    &mut ru.ae[..nx],
+                    &mut ru.aw[..nx],
+                    &mut ru.an[..nx],
+                    &mut ru.as_[..nx],
+                    &mut ru.ap[..nx],
+                    &mut ru.b[..nx],
+                    &mut rv.ae[..nx],
+                    &mut rv.aw[..nx],
+                    &mut rv.an[..nx],
+                    &mut rv.as_[..nx],
+                    &mut rv.ap[..nx],
+                    &mut rv.b[..nx],
+                    row_of(alpha, j, nx),
+                    &u[(j - 2) * nx..][..5 * nx],
+                    &v[(j - 2) * nx..][..5 * nx],
+                    row_of(u_old, j, nx),
+                    row_of(v_old, j, nx),
+                    row_of(drag_coef, j, nx),
+                    &drag_coef_up[j * nx..][..nx],
+                    &magnus_reaction[j * nx..][..nx],
+                    row_of(fe, j, nx),
+                    &fnn[j * nx..][..2 * nx],
+                    row_of(de, j, nx),
+                    &dn[(j - 1) * nx..][..2 * nx],
+                    row_of(gpx, j, nx),
+                    row_of(gpy, j, nx),
+                );
+                return;
+            }
             for i in 0..nx {
                 let p = grid.idx(i, j);
-                let e = grid.idx(grid.ea(i), j);
-                let ae = 0.5 * (alpha[p] + alpha[e]);
-                fe[i] = rho * ae * u_east[p] * dy;
-                de[i] = ae * 0.5 * (mu_eff[p] + mu_eff[e]) * dy_dx;
-                if j + 1 < ny {
+                let (e, w) = (grid.idx(grid.ea(i), j), grid.idx(grid.we(i), j));
+                let (ee, ww) = (grid.idx(grid.ea(grid.ea(i)), j), grid.idx(grid.we(grid.we(i)), j));
+                let (f_e, f_w) = (fe[p], fe[w]);
+                let (f_n, f_s) = (fnn[(j + 1) * nx + i], fnn[j * nx + i]);
+                let a_e = de[p] + (-f_e).max(0.0);
+                let a_w = de[w] + f_w.max(0.0);
+                let a_n = if j + 1 < ny { dn[p] + (-f_n).max(0.0) } else { 0.0 };
+                let a_s = if j > 0 { dn[grid.idx(i, j - 1)] + f_s.max(0.0) } else { 0.0 };
+                let sum = a_e + a_w + a_n + a_s;
+                let a_p = sum + alpha[p] * rho_vol_dt + drag_coef[p] * vol;
+                (ru.ae[i], ru.aw[i], ru.an[i], ru.as_[i]) = (a_e, a_w, a_n, a_s);
+                (rv.ae[i], rv.aw[i], rv.an[i], rv.as_[i]) = (a_e, a_w, a_n, a_s);
+                // u across the bed surface (the lower face of row jw > 0):
+                // the wall function instead of diffusion, its stress
+                // `alpha c_w u` taken from row jw and given to the row
+                // below, whose grains take it by drag (no sink).
+                let mut apu_bed = a_p;
+                if jw > 0 && j == jw {
+                    ru.as_[i] = f_s.max(0.0);
+                    apu_bed = a_p - dn[grid.idx(i, j - 1)] + alpha[p] * grid.wall_coef(k[p]) * dx;
+                } else if jw > 0 && j + 1 == jw {
+                    let up = grid.idx(i, j + 1);
+                    ru.an[i] = (-f_n).max(0.0) + alpha[up] * grid.wall_coef(k[up]) * dx;
+                    apu_bed = a_p - dn[p];
+                }
+                let transient = alpha[p] * rho_vol_dt;
+                let faces = Faces { p, e, w, ee, ww, nx, j, ny, f_e, f_w, f_n, f_s };
+                let dc = |phi: &[f64]| deferred_quick(phi, &faces);
+                let (dpdx, dpdy) = (gpx[p], gpy[p]);
+                let mut bu =
+                    transient * u_old[p] + dc(u) - alpha[p] * dpdx * dy + (drag_coef_up[p].x + magnus_reaction[p].x) * vol;
+                let bv =
+                    transient * v_old[p] + dc(v) - alpha[p] * dpdy * dx + (drag_coef_up[p].y + magnus_reaction[p].y) * vol;
+                let (mut apu, mut apv) = (apu_bed, a_p);
+                if j == 0 {
+                    if jw == 0 {
+                        apu += alpha[p] * grid.wall_coef(k[p]) * dx;
+                    }
+                    apv += alpha[p] * mu_eff[p] * dx / y_p; // v = 0 at the wall
+                }
+                if j + 1 == ny {
+                    bu += tau_top * dx;
+                    apv += alpha[p] * mu_eff[p] * dx / y_p; // v = 0 at the top (no penetration)
+                }
+                (ru.ap[i], ru.b[i], rv.ap[i], rv.b[i]) = (apu, bu, apv, bv);
+            }
+        });
+    }
+}
+
+wide! {
+    /// Rhie-Chow face velocities [m/s] (`u_east`, `v_north`) from the predicted
+    /// cell velocities, so that pressure and velocity stay coupled on the
+    /// collocated grid (no checkerboard); on the way, the pressure-gradient
+    /// coefficients `eu`, `ev` and SIMPLEC's `d = A / (a_P - sum a_nb)` (`du`,
+    /// `dv`) [m^2 s/kg] that the pressure correction needs.
+    #[allow(clippy::too_many_arguments)]
+    fn rhie_chow(
+        grid: &Grid,
+        alpha: &[f64],
+        u: &[f64],
+        v: &[f64],
+        pr: &[f64],
+        gpx: &[f64],
+        gpy: &[f64],
+        cu: &Coefs,
+        cv: &Coefs,
+        eu: &mut [f64],
+        ev: &mut [f64],
+        du: &mut [f64],
+        dv: &mut [f64],
+        u_east: &mut [f64],
+        v_north: &mut [f64],
+    ) {
+        let Grid { nx, ny, dx, dy, jw, rows, .. } = *grid;
+        // By rows, not cells: a cell at a time, the closure (compiled wide)
+        // was called once a cell from rayon's loop.
+        (eu.par_chunks_mut(nx).zip(ev.par_chunks_mut(nx)).zip(du.par_chunks_mut(nx)).zip(dv.par_chunks_mut(nx)))
+            .enumerate()
+            .with_min_len(rows)
+            .for_each(|(j, (((eu, ev), du), dv))| {
+                // Row jw - 1's north coefficient is the bed's wall function,
+                // a flux out of the row above, not a neighbour of its own
+                // sum: SIMPLEC's d counts it as if it were on the diagonal.
+                let bed_row = jw > 0 && j + 1 == jw;
+                for i in 0..nx {
+                    let p = j * nx + i;
+                    eu[i] = alpha[p] * dy / cu.ap[p];
+                    ev[i] = alpha[p] * dx / cv.ap[p];
+                    let bed_face = if bed_row { cu.an[p] } else { 0.0 };
+                    du[i] = alpha[p] * dy / (cu.ap[p] - cu.ae[p] - cu.aw[p] - cu.an[p] - cu.as_[p] + bed_face);
+                    dv[i] = alpha[p] * dx / (cv.ap[p] - cv.ae[p] - cv.aw[p] - cv.an[p] - cv.as_[p]);
+                }
+            });
+        let (eu, ev) = (&*eu, &*ev);
+        (u_east.par_chunks_mut(nx).zip(v_north[nx..].par_chunks_mut(nx))).enumerate().with_min_len(rows).for_each(
+            |(j, (ue, vn))| {
+                for i in 0..nx {
+                    let p = grid.idx(i, j);
+                    let e = grid.idx(grid.ea(i), j);
+                    let (gp, ge) = (gpx[p], gpx[e]);
+                    ue[i] = 0.5 * (u[p] + u[e]) + 0.5 * (eu[p] + eu[e]) * (0.5 * (gp + ge) - (pr[e] - pr[p]));
+                    if j + 1 < ny {
+                        let nn = grid.idx(i, j + 1);
+                        let (gp, gn) = (gpy[p], gpy[nn]);
+                        vn[i] = 0.5 * (v[p] + v[nn]) + 0.5 * (ev[p] + ev[nn]) * (0.5 * (gp + gn) - (pr[nn] - pr[p]));
+                    }
+                }
+            },
+        );
+    }
+}
+
+/// The grid's constants one row of [`pressure_row`] needs.
+struct PressureRow {
+    rho: f64,
+    dx: f64,
+    dy: f64,
+    rho_vol_dt: f64,
+}
+
+/// A face's mass flux per unit depth [kg/(m s)]: `rho`, the mean gas
+/// fraction of its two cells `a1`, `a2`, the face velocity and its area.
+#[inline(always)]
+fn face_flux(rho: f64, a1: f64, a2: f64, vel: f64, area: f64) -> f64 {
+    rho * 0.5 * (a1 + a2) * vel * area
+}
+
+/// One row j of [`pressure_coefficients`] with rows below and above it
+/// (0 < j < ny - 1): the same arithmetic as the general loop there. `al3`
+/// and `dv3` are rows j - 1 to j + 1 of the gas fraction and of v's `d`,
+/// `vn2` rows j and j + 1 of the north faces' velocities; the rest row j.
+/// Arguments, not captures, so that the loop vectorises.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn pressure_row(
+    r: &PressureRow,
+    grid: &Grid,
+    ae: &mut [f64],
+    aw: &mut [f64],
+    an: &mut [f64],
+    as_: &mut [f64],
+    ap: &mut [f64],
+    b: &mut [f64],
+    al3: &[f64],
+    al_prev: &[f64],
+    du: &[f64],
+    dv3: &[f64],
+    ue: &[f64],
+    vn2: &[f64],
+) {
+    let PressureRow { rho, dx, dy, rho_vol_dt } = *r;
+    let nx = grid.nx;
+    each_column!(grid, |i, e, w| {
+        let (c, n, s) = (nx + i, 2 * nx + i, i);
+        let (al, al_e, al_w) = (al3[c], al3[nx + e], al3[nx + w]);
+        let a_e = rho * 0.5 * (al + al_e) * 0.5 * (du[i] + du[e]) * dy;
+        let a_w = rho * 0.5 * (al + al_w) * 0.5 * (du[i] + du[w]) * dy;
+        let a_n = rho * 0.5 * (al + al3[n]) * 0.5 * (dv3[c] + dv3[n]) * dx;
+        let a_s = rho * 0.5 * (al + al3[s]) * 0.5 * (dv3[c] + dv3[s]) * dx;
+        let out = face_flux(rho, al, al_e, ue[i], dy) - face_flux(rho, al_w, al, ue[w], dy)
+            + face_flux(rho, al, al3[n], vn2[nx + i], dx)
+            - face_flux(rho, al3[s], al, vn2[i], dx);
+        (ae[i], aw[i], an[i], as_[i]) = (a_e, a_w, a_n, a_s);
+        ap[i] = a_e + a_w + a_n + a_s;
+        b[i] = -out - (al - al_prev[i]) * rho_vol_dt;
+    });
+}
+
+wide! {
+    /// The pressure-correction equation (`cp`): continuity of `alpha rho u`
+    /// with `d(alpha)/dt`, its coefficients from SIMPLEC's `d` and its right-hand
+    /// side the faces' mass imbalance [kg/(m s)] per cell.
+    #[allow(clippy::too_many_arguments)]
+    fn pressure_coefficients(
+        grid: &Grid,
+        alpha: &[f64],
+        alpha_prev: &[f64],
+        du: &[f64],
+        dv: &[f64],
+        u_east: &[f64],
+        v_north: &[f64],
+        cp: &mut Coefs,
+    ) {
+        let Grid { nx, ny, dx, dy, rho, rho_vol_dt, rows, .. } = *grid;
+        // Off with the lever (`par::Lever::WideGas`), as the momentum's rows.
+        let fast_rows = crate::par::Lever::WideGas.is_on();
+        cp.rows(nx).enumerate().with_min_len(rows).for_each(|(j, c)| {
+            if fast_rows && j >= 1 && j + 1 < ny {
+                // A row with both neighbours: one vectorised row.
+                pressure_row(
+                    &PressureRow { rho, dx, dy, rho_vol_dt },
+                    grid,
+                    &mut c.ae[..nx],
+                    &mut c.aw[..nx],
+                    &mut c.an[..nx],
+                    &mut c.as_[..nx],
+                    &mut c.ap[..nx],
+                    &mut c.b[..nx],
+                    &alpha[(j - 1) * nx..][..3 * nx],
+                    row_of(alpha_prev, j, nx),
+                    row_of(du, j, nx),
+                    &dv[(j - 1) * nx..][..3 * nx],
+                    row_of(u_east, j, nx),
+                    &v_north[j * nx..][..2 * nx],
+                );
+                return;
+            }
+            for i in 0..nx {
+                let p = grid.idx(i, j);
+                let (e, w) = (grid.idx(grid.ea(i), j), grid.idx(grid.we(i), j));
+                let a_e = rho * 0.5 * (alpha[p] + alpha[e]) * 0.5 * (du[p] + du[e]) * dy;
+                let a_w = rho * 0.5 * (alpha[p] + alpha[w]) * 0.5 * (du[p] + du[w]) * dy;
+                let a_n = if j + 1 < ny {
                     let nn = grid.idx(i, j + 1);
-                    let an = 0.5 * (alpha[p] + alpha[nn]);
-                    fnn[i] = rho * an * v_north[(j + 1) * nx + i] * dx;
-                    dn[i] = an * 0.5 * (mu_eff[p] + mu_eff[nn]) * dx_dy;
+                    rho * 0.5 * (alpha[p] + alpha[nn]) * 0.5 * (dv[p] + dv[nn]) * dx
                 } else {
-                    (fnn[i], dn[i]) = (0.0, 0.0); // the top
+                    0.0
+                };
+                let a_s = if j > 0 {
+                    let s = grid.idx(i, j - 1);
+                    rho * 0.5 * (alpha[p] + alpha[s]) * 0.5 * (dv[p] + dv[s]) * dx
+                } else {
+                    0.0
+                };
+                let flux = |pp: usize, q: usize, vel: f64, area: f64| rho * 0.5 * (alpha[pp] + alpha[q]) * vel * area;
+                let out = flux(p, e, u_east[p], dy) - flux(w, p, u_east[w], dy)
+                    + if j + 1 < ny { flux(p, grid.idx(i, j + 1), v_north[(j + 1) * nx + i], dx) } else { 0.0 }
+                    - if j > 0 { flux(grid.idx(i, j - 1), p, v_north[j * nx + i], dx) } else { 0.0 };
+                (c.ae[i], c.aw[i], c.an[i], c.as_[i]) = (a_e, a_w, a_n, a_s);
+                c.ap[i] = a_e + a_w + a_n + a_s;
+                c.b[i] = -out - (alpha[p] - alpha_prev[p]) * rho_vol_dt;
+            }
+        });
+    }
+}
+
+wide! {
+    /// The production of turbulence `G` [W/m^3] with `mu_t` (physics-notes item
+    /// 3): none inside the bed, the wall function's `tau_w du/dy` in the wall
+    /// row, the strain rate's elsewhere.
+    fn production(grid: &Grid, u: &[f64], v: &[f64], k: &[f64], mu_t: &[f64], prod: &mut [f64]) {
+        let Grid { nx, jw, y_w, rows, .. } = *grid;
+        prod.par_chunks_mut(nx).enumerate().with_min_len(rows).for_each(|(j, prod)| {
+            for i in 0..nx {
+                let p = grid.idx(i, j);
+                if j < jw {
+                    prod[i] = 0.0; // inside the bed
+                } else if j == jw {
+                    // Wall function: G = tau_w du/dy with du/dy = u_tau / (kappa y_P).
+                    let tau_w = grid.wall_coef(k[p]) * u[p].abs();
+                    prod[i] = tau_w * C_MU.powf(0.25) * k[p].max(0.0).sqrt() / (implied_kappa() * y_w);
+                } else {
+                    let (ux, uy) = grid.grad(u, i, j);
+                    let (vx, vy) = grid.grad(v, i, j);
+                    prod[i] = mu_t[p] * (2.0 * ux * ux + 2.0 * vy * vy + (uy + vx).powi(2));
                 }
             }
         });
+    }
 }
 
-/// Each cell's central pressure differences `(p_E - p_W) / 2` and
-/// `(p_N - p_S) / 2` [Pa] (zero gradient at the bottom and the top), once:
-/// the momentum sources and the Rhie-Chow faces both use them.
-fn pressure_differences(grid: &Grid, pr: &[f64], gpx: &mut [f64], gpy: &mut [f64]) {
-    let Grid { nx, rows, .. } = *grid;
-    (gpx.par_chunks_mut(nx).zip(gpy.par_chunks_mut(nx))).enumerate().with_min_len(rows).for_each(|(j, (gx, gy))| {
-        for i in 0..nx {
-            gx[i] = (grid.pval(pr, grid.ea(i), j as isize) - grid.pval(pr, grid.we(i), j as isize)) / 2.0;
-            gy[i] = (grid.pval(pr, i, j as isize + 1) - grid.pval(pr, i, j as isize - 1)) / 2.0;
-        }
-    });
-}
-
-/// The momentum predictor's equations for u (`cu`) and v (`cv`): upwind
-/// implicit, QUICK as a deferred correction, the transient, the grains' drag
-/// (implicit, and `drag_coef_up` explicit) and the Magnus reaction [N/m^3],
-/// the pressure differences, the wall functions (the bottom or the bed
-/// surface), `tau_top` [Pa] and no penetration at the bottom and the top.
-/// The neighbour coefficients are shared by u and v apart from the bed
-/// surface's.
-#[allow(clippy::too_many_arguments)]
-fn momentum_coefficients(
-    grid: &Grid,
-    alpha: &[f64],
-    u: &[f64],
-    v: &[f64],
-    k: &[f64],
-    u_old: &[f64],
-    v_old: &[f64],
-    drag_coef: &[f64],
-    drag_coef_up: &[DVec2],
-    magnus_reaction: &[DVec2],
-    mu_eff: &[f64],
-    fe: &[f64],
-    fnn: &[f64],
-    de: &[f64],
-    dn: &[f64],
-    gpx: &[f64],
-    gpy: &[f64],
-    cu: &mut Coefs,
-    cv: &mut Coefs,
-) {
-    let Grid { nx, ny, dx, dy, vol, rho_vol_dt, y_p, jw, rows, .. } = *grid;
-    let tau_top = grid.gas.tau_top_pa;
-    cu.rows(nx).zip(cv.rows(nx)).enumerate().with_min_len(rows).for_each(|(j, (ru, rv))| {
-        for i in 0..nx {
-            let p = grid.idx(i, j);
-            let (e, w) = (grid.idx(grid.ea(i), j), grid.idx(grid.we(i), j));
-            let (ee, ww) = (grid.idx(grid.ea(grid.ea(i)), j), grid.idx(grid.we(grid.we(i)), j));
-            let (f_e, f_w) = (fe[p], fe[w]);
-            let (f_n, f_s) = (fnn[(j + 1) * nx + i], fnn[j * nx + i]);
-            let a_e = de[p] + (-f_e).max(0.0);
-            let a_w = de[w] + f_w.max(0.0);
-            let a_n = if j + 1 < ny { dn[p] + (-f_n).max(0.0) } else { 0.0 };
-            let a_s = if j > 0 { dn[grid.idx(i, j - 1)] + f_s.max(0.0) } else { 0.0 };
-            let sum = a_e + a_w + a_n + a_s;
-            let a_p = sum + alpha[p] * rho_vol_dt + drag_coef[p] * vol;
-            (ru.ae[i], ru.aw[i], ru.an[i], ru.as_[i]) = (a_e, a_w, a_n, a_s);
-            (rv.ae[i], rv.aw[i], rv.an[i], rv.as_[i]) = (a_e, a_w, a_n, a_s);
-            // u across the bed surface (the lower face of row jw > 0):
-            // the wall function instead of diffusion, its stress
-            // `alpha c_w u` taken from row jw and given to the row
-            // below, whose grains take it by drag (no sink).
-            let mut apu_bed = a_p;
-            if jw > 0 && j == jw {
-                ru.as_[i] = f_s.max(0.0);
-                apu_bed = a_p - dn[grid.idx(i, j - 1)] + alpha[p] * grid.wall_coef(k[p]) * dx;
-            } else if jw > 0 && j + 1 == jw {
-                let up = grid.idx(i, j + 1);
-                ru.an[i] = (-f_n).max(0.0) + alpha[up] * grid.wall_coef(k[up]) * dx;
-                apu_bed = a_p - dn[p];
-            }
-            let transient = alpha[p] * rho_vol_dt;
-            // Deferred QUICK correction for a field phi.
-            let dc = |phi: &[f64]| -> f64 {
-                let (pp, pe, pw, pee, pww) = (phi[p], phi[e], phi[w], phi[ee], phi[ww]);
-                let east = quick_minus_upwind(f_e, Some(pw), pp, pe, pp, Some(pee));
-                let west = quick_minus_upwind(f_w, Some(pww), pw, pp, pw, Some(pe));
-                let n_up2 = if j >= 1 { Some(phi[grid.idx(i, j - 1)]) } else { None };
-                let north = if j + 1 < ny {
-                    let nn2 = if j + 2 < ny { Some(phi[grid.idx(i, j + 2)]) } else { None };
-                    quick_minus_upwind(f_n, n_up2, pp, phi[grid.idx(i, j + 1)], pp, nn2)
-                } else {
-                    0.0
-                };
-                let south = if j >= 1 {
-                    let s2 = if j >= 2 { Some(phi[grid.idx(i, j - 2)]) } else { None };
-                    let up2 = if j + 1 < ny { Some(phi[grid.idx(i, j + 1)]) } else { None };
-                    quick_minus_upwind(f_s, s2, phi[grid.idx(i, j - 1)], pp, phi[grid.idx(i, j - 1)], up2)
-                } else {
-                    0.0
-                };
-                -(f_e * east - f_w * west + f_n * north - f_s * south)
-            };
-            let (dpdx, dpdy) = (gpx[p], gpy[p]);
-            let mut bu =
-                transient * u_old[p] + dc(u) - alpha[p] * dpdx * dy + (drag_coef_up[p].x + magnus_reaction[p].x) * vol;
-            let bv =
-                transient * v_old[p] + dc(v) - alpha[p] * dpdy * dx + (drag_coef_up[p].y + magnus_reaction[p].y) * vol;
-            let (mut apu, mut apv) = (apu_bed, a_p);
-            if j == 0 {
-                if jw == 0 {
-                    apu += alpha[p] * grid.wall_coef(k[p]) * dx;
-                }
-                apv += alpha[p] * mu_eff[p] * dx / y_p; // v = 0 at the wall
-            }
-            if j + 1 == ny {
-                bu += tau_top * dx;
-                apv += alpha[p] * mu_eff[p] * dx / y_p; // v = 0 at the top (no penetration)
-            }
-            (ru.ap[i], ru.b[i], rv.ap[i], rv.b[i]) = (apu, bu, apv, bv);
-        }
-    });
-}
-
-/// Rhie-Chow face velocities [m/s] (`u_east`, `v_north`) from the predicted
-/// cell velocities, so that pressure and velocity stay coupled on the
-/// collocated grid (no checkerboard); on the way, the pressure-gradient
-/// coefficients `eu`, `ev` and SIMPLEC's `d = A / (a_P - sum a_nb)` (`du`,
-/// `dv`) [m^2 s/kg] that the pressure correction needs.
-#[allow(clippy::too_many_arguments)]
-fn rhie_chow(
-    grid: &Grid,
-    alpha: &[f64],
-    u: &[f64],
-    v: &[f64],
-    pr: &[f64],
-    gpx: &[f64],
-    gpy: &[f64],
-    cu: &Coefs,
-    cv: &Coefs,
-    eu: &mut [f64],
-    ev: &mut [f64],
-    du: &mut [f64],
-    dv: &mut [f64],
-    u_east: &mut [f64],
-    v_north: &mut [f64],
-) {
-    let Grid { nx, ny, dx, dy, jw, rows, .. } = *grid;
-    (eu.par_iter_mut().zip(&mut *ev).zip(&mut *du).zip(&mut *dv)).enumerate().with_min_len(rows * nx).for_each(
-        |(p, (((eu, ev), du), dv))| {
-            *eu = alpha[p] * dy / cu.ap[p];
-            *ev = alpha[p] * dx / cv.ap[p];
-            // Row jw - 1's north coefficient is the bed's wall function,
-            // a flux out of the row above, not a neighbour of its own
-            // sum: SIMPLEC's d counts it as if it were on the diagonal.
-            let bed_face = if jw > 0 && p / nx + 1 == jw { cu.an[p] } else { 0.0 };
-            *du = alpha[p] * dy / (cu.ap[p] - cu.ae[p] - cu.aw[p] - cu.an[p] - cu.as_[p] + bed_face);
-            *dv = alpha[p] * dx / (cv.ap[p] - cv.ae[p] - cv.aw[p] - cv.an[p] - cv.as_[p]);
-        },
-    );
-    let (eu, ev) = (&*eu, &*ev);
-    (u_east.par_chunks_mut(nx).zip(v_north[nx..].par_chunks_mut(nx))).enumerate().with_min_len(rows).for_each(
-        |(j, (ue, vn))| {
+wide! {
+    /// Solves the pressure correction `cp` into `pc` [Pa] by conjugate gradients
+    /// and corrects with it p (`pr`), the cell velocities and the face
+    /// velocities [m/s].
+    ///
+    /// Inexact by design (gas.solver.pressure_tolerance, 1e-3 by default, or
+    /// its iteration cap): what is left is corrected in the next outer
+    /// iteration (the step's mass balance is measured by the tests).
+    #[allow(clippy::too_many_arguments)]
+    fn correct(
+        grid: &Grid,
+        cp: &Coefs,
+        du: &[f64],
+        dv: &[f64],
+        pressure: &mut PressureSolver,
+        pc: &mut [f64],
+        pr: &mut [f64],
+        u: &mut [f64],
+        v: &mut [f64],
+        u_east: &mut [f64],
+        v_north: &mut [f64],
+    ) {
+        let Grid { nx, ny, rows, .. } = *grid;
+        let sv = grid.gas.solver;
+        // Mass imbalance below 1e-12 kg/(m s) per cell is round-off of fluxes of order rho u dy.
+        let abs_tol = 1e-12 * ((nx * ny) as f64).sqrt();
+        pressure_solve(pressure, cp, pc, nx, ny, sv.pressure_tolerance, abs_tol, sv.pressure_max_iterations as usize);
+        let pc = &*pc;
+        (u.par_chunks_mut(nx)
+            .zip(v.par_chunks_mut(nx))
+            .zip(u_east.par_chunks_mut(nx))
+            .zip(v_north[nx..].par_chunks_mut(nx)))
+        .enumerate()
+        .with_min_len(rows)
+        .for_each(|(j, (((u, v), ue), vn))| {
             for i in 0..nx {
                 let p = grid.idx(i, j);
                 let e = grid.idx(grid.ea(i), j);
-                let (gp, ge) = (gpx[p], gpx[e]);
-                ue[i] = 0.5 * (u[p] + u[e]) + 0.5 * (eu[p] + eu[e]) * (0.5 * (gp + ge) - (pr[e] - pr[p]));
+                u[i] -= du[p] * (grid.pval(pc, grid.ea(i), j as isize) - grid.pval(pc, grid.we(i), j as isize)) / 2.0;
+                v[i] -= dv[p] * (grid.pval(pc, i, j as isize + 1) - grid.pval(pc, i, j as isize - 1)) / 2.0;
+                ue[i] -= 0.5 * (du[p] + du[e]) * (pc[e] - pc[p]);
                 if j + 1 < ny {
                     let nn = grid.idx(i, j + 1);
-                    let (gp, gn) = (gpy[p], gpy[nn]);
-                    vn[i] = 0.5 * (v[p] + v[nn]) + 0.5 * (ev[p] + ev[nn]) * (0.5 * (gp + gn) - (pr[nn] - pr[p]));
+                    vn[i] -= 0.5 * (dv[p] + dv[nn]) * (pc[nn] - pc[p]);
                 }
             }
-        },
-    );
-}
-
-/// The pressure-correction equation (`cp`): continuity of `alpha rho u`
-/// with `d(alpha)/dt`, its coefficients from SIMPLEC's `d` and its right-hand
-/// side the faces' mass imbalance [kg/(m s)] per cell.
-#[allow(clippy::too_many_arguments)]
-fn pressure_coefficients(
-    grid: &Grid,
-    alpha: &[f64],
-    alpha_prev: &[f64],
-    du: &[f64],
-    dv: &[f64],
-    u_east: &[f64],
-    v_north: &[f64],
-    cp: &mut Coefs,
-) {
-    let Grid { nx, ny, dx, dy, rho, rho_vol_dt, rows, .. } = *grid;
-    cp.rows(nx).enumerate().with_min_len(rows).for_each(|(j, c)| {
-        for i in 0..nx {
-            let p = grid.idx(i, j);
-            let (e, w) = (grid.idx(grid.ea(i), j), grid.idx(grid.we(i), j));
-            let a_e = rho * 0.5 * (alpha[p] + alpha[e]) * 0.5 * (du[p] + du[e]) * dy;
-            let a_w = rho * 0.5 * (alpha[p] + alpha[w]) * 0.5 * (du[p] + du[w]) * dy;
-            let a_n = if j + 1 < ny {
-                let nn = grid.idx(i, j + 1);
-                rho * 0.5 * (alpha[p] + alpha[nn]) * 0.5 * (dv[p] + dv[nn]) * dx
-            } else {
-                0.0
-            };
-            let a_s = if j > 0 {
-                let s = grid.idx(i, j - 1);
-                rho * 0.5 * (alpha[p] + alpha[s]) * 0.5 * (dv[p] + dv[s]) * dx
-            } else {
-                0.0
-            };
-            let flux = |pp: usize, q: usize, vel: f64, area: f64| rho * 0.5 * (alpha[pp] + alpha[q]) * vel * area;
-            let out = flux(p, e, u_east[p], dy) - flux(w, p, u_east[w], dy)
-                + if j + 1 < ny { flux(p, grid.idx(i, j + 1), v_north[(j + 1) * nx + i], dx) } else { 0.0 }
-                - if j > 0 { flux(grid.idx(i, j - 1), p, v_north[j * nx + i], dx) } else { 0.0 };
-            (c.ae[i], c.aw[i], c.an[i], c.as_[i]) = (a_e, a_w, a_n, a_s);
-            c.ap[i] = a_e + a_w + a_n + a_s;
-            c.b[i] = -out - (alpha[p] - alpha_prev[p]) * rho_vol_dt;
-        }
-    });
-}
-
-/// The production of turbulence `G` [W/m^3] with `mu_t` (physics-notes item
-/// 3): none inside the bed, the wall function's `tau_w du/dy` in the wall
-/// row, the strain rate's elsewhere.
-fn production(grid: &Grid, u: &[f64], v: &[f64], k: &[f64], mu_t: &[f64], prod: &mut [f64]) {
-    let Grid { nx, jw, y_w, rows, .. } = *grid;
-    prod.par_chunks_mut(nx).enumerate().with_min_len(rows).for_each(|(j, prod)| {
-        for i in 0..nx {
-            let p = grid.idx(i, j);
-            if j < jw {
-                prod[i] = 0.0; // inside the bed
-            } else if j == jw {
-                // Wall function: G = tau_w du/dy with du/dy = u_tau / (kappa y_P).
-                let tau_w = grid.wall_coef(k[p]) * u[p].abs();
-                prod[i] = tau_w * C_MU.powf(0.25) * k[p].max(0.0).sqrt() / (implied_kappa() * y_w);
-            } else {
-                let (ux, uy) = grid.grad(u, i, j);
-                let (vx, vy) = grid.grad(v, i, j);
-                prod[i] = mu_t[p] * (2.0 * ux * ux + 2.0 * vy * vy + (uy + vx).powi(2));
-            }
-        }
-    });
-}
-
-/// Solves the pressure correction `cp` into `pc` [Pa] by conjugate gradients
-/// and corrects with it p (`pr`), the cell velocities and the face
-/// velocities [m/s].
-///
-/// Inexact by design (gas.solver.pressure_tolerance, 1e-3 by default, or
-/// its iteration cap): what is left is corrected in the next outer
-/// iteration (the step's mass balance is measured by the tests).
-#[allow(clippy::too_many_arguments)]
-fn correct(
-    grid: &Grid,
-    cp: &Coefs,
-    du: &[f64],
-    dv: &[f64],
-    pressure: &mut PressureSolver,
-    pc: &mut [f64],
-    pr: &mut [f64],
-    u: &mut [f64],
-    v: &mut [f64],
-    u_east: &mut [f64],
-    v_north: &mut [f64],
-) {
-    let Grid { nx, ny, rows, .. } = *grid;
-    let sv = grid.gas.solver;
-    // Mass imbalance below 1e-12 kg/(m s) per cell is round-off of fluxes of order rho u dy.
-    let abs_tol = 1e-12 * ((nx * ny) as f64).sqrt();
-    pressure.solve(cp, pc, nx, ny, sv.pressure_tolerance, abs_tol, sv.pressure_max_iterations as usize);
-    let pc = &*pc;
-    (u.par_chunks_mut(nx)
-        .zip(v.par_chunks_mut(nx))
-        .zip(u_east.par_chunks_mut(nx))
-        .zip(v_north[nx..].par_chunks_mut(nx)))
-    .enumerate()
-    .with_min_len(rows)
-    .for_each(|(j, (((u, v), ue), vn))| {
-        for i in 0..nx {
-            let p = grid.idx(i, j);
-            let e = grid.idx(grid.ea(i), j);
-            u[i] -= du[p] * (grid.pval(pc, grid.ea(i), j as isize) - grid.pval(pc, grid.we(i), j as isize)) / 2.0;
-            v[i] -= dv[p] * (grid.pval(pc, i, j as isize + 1) - grid.pval(pc, i, j as isize - 1)) / 2.0;
-            ue[i] -= 0.5 * (du[p] + du[e]) * (pc[e] - pc[p]);
-            if j + 1 < ny {
-                let nn = grid.idx(i, j + 1);
-                vn[i] -= 0.5 * (dv[p] + dv[nn]) * (pc[nn] - pc[p]);
-            }
-        }
-    });
-    pr.par_iter_mut().zip(pc).for_each(|(p, c)| *p += c);
+        });
+        // By rows, as `face_fluxes`' effective viscosity.
+        pr.par_chunks_mut(nx).zip(pc.par_chunks(nx)).for_each(|(p, c)| p.iter_mut().zip(c).for_each(|(p, c)| *p += c));
+    }
 }
 
 /// Standard k-epsilon, upwind convection: k [m^2/s^2] and then epsilon
@@ -1501,69 +1868,159 @@ fn k_epsilon(
     }
 }
 
-/// The equation of k (`which` 0) or epsilon (1) into `ct`: diffusion with
-/// each cell's diffusivity `gam` [Pa s], none across the bed surface; the
-/// sink `rho eps` (`c2 rho eps^2 / k`) implicit, the production `G`
-/// (`c1 G eps / k`) explicit; epsilon fixed by the wall function in the wall
-/// row, and leaving through the top at the log layer's own gradient.
-#[allow(clippy::too_many_arguments)]
-fn k_epsilon_coefficients(
-    grid: &Grid,
+/// What one row of the k or epsilon equation needs besides its fields
+/// ([`k_epsilon_row`]): the grid's constants and the row's place.
+#[derive(Clone, Copy)]
+struct KeRow {
     which: usize,
-    alpha: &[f64],
-    mu_t: &[f64],
+    rho: f64,
+    vol: f64,
+    dx: f64,
+    dy_dx: f64,
+    dx_dy: f64,
+    rho_vol_dt: f64,
+    y_top: f64,
+    has_n: bool,
+    has_s: bool,
+    top: bool,
+    bed_n: bool,
+    bed_s: bool,
+}
+
+/// One row of [`k_epsilon_coefficients`] (every field a row's slice, `g_n`
+/// and `g_s` the rows above and below, `f_n` and `f_s` the north faces'
+/// fluxes above and below, `old` k's or epsilon's last step), but the wall
+/// row's fixed epsilon. The slices are arguments, not captures, so that the
+/// compiler knows they do not overlap and vectorises the loop.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn k_epsilon_row(
+    r: &KeRow,
+    grid: &Grid,
+    ae: &mut [f64],
+    aw: &mut [f64],
+    an: &mut [f64],
+    as_: &mut [f64],
+    ap: &mut [f64],
+    b: &mut [f64],
+    g: &[f64],
+    g_n: &[f64],
+    g_s: &[f64],
     fe: &[f64],
-    fnn: &[f64],
-    prod: &[f64],
-    k_old: &[f64],
-    e_old: &[f64],
-    gam: &[f64],
-    k: &[f64],
-    eps: &[f64],
-    ct: &mut Coefs,
+    f_north: &[f64],
+    f_south: &[f64],
+    al: &[f64],
+    kr: &[f64],
+    er: &[f64],
+    mt: &[f64],
+    pr: &[f64],
+    old: &[f64],
 ) {
-    let Grid { nx, ny, dx, dy, rho, vol, dy_dx, dx_dy, rho_vol_dt, jw, y_w, rows, .. } = *grid;
-    ct.rows(nx).enumerate().with_min_len(rows).for_each(|(j, c)| {
-        for i in 0..nx {
-            let p = grid.idx(i, j);
-            let (e, w) = (grid.idx(grid.ea(i), j), grid.idx(grid.we(i), j));
-            let gam = |q: usize| gam[q];
-            let (f_e, f_w) = (fe[p], fe[w]);
-            let (f_n, f_s) = (fnn[(j + 1) * nx + i], fnn[j * nx + i]);
-            c.ae[i] = 0.5 * (gam(p) + gam(e)) * dy_dx + (-f_e).max(0.0);
-            c.aw[i] = 0.5 * (gam(p) + gam(w)) * dy_dx + f_w.max(0.0);
-            c.an[i] = if j + 1 < ny { 0.5 * (gam(p) + gam(grid.idx(i, j + 1))) * dx_dy + (-f_n).max(0.0) } else { 0.0 };
-            c.as_[i] = if j > 0 { 0.5 * (gam(p) + gam(grid.idx(i, j - 1))) * dx_dy + f_s.max(0.0) } else { 0.0 };
-            // The bed surface is a wall for k and epsilon too: no diffusion across it.
-            if jw > 0 && j == jw {
-                c.as_[i] = f_s.max(0.0);
-            } else if jw > 0 && j + 1 == jw {
-                c.an[i] = (-f_n).max(0.0);
-            }
-            let transient = alpha[p] * rho_vol_dt;
-            let sum = c.ae[i] + c.aw[i] + c.an[i] + c.as_[i];
-            let (kp, ep) = (k[p].max(1e-12), eps[p].max(1e-12));
-            let e_k = ep / kp;
-            if which == 0 {
-                c.ap[i] = sum + transient + alpha[p] * rho * e_k * vol;
-                c.b[i] = transient * k_old[p] + alpha[p] * prod[p] * vol;
-            } else if j == jw {
-                // Wall function: epsilon fixed in the wall row.
-                let fixed = C_MU.powf(0.75) * kp.powf(1.5) / (implied_kappa() * y_w);
-                c.ap[i] = 1e30;
-                c.b[i] = 1e30 * fixed;
-            } else {
-                c.ap[i] = sum + transient + alpha[p] * C2 * rho * e_k * vol;
-                c.b[i] = transient * e_old[p] + alpha[p] * C1 * e_k * prod[p] * vol;
-                if j + 1 == ny {
-                    // Top: the log layer's own gradient, d(eps)/dy = -eps / y, leaves
-                    // through the top face (zero gradient would pile epsilon up there).
-                    let y_top = ny as f64 * dy;
-                    c.ap[i] += alpha[p] * (mu_t[p] / SIGMA_EPS) * dx / y_top;
-                }
-            }
+    let KeRow { which, rho, vol, dx, dy_dx, dx_dy, rho_vol_dt, y_top, has_n, has_s, top, bed_n, bed_s } = *r;
+    each_column!(grid, |i, e, w| {
+        let (f_e, f_w) = (fe[i], fe[w]);
+        let (f_n, f_s) = (f_north[i], f_south[i]);
+        let a_e = 0.5 * (g[i] + g[e]) * dy_dx + (-f_e).max(0.0);
+        let a_w = 0.5 * (g[i] + g[w]) * dy_dx + f_w.max(0.0);
+        let a_n = if bed_n {
+            (-f_n).max(0.0)
+        } else if has_n {
+            0.5 * (g[i] + g_n[i]) * dx_dy + (-f_n).max(0.0)
+        } else {
+            0.0
+        };
+        let a_s = if bed_s {
+            f_s.max(0.0)
+        } else if has_s {
+            0.5 * (g[i] + g_s[i]) * dx_dy + f_s.max(0.0)
+        } else {
+            0.0
+        };
+        (ae[i], aw[i], an[i], as_[i]) = (a_e, a_w, a_n, a_s);
+        let transient = al[i] * rho_vol_dt;
+        let sum = a_e + a_w + a_n + a_s;
+        let (kp, ep) = (kr[i].max(1e-12), er[i].max(1e-12));
+        let e_k = ep / kp;
+        if which == 0 {
+            ap[i] = sum + transient + al[i] * rho * e_k * vol;
+            b[i] = transient * old[i] + al[i] * pr[i] * vol;
+        } else {
+            let a_p = sum + transient + al[i] * C2 * rho * e_k * vol;
+            // Top: the log layer's own gradient, d(eps)/dy = -eps / y, leaves
+            // through the top face (zero gradient would pile epsilon up there).
+            ap[i] = if top { a_p + al[i] * (mt[i] / SIGMA_EPS) * dx / y_top } else { a_p };
+            b[i] = transient * old[i] + al[i] * C1 * e_k * pr[i] * vol;
         }
     });
+}
+
+wide! {
+    /// The equation of k (`which` 0) or epsilon (1) into `ct`: diffusion with
+    /// each cell's diffusivity `gam` [Pa s], none across the bed surface; the
+    /// sink `rho eps` (`c2 rho eps^2 / k`) implicit, the production `G`
+    /// (`c1 G eps / k`) explicit; epsilon fixed by the wall function in the wall
+    /// row, and leaving through the top at the log layer's own gradient.
+    #[allow(clippy::too_many_arguments)]
+    fn k_epsilon_coefficients(
+        grid: &Grid,
+        which: usize,
+        alpha: &[f64],
+        mu_t: &[f64],
+        fe: &[f64],
+        fnn: &[f64],
+        prod: &[f64],
+        k_old: &[f64],
+        e_old: &[f64],
+        gam: &[f64],
+        k: &[f64],
+        eps: &[f64],
+        ct: &mut Coefs,
+    ) {
+        let Grid { nx, ny, dx, dy, rho, vol, dy_dx, dx_dy, rho_vol_dt, jw, y_w, rows, .. } = *grid;
+        let y_top = ny as f64 * dy;
+        let consts = KeRow { which, rho, vol, dx, dy_dx, dx_dy, rho_vol_dt, y_top, has_n: false, has_s: false, top: false, bed_n: false, bed_s: false };
+        ct.rows(nx).enumerate().with_min_len(rows).for_each(|(j, c)| {
+            // The row's flags and slices, once a row: the loop over its
+            // columns then has no branches on j and vectorises. The rows
+            // above and below are the row itself where there is none (read,
+            // never used). The bed surface is a wall for k and epsilon too:
+            // no diffusion across it.
+            let (has_n, has_s) = (j + 1 < ny, j > 0);
+            let row = KeRow { has_n, has_s, top: j + 1 == ny, bed_s: jw > 0 && j == jw, bed_n: jw > 0 && j + 1 == jw, ..consts };
+            let here = |v| row_of(v, j, nx);
+            k_epsilon_row(
+                &row,
+                grid,
+                &mut c.ae[..nx],
+                &mut c.aw[..nx],
+                &mut c.an[..nx],
+                &mut c.as_[..nx],
+                &mut c.ap[..nx],
+                &mut c.b[..nx],
+                here(gam),
+                row_of(gam, j + has_n as usize, nx),
+                row_of(gam, j - has_s as usize, nx),
+                here(fe),
+                row_of(fnn, j + 1, nx),
+                row_of(fnn, j, nx),
+                here(alpha),
+                here(k),
+                here(eps),
+                here(mu_t),
+                here(prod),
+                here(if which == 0 { k_old } else { e_old }),
+            );
+            if which == 1 && j == jw {
+                // Wall function: epsilon fixed in the wall row.
+                for i in 0..nx {
+                    let kp = k[j * nx + i].max(1e-12);
+                    let fixed = C_MU.powf(0.75) * kp.powf(1.5) / (implied_kappa() * y_w);
+                    c.ap[i] = 1e30;
+                    c.b[i] = 1e30 * fixed;
+                }
+            }
+        });
+    }
 }
 
 /// The 2D model's horizontally averaged shear stress at its `ny + 1` rows
