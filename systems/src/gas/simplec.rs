@@ -428,18 +428,18 @@ fn sum(a: &[f64]) -> f64 {
     sum_pairs(a, a, |x, _| x)
 }
 
-wide! {
-    /// Additive block correction (Hutchinson & Raithby 1986): one correction per
-    /// row, from the equations summed along the row (the x couplings cancel), so
-    /// that the row-averaged part of the solution, slow for line sweeps when the x
-    /// coupling dominates, converges at once. `q` is scratch of the grid's size;
-    /// the corrections are left in `r`.
-    fn block_correction(c: &Coefs, sums: &RowSums, x: &[f64], q: &mut [f64], r: &mut Vec<f64>, nx: usize, ny: usize) {
-        apply_operator(c, x, q, nx, ny);
-        r.clear();
-        r.extend((0..ny).map(|j| sum_pairs(&c.b[j * nx..(j + 1) * nx], &q[j * nx..(j + 1) * nx], |b, q| b - q)));
-        crate::gas::column::solve_tridiagonal(&sums.a, &sums.b, &sums.c, r);
-    }
+/// Additive block correction (Hutchinson & Raithby 1986): one correction per
+/// row, from the equations summed along the row (the x couplings cancel), so
+/// that the row-averaged part of the solution, slow for line sweeps when the x
+/// coupling dominates, converges at once. `q` is scratch of the grid's size;
+/// the corrections are left in `r`.
+// Inlined into its callers, which are compiled wide (`wide!`).
+#[inline(always)]
+fn block_correction(c: &Coefs, sums: &RowSums, x: &[f64], q: &mut [f64], r: &mut Vec<f64>, nx: usize, ny: usize) {
+    apply_operator(c, x, q, nx, ny);
+    r.clear();
+    r.extend((0..ny).map(|j| sum_pairs(&c.b[j * nx..(j + 1) * nx], &q[j * nx..(j + 1) * nx], |b, q| b - q)));
+    crate::gas::column::solve_tridiagonal(&sums.a, &sums.b, &sums.c, r);
 }
 
 /// Alternating line relaxation, red-black: each sweep corrects the row means
@@ -510,40 +510,40 @@ fn line_sweeps(c: &Coefs, x: &mut [f64], nx: usize, ny: usize, sweeps: usize) {
     Relaxation::new(nx, ny).sweeps(c, x, nx, ny, sweeps);
 }
 
-wide! {
-    /// `out = A v` for the five-point operator `a_P v_P - sum a_nb v_nb`, periodic
-    /// in x. Row by row in slices (the first and last cell of each row apart, for
-    /// the wrap), so that every inner loop vectorises. Used by the block
-    /// correction of the relaxations and by the pressure CG. Serial: split over
-    /// two threads, the same operator made the pressure solve slower (0.53 ->
-    /// 0.64 s per 300 gas steps; a few microseconds of work per call, and the
-    /// vectors then move between the cores' caches).
-    fn apply_operator(c: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) {
-        out.chunks_mut(nx).enumerate().for_each(|(j, o)| {
-            let row = j * nx..(j + 1) * nx;
-            let vr = &v[row.clone()];
-            let (ap, ae, aw) = (&c.ap[row.clone()], &c.ae[row.clone()], &c.aw[row.clone()]);
-            if nx == 1 {
-                o[0] = (ap[0] - ae[0] - aw[0]) * vr[0];
-            } else {
-                o[0] = ap[0] * vr[0] - ae[0] * vr[1] - aw[0] * vr[nx - 1];
-                for i in 1..nx - 1 {
-                    o[i] = ap[i] * vr[i] - ae[i] * vr[i + 1] - aw[i] * vr[i - 1];
-                }
-                o[nx - 1] = ap[nx - 1] * vr[nx - 1] - ae[nx - 1] * vr[0] - aw[nx - 1] * vr[nx - 2];
+/// `out = A v` for the five-point operator `a_P v_P - sum a_nb v_nb`, periodic
+/// in x. Row by row in slices (the first and last cell of each row apart, for
+/// the wrap), so that every inner loop vectorises. Used by the block
+/// correction of the relaxations and by the pressure CG. Serial: split over
+/// two threads, the same operator made the pressure solve slower (0.53 ->
+/// 0.64 s per 300 gas steps; a few microseconds of work per call, and the
+/// vectors then move between the cores' caches).
+// Inlined into its callers, which are compiled wide (`wide!`).
+#[inline(always)]
+fn apply_operator(c: &Coefs, v: &[f64], out: &mut [f64], nx: usize, ny: usize) {
+    out.chunks_mut(nx).enumerate().for_each(|(j, o)| {
+        let row = j * nx..(j + 1) * nx;
+        let vr = &v[row.clone()];
+        let (ap, ae, aw) = (&c.ap[row.clone()], &c.ae[row.clone()], &c.aw[row.clone()]);
+        if nx == 1 {
+            o[0] = (ap[0] - ae[0] - aw[0]) * vr[0];
+        } else {
+            o[0] = ap[0] * vr[0] - ae[0] * vr[1] - aw[0] * vr[nx - 1];
+            for i in 1..nx - 1 {
+                o[i] = ap[i] * vr[i] - ae[i] * vr[i + 1] - aw[i] * vr[i - 1];
             }
-            if j + 1 < ny {
-                for ((o, a), x) in o.iter_mut().zip(&c.an[row.clone()]).zip(&v[row.end..row.end + nx]) {
-                    *o -= a * x;
-                }
+            o[nx - 1] = ap[nx - 1] * vr[nx - 1] - ae[nx - 1] * vr[0] - aw[nx - 1] * vr[nx - 2];
+        }
+        if j + 1 < ny {
+            for ((o, a), x) in o.iter_mut().zip(&c.an[row.clone()]).zip(&v[row.end..row.end + nx]) {
+                *o -= a * x;
             }
-            if j > 0 {
-                for ((o, a), x) in o.iter_mut().zip(&c.as_[row.clone()]).zip(&v[row.start - nx..row.start]) {
-                    *o -= a * x;
-                }
+        }
+        if j > 0 {
+            for ((o, a), x) in o.iter_mut().zip(&c.as_[row.clone()]).zip(&v[row.start - nx..row.start]) {
+                *o -= a * x;
             }
-        });
-    }
+        }
+    });
 }
 
 /// The pressure CG's preconditioner: the exact inverse of the row-averaged
@@ -1304,53 +1304,9 @@ wide! {
     }
 }
 
-/// A cell's neighbours in its row (east, west and the next ones, periodic)
-/// and its row's place, with its four faces' mass fluxes, for [`deferred_quick`].
-struct Faces {
-    p: usize,
-    e: usize,
-    w: usize,
-    ee: usize,
-    ww: usize,
-    nx: usize,
-    j: usize,
-    ny: usize,
-    f_e: f64,
-    f_w: f64,
-    f_n: f64,
-    f_s: f64,
-}
-
-/// The deferred QUICK correction of a field `phi` at one cell: its four
-/// faces' QUICK values minus the upwind ones, times their fluxes. Inlined
-/// into the momentum loop: as a closure it was called out of line, twice a
-/// cell, and reloaded the grid through a pointer (most of that loop's time).
-#[inline(always)]
-fn deferred_quick(phi: &[f64], c: &Faces) -> f64 {
-    let Faces { p, e, w, ee, ww, nx, j, ny, f_e, f_w, f_n, f_s } = *c;
-    let (pp, pe, pw, pee, pww) = (phi[p], phi[e], phi[w], phi[ee], phi[ww]);
-    let east = quick_minus_upwind(f_e, Some(pw), pp, pe, pp, Some(pee));
-    let west = quick_minus_upwind(f_w, Some(pww), pw, pp, pw, Some(pe));
-    // (i, j +- m) is p +- m nx.
-    let n_up2 = if j >= 1 { Some(phi[p - nx]) } else { None };
-    let north = if j + 1 < ny {
-        let nn2 = if j + 2 < ny { Some(phi[p + 2 * nx]) } else { None };
-        quick_minus_upwind(f_n, n_up2, pp, phi[p + nx], pp, nn2)
-    } else {
-        0.0
-    };
-    let south = if j >= 1 {
-        let s2 = if j >= 2 { Some(phi[p - 2 * nx]) } else { None };
-        let up2 = if j + 1 < ny { Some(phi[p + nx]) } else { None };
-        quick_minus_upwind(f_s, s2, phi[p - nx], pp, phi[p - nx], up2)
-    } else {
-        0.0
-    };
-    -(f_e * east - f_w * west + f_n * north - f_s * south)
-}
-
-/// A cell's place in five rows of a field (rows j - 2 to j + 2, [`momentum_row`]):
-/// itself, its east, west, next east and next west, north, next north, south and next south.
+/// A cell's place in a field for [`deferred_quick`]: itself and its east,
+/// west, next east and next west (periodic), and its north, next north,
+/// south and next south where the grid has them.
 #[derive(Clone, Copy)]
 struct Window {
     c: usize,
@@ -1358,31 +1314,33 @@ struct Window {
     w: usize,
     ee: usize,
     ww: usize,
-    n: usize,
-    nn: usize,
-    s: usize,
-    ss: usize,
+    n: Option<usize>,
+    nn: Option<usize>,
+    s: Option<usize>,
+    ss: Option<usize>,
 }
 
-/// [`deferred_quick`] of a cell with every neighbour present, from its
-/// [`Window`] and its faces' fluxes.
+/// The deferred QUICK correction of a field `phi` at one cell ([`Window`])
+/// with its four faces' fluxes: the faces' QUICK values minus the upwind
+/// ones, times the fluxes (no north face at the top, no south face at the
+/// bottom). Inlined: as a closure it was called out of line, twice a cell,
+/// and reloaded the grid through a pointer (most of the momentum loop's
+/// time); in a row with every neighbour the `Some`s fold away.
 #[inline(always)]
-fn quick_in_window(phi: &[f64], at: &Window, f_e: f64, f_w: f64, f_n: f64, f_s: f64) -> f64 {
+fn deferred_quick(phi: &[f64], at: &Window, f_e: f64, f_w: f64, f_n: f64, f_s: f64) -> f64 {
     let (pp, pe, pw, pee, pww) = (phi[at.c], phi[at.e], phi[at.w], phi[at.ee], phi[at.ww]);
-    let (pn, pnn, ps, pss) = (phi[at.n], phi[at.nn], phi[at.s], phi[at.ss]);
+    let value = |q: Option<usize>| q.map(|q| phi[q]);
     let east = quick_minus_upwind(f_e, Some(pw), pp, pe, pp, Some(pee));
     let west = quick_minus_upwind(f_w, Some(pww), pw, pp, pw, Some(pe));
-    let north = quick_minus_upwind(f_n, Some(ps), pp, pn, pp, Some(pnn));
-    let south = quick_minus_upwind(f_s, Some(pss), ps, pp, ps, Some(pn));
+    let north = match at.n {
+        Some(n) => quick_minus_upwind(f_n, value(at.s), pp, phi[n], pp, value(at.nn)),
+        None => 0.0,
+    };
+    let south = match at.s {
+        Some(q) => quick_minus_upwind(f_s, value(at.ss), phi[q], pp, phi[q], value(at.n)),
+        None => 0.0,
+    };
     -(f_e * east - f_w * west + f_n * north - f_s * south)
-}
-
-/// The grid's constants one row of [`momentum_row`] needs.
-struct MomentumRow {
-    rho_vol_dt: f64,
-    vol: f64,
-    dx: f64,
-    dy: f64,
 }
 
 /// One row j of [`momentum_coefficients`] away from the bottom, the top and
@@ -1396,7 +1354,6 @@ struct MomentumRow {
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn momentum_row(
-    r: &MomentumRow,
     grid: &Grid,
     u_ae: &mut [f64],
     u_aw: &mut [f64],
@@ -1425,8 +1382,7 @@ fn momentum_row(
     gpx: &[f64],
     gpy: &[f64],
 ) {
-    let MomentumRow { rho_vol_dt, vol, dx, dy } = *r;
-    let nx = grid.nx;
+    let Grid { nx, dx, dy, vol, rho_vol_dt, .. } = *grid;
     let (c, n, nn, s, ss) = (2 * nx, 3 * nx, 4 * nx, nx, 0);
     each_column!(grid, |i, e, w, ee, ww| {
         let (f_e, f_w) = (fe[i], fe[w]);
@@ -1440,9 +1396,18 @@ fn momentum_row(
         (u_ae[i], u_aw[i], u_an[i], u_as[i]) = (a_e, a_w, a_n, a_s);
         (v_ae[i], v_aw[i], v_an[i], v_as[i]) = (a_e, a_w, a_n, a_s);
         let transient = al[i] * rho_vol_dt;
-        let at =
-            Window { c: c + i, e: c + e, w: c + w, ee: c + ee, ww: c + ww, n: n + i, nn: nn + i, s: s + i, ss: ss + i };
-        let dc = |phi: &[f64]| quick_in_window(phi, &at, f_e, f_w, f_n, f_s);
+        let at = Window {
+            c: c + i,
+            e: c + e,
+            w: c + w,
+            ee: c + ee,
+            ww: c + ww,
+            n: Some(n + i),
+            nn: Some(nn + i),
+            s: Some(s + i),
+            ss: Some(ss + i),
+        };
+        let dc = |phi: &[f64]| deferred_quick(phi, &at, f_e, f_w, f_n, f_s);
         u_b[i] = transient * u_old[i] + dc(u5) - al[i] * gpx[i] * dy + (drag_up[i].x + magnus[i].x) * vol;
         v_b[i] = transient * v_old[i] + dc(v5) - al[i] * gpy[i] * dx + (drag_up[i].y + magnus[i].y) * vol;
         (u_ap[i], v_ap[i]) = (a_p, a_p);
@@ -1489,7 +1454,6 @@ wide! {
             // (every neighbour there, no wall function): one vectorised row.
             if fast_rows && nx >= 5 && j >= 2 && j + 2 < ny && j != jw && j + 1 != jw {
                 momentum_row(
-                    &MomentumRow { rho_vol_dt, vol, dx, dy },
                     grid,
                     &mut ru.ae[..nx],
                     &mut ru.aw[..nx],
@@ -1548,8 +1512,19 @@ wide! {
                     apu_bed = a_p - dn[p];
                 }
                 let transient = alpha[p] * rho_vol_dt;
-                let faces = Faces { p, e, w, ee, ww, nx, j, ny, f_e, f_w, f_n, f_s };
-                let dc = |phi: &[f64]| deferred_quick(phi, &faces);
+                // (i, j +- m) is p +- m nx.
+                let at = Window {
+                    c: p,
+                    e,
+                    w,
+                    ee,
+                    ww,
+                    n: (j + 1 < ny).then(|| p + nx),
+                    nn: (j + 2 < ny).then(|| p + 2 * nx),
+                    s: (j >= 1).then(|| p - nx),
+                    ss: (j >= 2).then(|| p - 2 * nx),
+                };
+                let dc = |phi: &[f64]| deferred_quick(phi, &at, f_e, f_w, f_n, f_s);
                 let (dpdx, dpdy) = (gpx[p], gpy[p]);
                 let mut bu =
                     transient * u_old[p] + dc(u) - alpha[p] * dpdx * dy + (drag_coef_up[p].x + magnus_reaction[p].x) * vol;
@@ -1635,14 +1610,6 @@ wide! {
     }
 }
 
-/// The grid's constants one row of [`pressure_row`] needs.
-struct PressureRow {
-    rho: f64,
-    dx: f64,
-    dy: f64,
-    rho_vol_dt: f64,
-}
-
 /// A face's mass flux per unit depth [kg/(m s)]: `rho`, the mean gas
 /// fraction of its two cells `a1`, `a2`, the face velocity and its area.
 #[inline(always)]
@@ -1658,7 +1625,6 @@ fn face_flux(rho: f64, a1: f64, a2: f64, vel: f64, area: f64) -> f64 {
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn pressure_row(
-    r: &PressureRow,
     grid: &Grid,
     ae: &mut [f64],
     aw: &mut [f64],
@@ -1673,8 +1639,7 @@ fn pressure_row(
     ue: &[f64],
     vn2: &[f64],
 ) {
-    let PressureRow { rho, dx, dy, rho_vol_dt } = *r;
-    let nx = grid.nx;
+    let Grid { nx, dx, dy, rho, rho_vol_dt, .. } = *grid;
     each_column!(grid, |i, e, w| {
         let (c, n, s) = (nx + i, 2 * nx + i, i);
         let (al, al_e, al_w) = (al3[c], al3[nx + e], al3[nx + w]);
@@ -1713,7 +1678,6 @@ wide! {
             if fast_rows && j >= 1 && j + 1 < ny {
                 // A row with both neighbours: one vectorised row.
                 pressure_row(
-                    &PressureRow { rho, dx, dy, rho_vol_dt },
                     grid,
                     &mut c.ae[..nx],
                     &mut c.aw[..nx],
@@ -1868,25 +1832,6 @@ fn k_epsilon(
     }
 }
 
-/// What one row of the k or epsilon equation needs besides its fields
-/// ([`k_epsilon_row`]): the grid's constants and the row's place.
-#[derive(Clone, Copy)]
-struct KeRow {
-    which: usize,
-    rho: f64,
-    vol: f64,
-    dx: f64,
-    dy_dx: f64,
-    dx_dy: f64,
-    rho_vol_dt: f64,
-    y_top: f64,
-    has_n: bool,
-    has_s: bool,
-    top: bool,
-    bed_n: bool,
-    bed_s: bool,
-}
-
 /// One row of [`k_epsilon_coefficients`] (every field a row's slice, `g_n`
 /// and `g_s` the rows above and below, `f_n` and `f_s` the north faces'
 /// fluxes above and below, `old` k's or epsilon's last step), but the wall
@@ -1895,8 +1840,9 @@ struct KeRow {
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn k_epsilon_row(
-    r: &KeRow,
     grid: &Grid,
+    j: usize,
+    which: usize,
     ae: &mut [f64],
     aw: &mut [f64],
     an: &mut [f64],
@@ -1916,7 +1862,13 @@ fn k_epsilon_row(
     pr: &[f64],
     old: &[f64],
 ) {
-    let KeRow { which, rho, vol, dx, dy_dx, dx_dy, rho_vol_dt, y_top, has_n, has_s, top, bed_n, bed_s } = *r;
+    let Grid { ny, dx, dy, rho, vol, dy_dx, dx_dy, rho_vol_dt, jw, .. } = *grid;
+    let y_top = ny as f64 * dy;
+    // The row's place, once a row, so that the loop over its columns has no
+    // branches on j. The bed surface is a wall for k and epsilon too: no
+    // diffusion across it.
+    let (has_n, has_s, top) = (j + 1 < ny, j > 0, j + 1 == ny);
+    let (bed_s, bed_n) = (jw > 0 && j == jw, jw > 0 && j + 1 == jw);
     each_column!(grid, |i, e, w| {
         let (f_e, f_w) = (fe[i], fe[w]);
         let (f_n, f_s) = (f_north[i], f_south[i]);
@@ -1976,21 +1928,16 @@ wide! {
         eps: &[f64],
         ct: &mut Coefs,
     ) {
-        let Grid { nx, ny, dx, dy, rho, vol, dy_dx, dx_dy, rho_vol_dt, jw, y_w, rows, .. } = *grid;
-        let y_top = ny as f64 * dy;
-        let consts = KeRow { which, rho, vol, dx, dy_dx, dx_dy, rho_vol_dt, y_top, has_n: false, has_s: false, top: false, bed_n: false, bed_s: false };
+        let Grid { nx, ny, jw, y_w, rows, .. } = *grid;
         ct.rows(nx).enumerate().with_min_len(rows).for_each(|(j, c)| {
-            // The row's flags and slices, once a row: the loop over its
-            // columns then has no branches on j and vectorises. The rows
-            // above and below are the row itself where there is none (read,
-            // never used). The bed surface is a wall for k and epsilon too:
-            // no diffusion across it.
+            // The rows above and below are the row itself where there is
+            // none (read, never used).
             let (has_n, has_s) = (j + 1 < ny, j > 0);
-            let row = KeRow { has_n, has_s, top: j + 1 == ny, bed_s: jw > 0 && j == jw, bed_n: jw > 0 && j + 1 == jw, ..consts };
             let here = |v| row_of(v, j, nx);
             k_epsilon_row(
-                &row,
                 grid,
+                j,
+                which,
                 &mut c.ae[..nx],
                 &mut c.aw[..nx],
                 &mut c.an[..nx],
