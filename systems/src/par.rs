@@ -625,6 +625,13 @@ pub enum Lever {
     /// equations' ordinary rows apart from the walls'); without it, the
     /// build's baseline and the general loops, as the tests compare.
     WideGas,
+    /// The pair kernel's touch test and the fused forces pass's sums by
+    /// second grain ask for the lines they will gather a few dozen pairs or
+    /// grains ahead (`contact::PREFETCH_PAIRS`, `contact::PREFETCH_GRAINS`);
+    /// without it they rely on the CPU's own prefetchers, which do not
+    /// follow these indexed loads across a bed wider than the caches. Only
+    /// on stores of `contact::PREFETCH_FROM_GRAINS` grains or more.
+    Prefetch,
 }
 
 /// The levers switched off, one bit each.

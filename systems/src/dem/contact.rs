@@ -31,6 +31,48 @@ pub const PAIR_CHUNK: usize = 512;
 /// listed pairs, a few dozen pieces a step for the threads to balance.
 const KERNEL_GRAINS: usize = 256;
 
+/// How many listed pairs ahead the touch test asks for the lines of the
+/// second grain's position, radius, velocity and spin (`par::Lever::Prefetch`).
+/// A bed larger than a core's L2 gathers its second grains from the row of
+/// cells above (at 1e6 grains, 18.75 m wide, ~56 000 grains on), a stream
+/// the CPU's own prefetchers did not follow through the indexed loads (the
+/// contact phase took 1.8x as long a grain at 1e6 grains as at 8e3, while
+/// the machine streams 35 GB/s, far above what the phase moved). Any
+/// distance from 16 to 64 pairs gave the same within noise (in process,
+/// alternating gas steps); 64 pairs is ~130 ns of the touch test.
+pub(crate) const PREFETCH_PAIRS: usize = 64;
+
+/// How many grains ahead the sums by second grain ask for the lines of the
+/// grain's first and last pair record (`par::Lever::Prefetch`): those pairs'
+/// first grains sit a row of cells below.
+pub(crate) const PREFETCH_GRAINS: usize = 32;
+
+/// The smallest store that prefetches (`par::Lever::Prefetch`): below it
+/// the gathered arrays (48 B a grain, 768 KiB here) stay in a core's L2, and
+/// the hints only cost their instructions (2% of the contact phase at 8e3
+/// grains, alternating gas steps; 1.26x less time with them at 1e5 grains,
+/// which sit in the L3, and 1.23x at 1e6).
+pub(crate) const PREFETCH_FROM_GRAINS: usize = 1 << 14;
+
+/// Whether a pass over a store of `grains` prefetches.
+#[inline]
+fn prefetches(grains: usize) -> bool {
+    grains >= PREFETCH_FROM_GRAINS && crate::par::Lever::Prefetch.is_on()
+}
+
+/// Asks for the cache line holding `*p` (a hint: it reads nothing, and
+/// cannot fault).
+#[inline(always)]
+fn prefetch<T>(p: *const T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch only hints; any address is allowed.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p as *const i8)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
 /// Result of one contact evaluation.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ContactForce {
@@ -311,6 +353,26 @@ struct Lanes {
     delta: [f64; PAIR_CHUNK],
 }
 
+/// The grain arrays the pair kernel gathers from, by grain.
+#[derive(Clone, Copy)]
+struct Grains<'a> {
+    pos: &'a [DVec2],
+    vel: &'a [DVec2],
+    omega: &'a [f64],
+    radius: &'a [f64],
+}
+
+impl Grains<'_> {
+    /// Asks for grain `k`'s line of every array.
+    #[inline(always)]
+    fn prefetch(self, k: usize) {
+        prefetch(self.pos.as_ptr().wrapping_add(k));
+        prefetch(self.radius.as_ptr().wrapping_add(k));
+        prefetch(self.vel.as_ptr().wrapping_add(k));
+        prefetch(self.omega.as_ptr().wrapping_add(k));
+    }
+}
+
 thread_local! {
     static LANES: std::cell::RefCell<Box<Lanes>> = std::cell::RefCell::new(Lanes::boxed());
     /// The pair kernel's last piece layout, on the thread that led it.
@@ -359,16 +421,15 @@ impl Lanes {
         jj: &[u32],
         shear: &mut [f64],
         force: &mut [PairForce],
-        pos: &[DVec2],
-        vel: &[DVec2],
-        omega: &[f64],
-        radius: &[f64],
+        grains: Grains,
         mass: &[f64],
+        ahead: &[u32],
         w: f64,
     ) -> usize {
         let np = ii.len().min(PAIR_CHUNK);
         let (ii, jj, shear, force) = (&ii[..np], &jj[..np], &mut shear[..np], &mut force[..np]);
-        let m = self.touching(vectors, ii, jj, shear, force, pos, radius, w);
+        let m = self.touching(vectors, ii, jj, shear, force, grains, ahead, w);
+        let Grains { vel, omega, radius, .. } = grains;
         for q in 0..m.min(PAIR_CHUNK) {
             let l = self.pair[q] as usize;
             // SAFETY: the slots below m hold pair indices l < np (written
@@ -398,7 +459,9 @@ impl Lanes {
 
     /// [`Lanes::gather`]'s touch test: each pair's separation, sum of radii
     /// and history written to slot m, and m counted up if it touches; its
-    /// force and history cleared. Returns the touching pairs' count. With
+    /// force and history cleared. Returns the touching pairs' count. `ahead`
+    /// holds the second grains of the pairs [`PREFETCH_PAIRS`] on, whose
+    /// lines it asks for (empty: none). With
     /// `vectors` ([`touch_in_vectors`]) the whole groups of eight pairs go
     /// through AVX-512 (the same operations, so the same lanes), the rest one
     /// by one; one pair at a time (its loads, compare and stores), this loop
@@ -413,8 +476,8 @@ impl Lanes {
         jj: &[u32],
         shear: &mut [f64],
         force: &mut [PairForce],
-        pos: &[DVec2],
-        radius: &[f64],
+        grains: Grains,
+        ahead: &[u32],
         w: f64,
     ) -> usize {
         let np = ii.len().min(jj.len()).min(shear.len()).min(force.len()).min(PAIR_CHUNK);
@@ -423,13 +486,18 @@ impl Lanes {
         // store's indices fit the gathers' i32 offsets (`touch_in_vectors`);
         // the callers' lists index `pos` and `radius` (the pair kernel's invariant).
         let (l0, mut m) =
-            if vectors { unsafe { avx512::touching(self, ii, jj, shear, force, pos, radius, w) } } else { (0, 0) };
+            if vectors { unsafe { avx512::touching(self, ii, jj, shear, force, grains, ahead, w) } } else { (0, 0) };
         #[cfg(not(target_arch = "x86_64"))]
         let (l0, mut m) = {
             let _ = vectors;
             (0, 0)
         };
+        let Grains { pos, radius, .. } = grains;
         for l in l0..np {
+            if l % 8 == 0 && l + 7 < ahead.len() {
+                grains.prefetch(ahead[l] as usize);
+                grains.prefetch(ahead[l + 7] as usize);
+            }
             let (a, b) = (ii[l] as usize, jj[l] as usize);
             // SAFETY: a, b < the store's length: the list's invariant, checked
             // against this store by the caller.
@@ -500,7 +568,7 @@ fn touch_in_vectors(grains: usize) -> bool {
 mod avx512 {
     use std::arch::x86_64::*;
 
-    use super::{DVec2, Lanes, PAIR_CHUNK, PairForce};
+    use super::{DVec2, Grains, Lanes, PAIR_CHUNK, PairForce};
 
     // A `DVec2` is two f64 (x, y); a `PairForce` three, all zero bits when cleared.
     const _: () = assert!(std::mem::size_of::<DVec2>() == 16 && std::mem::offset_of!(DVec2, y) == 8);
@@ -533,10 +601,11 @@ mod avx512 {
         jj: &[u32],
         shear: &mut [f64],
         force: &mut [PairForce],
-        pos: &[DVec2],
-        radius: &[f64],
+        grains: Grains,
+        ahead: &[u32],
         w: f64,
     ) -> (usize, usize) {
+        let Grains { pos, radius, .. } = grains;
         let np = ii.len().min(jj.len()).min(shear.len()).min(force.len()).min(PAIR_CHUNK);
         let groups = np / 8;
         let (vw, nw, hw, nhw) =
@@ -552,6 +621,13 @@ mod avx512 {
             // the masked stores write the `count` slots from m, and m + count
             // <= l + 8 <= PAIR_CHUNK.
             unsafe {
+                if l + 7 < ahead.len() {
+                    // The first and last pair of a later group: their
+                    // second grains span the cells the group's pairs reach.
+                    for b in [*ahead.get_unchecked(l) as usize, *ahead.get_unchecked(l + 7) as usize] {
+                        grains.prefetch(b);
+                    }
+                }
                 let vi = _mm256_loadu_si256(ii.as_ptr().add(l) as *const __m256i);
                 let vj = _mm256_loadu_si256(jj.as_ptr().add(l) as *const __m256i);
                 let (i2, j2) = (_mm256_slli_epi32::<1>(vi), _mm256_slli_epi32::<1>(vj));
@@ -672,6 +748,8 @@ pub fn pair_kernel_with<L: ContactModel>(
     });
     let starts = &layout.starts;
     let vectors = touch_in_vectors(n);
+    let prefetch_on = prefetches(n);
+    let grains = Grains { pos, vel, omega, radius };
     let (force, shear) = (SharedSlice::new(force), SharedSlice::new(shear));
     let (grain_force, grain_torque) = (SharedSlice::new(grain_force), SharedSlice::new(grain_torque));
     let run = |c: usize| {
@@ -692,8 +770,10 @@ pub fn pair_kernel_with<L: ContactModel>(
                 let (base, np) = (q0 + s * PAIR_CHUNK, force.len());
                 let (ii, jj) = (&i[base..base + np], &j[base..base + np]);
                 // At most a chunk's pairs touch (bounded here, so that the lanes' indices need no checks).
-                let m =
-                    lanes.gather::<L>(vectors, ii, jj, shear, force, pos, vel, omega, radius, mass, w).min(PAIR_CHUNK);
+                // The second grains of the pairs PREFETCH_PAIRS on, to ask for
+                // their lines (none without the lever).
+                let ahead = if prefetch_on { &j[(base + PREFETCH_PAIRS).min(j.len())..] } else { &[] };
+                let m = lanes.gather::<L>(vectors, ii, jj, shear, force, grains, mass, ahead, w).min(PAIR_CHUNK);
                 law_in_lanes(lanes, &law, p, dt_s, m);
                 for q in 0..m {
                     let (l, f, ft) = (lanes.pair[q] as usize, DVec2::new(lanes.fx[q], lanes.fy[q]), lanes.ft[q]);
@@ -831,6 +911,10 @@ impl<'a> SecondSums<'a> {
         let n = force.len();
         let torque = &mut torque[..n];
         let (ends, radius) = (&second[base..=base + n], &radius[base..base + n]);
+        // The offsets of the grains PREFETCH_GRAINS on, to ask for their
+        // first and last pair records' lines (none without the lever).
+        let on = prefetches(second.len() - 1);
+        let ahead = if on { &second[(base + PREFETCH_GRAINS).min(second.len())..] } else { &[] };
         // Grain by grain, each sum held in registers over the grain's pairs
         // (in the same order: the same bits). Subtracted pair by pair into
         // the array, a grain's next pair waited on the store of its last
@@ -838,6 +922,13 @@ impl<'a> SecondSums<'a> {
         // one-thread step on the peer's beds and 4% of the two-thread one
         // (in process), for about the same instructions.
         for k in 0..n {
+            if k + 1 < ahead.len() && ahead[k] < ahead[k + 1] {
+                let (q0, q1) = (ahead[k] as usize, ahead[k + 1] as usize - 1);
+                // SAFETY: the offsets index second_pairs (the list's invariant).
+                let (p0, p1) = unsafe { (*second_pairs.get_unchecked(q0), *second_pairs.get_unchecked(q1)) };
+                prefetch(pf.as_ptr().wrapping_add(p0 as usize));
+                prefetch(pf.as_ptr().wrapping_add(p1 as usize));
+            }
             let (mut f, mut t) = (force[k], torque[k]);
             for &q in &second_pairs[ends[k] as usize..ends[k + 1] as usize] {
                 // SAFETY: q < pf.len() (second_pairs holds pair indices of
@@ -1103,7 +1194,42 @@ mod tests {
     #[test]
     fn grain_forces_are_the_law_summed_over_touching_pairs() {
         let (r, cols, rows) = (1.65e-4, 30usize, 40usize);
-        let (mut store, p) = crate::test_lattice(cols, rows, r, 12345);
+        let n = forces_against_brute_force(cols, rows, r, 12345);
+        assert!(n < PREFETCH_FROM_GRAINS);
+        // More lattices, so that the deepest pair is not always in a piece's last chunk.
+        let same_depth = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b;
+        for seed in [1, 2, 3, 4] {
+            let (mut s, p) = crate::test_lattice(cols, rows, r, seed);
+            let w = p.width_m;
+            let mut pairs = PairList::default();
+            crate::dem::neighbour::rebuild(&mut s, &mut pairs, &p, DT);
+            let widest = pair_kernel(&mut s, &mut pairs, &p, DT).1;
+            let mut deepest = 0.0f64;
+            for a in 0..n {
+                for b in a + 1..n {
+                    let d = DVec2::new(crate::min_image_x(s.pos[b].x - s.pos[a].x, w), s.pos[b].y - s.pos[a].y);
+                    deepest = deepest.max(2.0 * r - d.length());
+                }
+            }
+            assert!(same_depth(widest, deepest), "lattice {seed}: largest overlap {widest}, brute force {deepest}");
+        }
+    }
+
+    /// The same against brute force on a store large enough that the pair
+    /// kernel and the sums by second grain prefetch (`par::Lever::Prefetch`,
+    /// on unless a benchmark turns it off): the hints read ahead through the
+    /// list's indices across the pieces' and chunks' ends.
+    #[test]
+    fn grain_forces_on_a_store_that_prefetches_are_the_law_summed_over_touching_pairs() {
+        let n = forces_against_brute_force(130, 130, 1.65e-4, 777);
+        assert!(n >= PREFETCH_FROM_GRAINS && crate::par::Lever::Prefetch.is_on());
+    }
+
+    /// The pair kernel and the pair-force sums on a lattice of `cols` x
+    /// `rows` grains of radius `r` against brute force (the test above);
+    /// returns the grains.
+    fn forces_against_brute_force(cols: usize, rows: usize, r: f64, seed: u64) -> usize {
+        let (mut store, p) = crate::test_lattice(cols, rows, r, seed);
         let (n, w, dx) = (store.len(), p.width_m, p.width_m / cols as f64);
         assert!(dx < 2.0 * r && n > 4 * KERNEL_GRAINS && n > 2 * GRAIN_CHUNK);
         let mut pairs = PairList::default();
@@ -1139,24 +1265,8 @@ mod tests {
         // The largest overlap, kept in lanes chunk by chunk, is the deepest
         // pair's: to round-off in the distance (1e-16 of 2r, about 5e-15 of
         // the lattice's 7 um overlaps; 1e-9 leaves room for the kernel's
-        // other order of operations). More lattices below, so that the
-        // deepest pair is not always in a piece's last chunk.
-        let same_depth = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b;
-        assert!(same_depth(widest, deepest), "largest overlap {widest}, brute force {deepest}");
-        for seed in [1, 2, 3, 4] {
-            let (mut s, p) = crate::test_lattice(cols, rows, r, seed);
-            let mut pairs = PairList::default();
-            crate::dem::neighbour::rebuild(&mut s, &mut pairs, &p, DT);
-            let widest = pair_kernel(&mut s, &mut pairs, &p, DT).1;
-            let mut deepest = 0.0f64;
-            for a in 0..n {
-                for b in a + 1..n {
-                    let d = DVec2::new(crate::min_image_x(s.pos[b].x - s.pos[a].x, w), s.pos[b].y - s.pos[a].y);
-                    deepest = deepest.max(2.0 * r - d.length());
-                }
-            }
-            assert!(same_depth(widest, deepest), "lattice {seed}: largest overlap {widest}, brute force {deepest}");
-        }
+        // other order of operations).
+        assert!((widest - deepest).abs() <= 1e-9 * deepest, "largest overlap {widest}, brute force {deepest}");
         let tol = 1e-12 * scale;
         for k in 0..n {
             assert!((s.force[k] - f[k]).length() <= tol, "grain {k}: force {:?}, brute force {:?}", s.force[k], f[k]);
@@ -1170,6 +1280,7 @@ mod tests {
         // Newton's third law, up to round-off.
         let total: DVec2 = s.force.iter().copied().sum();
         assert!(total.length() <= tol * n as f64, "net force {total:?}");
+        n
     }
 
     /// The pair kernel in pieces cut to the threads' ranges (smaller ones at
@@ -1330,7 +1441,10 @@ mod tests {
                 let mut lanes = Lanes::boxed();
                 let (mut shear, mut force) = (parts.shear[range.clone()].to_vec(), parts.force[range.clone()].to_vec());
                 let vectors = vectors && touch_in_vectors(s.len());
-                let m = lanes.touching(vectors, ii, jj, &mut shear, &mut force, &s.pos, &s.radius, w);
+                let grains = Grains { pos: &s.pos, vel: &s.vel, omega: &s.omega, radius: &s.radius };
+                // With the prefetches' indices, as a large store's kernel passes them.
+                let ahead = &parts.j[(q0 + PREFETCH_PAIRS).min(parts.j.len())..];
+                let m = lanes.touching(vectors, ii, jj, &mut shear, &mut force, grains, ahead, w);
                 let slots: Vec<_> = (0..m)
                     .map(|q| {
                         let f = [lanes.sep_x[q], lanes.sep_y[q], lanes.reach[q], lanes.history[q]];
