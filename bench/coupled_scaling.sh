@@ -3,27 +3,21 @@
 # 8e3, 1e5 and 1e6 grains (the box 1, 12.5 and 125 times wider): if the cost
 # grows linearly with the grains, particle-steps per second stay put.
 #   bench/coupled_scaling.sh [THREADS] [ROUNDS]
-# With several rounds the three sizes run in turn, round after round, and the
-# medians are compared: this VM's speed drifts by up to 1.5x within minutes,
-# so one run of each size (the default, one round) can differ by the drift.
+# The rates: the three sizes in one process, each warmed up 200 gas steps,
+# then ROUNDS rounds (default 20) in which each size in turn steps about
+# 1e7 grain-steps, timed. This VM's speed drifts by up to 1.6x between runs
+# a minute apart; in one process a slow minute falls on every size alike,
+# and each size over the smallest in the same round is printed too.
+# The peak memory: one run of each size on its own (a process's peak is its
+# largest size's), 200 gas steps of warm-up and a few timed, the probes'
+# buffers unflushed (output buffers included).
 source "$(dirname "$0")/common.sh"
 threads=${1:-1}
-rounds=${2:-1}
-declare -A rates
-for ((k = 0; k < rounds; k++)); do
-  for scale in 1 12.5 125; do
-    # Fewer steps for the big boxes: the figure is a rate, and a warm-up of 200
-    # gas steps gets the splash going at every size.
-    steps=$(awk -v s="$scale" 'BEGIN {print (s > 100) ? 20 : (s > 10 ? 50 : 200)}')
-    out=$(./target/release/saltecs bench coupled --gas column --threads "$threads" --scale "$scale" --warmup 200 --steps "$steps")
-    echo "$out" | grep -E "bench coupled|peak memory|particle_steps_per_s"
-    rates[$scale]+="$(echo "$out" | sed -n 's/^particle_steps_per_s=//p') "
-  done
-done
-m=()
+rounds=${2:-20}
+./target/release/saltecs bench coupled --gas column --threads "$threads" \
+  --scale 1 --scale 12.5 --scale 125 --warmup 200 --rounds "$rounds"
 for scale in 1 12.5 125; do
-  m+=("$(printf '%s\n' ${rates[$scale]} | median)")
-  echo "scale=$scale particle_steps_per_s=[${rates[$scale]% }] median=${m[-1]}"
+  steps=$(awk -v s="$scale" 'BEGIN {print (s > 100) ? 20 : (s > 10 ? 50 : 200)}')
+  out=$(./target/release/saltecs bench coupled --gas column --threads "$threads" --scale "$scale" --warmup 200 --steps "$steps")
+  echo "scale=$scale run on its own: $(echo "$out" | grep -E "peak memory" | sed 's/  */ /g'), $(echo "$out" | grep particle_steps_per_s)"
 done
-printf '%s\n' "${m[@]}" | awk '{v[NR]=$1} END {lo=v[1]; hi=v[1]; for (k in v) {if (v[k]<lo) lo=v[k]; if (v[k]>hi) hi=v[k]}
-  printf "medians: slowest %.3e, fastest %.3e: the slowest is %.0f%% below the fastest (bar: 15%%)\n", lo, hi, 100*(1-lo/hi)}'

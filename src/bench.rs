@@ -442,7 +442,7 @@ pub fn line_transfer_s(trips: u64, patience: std::time::Duration) -> Option<f64>
 }
 
 /// Lower quartile, median and upper quartile (nearest rank) of a non-empty sample.
-fn quartiles(mut v: Vec<f64>) -> [f64; 3] {
+pub fn quartiles(mut v: Vec<f64>) -> [f64; 3] {
     v.sort_by(f64::total_cmp);
     let q = |f: f64| v[((v.len() - 1) as f64 * f).round() as usize];
     [q(0.25), q(0.5), q(0.75)]
@@ -523,12 +523,29 @@ pub struct CoupledBench {
     pub peak_memory_bytes: Option<u64>,
     /// Grains more than a diameter above the bed surface when timing started.
     pub airborne_at_start: usize,
+    /// With a lever to go without: the timed gas steps alternated, one with
+    /// the lever and one without; each side's seconds.
+    pub lever_sides: Option<LeverSides>,
+}
+
+/// [`coupled`]'s two sides when its timed gas steps alternate with and
+/// without a lever (`par::Lever`): the same state, the same minutes, so the
+/// machine's drift falls on both alike.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LeverSides {
+    /// Wall time of each side's gas steps [s]: with the lever, without.
+    pub wall_s: [f64; 2],
+    /// Each phase's seconds on each side: with the lever, without.
+    pub phase_seconds: Vec<(&'static str, [f64; 2])>,
 }
 
 /// A paper-like coupled step: the scene (Case 1 by default) with `model` as
 /// its gas, `scale` times wider (grains and gas columns scaled with it), all
 /// built-in probes writing Parquet into a temporary folder; `warmup` gas
-/// steps to get the splash going, then `gas_steps` timed.
+/// steps to get the splash going, then `gas_steps` timed. With `without`,
+/// the timed gas steps alternate between the lever on and off (it is left
+/// on), each side's seconds in [`CoupledBench::lever_sides`]; every lever
+/// gives the same numbers, so the run is the same either way.
 pub fn coupled(
     scene: &LoadedScenario,
     model: GasModel,
@@ -536,39 +553,9 @@ pub fn coupled(
     scale: f64,
     warmup: u64,
     gas_steps: u64,
+    without: Option<saltecs_systems::par::Lever>,
 ) -> Result<CoupledBench, String> {
-    let s0 = &scene.scenario;
-    let mut sets = vec![
-        format!("physics.gas={model:?}"),
-        format!("domain.width_m={}", s0.domain.width_m * scale),
-        format!("grains.bed_count={}", (s0.grains.bed_count as f64 * scale).round()),
-        // The generated lattice at any scale (a settled bed's CSV has one
-        // size), and the bed of the benchmarks recorded before the scenes
-        // started from settled beds, so that the figures stay comparable.
-        "grains.bed_csv=none".into(),
-        format!("grains.launched_count={}", (s0.grains.launched_count as f64 * scale).round()),
-        "output.flush_interval_s=1e9".into(),
-    ];
-    if model == GasModel::SimplecKEpsilon {
-        // The 2D gas keeps its cell size; the column has one column whatever the width.
-        sets.push(format!("gas.nx={}", ((s0.gas.nx as f64 * scale).round() as u32).max(1)));
-    }
-    let scene = from_scenario(s0.clone(), scene.base_dir.clone(), &sets).map_err(|e| e.to_string())?;
-    let grains = crate::init::initial_state(&scene.scenario, &scene.base_dir)?;
-    let split = crate::ranks::split();
-    let mut sim = Simulation::new_in_process(&scene, &grains, threads)?;
-    let out = std::env::temp_dir().join(format!("saltecs-bench-coupled-{}", std::process::id()));
-    if !split {
-        // The tables a run writes, and so the stress sums its profiles read
-        // (split over MPI ranks the benchmark runs without them).
-        crate::output::create_run_dir(&out, true)?;
-        let meta = crate::output::RunMetadata {
-            scenario_ron: scene.text.clone(),
-            seed: scene.scenario.grains.seed,
-            branched_from: None,
-        };
-        crate::probes::add_builtin_probes(&mut sim, &scene.scenario, &out, &meta)?;
-    }
+    let (mut sim, out) = coupled_scene(scene, model, threads, scale, 0)?;
     sim.advance(warmup);
     let airborne = {
         let bed = sim.world.resource::<BedSurface>().y_m;
@@ -579,7 +566,13 @@ pub fn coupled(
     sim.world.insert_resource(PhaseTimes::default());
     let builds0 = sim.world.resource::<PairList>().builds;
     let start = Instant::now();
-    sim.advance(gas_steps);
+    let lever_sides = match without {
+        None => {
+            sim.advance(gas_steps);
+            None
+        }
+        Some(lever) => Some(alternate(&mut sim, lever, gas_steps)),
+    };
     sim.flush_probes()?;
     let wall = crate::ranks::max(start.elapsed().as_secs_f64());
     let _ = std::fs::remove_dir_all(&out);
@@ -599,5 +592,136 @@ pub fn coupled(
         phase_seconds: Phase::ALL.iter().map(|&p| (p.name(), times.get(p))).filter(|p| p.1 > 0.0).collect(),
         peak_memory_bytes: peak,
         airborne_at_start: airborne,
+        lever_sides,
     })
+}
+
+/// [`coupled`]'s scene `scale` times wider, built with its probes writing
+/// into a temporary folder (the `k`-th of this process's), not yet stepped.
+fn coupled_scene(
+    scene: &LoadedScenario,
+    model: GasModel,
+    threads: usize,
+    scale: f64,
+    k: usize,
+) -> Result<(Simulation, PathBuf), String> {
+    let s0 = &scene.scenario;
+    let mut sets = vec![
+        format!("physics.gas={model:?}"),
+        format!("domain.width_m={}", s0.domain.width_m * scale),
+        format!("grains.bed_count={}", (s0.grains.bed_count as f64 * scale).round()),
+        // The generated lattice at any scale (a settled bed's CSV has one
+        // size), and the bed of the benchmarks recorded before the scenes
+        // started from settled beds, so that the figures stay comparable.
+        "grains.bed_csv=none".into(),
+        format!("grains.launched_count={}", (s0.grains.launched_count as f64 * scale).round()),
+        "output.flush_interval_s=1e9".into(),
+    ];
+    if model == GasModel::SimplecKEpsilon {
+        // The 2D gas keeps its cell size; the column has one column whatever the width.
+        sets.push(format!("gas.nx={}", ((s0.gas.nx as f64 * scale).round() as u32).max(1)));
+    }
+    let scene = from_scenario(s0.clone(), scene.base_dir.clone(), &sets).map_err(|e| e.to_string())?;
+    let grains = crate::init::initial_state(&scene.scenario, &scene.base_dir)?;
+    let mut sim = Simulation::new_in_process(&scene, &grains, threads)?;
+    let out = std::env::temp_dir().join(format!("saltecs-bench-coupled-{}-{k}", std::process::id()));
+    if !crate::ranks::split() {
+        // The tables a run writes, and so the stress sums its profiles read
+        // (split over MPI ranks the benchmark runs without them).
+        crate::output::create_run_dir(&out, true)?;
+        let meta = crate::output::RunMetadata {
+            scenario_ron: scene.text.clone(),
+            seed: scene.scenario.grains.seed,
+            branched_from: None,
+        };
+        crate::probes::add_builtin_probes(&mut sim, &scene.scenario, &out, &meta)?;
+    }
+    Ok((sim, out))
+}
+
+/// [`coupled_sizes`]'s figures: per size, its grains and its rate in each round.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SizeRounds {
+    /// The boxes' widths over the scene's.
+    pub scales: Vec<f64>,
+    pub grains: Vec<usize>,
+    /// Gas steps each size takes a round.
+    pub gas_steps: Vec<u64>,
+    /// Particle-steps per second, `[size][round]`.
+    pub rates: Vec<Vec<f64>>,
+}
+
+/// [`coupled`] at several sizes in one process, to compare their cost per
+/// grain in the same minutes: every size built and warmed up `warmup` gas
+/// steps, then `rounds` rounds in which each size in turn takes about the
+/// same particle steps of all its grains (the largest one gas step, the
+/// others as many more as they are smaller), each timed. This VM's speed
+/// drifts by up to 1.6x between runs a minute apart, which separate runs
+/// of each size take for a difference of size; here a slow minute falls on
+/// one round of every size. Each size's first particle step of a round
+/// finds its arrays out of the caches, which the largest one evicted: at
+/// 8e3 grains about 2 MB, some tens of microseconds of a round's ~0.4 s.
+pub fn coupled_sizes(
+    scene: &LoadedScenario,
+    model: GasModel,
+    threads: usize,
+    scales: &[f64],
+    warmup: u64,
+    rounds: usize,
+) -> Result<SizeRounds, String> {
+    if crate::ranks::split() {
+        return Err("bench coupled with several --scale runs on one rank (no mpirun)".into());
+    }
+    let mut sims = Vec::new();
+    for (k, &scale) in scales.iter().enumerate() {
+        let (mut sim, out) = coupled_scene(scene, model, threads, scale, k)?;
+        sim.advance(warmup);
+        sims.push((sim, out));
+    }
+    let largest = scales.iter().copied().fold(0.0, f64::max);
+    let gas_steps: Vec<u64> = scales.iter().map(|s| ((largest / s).round() as u64).max(1)).collect();
+    let grains: Vec<usize> = sims.iter().map(|(sim, _)| crate::ranks::total_grains(sim)).collect();
+    let mut rates = vec![Vec::with_capacity(rounds); scales.len()];
+    for _ in 0..rounds {
+        for (k, (sim, _)) in sims.iter_mut().enumerate() {
+            let start = Instant::now();
+            sim.advance(gas_steps[k]);
+            let wall = start.elapsed().as_secs_f64();
+            let steps = gas_steps[k] * sim.time_steps().substeps_per_gas_step as u64;
+            rates[k].push(steps as f64 * grains[k] as f64 / wall);
+        }
+    }
+    for (sim, out) in &mut sims {
+        sim.flush_probes()?;
+        let _ = std::fs::remove_dir_all(&*out);
+    }
+    Ok(SizeRounds { scales: scales.to_vec(), grains, gas_steps, rates })
+}
+
+/// `gas_steps` gas steps, the even ones with `lever` on and the odd ones
+/// with it off; each side's wall and phase seconds. Leaves the lever on.
+fn alternate(sim: &mut Simulation, lever: saltecs_systems::par::Lever, gas_steps: u64) -> LeverSides {
+    let mut wall_s = [0.0; 2];
+    let mut phases = [[0.0; Phase::ALL.len()]; 2];
+    for step in 0..gas_steps {
+        let side = (step % 2) as usize;
+        lever.set(side == 0);
+        let before = Phase::ALL.map(|p| sim.world.resource::<PhaseTimes>().get(p));
+        let t0 = Instant::now();
+        sim.advance(1);
+        wall_s[side] += t0.elapsed().as_secs_f64();
+        let times = sim.world.resource::<PhaseTimes>();
+        for (k, p) in Phase::ALL.iter().enumerate() {
+            phases[side][k] += times.get(*p) - before[k];
+        }
+    }
+    lever.set(true);
+    let wall_s = wall_s.map(crate::ranks::max);
+    let phase_seconds = Phase::ALL
+        .iter()
+        .enumerate()
+        .map(|(k, p)| (p.name(), [phases[0][k], phases[1][k]]))
+        .filter(|(_, s)| s[0] + s[1] > 0.0)
+        .collect();
+    LeverSides { wall_s, phase_seconds }
 }

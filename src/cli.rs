@@ -235,14 +235,25 @@ enum BenchKind {
         #[arg(long, default_value_t = 1)]
         threads: usize,
         /// Make the box this many times wider, with grains and gas columns to match (1e5 grains: 12.5).
-        #[arg(long, default_value_t = 1.0)]
-        scale: f64,
+        /// Repeated (`--scale 1 --scale 12.5 --scale 125`): the sizes in one process, their
+        /// timed steps in turn, round after round (`--rounds`), so that the machine's drift
+        /// falls on every size alike; rates per round and the sizes' ratios are reported.
+        #[arg(long, default_values_t = [1.0])]
+        scale: Vec<f64>,
+        /// With several `--scale`: rounds, each about one gas step of the largest size's grains for every size.
+        #[arg(long, default_value_t = 15)]
+        rounds: usize,
         /// Gas steps before timing (the splash gets going).
         #[arg(long, default_value_t = 500)]
         warmup: u64,
         /// Gas steps to time (10 particle steps each).
         #[arg(long, default_value_t = 200)]
         steps: u64,
+        /// The timed gas steps alternate, one with this part of the step and
+        /// one without, and each side's seconds are reported with their
+        /// ratio (what the part gives, in the same minutes and state).
+        #[arg(long, value_enum)]
+        without: Option<LeverArg>,
     },
     /// The gas solve of the gridded models on the paper's 75 x 100 grid, alone and coupled.
     Gas {
@@ -257,7 +268,7 @@ enum BenchKind {
     },
 }
 
-/// Parts of the threads' hand-out that `bench dem --against-one --without` switches off.
+/// Parts of the step that `bench dem --against-one --without` and `bench coupled --without` switch off.
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 enum LeverArg {
     /// Phases handed to the spinning workers directly, not through rayon's queues.
@@ -277,6 +288,8 @@ enum LeverArg {
     Rebalance,
     /// The pair kernel's touch test and contact law in AVX-512 where the CPU has it, not AVX2.
     Avx512,
+    /// The pair kernel and the force sums ask for the lines they will gather ahead (prefetch).
+    Prefetch,
 }
 
 impl LeverArg {
@@ -290,6 +303,7 @@ impl LeverArg {
             LeverArg::BuildTeam => saltecs_systems::par::Lever::BuildTeam,
             LeverArg::Rebalance => saltecs_systems::par::Lever::Rebalance,
             LeverArg::Avx512 => saltecs_systems::par::Lever::Avx512,
+            LeverArg::Prefetch => saltecs_systems::par::Lever::Prefetch,
         }
     }
 }
@@ -778,10 +792,18 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
             }
             println!("particle_steps_per_s={:.4e}", b.particle_steps_per_s);
         }
-        BenchKind::Coupled { scene, gas, threads, scale, warmup, steps } => {
+        BenchKind::Coupled { scene, gas, threads, scale, rounds, warmup, steps, without } => {
             let scene = scenario::load(&scenario::resolve_path(&scene), &[]).map_err(|e| e.to_string())?;
             let model = gas.map(GasModel::from).unwrap_or(scene.scenario.physics.gas);
-            let b = bench::coupled(&scene, model, threads, scale, warmup, steps)?;
+            if scale.len() > 1 {
+                if without.is_some() {
+                    return Err("bench coupled: --without takes one --scale".into());
+                }
+                let b = bench::coupled_sizes(&scene, model, threads, &scale, warmup, rounds)?;
+                print_sizes(&b, &scene.scenario.name, model, threads, warmup);
+                return Ok(());
+            }
+            let b = bench::coupled(&scene, model, threads, scale[0], warmup, steps, without.map(LeverArg::lever))?;
             if !crate::ranks::is_rank_zero() {
                 return Ok(()); // rank 0 prints the whole bed's figures
             }
@@ -806,6 +828,19 @@ fn run_bench(which: BenchKind) -> Result<(), String> {
                     m as f64 / 1048576.0,
                     m as f64 / b.grains as f64
                 );
+            }
+            if let (Some(sides), Some(w)) = (&b.lever_sides, without) {
+                println!("with and without {w:?}, alternate gas steps (s; without over with):");
+                println!(
+                    "  {:<10} {:>8.3} {:>8.3}  {:.3}",
+                    "wall",
+                    sides.wall_s[0],
+                    sides.wall_s[1],
+                    sides.wall_s[1] / sides.wall_s[0]
+                );
+                for (name, [on, off]) in &sides.phase_seconds {
+                    println!("  {name:<10} {on:>8.3} {off:>8.3}  {:.3}", off / on);
+                }
             }
             println!("particle_steps_per_s={:.4e}", b.particle_steps_per_s);
         }
@@ -874,4 +909,39 @@ fn print_hand_out(h: &bench::HandOut, threads: usize, steps: u64, wall_s: f64) {
             per(h.pieces_from_higher)
         );
     }
+}
+
+/// `bench coupled` at several sizes: each size's rate in quartiles over the
+/// rounds, and each size over the first in the same round (quartiles).
+fn print_sizes(b: &bench::SizeRounds, name: &str, model: GasModel, threads: usize, warmup: u64) {
+    let rounds = b.rates.first().map_or(0, Vec::len);
+    println!(
+        "bench coupled: {name} ({model:?}), {} sizes in one process, {rounds} rounds after {warmup} gas steps, {threads} thread(s)",
+        b.scales.len()
+    );
+    let q = |v: Vec<f64>| {
+        let [a, m, c] = bench::quartiles(v);
+        format!("{m:.4e} (quartiles {a:.4e} {c:.4e})")
+    };
+    let mut medians = Vec::new();
+    for k in 0..b.scales.len() {
+        println!(
+            "scale={} grains={} gas_steps_a_round={} particle_steps_per_s={}",
+            b.scales[k],
+            b.grains[k],
+            b.gas_steps[k],
+            q(b.rates[k].clone())
+        );
+        medians.push(bench::quartiles(b.rates[k].clone())[1]);
+    }
+    for k in 1..b.scales.len() {
+        let ratio: Vec<f64> = b.rates[k].iter().zip(&b.rates[0]).map(|(x, y)| x / y).collect();
+        let [a, m, c] = bench::quartiles(ratio);
+        println!("scale={} over scale={}, round by round: {m:.3} (quartiles {a:.3} {c:.3})", b.scales[k], b.scales[0]);
+    }
+    let (lo, hi) = medians.iter().fold((f64::MAX, 0.0f64), |(lo, hi), &m| (lo.min(m), hi.max(m)));
+    println!(
+        "medians: slowest {lo:.3e}, fastest {hi:.3e}: the slowest is {:.1}% below the fastest",
+        100.0 * (1.0 - lo / hi)
+    );
 }
