@@ -493,31 +493,36 @@ impl Lanes {
             (0, 0)
         };
         let Grains { pos, radius, .. } = grains;
-        for l in l0..np {
-            if l % 8 == 0 && l + 7 < ahead.len() {
-                grains.prefetch(ahead[l] as usize);
-                grains.prefetch(ahead[l + 7] as usize);
+        // In groups of eight, the hints at each group's start: a check a
+        // pair was ~4% of the particle step's instructions where the store
+        // is too small to prefetch (callgrind).
+        for g in (l0..np).step_by(8) {
+            if g + 7 < ahead.len() {
+                grains.prefetch(ahead[g] as usize);
+                grains.prefetch(ahead[g + 7] as usize);
             }
-            let (a, b) = (ii[l] as usize, jj[l] as usize);
-            // SAFETY: a, b < the store's length: the list's invariant, checked
-            // against this store by the caller.
-            let (pa, pb, ra, rb) = unsafe {
-                (*pos.get_unchecked(a), *pos.get_unchecked(b), *radius.get_unchecked(a), *radius.get_unchecked(b))
-            };
-            let mut d = pb - pa;
-            d.x = crate::min_image_x(d.x, w);
-            let rs = ra + rb;
-            // SAFETY: m <= l < np <= PAIR_CHUNK.
-            unsafe {
-                *self.pair.get_unchecked_mut(m) = l as u16;
-                *self.sep_x.get_unchecked_mut(m) = d.x;
-                *self.sep_y.get_unchecked_mut(m) = d.y;
-                *self.reach.get_unchecked_mut(m) = rs;
-                *self.history.get_unchecked_mut(m) = shear[l];
+            for l in g..(g + 8).min(np) {
+                let (a, b) = (ii[l] as usize, jj[l] as usize);
+                // SAFETY: a, b < the store's length: the list's invariant, checked
+                // against this store by the caller.
+                let (pa, pb, ra, rb) = unsafe {
+                    (*pos.get_unchecked(a), *pos.get_unchecked(b), *radius.get_unchecked(a), *radius.get_unchecked(b))
+                };
+                let mut d = pb - pa;
+                d.x = crate::min_image_x(d.x, w);
+                let rs = ra + rb;
+                // SAFETY: m <= l < np <= PAIR_CHUNK.
+                unsafe {
+                    *self.pair.get_unchecked_mut(m) = l as u16;
+                    *self.sep_x.get_unchecked_mut(m) = d.x;
+                    *self.sep_y.get_unchecked_mut(m) = d.y;
+                    *self.reach.get_unchecked_mut(m) = rs;
+                    *self.history.get_unchecked_mut(m) = shear[l];
+                }
+                m += (d.length_squared() < rs * rs) as usize;
+                force[l] = PairForce::default();
+                shear[l] = 0.0;
             }
-            m += (d.length_squared() < rs * rs) as usize;
-            force[l] = PairForce::default();
-            shear[l] = 0.0;
         }
         m
     }
