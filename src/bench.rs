@@ -672,6 +672,12 @@ pub fn coupled_sizes(
     if crate::ranks::split() {
         return Err("bench coupled with several --scale runs on one rank (no mpirun)".into());
     }
+    if rounds == 0 {
+        return Err("bench coupled: --rounds is 0; it must be at least 1".into());
+    }
+    if let Some(s) = scales.iter().find(|s| !(s.is_finite() && **s > 0.0)) {
+        return Err(format!("bench coupled: --scale is {s}; it must be a positive number"));
+    }
     let mut sims = Vec::new();
     for (k, &scale) in scales.iter().enumerate() {
         let (mut sim, out) = coupled_scene(scene, model, threads, scale, k)?;
