@@ -323,15 +323,9 @@ pub fn dem_against_one(
             let t0 = Instant::now();
             if side < 2 {
                 sim.set_pool_choice(if side == 0 { PoolChoice::All } else { PoolChoice::One });
-                let before = sim.world.resource::<PhaseTimes>().clone();
                 HandOut::count(side == 0);
-                sim.advance(10);
-                secs[side] = t0.elapsed().as_secs_f64();
+                secs[side] = advance_timed(&mut sim, 10, &mut phases[side]);
                 HandOut::count(false);
-                let after = sim.world.resource::<PhaseTimes>();
-                for (q, &p) in Phase::ALL.iter().enumerate() {
-                    phases[side][q] += after.get(p) - before.get(p);
-                }
             } else if let Some(lever) = without {
                 sim.set_pool_choice(PoolChoice::All);
                 lever.set(false);
@@ -704,6 +698,20 @@ pub fn coupled_sizes(
     Ok(SizeRounds { scales: scales.to_vec(), grains, gas_steps, rates })
 }
 
+/// `sim.advance(gas_steps)`, timed: returns its wall seconds and adds each
+/// phase's seconds in it to `phases` (in `Phase::ALL`'s order).
+fn advance_timed(sim: &mut Simulation, gas_steps: u64, phases: &mut [f64; Phase::ALL.len()]) -> f64 {
+    let before = sim.world.resource::<PhaseTimes>().clone();
+    let t0 = Instant::now();
+    sim.advance(gas_steps);
+    let wall = t0.elapsed().as_secs_f64();
+    let after = sim.world.resource::<PhaseTimes>();
+    for (q, &p) in Phase::ALL.iter().enumerate() {
+        phases[q] += after.get(p) - before.get(p);
+    }
+    wall
+}
+
 /// `gas_steps` gas steps, the even ones with `lever` on and the odd ones
 /// with it off; each side's wall and phase seconds. Leaves the lever on.
 fn alternate(sim: &mut Simulation, lever: saltecs_systems::par::Lever, gas_steps: u64) -> LeverSides {
@@ -712,14 +720,7 @@ fn alternate(sim: &mut Simulation, lever: saltecs_systems::par::Lever, gas_steps
     for step in 0..gas_steps {
         let side = (step % 2) as usize;
         lever.set(side == 0);
-        let before = Phase::ALL.map(|p| sim.world.resource::<PhaseTimes>().get(p));
-        let t0 = Instant::now();
-        sim.advance(1);
-        wall_s[side] += t0.elapsed().as_secs_f64();
-        let times = sim.world.resource::<PhaseTimes>();
-        for (k, p) in Phase::ALL.iter().enumerate() {
-            phases[side][k] += times.get(*p) - before[k];
-        }
+        wall_s[side] += advance_timed(sim, 1, &mut phases[side]);
     }
     lever.set(true);
     let wall_s = wall_s.map(crate::ranks::max);

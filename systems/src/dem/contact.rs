@@ -878,6 +878,8 @@ pub(crate) struct SecondSums<'a> {
     pf: &'a [PairForce],
     second: &'a [u32],
     second_pairs: &'a [u32],
+    /// Whether the sums ask for pair records ahead ([`prefetches`]).
+    ahead: bool,
 }
 
 impl<'a> SecondSums<'a> {
@@ -896,7 +898,8 @@ impl<'a> SecondSums<'a> {
         );
         // Slices, not the Vecs: the pass's stores could alias a Vec's pointer
         // field as far as LLVM knows, and it reloaded the pointers every pair.
-        SecondSums { first: &first[..], pf: &force[..], second: &second[..], second_pairs: &second_pairs[..] }
+        let ahead = prefetches(n);
+        SecondSums { first: &first[..], pf: &force[..], second: &second[..], second_pairs: &second_pairs[..], ahead }
     }
 
     /// The work before each chunk of [`GRAIN_CHUNK`] grains, for
@@ -912,13 +915,12 @@ impl<'a> SecondSums<'a> {
     /// their pairs as second grain subtracted, then the torques made `r sum(ft)`.
     #[inline(always)]
     pub(crate) fn chunk(&self, base: usize, force: &mut [DVec2], torque: &mut [f64], radius: &[f64]) {
-        let SecondSums { pf, second, second_pairs, .. } = *self;
+        let SecondSums { pf, second, second_pairs, ahead: on, .. } = *self;
         let n = force.len();
         let torque = &mut torque[..n];
         let (ends, radius) = (&second[base..=base + n], &radius[base..base + n]);
         // The offsets of the grains PREFETCH_GRAINS on, to ask for their
         // first and last pair records' lines (none without the lever).
-        let on = prefetches(second.len() - 1);
         let ahead = if on { &second[(base + PREFETCH_GRAINS).min(second.len())..] } else { &[] };
         // Grain by grain, each sum held in registers over the grain's pairs
         // (in the same order: the same bits). Subtracted pair by pair into
